@@ -1,0 +1,143 @@
+"""PD attitude controller and command generation from a nominal maneuver (SPEC §3).
+
+The vehicle flies time-tagged attitude and rate commands ``q_c``, ``ω_c``
+through the proportional-derivative law
+
+    q_e = q_c* ⊗ q   (sign chosen with q_e0 ≥ 0),   ω_e = ω − ω_c        (C1)
+    u = J (K_p ε + K_d ω_e),   ε = 2 q_e,vec                             (C2)
+
+Command rule (feed-forward, SPEC §3).  (C2) has six unknowns for three
+equations; zpm commands the nominal attitude and biases the rate command so
+that the rate term alone produces the nominal torque:
+
+    q_c = q*(t_k),   ω_c = ω*(t_k) − (K_d J)⁻¹ u*(t_k).
+
+On the nominal state ``ε = 0`` and ``ω_e = (K_d J)⁻¹ u*``, so (C2) returns
+``u*`` exactly (tested to round-off).  Commands are sampled at
+``t_k = t_0 + k Δt`` and held (zero-order hold) until the next update.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from zpm import attitude
+
+FloatArray = NDArray[np.float64]
+
+#: Gains published for the ISS zero-propellant maneuvers (SPEC §3).
+DEFAULT_KP = 1.28e-4  # s⁻²
+DEFAULT_KD = 1.5846e-2  # s⁻¹
+
+
+def attitude_error(q: ArrayLike, q_c: ArrayLike) -> FloatArray:
+    """``q_e = q_c* ⊗ q`` with the sign chosen so that ``q_e0 ≥ 0`` (C1)."""
+    qe = attitude.multiply(attitude.conjugate(q_c), q)
+    return np.where(qe[..., :1] < 0.0, -qe, qe)
+
+
+def pd_torque(
+    q: ArrayLike,
+    omega: ArrayLike,
+    q_c: ArrayLike,
+    omega_c: ArrayLike,
+    inertia: ArrayLike,
+    kp: float = DEFAULT_KP,
+    kd: float = DEFAULT_KD,
+) -> FloatArray:
+    """Commanded CMG torque of the PD law (C1)–(C2); works on stacks ``(..., 4)``/``(..., 3)``.
+
+    ``inertia`` is the controller's model of ``J`` (the optimiser's, not
+    necessarily the plant's).  Torque in the units of ``inertia · rate / time``.
+    """
+    eps = 2.0 * attitude_error(q, q_c)[..., 1:]
+    omega_e = np.asarray(omega, dtype=float) - np.asarray(omega_c, dtype=float)
+    return (kp * eps + kd * omega_e) @ np.asarray(inertia, dtype=float).T
+
+
+@dataclass(frozen=True)
+class Commands:
+    """Time-tagged attitude and rate commands, held between updates (zero-order hold).
+
+    ``times[k]`` is when command ``k`` takes effect (s); it holds until
+    ``times[k + 1]`` (the last one until the end of the maneuver).
+    """
+
+    times: FloatArray  # (M,)
+    quaternions: FloatArray  # (M, 4)
+    rates: FloatArray  # (M, 3) rad/s
+
+    def __post_init__(self) -> None:
+        if self.times.ndim != 1 or self.times.size == 0:
+            raise ValueError("commands need at least one time tag")
+        if np.any(np.diff(self.times) <= 0.0):
+            raise ValueError("command times must be strictly increasing")
+        if self.quaternions.shape != (self.times.size, 4) or self.rates.shape != (
+            self.times.size,
+            3,
+        ):
+            raise ValueError("command arrays must be (M, 4) quaternions and (M, 3) rates")
+
+    def __len__(self) -> int:
+        return int(self.times.size)
+
+    def index_at(self, t: float) -> int:
+        """Index of the command in force at time ``t`` (the last one tagged ≤ t)."""
+        return max(0, int(np.searchsorted(self.times, t, side="right")) - 1)
+
+    def at(self, t: float) -> tuple[FloatArray, FloatArray]:
+        k = self.index_at(t)
+        return self.quaternions[k], self.rates[k]
+
+    def replaced_from(self, other: Commands, t: float) -> Commands:
+        """These commands before ``t``, ``other``'s from ``t`` on (a guidance update)."""
+        keep = self.times < t
+        take = other.times >= t
+        return Commands(
+            times=np.concatenate([self.times[keep], other.times[take]]),
+            quaternions=np.concatenate([self.quaternions[keep], other.quaternions[take]]),
+            rates=np.concatenate([self.rates[keep], other.rates[take]]),
+        )
+
+
+def feedforward_commands(
+    times: ArrayLike,
+    quaternions: ArrayLike,
+    rates: ArrayLike,
+    torques: ArrayLike,
+    inertia: ArrayLike,
+    kd: float = DEFAULT_KD,
+) -> Commands:
+    """Commands that make (C2) return ``torques`` on the given trajectory (the SPEC §3 rule)."""
+    j = np.asarray(inertia, dtype=float)
+    u = np.asarray(torques, dtype=float)
+    bias = np.linalg.solve(kd * j, u.T).T  # (K_d J)⁻¹ u*
+    q = attitude.normalize(quaternions)
+    return Commands(
+        times=np.asarray(times, dtype=float).copy(),
+        quaternions=np.where(q[:, :1] < 0.0, -q, q),
+        rates=np.asarray(rates, dtype=float) - bias,
+    )
+
+
+def command_times(t0: float, tf: float, interval: float) -> FloatArray:
+    """Update times ``t0, t0 + Δt, …`` strictly before ``tf``."""
+    if not interval > 0.0:
+        raise ValueError(f"command interval must be positive, got {interval}")
+    count = int(np.ceil((tf - t0) / interval - 1e-9))
+    return np.asarray(t0 + interval * np.arange(max(count, 1)), dtype=float)
+
+
+def nominal_commands(solution: object, inertia: ArrayLike, kd: float, interval: float) -> Commands:
+    """Feed-forward commands sampled from a nominal solution every ``interval`` seconds.
+
+    ``solution`` is any object with ``t0``, ``tf``, ``state_at(t)`` and
+    ``control_at(t)`` (a :class:`zpm.nominal.Solution`).
+    """
+    t = command_times(solution.t0, solution.tf, interval)  # type: ignore[attr-defined]
+    x = solution.state_at(t)  # type: ignore[attr-defined]
+    u = solution.control_at(t)[:, 0:3]  # type: ignore[attr-defined]
+    return feedforward_commands(t, x[:, 6:10], x[:, 0:3], u, inertia, kd)

@@ -1,0 +1,7 @@
+"""Nominal optimal maneuver: formulations Z and S, LGL transcription, costates (SPEC §5)."""
+
+from zpm.nominal.problem import solve
+from zpm.nominal.solution import Solution
+from zpm.nominal.transcription import ConvergenceError
+
+__all__ = ["ConvergenceError", "Solution", "solve"]

@@ -1,0 +1,180 @@
+"""CasADi model of the ZPM optimal control problems, in scaled units (SPEC §2, §5).
+
+Scaling (SPEC §5.4): with ``J_ref`` a representative inertia (the mean
+principal moment) the problem is written in
+
+* time ``t̂ = ω_orb t``, rate ``ω̂ = ω / ω_orb``,
+* inertia ``Ĵ = J / J_ref``, momentum and slack ``ĥ = h / (J_ref ω_orb)``,
+* torque ``û = u / (J_ref ω_orb²)``,
+
+in which (D1)–(D3), (A4) keep their form with ``ω̂_orb = 1``.  The parameter
+vector of every function here is ``p = [vec Ĵ (9), vec Ĵ⁻¹ (9), ĥ_max²,
+x̂_0 (n), x̂_f (10)]`` so one transcription serves every scenario.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+FORMULATIONS = ("zpm", "slack")
+
+
+@dataclass(frozen=True)
+class Scales:
+    """Reference units of the scaled problem (SPEC §5.4), in the caller's units."""
+
+    inertia: float  # J_ref
+    orbit_rate: float  # ω_orb, also the rate unit
+
+    @property
+    def time(self) -> float:
+        return 1.0 / self.orbit_rate
+
+    @property
+    def rate(self) -> float:
+        return self.orbit_rate
+
+    @property
+    def momentum(self) -> float:
+        return self.inertia * self.orbit_rate
+
+    @property
+    def torque(self) -> float:
+        return self.inertia * self.orbit_rate**2
+
+    def state(self, formulation: str) -> FloatArray:
+        """Unit of each state component: ``x = x̂ · state``."""
+        base = [self.rate] * 3 + [self.momentum] * 3 + [1.0] * 4
+        return np.array(base + ([self.momentum] if formulation == "slack" else []))
+
+    def control(self, formulation: str) -> FloatArray:
+        """Unit of each control component: ``u = û · control``."""
+        return np.full(4 if formulation == "slack" else 3, self.torque)
+
+    def cost(self, formulation: str) -> float:
+        """Unit of the cost functional (torque² · time)."""
+        return self.torque**2 * self.time
+
+    def path(self, formulation: str) -> float:
+        """Unit of the path function: ``hᵀh`` for Z, ``ġ = 2hᵀu + a u_a`` for S."""
+        if formulation == "slack":
+            return self.momentum * self.torque
+        return self.momentum**2
+
+
+def n_states(formulation: str) -> int:
+    return 11 if formulation == "slack" else 10
+
+
+def n_controls(formulation: str) -> int:
+    return 4 if formulation == "slack" else 3
+
+
+def n_params(formulation: str) -> int:
+    return 9 + 9 + 1 + n_states(formulation) + 10
+
+
+def _quat_product(q: ca.SX, p: ca.SX) -> ca.SX:
+    """Hamilton product (SPEC §1), symbolic."""
+    q0, qv = q[0], q[1:4]
+    p0, pv = p[0], p[1:4]
+    return ca.vertcat(q0 * p0 - ca.dot(qv, pv), q0 * pv + p0 * qv + ca.cross(qv, pv))
+
+
+def _dcm_columns(q: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """Columns C2 and C3 of (A2)."""
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    c2 = ca.vertcat(2 * (q1 * q2 + q0 * q3), 1 - 2 * (q1**2 + q3**2), 2 * (q2 * q3 - q0 * q1))
+    c3 = ca.vertcat(2 * (q1 * q3 - q0 * q2), 2 * (q2 * q3 + q0 * q1), 1 - 2 * (q1**2 + q2**2))
+    return c2, c3
+
+
+def unpack_params(p: ca.SX, formulation: str) -> dict[str, ca.SX]:
+    n = n_states(formulation)
+    return {
+        "J": ca.reshape(p[0:9], 3, 3),
+        "Jinv": ca.reshape(p[9:18], 3, 3),
+        "hmax2": p[18],
+        "x0": p[19 : 19 + n],
+        "xf": p[19 + n : 29 + n],
+    }
+
+
+def pack_params(inertia: FloatArray, h_max: float, x0: FloatArray, xf: FloatArray) -> FloatArray:
+    """Parameter vector in scaled units (column-major vec, as CasADi reshapes)."""
+    j = np.asarray(inertia, dtype=float)
+    return np.concatenate(
+        [j.ravel(order="F"), np.linalg.inv(j).ravel(order="F"), [h_max**2], x0, xf]
+    )
+
+
+def rigid_body_rhs(x: ca.SX, u: ca.SX, j: ca.SX, jinv: ca.SX) -> ca.SX:
+    """(D1), (D2), (A4) with ``ω_orb = 1`` for ``x = [ω, h, q]``, ``u`` the CMG torque."""
+    omega, h, q = x[0:3], x[3:6], x[6:10]
+    c2, c3 = _dcm_columns(q)
+    tau_gg = 3.0 * ca.cross(c3, ca.mtimes(j, c3))  # (D3)
+    omega_dot = ca.mtimes(jinv, -ca.cross(omega, ca.mtimes(j, omega) + h) - u + tau_gg)  # (D1)
+    rel = omega + c2  # ω − ω_LVLH, (A3) with ω_orb = 1
+    q_dot = 0.5 * _quat_product(q, ca.vertcat(0, rel))  # (A4)
+    return ca.vertcat(omega_dot, u, q_dot)  # (D2): ḣ = u
+
+
+@dataclass(frozen=True)
+class ModelFunctions:
+    dynamics: ca.Function
+    running_cost: ca.Function
+    path: ca.Function
+    initial: ca.Function
+    terminal: ca.Function
+    hamiltonian: ca.Function
+
+
+def model_functions(formulation: str) -> ModelFunctions:
+    """CasADi functions of formulation ``"zpm"`` (Z, SPEC §5.1) or ``"slack"`` (S, §5.2)."""
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+    n, m = n_states(formulation), n_controls(formulation)
+    x = ca.SX.sym("x", n)
+    u = ca.SX.sym("u", m)
+    p = ca.SX.sym("p", n_params(formulation))
+    lam = ca.SX.sym("lam", n)
+    mu = ca.SX.sym("mu", 1)
+    par = unpack_params(p, formulation)
+    rb = rigid_body_rhs(x[0:10], u[0:3], par["J"], par["Jinv"])
+    h = x[3:6]
+    if formulation == "slack":
+        f = ca.vertcat(rb, u[3])  # ȧ = u_a
+        lagrangian = 0.5 * ca.sumsqr(u)  # (S)
+        path = 2.0 * ca.dot(h, u[0:3]) + x[10] * u[3]  # ġ of (S1)
+    else:
+        f = rb
+        lagrangian = ca.sumsqr(u)  # (Z)
+        path = ca.sumsqr(h) - par["hmax2"]  # hᵀh − h_max² ≤ 0
+    x0 = par["x0"]
+    xf = par["xf"]
+    qf_conj = ca.vertcat(xf[6], -xf[7:10])
+    terminal = ca.vertcat(x[0:6] - xf[0:6], _quat_product(qf_conj, x[6:10])[1:4])  # SPEC §5.3
+    ham = lagrangian + ca.dot(lam, f) + mu * path  # (H1)
+    return ModelFunctions(
+        dynamics=ca.Function("f", [x, u, p], [f], ["x", "u", "p"], ["f"]),
+        running_cost=ca.Function("L", [x, u, p], [lagrangian], ["x", "u", "p"], ["L"]),
+        path=ca.Function("g", [x, u, p], [path], ["x", "u", "p"], ["g"]),
+        initial=ca.Function("b0", [x, p], [x - x0], ["x", "p"], ["b0"]),
+        terminal=ca.Function("bN", [x, p], [terminal], ["x", "p"], ["bN"]),
+        hamiltonian=ca.Function(
+            "H", [x, u, lam, mu, p], [ham], ["x", "u", "lam", "mu", "p"], ["H"]
+        ),
+    )
+
+
+@lru_cache(maxsize=4)
+def model_functions_cached(formulation: str) -> ModelFunctions:
+    """:func:`model_functions`, built once per formulation."""
+    return model_functions(formulation)

@@ -1,0 +1,226 @@
+"""Solve the nominal ZPM problem of a scenario, formulation Z or S (SPEC §5).
+
+:func:`solve` scales the scenario (SPEC §5.4), builds (once per formulation
+and order, then cached) the parametric LGL NLP of
+:mod:`zpm.nominal.transcription`, solves it with IPOPT from the default
+initial guess or warm-started from a previous :class:`Solution`, maps the
+multipliers to costates (H2) and returns everything in physical units.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import lru_cache
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zpm import attitude
+from zpm.lgl import interpolation_matrix, lgl, to_tau
+from zpm.nominal import model
+from zpm.nominal.model import Scales
+from zpm.nominal.solution import Solution
+from zpm.nominal.transcription import OCP, NLPResult, Transcription, require_success
+
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+
+
+@lru_cache(maxsize=16)
+def transcription(formulation: str, order: int) -> Transcription:
+    """The cached parametric NLP of ``formulation`` at LGL order ``order``."""
+    fns = model.model_functions(formulation)
+    is_slack = formulation == "slack"
+    ocp = OCP(
+        n_states=model.n_states(formulation),
+        n_controls=model.n_controls(formulation),
+        n_params=model.n_params(formulation),
+        dynamics=fns.dynamics,
+        running_cost=fns.running_cost,
+        initial=fns.initial,
+        terminal=fns.terminal,
+        path=fns.path,
+        path_lower=(0.0,) if is_slack else (-np.inf,),
+        path_upper=(0.0,),
+    )
+    return Transcription(ocp, order)
+
+
+def scales_for(scenario: Scenario) -> Scales:
+    """Reference units of SPEC §5.4: ``J_ref`` the mean principal moment of inertia."""
+    j_ref = float(np.trace(np.asarray(scenario.inertia)) / 3.0)
+    return Scales(inertia=j_ref, orbit_rate=float(scenario.orbit_rate))
+
+
+def initial_slack(h: FloatArray, h_max: float) -> FloatArray:
+    """Slack ``a = √(2(h_max² − |h|²))`` that makes ``g = 0`` (SPEC §5.2)."""
+    margin = h_max**2 - np.sum(np.asarray(h) ** 2, axis=-1)
+    return np.sqrt(2.0 * np.maximum(margin, 0.0))
+
+
+def _boundary_vectors(
+    scenario: Scenario, formulation: str, sc: Scales
+) -> tuple[FloatArray, FloatArray]:
+    x0 = scenario.initial.vector()
+    xf = scenario.final.vector()
+    if formulation == "slack":
+        x0 = np.append(x0, initial_slack(x0[3:6], scenario.h_max))
+    unit0 = sc.state(formulation)
+    return x0 / unit0, xf / sc.state("zpm")
+
+
+def default_guess(
+    scenario: Scenario, formulation: str, order: int
+) -> tuple[FloatArray, FloatArray]:
+    """SPEC §5.4 default: slerp in attitude, linear in ω and h (physical units)."""
+    grid = lgl(order)
+    t = grid.times(scenario.t0, scenario.tf)
+    s = (t - scenario.t0) / (scenario.tf - scenario.t0)
+    x0, xf = scenario.initial.vector(), scenario.final.vector()
+    lin = (1.0 - s)[:, None] * x0[None, :6] + s[:, None] * xf[None, :6]
+    q = attitude.slerp([scenario.t0, scenario.tf], np.stack([x0[6:], xf[6:]]), t)
+    if np.dot(q[-1], xf[6:]) < 0.0:
+        q = -q
+    states = np.hstack([lin, q])
+    u = np.tile((xf[3:6] - x0[3:6]) / (scenario.tf - scenario.t0), (t.size, 1))
+    if formulation == "slack":
+        a = initial_slack(states[:, 3:6], scenario.h_max)
+        ua = (2.0 / (scenario.tf - scenario.t0)) * (np.asarray(grid.diff) @ a)
+        states = np.hstack([states, a[:, None]])
+        u = np.hstack([u, ua[:, None]])
+    return states, u
+
+
+def _warm_guess(
+    warm: Solution, scenario: Scenario, formulation: str, order: int, sc: Scales, duration: float
+) -> tuple[FloatArray, FloatArray, NLPResult]:
+    """Interpolate ``warm`` onto the new grid; return scaled primal guess and a dual guess."""
+    if warm.formulation != formulation:
+        raise ValueError(
+            f"warm start is formulation {warm.formulation!r} but {formulation!r} was asked"
+        )
+    grid = lgl(order)
+    t = np.clip(grid.times(scenario.t0, scenario.tf), warm.t0, warm.tf)
+    p_mat = interpolation_matrix(lgl(warm.order).tau, to_tau(t, warm.t0, warm.tf))
+    su, cu = sc.state(formulation), sc.control(formulation)
+    cost_unit = sc.cost(formulation)
+    states = (p_mat @ warm.states) / su
+    states[:, 6:10] = attitude.normalize(states[:, 6:10])
+    controls = (p_mat @ warm.controls) / cu
+    lam = (p_mat @ warm.costates) * su / cost_unit
+    mu = (p_mat @ warm.path_multipliers) * sc.time * sc.path(formulation) / cost_unit
+    if formulation == "zpm":
+        mu = np.maximum(mu, 0.0)
+    w = np.asarray(grid.weights)
+    nu0 = warm.nu_initial * su / cost_unit
+    nun = warm.nu_terminal * np.concatenate([sc.state("zpm")[:6], np.ones(3)]) / cost_unit
+    multipliers = np.concatenate([(-w[:, None] * lam).ravel(), 0.5 * duration * w * mu, nu0, nun])
+    dual = NLPResult(
+        grid=grid,
+        duration=duration,
+        states=states,
+        controls=controls,
+        costates=lam,
+        path_multipliers=mu[:, None],
+        nu_initial=nu0,
+        nu_terminal=nun,
+        cost=np.nan,
+        status="warm-start guess",
+        success=False,
+        iterations=0,
+        solve_time_s=0.0,
+        primal=np.concatenate([states.ravel(), controls.ravel()]),
+        multipliers=multipliers,
+        bound_multipliers=np.zeros(states.size + controls.size),
+    )
+    return states, controls, dual
+
+
+def solve(
+    scenario: Scenario,
+    formulation: str = "zpm",
+    order: int | None = None,
+    warm_start: Solution | None = None,
+) -> Solution:
+    """Optimal nominal maneuver of ``scenario`` (SPEC §5).
+
+    Parameters
+    ----------
+    scenario : boundary states, inertia, orbit rate, bound ``h_max``, horizon
+        ``[t0, tf]`` (any consistent units)
+    formulation : ``"zpm"`` — formulation Z, ``|h| ≤ h_max`` at every node;
+        ``"slack"`` — formulation S with slack state ``a`` and path equality (S1)
+    order : LGL order ``N`` (``N + 1`` nodes); default ``scenario.nodes``
+    warm_start : a previous solution of the same formulation (any order or
+        horizon); its states, controls, costates and multipliers seed IPOPT
+
+    Raises
+    ------
+    zpm.nominal.transcription.ConvergenceError
+        if IPOPT does not report success; no solution is returned then.
+    """
+    if formulation not in model.FORMULATIONS:
+        raise ValueError(f"formulation must be one of {model.FORMULATIONS}, got {formulation!r}")
+    order = int(scenario.nodes if order is None else order)
+    t_start = time.perf_counter()
+    tr = transcription(formulation, order)
+    sc = scales_for(scenario)
+    duration = (scenario.tf - scenario.t0) / sc.time
+    x0, xf = _boundary_vectors(scenario, formulation, sc)
+    params = model.pack_params(
+        np.asarray(scenario.inertia) / sc.inertia, scenario.h_max / sc.momentum, x0, xf
+    )
+    dual: NLPResult | None = None
+    if warm_start is None:
+        xs, us = default_guess(scenario, formulation, order)
+        xs = xs / sc.state(formulation)
+        us = us / sc.control(formulation)
+    else:
+        xs, us, dual = _warm_guess(warm_start, scenario, formulation, order, sc, duration)
+    result = require_success(tr.solve(params, duration, xs, us, warm=dual))
+    elapsed = time.perf_counter() - t_start
+    return _to_solution(scenario, formulation, order, sc, params, result, elapsed)
+
+
+def _to_solution(
+    scenario: Scenario,
+    formulation: str,
+    order: int,
+    sc: Scales,
+    params: FloatArray,
+    r: NLPResult,
+    elapsed: float,
+) -> Solution:
+    su, cu = sc.state(formulation), sc.control(formulation)
+    cost_unit = sc.cost(formulation)
+    fns = model.model_functions_cached(formulation)
+    k = r.states.shape[0]
+    ham = np.asarray(
+        fns.hamiltonian.map(k)(
+            r.states.T, r.controls.T, r.costates.T, r.path_multipliers.T, np.tile(params, (k, 1)).T
+        )
+    ).ravel()
+    return Solution(
+        scenario_name=scenario.name,
+        formulation=formulation,
+        order=order,
+        t0=float(scenario.t0),
+        tf=float(scenario.tf),
+        times=lgl(order).times(scenario.t0, scenario.tf),
+        states=r.states * su,
+        controls=r.controls * cu,
+        costates=r.costates * cost_unit / su,
+        path_multipliers=r.path_multipliers[:, 0] * cost_unit / (sc.time * sc.path(formulation)),
+        nu_initial=r.nu_initial * cost_unit / su,
+        nu_terminal=r.nu_terminal * cost_unit / np.concatenate([sc.state("zpm")[:6], np.ones(3)]),
+        hamiltonian=ham * cost_unit / sc.time,
+        cost=r.cost * cost_unit,
+        h_max=float(scenario.h_max),
+        status=r.status,
+        iterations=r.iterations,
+        solve_time_s=elapsed,
+        nlp=r,
+    )

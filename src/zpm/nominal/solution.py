@@ -1,0 +1,212 @@
+"""The nominal optimal maneuver: states, controls, costates on the LGL grid (SPEC §5).
+
+All arrays are in the scenario's physical units (see
+:class:`zpm.nominal.model.Scales` for how they relate to the scaled NLP).
+Between nodes the solution is evaluated by barycentric Lagrange
+interpolation (SPEC §4); quaternions are re-normalised after interpolation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from zpm import attitude
+from zpm.lgl import interpolation_matrix, lgl, to_tau
+from zpm.nominal.transcription import NLPResult
+
+FloatArray = NDArray[np.float64]
+
+STATE_NAMES = ("omega_x", "omega_y", "omega_z", "h_x", "h_y", "h_z", "q0", "q1", "q2", "q3", "a")
+CONTROL_NAMES = ("u_x", "u_y", "u_z", "u_a")
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A converged nominal maneuver.
+
+    Attributes (``K = N + 1`` nodes; ``n = 10`` for formulation Z, 11 for S)
+    ----------
+    scenario_name : scenario it solves
+    formulation : ``"zpm"`` (Z) or ``"slack"`` (S)
+    order : LGL order ``N``
+    t0, tf : horizon (s)
+    times : node times (K,), s
+    states : (K, n) ``[ω (rad/s), h (momentum unit), q, (a)]``
+    controls : (K, m) CMG torque ``u`` (torque unit) ``[, u_a]``
+    costates : (K, n) ``λ`` by the covector mapping (H2), cost units per state unit
+    path_multipliers : (K,) ``μ`` of the path constraint (H2)
+    nu_initial, nu_terminal : boundary-condition multipliers (physical units)
+    hamiltonian : (K,) ``H`` of (H1) at the nodes
+    cost : objective value (torque² · time)
+    h_max : momentum bound used
+    status, iterations : IPOPT's return status and iteration count
+    solve_time_s : wall time to build (if not cached) and solve the NLP
+    """
+
+    scenario_name: str
+    formulation: str
+    order: int
+    t0: float
+    tf: float
+    times: FloatArray
+    states: FloatArray
+    controls: FloatArray
+    costates: FloatArray
+    path_multipliers: FloatArray
+    nu_initial: FloatArray
+    nu_terminal: FloatArray
+    hamiltonian: FloatArray
+    cost: float
+    h_max: float
+    status: str
+    iterations: int
+    solve_time_s: float
+    nlp: NLPResult | None = field(default=None, repr=False, compare=False)
+
+    # -- node quantities ---------------------------------------------------------------
+    @property
+    def omega(self) -> FloatArray:
+        return self.states[:, 0:3]
+
+    @property
+    def momentum(self) -> FloatArray:
+        return self.states[:, 3:6]
+
+    @property
+    def quaternion(self) -> FloatArray:
+        return self.states[:, 6:10]
+
+    @property
+    def torque(self) -> FloatArray:
+        return self.controls[:, 0:3]
+
+    @property
+    def momentum_norm(self) -> FloatArray:
+        return np.linalg.norm(self.momentum, axis=1)
+
+    @property
+    def euler(self) -> FloatArray:
+        """(K, 3) ``(roll, pitch, yaw)`` in rad at the nodes."""
+        return attitude.to_euler(self.quaternion)
+
+    @property
+    def peak_momentum(self) -> float:
+        """Peak ``|h|`` of the interpolated solution (dense sampling between nodes)."""
+        t = np.linspace(self.t0, self.tf, 20 * self.order + 1)
+        return float(
+            max(np.linalg.norm(self.state_at(t)[:, 3:6], axis=1).max(), self.momentum_norm.max())
+        )
+
+    @property
+    def peak_node_momentum(self) -> float:
+        return float(self.momentum_norm.max())
+
+    # -- evaluation between nodes ----------------------------------------------------
+    def _interp(self, values: FloatArray, t: ArrayLike) -> FloatArray:
+        ta = np.atleast_1d(np.asarray(t, dtype=float))
+        if np.any(ta < self.t0 - 1e-9 * max(1.0, abs(self.tf))) or np.any(
+            ta > self.tf + 1e-9 * max(1.0, abs(self.tf))
+        ):
+            raise ValueError(
+                f"time outside the maneuver [{self.t0}, {self.tf}] s: [{ta.min()}, {ta.max()}]"
+            )
+        tau = to_tau(np.clip(ta, self.t0, self.tf), self.t0, self.tf)
+        return interpolation_matrix(lgl(self.order).tau, tau) @ values
+
+    def state_at(self, t: ArrayLike) -> FloatArray:
+        """States at times ``t`` (barycentric interpolation; unit quaternion)."""
+        x = self._interp(self.states, t)
+        x[:, 6:10] = attitude.normalize(x[:, 6:10])
+        return x
+
+    def control_at(self, t: ArrayLike) -> FloatArray:
+        return self._interp(self.controls, t)
+
+    def costate_at(self, t: ArrayLike) -> FloatArray:
+        return self._interp(self.costates, t)
+
+    def path_multiplier_at(self, t: ArrayLike) -> FloatArray:
+        return self._interp(self.path_multipliers[:, None], t)[:, 0]
+
+    # -- serialisation --------------------------------------------------------------------
+    def summary(self, units: dict[str, str] | None = None) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "formulation": self.formulation,
+            "scenario": self.scenario_name,
+            "nodes": self.order + 1,
+            "order": self.order,
+            "cost": self.cost,
+            "peak_momentum": self.peak_momentum,
+            "h_max": self.h_max,
+            "solve_time_s": self.solve_time_s,
+            "iterations": self.iterations,
+            "units": units or {},
+        }
+
+    def to_json_dict(self, units: dict[str, str] | None = None) -> dict[str, Any]:
+        n, m = self.states.shape[1], self.controls.shape[1]
+        return {
+            "format_version": FORMAT_VERSION,
+            **self.summary(units),
+            "t0": self.t0,
+            "tf": self.tf,
+            "state_names": list(STATE_NAMES[:n]),
+            "control_names": list(CONTROL_NAMES[:m]),
+            "times": self.times.tolist(),
+            "states": self.states.tolist(),
+            "controls": self.controls.tolist(),
+            "costates": self.costates.tolist(),
+            "path_multipliers": self.path_multipliers.tolist(),
+            "nu_initial": self.nu_initial.tolist(),
+            "nu_terminal": self.nu_terminal.tolist(),
+            "hamiltonian": self.hamiltonian.tolist(),
+        }
+
+    def save(self, path: str | os.PathLike[str], units: dict[str, str] | None = None) -> None:
+        Path(path).write_text(json.dumps(self.to_json_dict(units), indent=1))
+
+    @classmethod
+    def from_json_dict(cls, d: dict[str, Any]) -> Solution:
+        if d.get("format_version") != FORMAT_VERSION:
+            raise ValueError(
+                f"nominal.json format_version must be {FORMAT_VERSION}, "
+                f"got {d.get('format_version')!r}: re-run 'zpm solve'"
+            )
+        if d.get("status") != "Solve_Succeeded" and not str(d.get("status", "")).startswith(
+            "Solved"
+        ):
+            raise ValueError(f"nominal.json holds a failed solve (status {d.get('status')!r})")
+        arr = lambda k: np.asarray(d[k], dtype=float)  # noqa: E731
+        return cls(
+            scenario_name=str(d["scenario"]),
+            formulation=str(d["formulation"]),
+            order=int(d["order"]),
+            t0=float(d["t0"]),
+            tf=float(d["tf"]),
+            times=arr("times"),
+            states=arr("states"),
+            controls=arr("controls"),
+            costates=arr("costates"),
+            path_multipliers=arr("path_multipliers"),
+            nu_initial=arr("nu_initial"),
+            nu_terminal=arr("nu_terminal"),
+            hamiltonian=arr("hamiltonian"),
+            cost=float(d["cost"]),
+            h_max=float(d["h_max"]),
+            status=str(d["status"]),
+            iterations=int(d["iterations"]),
+            solve_time_s=float(d["solve_time_s"]),
+        )
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Solution:
+        return cls.from_json_dict(json.loads(Path(path).read_text()))

@@ -1,0 +1,254 @@
+"""Legendre pseudospectral transcription of a fixed-time optimal control problem (SPEC §5.3).
+
+A problem is given as CasADi functions of one node's state ``x`` (n),
+control ``u`` (m) and a parameter vector ``p``:
+
+* ``dynamics(x, u, p) -> f``: the right-hand side in the problem's own time;
+* ``running_cost(x, u, p) -> L``;
+* optional ``path(x, u, p) -> g`` with bounds, imposed at every node;
+* ``initial(x0, p)`` and ``terminal(xN, p)``: boundary equalities ``= 0``.
+
+At the LGL nodes of ``[t_a, t_b]`` (``T = t_b − t_a`` a parameter) the
+NLP is
+
+    minimise   (T/2) Σ_k w_k L(x_k, u_k)
+    subject to c_k = Σ_l D_kl x_l − (T/2) f(x_k, u_k) = 0        (N1)
+               path bounds at every node, boundary equalities.
+
+CasADi's Lagrangian is ``J_N + λ_gᵀ g``, the convention of SPEC §5.5, so the
+costates and path multipliers of the continuous problem follow from the
+defect and path multipliers ``Λ_k``, ``M_k`` by the covector mapping (H2):
+
+    λ_k = −Λ_k / w_k,      μ_k = 2 M_k / (T w_k).
+
+One :class:`Transcription` is built per problem structure and order ``N``
+and solved many times with different parameters (the NLP is parametric),
+cold or warm started.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from zpm.lgl import LGL, lgl
+
+FloatArray = NDArray[np.float64]
+
+_IPOPT_COMMON: dict[str, Any] = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-10,
+    "acceptable_tol": 1e-8,
+    "acceptable_iter": 5,
+    "max_iter": 500,
+    "mu_strategy": "adaptive",
+}
+_IPOPT_WARM: dict[str, Any] = {
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+    "mu_init": 1e-6,
+}
+
+
+class ConvergenceError(RuntimeError):
+    """The NLP solver did not converge; carries its status and statistics."""
+
+    def __init__(self, status: str, iterations: int, message: str | None = None) -> None:
+        self.status = status
+        self.iterations = iterations
+        super().__init__(
+            message or f"NLP solver did not converge: {status} after {iterations} iterations"
+        )
+
+
+@dataclass(frozen=True)
+class OCP:
+    """Structure of a fixed-time optimal control problem (see module docstring).
+
+    ``path_lower`` / ``path_upper`` are the bounds of ``path`` (equal for an
+    equality; ``-inf`` for a one-sided inequality).
+    """
+
+    n_states: int
+    n_controls: int
+    n_params: int
+    dynamics: ca.Function
+    running_cost: ca.Function
+    initial: ca.Function
+    terminal: ca.Function
+    path: ca.Function | None = None
+    path_lower: tuple[float, ...] = ()
+    path_upper: tuple[float, ...] = ()
+
+    @property
+    def n_path(self) -> int:
+        return 0 if self.path is None else int(self.path.size1_out(0))
+
+
+@dataclass(frozen=True)
+class NLPResult:
+    """Raw discrete solution on the LGL grid, in the problem's own units.
+
+    ``states`` is ``(N+1, n)``, ``controls`` ``(N+1, m)``; ``costates``
+    ``(N+1, n)`` and ``path_multipliers`` ``(N+1, n_path)`` are the covector
+    estimates (H2); ``nu_initial`` / ``nu_terminal`` the boundary
+    multipliers; ``multipliers`` the full NLP dual vector (for warm starts).
+    """
+
+    grid: LGL
+    duration: float
+    states: FloatArray
+    controls: FloatArray
+    costates: FloatArray
+    path_multipliers: FloatArray
+    nu_initial: FloatArray
+    nu_terminal: FloatArray
+    cost: float
+    status: str
+    success: bool
+    iterations: int
+    solve_time_s: float
+    primal: FloatArray
+    multipliers: FloatArray
+    bound_multipliers: FloatArray
+
+
+class Transcription:
+    """The parametric LGL NLP of an :class:`OCP` at order ``N``, with its IPOPT solvers."""
+
+    def __init__(self, ocp: OCP, order: int, ipopt_options: dict[str, Any] | None = None) -> None:
+        t_build = time.perf_counter()
+        self.ocp = ocp
+        self.grid = lgl(order)
+        n, m, k = ocp.n_states, ocp.n_controls, self.grid.size
+        self._shape = (n, m, k)
+        x = ca.MX.sym("X", n, k)
+        u = ca.MX.sym("U", m, k)
+        p = ca.MX.sym("p", ocp.n_params)
+        half_t = ca.MX.sym("half_T")  # (t_b - t_a)/2 enters as the last parameter
+        d = ca.DM(np.asarray(self.grid.diff))
+        w = ca.DM(np.asarray(self.grid.weights))
+
+        f_all = ocp.dynamics.map(k)(x, u, ca.repmat(p, 1, k))
+        l_all = ocp.running_cost.map(k)(x, u, ca.repmat(p, 1, k))
+        defects = ca.mtimes(x, d.T) - half_t * f_all  # column k is c_k of (N1)
+        parts = [ca.vec(defects)]
+        lbg = [np.zeros(n * k)]
+        ubg = [np.zeros(n * k)]
+        if ocp.path is not None:
+            g_all = ocp.path.map(k)(x, u, ca.repmat(p, 1, k))
+            parts.append(ca.vec(g_all))
+            lbg.append(np.tile(np.asarray(ocp.path_lower, dtype=float), k))
+            ubg.append(np.tile(np.asarray(ocp.path_upper, dtype=float), k))
+        b0 = ocp.initial(x[:, 0], p)
+        bn = ocp.terminal(x[:, k - 1], p)
+        parts += [b0, bn]
+        lbg += [np.zeros(b0.numel()), np.zeros(bn.numel())]
+        ubg += [np.zeros(b0.numel()), np.zeros(bn.numel())]
+        self._n_b0, self._n_bn = int(b0.numel()), int(bn.numel())
+        cost = half_t * ca.mtimes(l_all, w)
+
+        z = ca.veccat(x, u)
+        params = ca.vertcat(p, half_t)
+        self._nlp = {"x": z, "p": params, "f": cost, "g": ca.vertcat(*parts)}
+        self._lbg = np.concatenate(lbg)
+        self._ubg = np.concatenate(ubg)
+        self._options = {**_IPOPT_COMMON, **(ipopt_options or {})}
+        self._solvers: dict[bool, ca.Function] = {}
+        self._solver(warm=False)
+        self.build_time_s = time.perf_counter() - t_build
+
+    def _solver(self, warm: bool) -> ca.Function:
+        if warm not in self._solvers:
+            ipopt = {**self._options, **(_IPOPT_WARM if warm else {})}
+            opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+            self._solvers[warm] = ca.nlpsol("lgl_nlp", "ipopt", self._nlp, opts)  # type: ignore[arg-type]
+        return self._solvers[warm]
+
+    @property
+    def n_decision(self) -> int:
+        n, m, k = self._shape
+        return (n + m) * k
+
+    def pack(self, states: FloatArray, controls: FloatArray) -> FloatArray:
+        """Decision vector from node arrays ``(N+1, n)`` and ``(N+1, m)``."""
+        return np.concatenate(
+            [np.asarray(states, float).ravel(), np.asarray(controls, float).ravel()]
+        )
+
+    def solve(
+        self,
+        params: FloatArray,
+        duration: float,
+        states_guess: FloatArray,
+        controls_guess: FloatArray,
+        warm: NLPResult | None = None,
+    ) -> NLPResult:
+        """Solve the NLP for parameters ``params`` on a horizon of length ``duration``.
+
+        ``warm`` (a previous result of this transcription) supplies the
+        multipliers and switches IPOPT to its warm-start initialisation;
+        the primal guess is always ``states_guess`` / ``controls_guess``.
+        Returns the result whatever the solver status; callers check
+        ``success`` (see :func:`require_success`).
+        """
+        n, m, k = self._shape
+        z0 = self.pack(states_guess, controls_guess)
+        p = np.concatenate([np.asarray(params, dtype=float).ravel(), [duration / 2.0]])
+        args: dict[str, Any] = {"x0": z0, "p": p, "lbg": self._lbg, "ubg": self._ubg}
+        if warm is not None:
+            args["lam_g0"] = warm.multipliers
+            args["lam_x0"] = warm.bound_multipliers
+        solver = self._solver(warm=warm is not None)
+        t0 = time.perf_counter()
+        sol = solver(**args)
+        elapsed = time.perf_counter() - t0
+        stats = solver.stats()
+        z = np.asarray(sol["x"]).ravel()
+        lam = np.asarray(sol["lam_g"]).ravel()
+        states = z[: n * k].reshape(k, n)
+        controls = z[n * k :].reshape(k, m)
+        w = np.asarray(self.grid.weights)
+        lam_defect = lam[: n * k].reshape(k, n)
+        costates = -lam_defect / w[:, None]  # (H2)
+        offset = n * k
+        n_path = self.ocp.n_path
+        lam_path = lam[offset : offset + n_path * k].reshape(k, n_path)
+        path_mult = 2.0 * lam_path / (duration * w[:, None])  # (H2)
+        offset += n_path * k
+        nu0 = lam[offset : offset + self._n_b0]
+        nun = lam[offset + self._n_b0 :]
+        status = str(stats.get("return_status", "unknown"))
+        return NLPResult(
+            grid=self.grid,
+            duration=float(duration),
+            states=states,
+            controls=controls,
+            costates=costates,
+            path_multipliers=path_mult,
+            nu_initial=nu0,
+            nu_terminal=nun,
+            cost=float(sol["f"]),
+            status=status,
+            success=bool(stats.get("success", False)),
+            iterations=int(stats.get("iter_count", -1)),
+            solve_time_s=elapsed,
+            primal=z,
+            multipliers=lam,
+            bound_multipliers=np.asarray(sol["lam_x"]).ravel(),
+        )
+
+
+def require_success(result: NLPResult) -> NLPResult:
+    """Raise :class:`ConvergenceError` unless the solver reported success."""
+    if not result.success:
+        raise ConvergenceError(result.status, result.iterations)
+    return result
