@@ -99,15 +99,24 @@ class Solution:
 
     @property
     def peak_momentum(self) -> float:
-        """Peak ``|h|`` of the interpolated solution (dense sampling between nodes)."""
-        t = np.linspace(self.t0, self.tf, 20 * self.order + 1)
-        return float(
-            max(np.linalg.norm(self.state_at(t)[:, 3:6], axis=1).max(), self.momentum_norm.max())
-        )
+        """Peak ``|h|`` over the nodes: the quantity the NLP constrains.
+
+        For formulation Z the continuous optimum rides on ``h_max`` (SPEC §5.2)
+        and this equals ``h_max`` to solver tolerance.
+        """
+        return float(self.momentum_norm.max())
 
     @property
-    def peak_node_momentum(self) -> float:
-        return float(self.momentum_norm.max())
+    def peak_momentum_interpolated(self) -> float:
+        """Peak ``|h|`` of the barycentric interpolant, sampled densely between nodes.
+
+        On an active bound (formulation Z) the interpolant overshoots ``h_max``
+        slightly between nodes (the constrained arc has corners a polynomial
+        cannot follow); the overshoot shrinks as the order grows.
+        """
+        t = np.linspace(self.t0, self.tf, 20 * self.order + 1)
+        dense = np.linalg.norm(self.state_at(t)[:, 3:6], axis=1).max()
+        return float(max(dense, self.peak_momentum))
 
     # -- evaluation between nodes ----------------------------------------------------
     def _interp(self, values: FloatArray, t: ArrayLike) -> FloatArray:
@@ -146,6 +155,7 @@ class Solution:
             "order": self.order,
             "cost": self.cost,
             "peak_momentum": self.peak_momentum,
+            "peak_momentum_interpolated": self.peak_momentum_interpolated,
             "h_max": self.h_max,
             "solve_time_s": self.solve_time_s,
             "iterations": self.iterations,
