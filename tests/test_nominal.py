@@ -25,7 +25,9 @@ def _ocp_1d(a: float) -> OCP:
     """ẋ = a x + u, min ½∫u², x(0) = 1, x(T) = 0 (scalar LQ with exponential costate)."""
     x, u, p = ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("p", 0)
     return OCP(
-        1, 1, 0,
+        1,
+        1,
+        0,
         ca.Function("f", [x, u, p], [a * x + u]),
         ca.Function("L", [x, u, p], [0.5 * u**2]),
         ca.Function("b0", [x, p], [x - 1.0]),
@@ -36,7 +38,9 @@ def _ocp_1d(a: float) -> OCP:
 def _double_integrator() -> OCP:
     x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 0)
     return OCP(
-        2, 1, 0,
+        2,
+        1,
+        0,
         ca.Function("f", [x, u, p], [ca.vertcat(x[1], u)]),
         ca.Function("L", [x, u, p], [u**2]),
         ca.Function("b0", [x, p], [x]),
@@ -49,7 +53,9 @@ def test_double_integrator_costates_are_exact(order: int) -> None:
     # min ∫u², x(0)=(0,0), x(1)=(1,0): u = 6 − 12t, λ1 = −24, λ2 = −12 + 24t (polynomial: exact)
     tr = Transcription(_double_integrator(), order)
     t = tr.grid.times(0.0, 1.0)
-    r = require_success(tr.solve(np.zeros(0), 1.0, np.zeros((order + 1, 2)), np.zeros((order + 1, 1))))
+    r = require_success(
+        tr.solve(np.zeros(0), 1.0, np.zeros((order + 1, 2)), np.zeros((order + 1, 1)))
+    )
     np.testing.assert_allclose(r.controls[:, 0], 6 - 12 * t, atol=1e-8)
     np.testing.assert_allclose(r.costates[:, 0], -24.0, atol=1e-7)
     np.testing.assert_allclose(r.costates[:, 1], -12 + 24 * t, atol=1e-7)
@@ -100,7 +106,9 @@ NOMINALS = ["nominal12_z", "nominal12_s", "nominal13_z", "nominal13_s"]
 
 
 @pytest.mark.parametrize("name", NOMINALS)
-def test_stationarity_at_every_node_in_physical_units(name: str, request: pytest.FixtureRequest) -> None:
+def test_stationarity_at_every_node_in_physical_units(
+    name: str, request: pytest.FixtureRequest
+) -> None:
     sol: Solution = request.getfixturevalue(name)
     sc = scenario.load(sol.scenario_name)
     hu = _physical_hu(sol, np.asarray(sc.inertia))
@@ -126,15 +134,21 @@ def test_interior_adjoint_rows_hold(name: str, request: pytest.FixtureRequest) -
     if f == "slack":
         x0 = np.append(x0, initial_slack(x0[3:6], sc.h_max))
     params = model.pack_params(
-        np.asarray(sc.inertia) / scales.inertia, sc.h_max / scales.momentum,
-        x0 / scales.state(f), sc.final.vector() / scales.state("zpm"),
+        np.asarray(sc.inertia) / scales.inertia,
+        sc.h_max / scales.momentum,
+        x0 / scales.state(f),
+        sc.final.vector() / scales.state("zpm"),
     )
     grid = lgl(sol.order)
     lhs = (2.0 / r.duration) * (np.asarray(grid.diff) @ r.costates)
-    rhs = np.array([
-        -np.asarray(hx(r.states[k], r.controls[k], r.costates[k], r.path_multipliers[k], params)).ravel()
-        for k in range(grid.size)
-    ])
+    rhs = np.array(
+        [
+            -np.asarray(
+                hx(r.states[k], r.controls[k], r.costates[k], r.path_multipliers[k], params)
+            ).ravel()
+            for k in range(grid.size)
+        ]
+    )
     scale = np.abs(lhs[1:-1]).max()
     assert np.abs(lhs[1:-1] - rhs[1:-1]).max() < 1e-6 * scale
 
@@ -182,7 +196,9 @@ def test_formulation_s_stays_strictly_inside(name: str, request: pytest.FixtureR
 def test_boundary_conditions_hold(name: str, request: pytest.FixtureRequest) -> None:
     sol: Solution = request.getfixturevalue(name)
     sc = scenario.load(sol.scenario_name)
-    np.testing.assert_allclose(sol.states[0, :10], sc.initial.vector(), rtol=0, atol=1e-9 * sc.h_max)
+    np.testing.assert_allclose(
+        sol.states[0, :10], sc.initial.vector(), rtol=0, atol=1e-9 * sc.h_max
+    )
     np.testing.assert_allclose(sol.omega[-1], sc.final.omega, atol=1e-9)
     np.testing.assert_allclose(sol.momentum[-1], sc.final.momentum, atol=1e-6 * sc.h_max)
     assert np.degrees(attitude.error_angle(sol.quaternion[-1], sc.final.quaternion)) < 1e-6
@@ -232,7 +248,9 @@ def test_warm_start_from_perturbed_initial_state(
 ) -> None:
     nominal: Solution = request.getfixturevalue(f"nominal12_{formulation[0]}")
     q0 = attitude.from_euler(*(iss12.initial.euler + np.radians([0.5, -0.4, 0.6])))
-    perturbed = dataclasses.replace(iss12, initial=dataclasses.replace(iss12.initial, quaternion=q0))
+    perturbed = dataclasses.replace(
+        iss12, initial=dataclasses.replace(iss12.initial, quaternion=q0)
+    )
     cold = solve(perturbed, formulation)
     warm = solve(perturbed, formulation, warm_start=nominal)
     assert warm.cost == pytest.approx(cold.cost, rel=1e-6)
@@ -240,20 +258,27 @@ def test_warm_start_from_perturbed_initial_state(
     assert warm.iterations <= cold.iterations
 
 
-def test_warm_start_on_another_grid_and_horizon(iss12: scenario.Scenario, nominal12_s: Solution) -> None:
+def test_warm_start_on_another_grid_and_horizon(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
     # re-optimisation from mid-maneuver (SPEC §7.4 benchmark): shorter horizon, other order
     t_c = 2000.0
     x_c = nominal12_s.state_at(t_c)[0]
     later = dataclasses.replace(
-        iss12, t0=t_c, initial=scenario.BoundaryState(omega=x_c[0:3], momentum=x_c[3:6], quaternion=x_c[6:10])
+        iss12,
+        t0=t_c,
+        initial=scenario.BoundaryState(omega=x_c[0:3], momentum=x_c[3:6], quaternion=x_c[6:10]),
     )
     warm = solve(later, "slack", order=20, warm_start=nominal12_s)
     # Bellman: the tail of the optimum is optimal; the re-solve retraces the nominal
-    np.testing.assert_allclose(warm.states[:, 3:6], nominal12_s.state_at(warm.times)[:, 3:6],
-                               atol=2e-3 * iss12.h_max)
+    np.testing.assert_allclose(
+        warm.states[:, 3:6], nominal12_s.state_at(warm.times)[:, 3:6], atol=2e-3 * iss12.h_max
+    )
 
 
-def test_warm_start_of_other_formulation_is_rejected(iss12: scenario.Scenario, nominal12_z: Solution) -> None:
+def test_warm_start_of_other_formulation_is_rejected(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
     with pytest.raises(ValueError, match="formulation"):
         solve(iss12, "slack", warm_start=nominal12_z)
 
@@ -263,7 +288,10 @@ def test_non_convergence_raises() -> None:
     base = _double_integrator()
     x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 0)
     ocp = dataclasses.replace(
-        base, path=ca.Function("g", [x, u, p], [x[0] ** 2]), path_lower=(-np.inf,), path_upper=(0.01,)
+        base,
+        path=ca.Function("g", [x, u, p], [x[0] ** 2]),
+        path_lower=(-np.inf,),
+        path_upper=(0.01,),
     )
     tr = Transcription(ocp, 8)
     r = tr.solve(np.zeros(0), 1.0, np.zeros((9, 2)), np.zeros((9, 1)))
