@@ -95,6 +95,140 @@ class SimulationResult:
         }
 
 
+@dataclass(frozen=True)
+class _LoopParameters:
+    """Constants of the closed loop, as scalars or per-sample ``(S,)`` arrays."""
+
+    j: tuple[Any, ...]  # plant inertia, row-major (9)
+    jinv: tuple[Any, ...]  # its inverse (9)
+    jc: tuple[float, ...]  # controller's inertia (9)
+    kp: float
+    kd: float
+    orbit_rate: float
+    h_sat2: float
+    bias: tuple[Any, ...]  # (3)
+
+
+def _loop_parameters(
+    j_plant: FloatArray,
+    j_ctrl: FloatArray,
+    kp: float,
+    kd: float,
+    orbit_rate: float,
+    h_sat: float,
+    bias: FloatArray,
+) -> _LoopParameters:
+    """``j_plant`` (3, 3) or (S, 3, 3) and ``bias`` (3,) or (S, 3) give scalars or arrays."""
+    jp = np.asarray(j_plant, dtype=float)
+    b = np.asarray(bias, dtype=float)
+    jinv = np.linalg.inv(jp)
+
+    def unpack(m: FloatArray) -> tuple[Any, ...]:
+        if m.ndim == 2:
+            return tuple(float(v) for v in m.ravel())
+        return tuple(np.ascontiguousarray(m[:, i, k]) for i in range(3) for k in range(3))
+
+    return _LoopParameters(
+        j=unpack(jp),
+        jinv=unpack(jinv),
+        jc=tuple(float(v) for v in np.asarray(j_ctrl, dtype=float).ravel()),
+        kp=float(kp),
+        kd=float(kd),
+        orbit_rate=float(orbit_rate),
+        h_sat2=float(h_sat) ** 2,
+        bias=tuple(float(v) for v in b)
+        if b.ndim == 1
+        else tuple(np.ascontiguousarray(b[:, i]) for i in range(3)),
+    )
+
+
+def _scalar_select(cond: Any, a: Any, b: Any) -> Any:
+    return a if cond else b
+
+
+def _scalar_and(a: Any, b: Any) -> Any:
+    return a and b
+
+
+def _loop_derivative(
+    x: tuple[Any, ...],
+    qc: tuple[Any, ...],
+    wc: tuple[Any, ...],
+    p: _LoopParameters,
+    select: Any = _scalar_select,
+    both: Any = _scalar_and,
+) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """Plant + PD law + saturation: ``(ẋ, u)`` component by component.
+
+    The same equations as :func:`zpm.dynamics.state_derivative`,
+    :func:`zpm.control.pd_torque` and :func:`zpm.dynamics.saturate_torque`
+    (the vectorised reference; tests check they agree), written out on
+    components so that one implementation serves both the single run
+    (Python floats: NumPy's per-call overhead on 3-vectors would dominate)
+    and the batch (``(S,)`` arrays, ``select = np.where``, ``both =
+    np.logical_and``).  Only ``+ − × ÷`` appear: each sample's result is
+    bit-for-bit independent of the other samples in its batch.
+    """
+    wx, wy, wz, hx, hy, hz, q0, q1, q2, q3 = x
+    c0, cx, cy, cz = qc
+    j11, j12, j13, j21, j22, j23, j31, j32, j33 = p.j
+    i11, i12, i13, i21, i22, i23, i31, i32, i33 = p.jinv
+    k11, k12, k13, k21, k22, k23, k31, k32, k33 = p.jc
+    w_orb, kp, kd = p.orbit_rate, p.kp, p.kd
+    # (C1): q_e = q_c* ⊗ q, sign chosen with q_e0 ≥ 0; ε = 2 q_e,vec
+    e0 = c0 * q0 + cx * q1 + cy * q2 + cz * q3
+    ex = c0 * q1 - cx * q0 - cy * q3 + cz * q2
+    ey = c0 * q2 - cy * q0 - cz * q1 + cx * q3
+    ez = c0 * q3 - cz * q0 - cx * q2 + cy * q1
+    sg = select(e0 >= 0.0, 2.0 * kp, -2.0 * kp)
+    vx = sg * ex + kd * (wx - wc[0])
+    vy = sg * ey + kd * (wy - wc[1])
+    vz = sg * ez + kd * (wz - wc[2])
+    # (C2): u = J (K_p ε + K_d ω_e), with the controller's J
+    ux = k11 * vx + k12 * vy + k13 * vz
+    uy = k21 * vx + k22 * vy + k23 * vz
+    uz = k31 * vx + k32 * vy + k33 * vz
+    # SPEC §2 saturation: no torque that grows |h| while |h| ≥ h_sat
+    hh = hx * hx + hy * hy + hz * hz
+    hu = hx * ux + hy * uy + hz * uz
+    k = select(both(hh >= p.h_sat2, hu > 0.0), hu / select(hh > 0.0, hh, 1.0), 0.0)
+    ux, uy, uz = ux - k * hx, uy - k * hy, uz - k * hz
+    # (A2): columns C2 (LVLH y) and C3 (nadir) in body axes
+    c2x = 2.0 * (q1 * q2 + q0 * q3)
+    c2y = 1.0 - 2.0 * (q1 * q1 + q3 * q3)
+    c2z = 2.0 * (q2 * q3 - q0 * q1)
+    c3x = 2.0 * (q1 * q3 - q0 * q2)
+    c3y = 2.0 * (q2 * q3 + q0 * q1)
+    c3z = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
+    # (D3): τ_gg = 3 ω_orb² C3 × (J C3)
+    gg = 3.0 * w_orb * w_orb
+    jcx = j11 * c3x + j12 * c3y + j13 * c3z
+    jcy = j21 * c3x + j22 * c3y + j23 * c3z
+    jcz = j31 * c3x + j32 * c3y + j33 * c3z
+    # (D1): J ω̇ = −ω × (Jω + h) − u + τ_gg + τ_d
+    lx = j11 * wx + j12 * wy + j13 * wz + hx
+    ly = j21 * wx + j22 * wy + j23 * wz + hy
+    lz = j31 * wx + j32 * wy + j33 * wz + hz
+    tx = (wz * ly - wy * lz) - ux + gg * (c3y * jcz - c3z * jcy) + p.bias[0]
+    ty = (wx * lz - wz * lx) - uy + gg * (c3z * jcx - c3x * jcz) + p.bias[1]
+    tz = (wy * lx - wx * ly) - uz + gg * (c3x * jcy - c3y * jcx) + p.bias[2]
+    # (A4) with ω − ω_LVLH = ω + ω_orb C2
+    rx, ry, rz = wx + w_orb * c2x, wy + w_orb * c2y, wz + w_orb * c2z
+    dx = (
+        i11 * tx + i12 * ty + i13 * tz,
+        i21 * tx + i22 * ty + i23 * tz,
+        i31 * tx + i32 * ty + i33 * tz,
+        ux,
+        uy,
+        uz,
+        0.5 * (-q1 * rx - q2 * ry - q3 * rz),
+        0.5 * (q0 * rx + q2 * rz - q3 * ry),
+        0.5 * (q0 * ry + q3 * rx - q1 * rz),
+        0.5 * (q0 * rz + q1 * ry - q2 * rx),
+    )
+    return dx, (ux, uy, uz)
+
+
 def _closed_loop_rhs(
     j_plant: FloatArray,
     j_ctrl: FloatArray,
@@ -104,81 +238,17 @@ def _closed_loop_rhs(
     h_sat: float,
     plant: PlantModel,
 ) -> Any:
-    """Right-hand side of plant + PD law + saturation, in scalar arithmetic.
-
-    The same equations as :func:`zpm.dynamics.state_derivative`,
-    :func:`zpm.control.pd_torque` and :func:`zpm.dynamics.saturate_torque`
-    (the vectorised reference, tested to agree), written out on Python
-    floats: NumPy's per-call overhead on 3-vectors would dominate the
-    single-run simulation otherwise.
-    """
-    (j11, j12, j13), (j21, j22, j23), (j31, j32, j33) = j_plant.tolist()
-    (i11, i12, i13), (i21, i22, i23), (i31, i32, i33) = np.linalg.inv(j_plant).tolist()
-    (c11, c12, c13), (c21, c22, c23), (c31, c32, c33) = j_ctrl.tolist()
-    gg = 3.0 * w_orb**2
-    hs2 = h_sat**2
-    bias = [float(v) for v in plant.bias_torque]
+    """``rhs(t, x, q_c, w_c)`` of the single-run simulation (scalar :func:`_loop_derivative`)."""
+    prm = _loop_parameters(j_plant, j_ctrl, kp, kd, w_orb, h_sat, plant.bias_torque)
     dist = plant.disturbance
+    jinv = np.linalg.inv(j_plant)
 
     def rhs(t: float, x: FloatArray, q_c: FloatArray, w_c: FloatArray) -> FloatArray:
-        wx, wy, wz, hx, hy, hz, q0, q1, q2, q3 = x.tolist()
-        c0, cx, cy, cz = q_c.tolist()
-        # (C1): q_e = q_c* ⊗ q, sign with q_e0 ≥ 0
-        e0 = c0 * q0 + cx * q1 + cy * q2 + cz * q3
-        ex = c0 * q1 - cx * q0 - cy * q3 + cz * q2
-        ey = c0 * q2 - cy * q0 - cz * q1 + cx * q3
-        ez = c0 * q3 - cz * q0 - cx * q2 + cy * q1
-        s = 2.0 if e0 >= 0.0 else -2.0
-        vx = kp * s * ex + kd * (wx - w_c[0])
-        vy = kp * s * ey + kd * (wy - w_c[1])
-        vz = kp * s * ez + kd * (wz - w_c[2])
-        # (C2): u = J (K_p ε + K_d ω_e)
-        ux = c11 * vx + c12 * vy + c13 * vz
-        uy = c21 * vx + c22 * vy + c23 * vz
-        uz = c31 * vx + c32 * vy + c33 * vz
-        # SPEC §2 saturation: no torque that grows |h| once |h| ≥ h_sat
-        hh = hx * hx + hy * hy + hz * hz
-        hu = hx * ux + hy * uy + hz * uz
-        if hh >= hs2 and hu > 0.0:
-            k = hu / hh
-            ux, uy, uz = ux - k * hx, uy - k * hy, uz - k * hz
-        # (A2) columns C2 (LVLH y) and C3 (nadir) in body axes
-        c2x = 2 * (q1 * q2 + q0 * q3)
-        c2y = 1 - 2 * (q1 * q1 + q3 * q3)
-        c2z = 2 * (q2 * q3 - q0 * q1)
-        c3x = 2 * (q1 * q3 - q0 * q2)
-        c3y = 2 * (q2 * q3 + q0 * q1)
-        c3z = 1 - 2 * (q1 * q1 + q2 * q2)
-        # (D3)
-        jcx = j11 * c3x + j12 * c3y + j13 * c3z
-        jcy = j21 * c3x + j22 * c3y + j23 * c3z
-        jcz = j31 * c3x + j32 * c3y + j33 * c3z
-        # (D1): J ω̇ = −ω × (Jω + h) − u + τ_gg + τ_d
-        lx = j11 * wx + j12 * wy + j13 * wz + hx
-        ly = j21 * wx + j22 * wy + j23 * wz + hy
-        lz = j31 * wx + j32 * wy + j33 * wz + hz
-        tx = -(wy * lz - wz * ly) - ux + gg * (c3y * jcz - c3z * jcy) + bias[0]
-        ty = -(wz * lx - wx * lz) - uy + gg * (c3z * jcx - c3x * jcz) + bias[1]
-        tz = -(wx * ly - wy * lx) - uz + gg * (c3x * jcy - c3y * jcx) + bias[2]
+        dx, _ = _loop_derivative(tuple(x.tolist()), tuple(q_c.tolist()), tuple(w_c.tolist()), prm)
+        out = np.array(dx)
         if dist is not None:
-            d = dist(t, x[6:10])
-            tx, ty, tz = tx + float(d[0]), ty + float(d[1]), tz + float(d[2])
-        # (A4) with ω − ω_LVLH = ω + ω_orb C2
-        rx, ry, rz = wx + w_orb * c2x, wy + w_orb * c2y, wz + w_orb * c2z
-        return np.array(
-            [
-                i11 * tx + i12 * ty + i13 * tz,
-                i21 * tx + i22 * ty + i23 * tz,
-                i31 * tx + i32 * ty + i33 * tz,
-                ux,
-                uy,
-                uz,
-                0.5 * (-q1 * rx - q2 * ry - q3 * rz),
-                0.5 * (q0 * rx + q2 * rz - q3 * ry),
-                0.5 * (q0 * ry + q3 * rx - q1 * rz),
-                0.5 * (q0 * rz + q1 * ry - q2 * rx),
-            ]
-        )
+            out[0:3] += jinv @ np.asarray(dist(t, x[6:10]), dtype=float)
+        return out
 
     return rhs
 
@@ -243,10 +313,19 @@ def simulate(
 
     saturation_event.direction = 1.0  # type: ignore[attr-defined]
 
+    def peak_event(t: float, x: FloatArray, q_c: FloatArray, w_c: FloatArray) -> float:
+        # d|h|²/dt = 2 hᵀu changes sign from + to − at a local peak of |h|;
+        # located exactly so that the peak is not missed between output steps
+        u = rhs(t, x, q_c, w_c)[3:6]
+        return float(x[3] * u[0] + x[4] * u[1] + x[5] * u[2])
+
+    peak_event.direction = -1.0  # type: ignore[attr-defined]
+
     bounds = np.concatenate([commands.times[(commands.times > t0) & (commands.times < tf)], [tf]])
     t_list, x_list = [np.array([t0])], [x_init[None, :]]
     k_list = [np.array([commands.index_at(t0)])]
     sat_time: float | None = None
+    peak_norm = float(np.linalg.norm(x_init[3:6]))
     x = x_init
     t_start = t0
     for t_end in bounds:
@@ -260,12 +339,15 @@ def simulate(
             rtol=rtol,
             atol=atol_vec,
             args=(q_c, w_c),
-            events=saturation_event if sat_time is None else None,
+            events=[peak_event, saturation_event] if sat_time is None else None,
         )
         if not sol.success:
             raise RuntimeError(f"plant integration failed at t = {t_start} s: {sol.message}")
-        if sat_time is None and sol.t_events is not None and sol.t_events[0].size:
-            sat_time = float(sol.t_events[0][0])
+        if sat_time is None and sol.t_events is not None:
+            if sol.t_events[1].size:
+                sat_time = float(sol.t_events[1][0])
+            for y_peak in sol.y_events[0]:
+                peak_norm = max(peak_norm, float(np.linalg.norm(y_peak[3:6])))
         x = sol.y[:, -1].copy()
         x[6:10] /= np.linalg.norm(x[6:10])  # remove integration drift of |q| at each restart
         t_list.append(sol.t[1:])
@@ -275,7 +357,8 @@ def simulate(
     times = np.concatenate(t_list)
     states = np.concatenate(x_list)
     h_norm = np.linalg.norm(states[:, 3:6], axis=1)
-    if sat_time is None and h_norm.max() >= h_sat:
+    peak_norm = max(peak_norm, float(h_norm.max()))
+    if sat_time is None and peak_norm >= h_sat:
         sat_time = float(times[int(np.argmax(h_norm >= h_sat))])
     saturated = sat_time is not None
     idx = np.concatenate(k_list)  # the command flown over each output point
@@ -298,7 +381,7 @@ def simulate(
         states=states,
         torques=torques,
         h_sat=h_sat,
-        peak_momentum=h_sat if saturated else float(h_norm.max()),
+        peak_momentum=h_sat if saturated else peak_norm,
         saturated=saturated,
         saturation_time_s=sat_time,
         attitude_error_deg=att,
@@ -368,4 +451,183 @@ def fly(
         kd_,
         target,
         command_interval=interval,
+    )
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Many flown maneuvers at once: per-sample summaries, no histories.
+
+    ``saturation_time_s`` is NaN where a sample never saturated;
+    ``peak_momentum`` is ``h_sat`` where it did (SPEC §2).
+    """
+
+    h_sat: float
+    peak_momentum: FloatArray
+    saturated: NDArray[np.bool_]
+    saturation_time_s: FloatArray
+    final_states: FloatArray
+    attitude_error_deg: FloatArray
+    rate_error: FloatArray
+    momentum_error: FloatArray
+    step_s: float
+
+    @property
+    def peak_momentum_pct(self) -> FloatArray:
+        return 100.0 * self.peak_momentum / self.h_sat
+
+    @property
+    def rate_error_mdeg_s(self) -> FloatArray:
+        return np.degrees(self.rate_error) * 1e3
+
+    def __len__(self) -> int:
+        return int(self.peak_momentum.size)
+
+
+def _hermite_peak(p0: Any, p1: Any, m0: Any, m1: Any) -> Any:
+    """Maximum over a step of the cubic Hermite interpolant of ``|h|²``.
+
+    ``p0, p1`` are the end values and ``m0, m1`` the end slopes times the step;
+    where the slope turns from + to − the peak lies inside the step, at a
+    root of the interpolant's quadratic derivative ``a s² + b s + c``.
+    """
+    a = 6.0 * (p0 - p1) + 3.0 * (m0 + m1)
+    b = 6.0 * (p1 - p0) - 4.0 * m0 - 2.0 * m1
+    c = m0
+    inside = (m0 > 0.0) & (m1 < 0.0)
+    if not np.any(inside):
+        return np.maximum(p0, p1)
+    disc = np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))
+    safe_a = np.where(np.abs(a) > 1e-300, a, 1.0)
+    linear = np.abs(a) <= 1e-12 * (np.abs(b) + np.abs(c))
+    best = np.maximum(p0, p1)
+    for root in ((-b + disc) / (2.0 * safe_a), (-b - disc) / (2.0 * safe_a)):
+        sroot = np.clip(np.where(linear, -c / np.where(b != 0.0, b, 1.0), root), 0.0, 1.0)
+        s2 = sroot * sroot
+        s3 = s2 * sroot
+        val = (
+            (2 * s3 - 3 * s2 + 1) * p0
+            + (s3 - 2 * s2 + sroot) * m0
+            + (3 * s2 - 2 * s3) * p1
+            + (s3 - s2) * m1
+        )
+        best = np.where(inside, np.maximum(best, val), best)
+    return best
+
+
+#: Default longest step of the batched RK4 (s).  The closed loop's fastest
+#: modes are the PD loop's, ω_n = √K_p ≈ 0.011 rad/s and ζω_n ≈ 0.008 s⁻¹
+#: (period ≈ 550 s), so a 10-s step (ω_n h ≈ 0.11) leaves RK4's O((ω_n h)⁴)
+#: global error near 1e-5 relative; steps always end on command updates (the
+#: right-hand side jumps there), and the peak |h| between step ends comes
+#: from a cubic Hermite interpolant.  Measured against the adaptive single
+#: run on 12A.1: peak momentum within 5e-6 relative, final attitude within
+#: 1e-4 deg (tests/test_batch.py).
+DEFAULT_BATCH_STEP_S = 10.0
+
+
+def simulate_batch(
+    commands: Commands,
+    x0: ArrayLike,
+    t0: float,
+    tf: float,
+    plant_inertia: ArrayLike,
+    bias_torque: ArrayLike,
+    orbit_rate: float,
+    h_sat: float,
+    controller_inertia: ArrayLike,
+    kp: float,
+    kd: float,
+    target: Target,
+    max_step: float = DEFAULT_BATCH_STEP_S,
+) -> BatchResult:
+    """Fly ``S`` initial states ``x0`` (S, 10) at once with fixed-step RK4.
+
+    The same physics, controller, saturation and outputs as :func:`simulate`
+    (one shared implementation, :func:`_loop_derivative`), vectorised over
+    samples.  ``plant_inertia`` is (3, 3) or per sample (S, 3, 3);
+    ``bias_torque`` (3,) or (S, 3).  Each command interval is split into
+    equal RK4 steps no longer than ``max_step``; the quaternion is
+    re-normalised at every command update, as in the single run.  The peak
+    ``|h|`` and the saturation time are taken on the step grid (saturation
+    time interpolated linearly in ``|h|²`` within the step).
+    """
+    xs = np.asarray(x0, dtype=float)
+    if xs.ndim != 2 or xs.shape[1] != 10:
+        raise ValueError(f"batch initial states must be (S, 10), got shape {xs.shape}")
+    if not np.all(np.isfinite(xs)):
+        raise ValueError("batch initial states must be finite")
+    if not tf > t0:
+        raise ValueError(f"simulation needs tf > t0, got [{t0}, {tf}]")
+    if not max_step > 0.0:
+        raise ValueError(f"max_step must be positive, got {max_step}")
+    prm = _loop_parameters(
+        np.asarray(plant_inertia, dtype=float),
+        np.asarray(controller_inertia, dtype=float),
+        kp,
+        kd,
+        orbit_rate,
+        h_sat,
+        np.asarray(bias_torque, dtype=float),
+    )
+    qn = np.sqrt(np.sum(xs[:, 6:10] ** 2, axis=1))
+    x = tuple(np.ascontiguousarray(xs[:, i]) for i in range(6)) + tuple(
+        np.ascontiguousarray(xs[:, i] / qn) for i in range(6, 10)
+    )
+    hs2 = float(h_sat) ** 2
+    hh = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    peak2 = hh.copy()
+    sat_time = np.where(hh >= hs2, t0, np.nan)
+    where, both = np.where, np.logical_and
+
+    def f(state: tuple[Any, ...], qc: tuple[Any, ...], wc: tuple[Any, ...]) -> tuple[Any, ...]:
+        return _loop_derivative(state, qc, wc, prm, where, both)[0]
+
+    def hh_rate(state: tuple[Any, ...], d: tuple[Any, ...]) -> Any:
+        return 2.0 * (state[3] * d[3] + state[4] * d[4] + state[5] * d[5])  # d|h|²/dt
+
+    bounds = np.concatenate([commands.times[(commands.times > t0) & (commands.times < tf)], [tf]])
+    t_start = float(t0)
+    for t_end in bounds:
+        k_cmd = commands.index_at(t_start)
+        qc = tuple(float(v) for v in commands.quaternions[k_cmd])
+        wc = tuple(float(v) for v in commands.rates[k_cmd])
+        n_sub = max(1, int(np.ceil((float(t_end) - t_start) / max_step - 1e-9)))
+        h = (float(t_end) - t_start) / n_sub
+        k1 = f(x, qc, wc)
+        for i in range(n_sub):
+            k2 = f(tuple(a + (0.5 * h) * b for a, b in zip(x, k1, strict=True)), qc, wc)
+            k3 = f(tuple(a + (0.5 * h) * b for a, b in zip(x, k2, strict=True)), qc, wc)
+            k4 = f(tuple(a + h * b for a, b in zip(x, k3, strict=True)), qc, wc)
+            x_new = tuple(
+                a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
+            )
+            k1_new = f(x_new, qc, wc)  # reused as the next step's first stage
+            hh_new = x_new[3] * x_new[3] + x_new[4] * x_new[4] + x_new[5] * x_new[5]
+            peak2 = np.maximum(
+                peak2, _hermite_peak(hh, hh_new, h * hh_rate(x, k1), h * hh_rate(x_new, k1_new))
+            )
+            crossed = np.isnan(sat_time) & (hh_new >= hs2)
+            if crossed.any():
+                frac = (hs2 - hh) / np.where(hh_new > hh, hh_new - hh, 1.0)
+                t_cross = t_start + h * (i + np.clip(frac, 0.0, 1.0))
+                sat_time = np.where(crossed, t_cross, sat_time)
+            x, k1, hh = x_new, k1_new, hh_new
+        qn = np.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+        x = x[:6] + tuple(c / qn for c in x[6:10])
+        t_start = float(t_end)
+    final = np.column_stack(x)
+    saturated = ~np.isnan(sat_time)
+    att = np.degrees(attitude.error_angle(np.asarray(target.quaternion)[None, :], final[:, 6:10]))
+    return BatchResult(
+        h_sat=float(h_sat),
+        peak_momentum=np.where(saturated, float(h_sat), np.sqrt(peak2)),
+        saturated=saturated,
+        saturation_time_s=sat_time,
+        final_states=final,
+        attitude_error_deg=att,
+        rate_error=np.linalg.norm(final[:, 0:3] - np.asarray(target.omega), axis=1),
+        momentum_error=np.linalg.norm(final[:, 3:6] - np.asarray(target.momentum), axis=1),
+        step_s=float(max_step),
     )
