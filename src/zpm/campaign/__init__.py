@@ -1,0 +1,1 @@
+"""Robustness campaigns: perturbed Monte Carlo flights of one maneuver (SPEC §8)."""

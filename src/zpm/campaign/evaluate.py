@@ -1,0 +1,135 @@
+"""Fly one chunk of a campaign: perturb, simulate in batch, tabulate (SPEC §8).
+
+A :class:`CampaignContext` carries everything a worker needs (it pickles,
+so it travels to processes and Dask workers); :func:`evaluate` turns sample
+indices into one table row per sample.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zpm import attitude
+from zpm.campaign.perturbations import CampaignError, sample
+from zpm.control import Commands
+from zpm.simulate import DEFAULT_BATCH_STEP_S, Target, simulate_batch
+
+FloatArray = NDArray[np.float64]
+
+#: Columns of the per-sample table, in order (units in COLUMN_UNITS).
+COLUMNS = (
+    "index",
+    "d_roll_deg", "d_pitch_deg", "d_yaw_deg",
+    "d_rate_x_mdeg_s", "d_rate_y_mdeg_s", "d_rate_z_mdeg_s",
+    "d_momentum_x", "d_momentum_y", "d_momentum_z",
+    "d_inertia_xx", "d_inertia_yy", "d_inertia_zz",
+    "d_inertia_xy", "d_inertia_xz", "d_inertia_yz",
+    "bias_x", "bias_y", "bias_z",
+    "attitude_deg", "rate_mdeg_s", "momentum_norm", "inertia_frac", "bias_norm",
+    "peak_momentum", "peak_momentum_pct", "saturated", "saturation_time_s",
+    "attitude_error_deg", "rate_error_mdeg_s", "momentum_error",
+)  # fmt: skip
+
+#: The perturbation-magnitude column(s) each factor is judged by (SPEC §8).
+MAGNITUDE: dict[str, tuple[str, ...]] = {
+    "attitude": ("attitude_deg",),
+    "rate": ("rate_mdeg_s",),
+    "momentum": ("momentum_norm",),
+    "window": ("attitude_deg", "rate_mdeg_s"),
+    "inertia": ("inertia_frac",),
+    "bias": ("bias_norm",),
+}
+
+
+@dataclass(frozen=True)
+class CampaignContext:
+    """One maneuver to stress: nominal initial state, commands, plant constants."""
+
+    scenario_name: str
+    factor: str
+    seed: int
+    ranges: dict[str, float]
+    x0: FloatArray  # nominal initial state [ω, h, q]
+    t0: float
+    tf: float
+    inertia: FloatArray  # the optimiser's and controller's J
+    orbit_rate: float
+    h_sat: float
+    kp: float
+    kd: float
+    commands: Commands
+    target: Target
+    step_s: float = DEFAULT_BATCH_STEP_S
+
+
+def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[str, FloatArray]:
+    """Per-sample rows (columns :data:`COLUMNS`) for samples ``indices``."""
+    p = sample(ctx.scenario_name, ctx.factor, ctx.seed, indices, ctx.ranges, ctx.inertia)
+    n = len(p)
+    x0 = np.tile(ctx.x0, (n, 1))
+    if p.attitude_rad.any():
+        euler = attitude.to_euler(ctx.x0[6:10])[None, :] + p.attitude_rad
+        x0[:, 6:10] = attitude.from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
+    x0[:, 0:3] += p.rate
+    x0[:, 3:6] += p.momentum
+    j_plant = ctx.inertia[None, :, :] + p.inertia_error
+    if np.linalg.eigvalsh(j_plant).min() <= 0.0:
+        raise CampaignError(
+            "range: inertia_frac makes a plant inertia non positive definite; reduce it"
+        )
+    res = simulate_batch(
+        ctx.commands,
+        x0,
+        ctx.t0,
+        ctx.tf,
+        j_plant,
+        p.bias_torque,
+        ctx.orbit_rate,
+        ctx.h_sat,
+        ctx.inertia,
+        ctx.kp,
+        ctx.kd,
+        ctx.target,
+        max_step=ctx.step_s,
+    )
+    att_mag = np.degrees(attitude.error_angle(ctx.x0[None, 6:10], x0[:, 6:10]))
+    rel = np.abs(p.inertia_error) / np.where(ctx.inertia != 0.0, np.abs(ctx.inertia), 1.0)
+    dj = p.inertia_error
+    cols: dict[str, FloatArray] = {
+        "index": p.index.astype(float),
+        "d_roll_deg": np.degrees(p.attitude_rad[:, 0]),
+        "d_pitch_deg": np.degrees(p.attitude_rad[:, 1]),
+        "d_yaw_deg": np.degrees(p.attitude_rad[:, 2]),
+        "d_rate_x_mdeg_s": np.degrees(p.rate[:, 0]) * 1e3,
+        "d_rate_y_mdeg_s": np.degrees(p.rate[:, 1]) * 1e3,
+        "d_rate_z_mdeg_s": np.degrees(p.rate[:, 2]) * 1e3,
+        "d_momentum_x": p.momentum[:, 0],
+        "d_momentum_y": p.momentum[:, 1],
+        "d_momentum_z": p.momentum[:, 2],
+        "d_inertia_xx": dj[:, 0, 0],
+        "d_inertia_yy": dj[:, 1, 1],
+        "d_inertia_zz": dj[:, 2, 2],
+        "d_inertia_xy": dj[:, 0, 1],
+        "d_inertia_xz": dj[:, 0, 2],
+        "d_inertia_yz": dj[:, 1, 2],
+        "bias_x": p.bias_torque[:, 0],
+        "bias_y": p.bias_torque[:, 1],
+        "bias_z": p.bias_torque[:, 2],
+        "attitude_deg": att_mag,
+        "rate_mdeg_s": np.degrees(np.linalg.norm(p.rate, axis=1)) * 1e3,
+        "momentum_norm": np.linalg.norm(p.momentum, axis=1),
+        "inertia_frac": rel.reshape(n, 9).max(axis=1),
+        "bias_norm": np.linalg.norm(p.bias_torque, axis=1),
+        "peak_momentum": res.peak_momentum,
+        "peak_momentum_pct": res.peak_momentum_pct,
+        "saturated": res.saturated.astype(float),
+        "saturation_time_s": res.saturation_time_s,
+        "attitude_error_deg": res.attitude_error_deg,
+        "rate_error_mdeg_s": res.rate_error_mdeg_s,
+        "momentum_error": res.momentum_error,
+    }
+    assert tuple(cols) == COLUMNS
+    return cols

@@ -1,0 +1,151 @@
+"""Perturbation factors and reproducible sampling (SPEC §8).
+
+Every sample is drawn from its own generator, seeded by ``(scenario,
+factor, seed, index)`` through NumPy's ``SeedSequence`` spawn keys, so a
+sample is the same whatever chunk, worker or executor draws it, and any
+one sample can be regenerated alone.
+
+Factors and their ranges (half-widths of independent uniform draws per axis):
+
+=========  =======================================  ===================
+factor     perturbs                                 range keys (units)
+=========  =======================================  ===================
+attitude   initial Euler angles (added, SPEC §8)    ``attitude_deg``
+rate       initial body rate                        ``rate_mdeg_s``
+momentum   initial CMG momentum                     ``momentum``
+window     attitude and rate together (coupled)     ``attitude_deg``, ``rate_mdeg_s``
+inertia    plant inertia, each element relative     ``inertia_frac``
+bias       constant disturbance torque, per axis    ``bias_torque``
+=========  =======================================  ===================
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+FACTORS = ("attitude", "rate", "momentum", "window", "inertia", "bias")
+
+#: Which range keys each factor uses.
+FACTOR_RANGES: dict[str, tuple[str, ...]] = {
+    "attitude": ("attitude_deg",),
+    "rate": ("rate_mdeg_s",),
+    "momentum": ("momentum",),
+    "window": ("attitude_deg", "rate_mdeg_s"),
+    "inertia": ("inertia_frac",),
+    "bias": ("bias_torque",),
+}
+
+#: SPEC §8 reference ranges; the window and model-error ranges are zpm's defaults
+#: (inertia ±5 % of each element, bias ±0.5 torque units per axis).
+DEFAULT_RANGES: dict[str, float] = {
+    "attitude_deg": 4.0,
+    "rate_mdeg_s": 7.0,
+    "momentum": 3000.0,
+    "inertia_frac": 0.05,
+    "bias_torque": 0.5,
+}
+
+RANGE_UNITS: dict[str, str] = {
+    "attitude_deg": "deg",
+    "rate_mdeg_s": "mdeg/s",
+    "momentum": "momentum unit",
+    "inertia_frac": "fraction of each inertia element",
+    "bias_torque": "torque unit",
+}
+
+
+class CampaignError(ValueError):
+    """Bad campaign arguments; the message is one line naming the field and the fix."""
+
+
+@dataclass(frozen=True)
+class Perturbations:
+    """Perturbations of ``n`` samples (rows), in physical units.
+
+    attitude_rad : (n, 3) added to the initial (roll, pitch, yaw)
+    rate : (n, 3) rad/s added to the initial body rate
+    momentum : (n, 3) added to the initial CMG momentum
+    inertia_error : (n, 3, 3) symmetric, added to the plant inertia
+    bias_torque : (n, 3) constant disturbance torque on the plant
+    """
+
+    index: NDArray[np.int64]
+    attitude_rad: FloatArray
+    rate: FloatArray
+    momentum: FloatArray
+    inertia_error: FloatArray
+    bias_torque: FloatArray
+    extra: dict[str, FloatArray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+
+def validate_ranges(factor: str, ranges: dict[str, float] | None) -> dict[str, float]:
+    """The ranges a factor uses, defaults filled in; raises :class:`CampaignError`."""
+    if factor not in FACTORS:
+        raise CampaignError(f"factor: unknown factor {factor!r}; use one of {', '.join(FACTORS)}")
+    given = dict(ranges or {})
+    allowed = FACTOR_RANGES[factor]
+    for key in given:
+        if key not in allowed:
+            raise CampaignError(
+                f"range: {key!r} does not apply to factor {factor!r}; it takes {', '.join(allowed)}"
+            )
+    out = {key: float(given.get(key, DEFAULT_RANGES[key])) for key in allowed}
+    for key, value in out.items():
+        if not np.isfinite(value) or value <= 0.0:
+            raise CampaignError(
+                f"range: {key} must be a positive finite half-width "
+                f"({RANGE_UNITS[key]}), got {value}"
+            )
+    if factor == "inertia" and out["inertia_frac"] >= 0.5:
+        raise CampaignError("range: inertia_frac must be below 0.5 (a fraction of each element)")
+    return out
+
+
+def _stream_key(scenario: str, factor: str) -> int:
+    return zlib.crc32(f"{scenario}/{factor}".encode())
+
+
+def sample(
+    scenario_name: str,
+    factor: str,
+    seed: int,
+    indices: NDArray[np.int64] | range,
+    ranges: dict[str, float],
+    inertia: FloatArray,
+) -> Perturbations:
+    """Draw the perturbations of samples ``indices`` (reproducible one by one)."""
+    idx = np.asarray(indices, dtype=np.int64)
+    n = idx.size
+    att = np.zeros((n, 3))
+    rate = np.zeros((n, 3))
+    mom = np.zeros((n, 3))
+    dj = np.zeros((n, 3, 3))
+    bias = np.zeros((n, 3))
+    key = _stream_key(scenario_name, factor)
+    j = np.asarray(inertia, dtype=float)
+    for row, i in enumerate(idx):
+        rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(key, int(i))))
+        if factor in ("attitude", "window"):
+            att[row] = np.radians(rng.uniform(-1.0, 1.0, 3) * ranges["attitude_deg"])
+        if factor in ("rate", "window"):
+            rate[row] = np.radians(rng.uniform(-1.0, 1.0, 3) * ranges["rate_mdeg_s"] * 1e-3)
+        if factor == "momentum":
+            mom[row] = rng.uniform(-1.0, 1.0, 3) * ranges["momentum"]
+        if factor == "inertia":
+            upper = rng.uniform(-1.0, 1.0, 6) * ranges["inertia_frac"]
+            rel = np.zeros((3, 3))
+            rel[np.triu_indices(3)] = upper
+            rel = rel + np.triu(rel, 1).T
+            dj[row] = rel * j
+        if factor == "bias":
+            bias[row] = rng.uniform(-1.0, 1.0, 3) * ranges["bias_torque"]
+    return Perturbations(idx, att, rate, mom, dj, bias)
