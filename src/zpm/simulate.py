@@ -324,8 +324,9 @@ def simulate(
     bounds = np.concatenate([commands.times[(commands.times > t0) & (commands.times < tf)], [tf]])
     t_list, x_list = [np.array([t0])], [x_init[None, :]]
     k_list = [np.array([commands.index_at(t0)])]
-    sat_time: float | None = None
     peak_norm = float(np.linalg.norm(x_init[3:6]))
+    # a run that starts at capacity has saturated at t0 (the event sees upward crossings only)
+    sat_time: float | None = float(t0) if peak_norm >= h_sat else None
     x = x_init
     t_start = t0
     for t_end in bounds:
