@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/zpm demo --out zpm-out
+	$(BIN)/zpm demo --out zpm-out --force
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -139,7 +139,8 @@ def test_builtin_matches_spec_tables(name: str) -> None:
     assert s.tf == table["tf"]
     assert s.duration == table["tf"]
     assert s.h_max == table["h_max"]
-    assert s.nodes == {"iss-12a1-yaw90": 24, "iss-13a1-recovery": 80}[name]  # converged orders (tests/test_nominal.py)
+    # converged orders (tests/test_nominal.py)
+    assert s.nodes == {"iss-12a1-yaw90": 24, "iss-13a1-recovery": 80}[name]
     assert s.kp == 1.28e-4 and s.kd == 1.5846e-2
     assert s.command_interval == 10.0
     assert s.units == Units()

@@ -62,6 +62,14 @@ class Scales:
         """Unit of the cost functional (torque² · time)."""
         return self.torque**2 * self.time
 
+    def costate(self, formulation: str) -> FloatArray:
+        """Unit of each costate component: ``λ = λ̂ · costate`` (cost per state unit)."""
+        return self.cost(formulation) / self.state(formulation)
+
+    def path_multiplier(self, formulation: str) -> float:
+        """Unit of the path multiplier ``μ`` (H1): cost per time per path unit."""
+        return self.cost(formulation) / (self.time * self.path(formulation))
+
     def path(self, formulation: str) -> float:
         """Unit of the path function: ``hᵀh`` for Z, ``ġ = 2hᵀu + a u_a`` for S."""
         if formulation == "slack":

@@ -72,6 +72,15 @@ def _boundary_vectors(
     return x0 / unit0, xf / sc.state("zpm")
 
 
+def scaled_parameters(scenario: Scenario, formulation: str) -> FloatArray:
+    """Parameter vector of the scaled model functions (:mod:`zpm.nominal.model`)."""
+    sc = scales_for(scenario)
+    x0, xf = _boundary_vectors(scenario, formulation, sc)
+    return model.pack_params(
+        np.asarray(scenario.inertia) / sc.inertia, scenario.h_max / sc.momentum, x0, xf
+    )
+
+
 def default_guess(
     scenario: Scenario, formulation: str, order: int
 ) -> tuple[FloatArray, FloatArray]:
@@ -110,8 +119,8 @@ def _warm_guess(
     states = (p_mat @ warm.states) / su
     states[:, 6:10] = attitude.normalize(states[:, 6:10])
     controls = (p_mat @ warm.controls) / cu
-    lam = (p_mat @ warm.costates) * su / cost_unit
-    mu = (p_mat @ warm.path_multipliers) * sc.time * sc.path(formulation) / cost_unit
+    lam = (p_mat @ warm.costates) / sc.costate(formulation)
+    mu = (p_mat @ warm.path_multipliers) / sc.path_multiplier(formulation)
     if formulation == "zpm":
         mu = np.maximum(mu, 0.0)
     w = np.asarray(grid.weights)
@@ -169,10 +178,7 @@ def solve(
     tr = transcription(formulation, order)
     sc = scales_for(scenario)
     duration = (scenario.tf - scenario.t0) / sc.time
-    x0, xf = _boundary_vectors(scenario, formulation, sc)
-    params = model.pack_params(
-        np.asarray(scenario.inertia) / sc.inertia, scenario.h_max / sc.momentum, x0, xf
-    )
+    params = scaled_parameters(scenario, formulation)
     dual: NLPResult | None = None
     if warm_start is None:
         xs, us = default_guess(scenario, formulation, order)
@@ -212,8 +218,8 @@ def _to_solution(
         times=lgl(order).times(scenario.t0, scenario.tf),
         states=r.states * su,
         controls=r.controls * cu,
-        costates=r.costates * cost_unit / su,
-        path_multipliers=r.path_multipliers[:, 0] * cost_unit / (sc.time * sc.path(formulation)),
+        costates=r.costates * sc.costate(formulation),
+        path_multipliers=r.path_multipliers[:, 0] * sc.path_multiplier(formulation),
         nu_initial=r.nu_initial * cost_unit / su,
         nu_terminal=r.nu_terminal * cost_unit / np.concatenate([sc.state("zpm")[:6], np.ones(3)]),
         hamiltonian=ham * cost_unit / sc.time,

@@ -1,0 +1,757 @@
+"""The ``zpm`` command: list scenarios, solve nominals, fly them, run the demo study.
+
+Commands (``zpm COMMAND --help`` for every option)::
+
+    zpm scenarios                      list the built-in scenarios
+    zpm solve SCENARIO                 nominal optimal maneuver -> DIR/nominal.json + figures
+    zpm simulate SCENARIO              fly a nominal in the plant -> DIR/simulation.json + figures
+    zpm demo                           both ISS scenarios, both formulations, flown -> report.md
+
+SCENARIO is a built-in name (``zpm scenarios``) or a path to a scenario TOML
+file.  Default output directories are under ``./zpm-out``:
+``<scenario>-<formulation>`` for ``solve`` and ``<scenario>-<formulation>-flight``
+for ``simulate``; ``demo`` writes the same layout under its ``--out``.
+
+Existing results are never overwritten silently: a command refuses (exit 2)
+when any file it would write exists, unless ``--force``.  Files are written
+atomically.
+
+Exit status: 0 success (also for a flight that saturates — that is a result,
+reported in ``simulation.json``); 1 the NLP solver did not converge (or the
+plant integration failed); 2 bad input (scenario, option values, nominal
+file, existing results).  Errors are one line on stderr, ``zpm: error: ...``;
+progress messages go to stderr too, result paths to stdout.  Set
+``ZPM_DEBUG=1`` to get the traceback of an unexpected internal error.
+
+This is the only module that knows about the command line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
+
+import click
+import numpy as np
+
+from zpm import __version__, scenario
+from zpm.scenario import NODES_RANGE, Scenario, ScenarioError
+
+if TYPE_CHECKING:
+    from zpm.nominal import Solution
+    from zpm.report import Perturbation
+    from zpm.simulate import SimulationResult
+
+# The numerical stack (CasADi, SciPy integrators, Matplotlib) is imported inside the
+# commands that need it, so that 'zpm scenarios', '--help' and input errors answer fast.
+
+__all__ = ["EXIT_INPUT", "EXIT_OK", "EXIT_SOLVER", "cli", "main", "run"]
+
+EXIT_OK = 0
+EXIT_SOLVER = 1
+EXIT_INPUT = 2
+
+FORMULATIONS = ("zpm", "slack")
+DEFAULT_OUT_ROOT = Path("zpm-out")
+REPORT_NAME = "report.md"
+DEMO_SCENARIOS = ("iss-12a1-yaw90", "iss-13a1-recovery")
+# SPEC §3: the flown ISS 90° maneuver used 80 attitude-and-rate commands 90 s apart.
+DEMO_FLIGHT_COMMAND_INTERVAL = {"iss-12a1-yaw90": 90.0}
+
+# Sanity bounds for a loaded nominal against its scenario (the NLP meets the
+# boundary conditions to ~1e-10; these only catch a nominal of an edited scenario).
+_MATCH_RTOL = 1e-9
+_MATCH_ATTITUDE_RAD = 1e-3
+_MATCH_MOMENTUM_FRACTION = 1e-3
+
+
+# ---------------------------------------------------------------------------
+# errors
+
+
+class InputError(click.ClickException):
+    """Bad input (exit 2): scenario, nominal file, output directory."""
+
+    exit_code = EXIT_INPUT
+
+
+class SolverFailure(click.ClickException):
+    """The NLP solver did not converge (exit 1)."""
+
+    exit_code = EXIT_SOLVER
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def _error(message: str) -> None:
+    click.echo(f"zpm: error: {_one_line(message)}", err=True)
+
+
+def _progress(message: str) -> None:
+    click.echo(f"zpm: {message}", err=True)
+
+
+# ---------------------------------------------------------------------------
+# option types
+
+
+class Vector3(click.ParamType):
+    """Three comma-separated finite numbers, e.g. ``2.23,-2.48,-2.98``."""
+
+    name = "X,Y,Z"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> tuple[float, float, float]:
+        if isinstance(value, tuple):
+            return value
+        parts = str(value).split(",")
+        if len(parts) != 3:
+            self.fail(
+                f"expected three comma-separated numbers like 1.5,-2,0, got {value!r}", param, ctx
+            )
+        try:
+            numbers = tuple(float(p) for p in parts)
+        except ValueError:
+            self.fail(f"expected three comma-separated numbers, got {value!r}", param, ctx)
+        if not all(math.isfinite(x) for x in numbers):
+            self.fail(f"numbers must be finite, got {value!r}", param, ctx)
+        return numbers  # type: ignore[return-value]
+
+
+class PositiveSeconds(click.ParamType):
+    """A finite number > 0."""
+
+    name = "SECONDS"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"expected a number of seconds, got {value!r}", param, ctx)
+        if not math.isfinite(number) or number <= 0.0:
+            self.fail(f"must be a finite number > 0, got {value!r}", param, ctx)
+        return number
+
+
+VECTOR3 = Vector3()
+POSITIVE_SECONDS = PositiveSeconds()
+
+_NODES_HELP = (
+    f"LGL order N of the transcription: the NLP has N+1 nodes. Same meaning as "
+    f"solver.nodes in a scenario file; {NODES_RANGE[0]} <= N <= {NODES_RANGE[1]}. "
+    "Default: the scenario's solver.nodes."
+)
+
+
+# ---------------------------------------------------------------------------
+# shared steps
+
+
+def _load_scenario(ref: str) -> Scenario:
+    try:
+        return scenario.load(ref)
+    except ScenarioError as err:
+        raise InputError(str(err)) from err
+
+
+def _refuse_existing(paths: Sequence[Path], force: bool) -> None:
+    if force:
+        return
+    found = [p for p in paths if os.path.lexists(p)]
+    if found:
+        more = f" (and {len(found) - 1} more result files)" if len(found) > 1 else ""
+        raise InputError(
+            f"{found[0]} already exists{more}; pass --force to overwrite, or choose another --out"
+        )
+
+
+@contextlib.contextmanager
+def _output_dir(out_dir: Path, planned: Sequence[Path], force: bool) -> Iterator[Path]:
+    """Refuse to overwrite ``planned`` files; create ``out_dir`` up front (an unwritable one
+    fails before any work) and remove it again, if this run created it and it is still
+    empty, when the run fails."""
+    _refuse_existing(planned, force)
+    created = not out_dir.exists()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(
+            f"{out_dir}: cannot create the output directory: {err.strerror or err}"
+        ) from err
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise InputError(f"{out_dir}: output directory is not writable")
+    try:
+        yield out_dir
+    except BaseException:
+        if created:
+            with contextlib.suppress(OSError):
+                out_dir.rmdir()  # only succeeds if empty
+        raise
+
+
+def _solve(s: Scenario, formulation: str, order: int | None, step: str = "") -> Solution:
+    from zpm.nominal import ConvergenceError, solve
+    from zpm.report import peak_momentum_interpolated, peak_momentum_node
+
+    n = s.nodes if order is None else order
+    _progress(
+        f"{step}solving {s.name}: formulation {formulation}, LGL order N = {n} ({n + 1} nodes)"
+    )
+    try:
+        sol = solve(s, formulation, order=n)
+    except ConvergenceError as err:
+        raise SolverFailure(
+            f"{s.name}: nominal solve (formulation {formulation}, N = {n}) did not converge: "
+            f"IPOPT status {err.status} after {err.iterations} iterations"
+        ) from err
+    unit = s.units.momentum
+    _progress(
+        f"  {sol.status} in {sol.iterations} iterations, {sol.solve_time_s:.2f} s; "
+        f"cost {sol.cost:.6g}; peak |h| {peak_momentum_node(sol):,.0f} at nodes, "
+        f"{peak_momentum_interpolated(sol):,.0f} interpolated (h_max {s.h_max:,.0f} {unit})"
+    )
+    return sol
+
+
+def _fly(
+    s: Scenario,
+    sol: Solution,
+    perturbation: Perturbation,
+    command_interval: float | None,
+    step: str = "",
+) -> tuple[SimulationResult, Any]:
+    from zpm.simulate import fly
+
+    interval = s.command_interval if command_interval is None else command_interval
+    _progress(
+        f"{step}flying {s.name} ({sol.formulation} nominal): {interval:g}-{s.units.time} commands, "
+        f"perturbation: {perturbation.describe(s.units.momentum)}"
+    )
+    x0 = perturbation.initial_state(s.initial.vector())
+    result = fly(s, sol, x0=None if perturbation.is_zero else x0, command_interval=interval)
+    sat = (
+        f"SATURATED at t = {result.saturation_time_s:.0f} {s.units.time}"
+        if result.saturated
+        else "not saturated"
+    )
+    _progress(
+        f"  peak |h| {result.peak_momentum:,.0f} {s.units.momentum} "
+        f"({result.peak_momentum_pct:.1f} % of h_sat), {sat}; final errors: attitude "
+        f"{result.attitude_error_deg:.3g} deg, rate {result.rate_error_mdeg_s:.3g} mdeg/s, "
+        f"momentum {result.momentum_error:,.0f} {s.units.momentum}"
+    )
+    return result, x0
+
+
+def _nominal_file(path: Path) -> Path:
+    """``path`` itself if it is a file, else ``path/nominal.json``; exit 2 if absent."""
+    from zpm.report import NOMINAL_JSON
+
+    if path.is_file():
+        return path
+    candidate = path / NOMINAL_JSON
+    if path.is_dir() and candidate.is_file():
+        return candidate
+    if path.is_dir():
+        raise InputError(f"{path}: no {NOMINAL_JSON} in this directory; run 'zpm solve' first")
+    raise InputError(f"{path}: no such nominal directory or file")
+
+
+def _check_nominal(sol: Solution, s: Scenario, where: Path) -> None:
+    """A loaded nominal must be a well-formed solution of this very scenario."""
+    from zpm import attitude
+
+    if sol.scenario_name != s.name:
+        raise InputError(
+            f"{where}: nominal is for scenario {sol.scenario_name!r}, not {s.name!r}; "
+            "pass the matching scenario or re-run 'zpm solve'"
+        )
+    k = sol.order + 1
+    shapes_ok = (
+        sol.formulation in FORMULATIONS
+        and NODES_RANGE[0] <= sol.order <= NODES_RANGE[1]
+        and sol.times.shape == (k,)
+        and sol.states.shape == (k, 10 if sol.formulation == "zpm" else 11)
+        and sol.controls.ndim == 2
+        and sol.controls.shape[0] == k
+    )
+    if not shapes_ok:
+        raise InputError(f"{where}: malformed nominal (array shapes do not match its order)")
+    if not (np.all(np.isfinite(sol.states)) and np.all(np.isfinite(sol.controls))):
+        raise InputError(f"{where}: malformed nominal (non-finite states or controls)")
+    for attr in ("t0", "tf", "h_max"):
+        mine, theirs = float(getattr(s, attr)), float(getattr(sol, attr))
+        if not math.isclose(mine, theirs, rel_tol=_MATCH_RTOL, abs_tol=_MATCH_RTOL):
+            raise InputError(
+                f"{where}: nominal has {attr} = {theirs:g} but scenario {s.name!r} has "
+                f"{mine:g}; re-run 'zpm solve'"
+            )
+    for idx, end in ((0, s.initial), (-1, s.final)):
+        angle = float(attitude.error_angle(end.quaternion, sol.states[idx, 6:10]))
+        dh = float(np.linalg.norm(sol.states[idx, 3:6] - end.momentum))
+        if angle > _MATCH_ATTITUDE_RAD or dh > _MATCH_MOMENTUM_FRACTION * s.h_sat:
+            which = "initial" if idx == 0 else "final"
+            raise InputError(
+                f"{where}: nominal's {which} state differs from scenario {s.name!r}; "
+                "the scenario was changed since: re-run 'zpm solve'"
+            )
+
+
+def _load_nominal(path: Path, s: Scenario, formulation: str | None) -> tuple[Solution, Path]:
+    from zpm.nominal import Solution
+
+    file = _nominal_file(path)
+    try:
+        sol = Solution.load(file)
+    except KeyError as err:
+        raise InputError(
+            f"{file}: not a nominal file (missing key {err}); re-run 'zpm solve'"
+        ) from err
+    except (OSError, ValueError, TypeError, AttributeError) as err:
+        raise InputError(f"{file}: not a usable nominal: {_one_line(err)}") from err
+    _check_nominal(sol, s, file)
+    if formulation is not None and formulation != sol.formulation:
+        raise InputError(
+            f"{file}: nominal has formulation {sol.formulation!r}, but --formulation "
+            f"{formulation} was given; drop --formulation or use a matching nominal"
+        )
+    return sol, file
+
+
+def _default_dir(s: Scenario, formulation: str, suffix: str = "") -> Path:
+    return DEFAULT_OUT_ROOT / f"{s.name}-{formulation}{suffix}"
+
+
+# ---------------------------------------------------------------------------
+# commands
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="zpm")
+def cli() -> None:
+    """Zero-propellant maneuvers (ZPM) for CMG-controlled spacecraft.
+
+    Design an optimal momentum-bounded reorientation (LGL pseudospectral
+    NLP, IPOPT), fly it in a nonlinear plant with a PD attitude controller,
+    and report. SCENARIO arguments are a built-in name (see 'zpm scenarios')
+    or a path to a scenario TOML file.
+
+    Exit status: 0 success, 1 solver failure, 2 bad input.
+    """
+
+
+@cli.command("scenarios")
+def scenarios_cmd() -> None:
+    """List the built-in scenarios with one-line descriptions."""
+    entries = scenario.builtins()
+    width = max((len(name) for name, _ in entries), default=0)
+    for name, description in entries:
+        click.echo(f"{name:<{width}}  {description}".rstrip())
+
+
+@cli.command("solve")
+@click.argument("scenario_ref", metavar="SCENARIO")
+@click.option(
+    "--formulation",
+    type=click.Choice(FORMULATIONS),
+    default="zpm",
+    show_default=True,
+    help="zpm: formulation Z, |h| <= h_max at the nodes; slack: formulation S (slack state).",
+)
+@click.option("--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=_NODES_HELP)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
+    help="Output directory. Default: zpm-out/<scenario>-<formulation>.",
+)
+@click.option("--force", is_flag=True, help="Overwrite existing results in DIR.")
+def solve_cmd(
+    scenario_ref: str, formulation: str, order: int | None, out: Path | None, force: bool
+) -> None:
+    """Solve the nominal optimal maneuver of SCENARIO.
+
+    Writes DIR/nominal.json (summary: status, formulation, nodes (N+1),
+    order (N), cost, peak_momentum, solve_time_s, iterations, units; and the
+    node data: times, states, controls, costates, multipliers) and the
+    figures DIR/euler.png, DIR/rates.png, DIR/momentum.png.
+    """
+    from zpm.report import nominal_paths, write_nominal
+
+    s = _load_scenario(scenario_ref)
+    out_dir = out if out is not None else _default_dir(s, formulation)
+    with _output_dir(out_dir, nominal_paths(out_dir), force):
+        sol = _solve(s, formulation, order)
+        files = write_nominal(out_dir, s, sol)
+    click.echo(f"Nominal: {files.json}")
+
+
+@cli.command("simulate")
+@click.argument("scenario_ref", metavar="SCENARIO")
+@click.option(
+    "--nominal",
+    "nominal_path",
+    type=click.Path(path_type=Path),
+    metavar="DIR",
+    help="Fly the nominal in DIR/nominal.json (or this .json file) written by 'zpm solve' "
+    "for the same scenario. Default: solve the nominal first (not saved).",
+)
+@click.option(
+    "--formulation",
+    type=click.Choice(FORMULATIONS),
+    default=None,
+    help="Formulation of the nominal to solve (default zpm); with --nominal it must match.",
+)
+@click.option(
+    "--nodes",
+    "order",
+    type=click.IntRange(*NODES_RANGE),
+    metavar="N",
+    help=_NODES_HELP + " Only when solving (not with --nominal).",
+)
+@click.option(
+    "--perturb-attitude",
+    type=VECTOR3,
+    metavar="R,P,Y",
+    help="Initial attitude perturbation (roll, pitch, yaw) in deg, added to the initial "
+    "Euler angles (YPR).",
+)
+@click.option(
+    "--perturb-rate",
+    type=VECTOR3,
+    metavar="X,Y,Z",
+    help="Initial body-rate perturbation per body axis, in mdeg/s.",
+)
+@click.option(
+    "--perturb-momentum",
+    type=VECTOR3,
+    metavar="X,Y,Z",
+    help="Initial CMG momentum perturbation per body axis, in the scenario's momentum "
+    "unit (ISS: ft*lbf*s).",
+)
+@click.option(
+    "--command-interval",
+    type=POSITIVE_SECONDS,
+    help="Zero-order-hold interval of the attitude/rate commands, s (> 0). "
+    "Default: the scenario's controller.command_interval.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
+    help="Output directory (may be the nominal's). Default: "
+    "zpm-out/<scenario>-<formulation>-flight.",
+)
+@click.option("--force", is_flag=True, help="Overwrite existing results in DIR.")
+def simulate_cmd(
+    scenario_ref: str,
+    nominal_path: Path | None,
+    formulation: str | None,
+    order: int | None,
+    perturb_attitude: tuple[float, float, float] | None,
+    perturb_rate: tuple[float, float, float] | None,
+    perturb_momentum: tuple[float, float, float] | None,
+    command_interval: float | None,
+    out: Path | None,
+    force: bool,
+) -> None:
+    """Fly the nominal maneuver of SCENARIO open loop in the nonlinear plant.
+
+    PD controller on zero-order-held nominal commands, CMG saturation at
+    h_sat. Writes DIR/simulation.json (peak_momentum, peak_momentum_pct,
+    saturated, saturation_time_s, attitude_error_deg, rate_error_mdeg_s,
+    momentum_error, units, the perturbation, command interval, scenario,
+    and the flown history) and the figures DIR/flight-euler.png,
+    DIR/flight-rates.png, DIR/flight-momentum.png (flown vs optimised).
+    A saturated flight is a result, not an error: exit status 0.
+    """
+    from zpm.report import Perturbation, flight_paths, write_flight
+
+    s = _load_scenario(scenario_ref)
+    sol: Solution | None = None
+    source = ""
+    if nominal_path is not None:
+        if order is not None:
+            raise click.UsageError("--nodes applies only when solving; drop it with --nominal")
+        sol, file = _load_nominal(nominal_path, s, formulation)
+        source = str(file)
+    form = formulation or (sol.formulation if sol is not None else "zpm")
+    perturbation = Perturbation(
+        attitude_deg=perturb_attitude or (0.0, 0.0, 0.0),
+        rate_mdeg_s=perturb_rate or (0.0, 0.0, 0.0),
+        momentum=perturb_momentum or (0.0, 0.0, 0.0),
+    )
+    out_dir = out if out is not None else _default_dir(s, form, "-flight")
+    with _output_dir(out_dir, flight_paths(out_dir), force):
+        if sol is None:
+            sol = _solve(s, form, order)
+            source = f"solved by this run (formulation {form}, N = {sol.order}; not saved)"
+        else:
+            _progress(f"nominal: {source} ({sol.formulation}, N = {sol.order})")
+        result, x0 = _fly(s, sol, perturbation, command_interval)
+        files = write_flight(
+            out_dir,
+            s,
+            sol,
+            result,
+            perturbation=perturbation,
+            nominal_source=source,
+            initial_state=x0,
+        )
+    click.echo(f"Simulation: {files.json}")
+
+
+# ---------------------------------------------------------------------------
+# demo
+
+
+@dataclass(frozen=True)
+class _Flight:
+    label: str
+    scenario: str
+    formulation: str
+    out_dir: Path
+    command_interval: float | None
+    perturbation: Perturbation
+    note: str = ""
+
+
+def _demo_plan(
+    scenarios: Sequence[Scenario], root: Path
+) -> tuple[list[tuple[Scenario, str, Path]], list[_Flight]]:
+    """The demo's nominal solves and flights, with their output directories."""
+    from zpm.report import Perturbation
+
+    nominals: list[tuple[Scenario, str, Path]] = []
+    flights: list[_Flight] = []
+    for s in scenarios:
+        for form in FORMULATIONS:
+            base = f"{s.name}-{form}"
+            nominals.append((s, form, root / base))
+            flights.append(
+                _Flight(
+                    label=f"{base} nominal",
+                    scenario=s.name,
+                    formulation=form,
+                    out_dir=root / f"{base}-flight",
+                    command_interval=None,
+                    perturbation=Perturbation(),
+                )
+            )
+        base = f"{s.name}-zpm"
+        interval = DEMO_FLIGHT_COMMAND_INTERVAL.get(s.name)
+        if interval is not None:
+            flights.append(
+                _Flight(
+                    label=f"{base} {interval:g}-s commands",
+                    scenario=s.name,
+                    formulation="zpm",
+                    out_dir=root / f"{base}-flight-{interval:g}s",
+                    command_interval=interval,
+                    perturbation=Perturbation(),
+                    note=f"commands {interval:g} s apart, as in the flown ISS maneuver (SPEC §3).",
+                )
+            )
+        if s.realtime_perturbation is not None:
+            r, p, y = (float(round(x, 9)) for x in np.degrees(s.realtime_perturbation))
+            flights.append(
+                _Flight(
+                    label=f"{base} real-time test case",
+                    scenario=s.name,
+                    formulation="zpm",
+                    out_dir=root / f"{base}-flight-realtime",
+                    command_interval=None,
+                    perturbation=Perturbation(attitude_deg=(r, p, y)),
+                    note="the scenario's real-time test-case attitude perturbation flown "
+                    "open loop (nominal commands, no corrections), for information.",
+                )
+            )
+    return nominals, flights
+
+
+_DEMO_INTRO = """\
+Both ISS scenarios (SPEC §9) solved with formulation Z (`zpm`) and formulation
+S (`slack`) at their default LGL order, and every nominal flown open loop in
+the nonlinear plant (PD law on the nominal commands, scenario command
+interval). The 12A.1 nominal is also flown with commands 90 s apart and with
+the real-time test-case attitude perturbation (no corrections)."""
+
+
+@cli.command("demo")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=DEFAULT_OUT_ROOT,
+    show_default=True,
+    metavar="DIR",
+    help="Output directory: one sub-directory per nominal and per flight, and DIR/report.md.",
+)
+@click.option("--force", is_flag=True, help="Overwrite existing results in DIR.")
+def demo_cmd(out: Path, force: bool) -> None:
+    """Solve and fly both ISS scenarios and write a Markdown report.
+
+    For each of iss-12a1-yaw90 and iss-13a1-recovery, formulations zpm and
+    slack: DIR/<scenario>-<formulation>/ (as 'zpm solve') and
+    DIR/<scenario>-<formulation>-flight/ (as 'zpm simulate'). For 12A.1
+    also DIR/iss-12a1-yaw90-zpm-flight-90s/ (90-s commands) and
+    DIR/iss-12a1-yaw90-zpm-flight-realtime/ (real-time test-case
+    perturbation, open loop). Then DIR/report.md with the summary tables and
+    figures. Takes about half a minute.
+    """
+    from zpm.report import flight_paths, nominal_paths
+
+    scenarios = [_load_scenario(name) for name in DEMO_SCENARIOS]
+    nominal_jobs, flight_jobs = _demo_plan(scenarios, out)
+    report_path = out / REPORT_NAME
+    planned = [report_path]
+    for _, _, d in nominal_jobs:
+        planned += nominal_paths(d)
+    for f in flight_jobs:
+        planned += flight_paths(f.out_dir)
+    with _output_dir(out, planned, force):
+        path = _run_demo(scenarios, nominal_jobs, flight_jobs, report_path)
+    click.echo(f"Report: {path}")
+
+
+def _run_demo(
+    scenarios: Sequence[Scenario],
+    nominal_jobs: Sequence[tuple[Scenario, str, Path]],
+    flight_jobs: Sequence[_Flight],
+    report_path: Path,
+) -> Path:
+    from zpm.report import (
+        FlightRow,
+        NominalRow,
+        flight_row,
+        nominal_row,
+        write_flight,
+        write_nominal,
+        write_report,
+    )
+
+    total = len(nominal_jobs) + len(flight_jobs) + 1
+    step = iter(range(1, total + 1))
+    tag: Callable[[], str] = lambda: f"[{next(step)}/{total}] "  # noqa: E731
+    by_name = {s.name: s for s in scenarios}
+    solutions: dict[tuple[str, str], tuple[Solution, Path]] = {}
+    nominal_rows: list[NominalRow] = []
+    for s, form, d in nominal_jobs:
+        sol = _solve(s, form, None, step=tag())
+        files = write_nominal(d, s, sol)
+        solutions[(s.name, form)] = (sol, files.json)
+        nominal_rows.append(nominal_row(sol, s, json_path=files.json, figures=files.figures))
+    flight_rows: list[FlightRow] = []
+    for f in flight_jobs:
+        s = by_name[f.scenario]
+        sol, json_path = solutions[(f.scenario, f.formulation)]
+        result, x0 = _fly(s, sol, f.perturbation, f.command_interval, step=tag())
+        files_f = write_flight(
+            f.out_dir,
+            s,
+            sol,
+            result,
+            perturbation=f.perturbation,
+            nominal_source=str(json_path),
+            initial_state=x0,
+        )
+        flight_rows.append(
+            flight_row(
+                result,
+                s,
+                sol,
+                label=f.label,
+                perturbation=f.perturbation,
+                json_path=files_f.json,
+                figures=files_f.figures,
+                note=f.note,
+            )
+        )
+    _progress(f"{tag()}writing {report_path}")
+    return write_report(
+        report_path,
+        nominal_rows,
+        flight_rows,
+        title="zpm demo: ISS zero-propellant maneuvers",
+        intro=_DEMO_INTRO,
+    )
+
+
+# ---------------------------------------------------------------------------
+# entry point
+
+
+def _os_message(err: OSError) -> str:
+    what = err.strerror or str(err)
+    return f"{err.filename}: {what}" if err.filename else what
+
+
+# click >= 8.2 raises this for a bare group call; older versions print help and exit
+_NO_ARGS_IS_HELP: type[click.ClickException] = getattr(
+    click.exceptions, "NoArgsIsHelpError", type("_Never", (click.ClickException,), {})
+)
+
+
+def run(argv: Sequence[str] | None = None) -> int:
+    """Run the ``zpm`` command with ``argv`` (default ``sys.argv[1:]``); return the exit status.
+
+    Every failure becomes one ``zpm: error: ...`` line on stderr and an exit
+    status (1 solver failure, 2 bad input); never a traceback, unless
+    ``ZPM_DEBUG`` is set for an unexpected internal error.
+    """
+    try:
+        rv = cli.main(
+            args=list(argv) if argv is not None else None, prog_name="zpm", standalone_mode=False
+        )
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        _error("interrupted")
+        return 130
+    except _NO_ARGS_IS_HELP as err:  # bare 'zpm': click shows the help text
+        click.echo(err.format_message(), err=True)
+        return EXIT_INPUT
+    except click.ClickException as err:
+        message = err.format_message()
+        if isinstance(err, click.UsageError) and err.ctx is not None:
+            message += f" (see '{err.ctx.command_path} --help')"
+        _error(message)
+        return err.exit_code
+    except ScenarioError as err:
+        _error(str(err))
+        return EXIT_INPUT
+    except OSError as err:
+        _error(_os_message(err))
+        return EXIT_INPUT
+    except ValueError as err:
+        _error(str(err) or type(err).__name__)
+        return EXIT_INPUT
+    except RuntimeError as err:  # e.g. the plant integration failed; a ConvergenceError
+        _error(str(err) or type(err).__name__)
+        return EXIT_SOLVER
+    except Exception as err:
+        if os.environ.get("ZPM_DEBUG"):
+            raise
+        _error(
+            f"internal error: {type(err).__name__}: {err} "
+            "(please report it; set ZPM_DEBUG=1 for the traceback)"
+        )
+        return EXIT_SOLVER
+    return rv if isinstance(rv, int) else EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> NoReturn:
+    """Console entry point ``zpm``."""
+    sys.exit(run(argv))
+
+
+if __name__ == "__main__":
+    main()

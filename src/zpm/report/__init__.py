@@ -1,0 +1,66 @@
+"""Figures, result files and the Markdown report of nominal maneuvers and their flights.
+
+Nothing here knows about the command line: functions take solutions,
+simulation results, scenarios and paths.  Every file is written atomically.
+
+* :mod:`zpm.report.figures` — PNG figures of a nominal and of a flight;
+* :mod:`zpm.report.results` — ``nominal.json`` / ``simulation.json`` content
+  and the writers of a result directory;
+* :mod:`zpm.report.markdown` — the summary tables and the report;
+* :mod:`zpm.report.files` — atomic writes.
+"""
+
+from zpm.report.figures import flight_figures, nominal_figures
+from zpm.report.files import atomic_write_bytes, atomic_write_json, atomic_write_text
+from zpm.report.markdown import (
+    FlightRow,
+    NominalRow,
+    flight_row,
+    nominal_row,
+    render_report,
+    write_report,
+)
+from zpm.report.results import (
+    FLIGHT_JSON,
+    NOMINAL_JSON,
+    FlightFiles,
+    NominalFiles,
+    Perturbation,
+    flight_paths,
+    nominal_json,
+    nominal_paths,
+    peak_momentum_interpolated,
+    peak_momentum_node,
+    simulation_json,
+    units_of,
+    write_flight,
+    write_nominal,
+)
+
+__all__ = [
+    "FLIGHT_JSON",
+    "NOMINAL_JSON",
+    "FlightFiles",
+    "FlightRow",
+    "NominalFiles",
+    "NominalRow",
+    "Perturbation",
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "atomic_write_text",
+    "flight_figures",
+    "flight_paths",
+    "flight_row",
+    "nominal_figures",
+    "nominal_json",
+    "nominal_paths",
+    "nominal_row",
+    "peak_momentum_interpolated",
+    "peak_momentum_node",
+    "render_report",
+    "simulation_json",
+    "units_of",
+    "write_flight",
+    "write_nominal",
+    "write_report",
+]

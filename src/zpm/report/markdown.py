@@ -1,0 +1,314 @@
+"""The Markdown study report: summary tables of nominals and flights, and their figures.
+
+Rows are small frozen records built from a solution or a flight
+(:func:`nominal_row`, :func:`flight_row`); :func:`render_report` turns them
+into Markdown with links relative to the report's own directory, so the
+report directory can be moved or published as a whole.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from zpm import __version__
+from zpm.report.files import atomic_write_text
+from zpm.report.results import Perturbation, peak_momentum_interpolated, peak_momentum_node
+
+__all__ = [
+    "FlightRow",
+    "NominalRow",
+    "flight_row",
+    "nominal_row",
+    "render_report",
+    "write_report",
+]
+
+_FIGURE_CAPTIONS = {
+    "euler": "Euler angles (YPR)",
+    "rates": "body rates",
+    "momentum": "CMG momentum",
+}
+
+
+@dataclass(frozen=True)
+class NominalRow:
+    """One nominal solve in the report (momentum in ``momentum_unit``)."""
+
+    scenario: str
+    description: str
+    formulation: str
+    order: int
+    status: str
+    cost: float
+    peak_momentum_node: float
+    peak_momentum_interpolated: float
+    h_max: float
+    iterations: int
+    solve_time_s: float
+    momentum_unit: str
+    torque_unit: str
+    time_unit: str
+    json_path: Path
+    figures: Mapping[str, Path] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FlightRow:
+    """One flight in the report (momentum in ``momentum_unit``)."""
+
+    label: str
+    scenario: str
+    formulation: str
+    command_interval_s: float
+    perturbation: str
+    peak_momentum: float
+    peak_momentum_pct: float
+    h_sat: float
+    saturated: bool
+    saturation_time_s: float | None
+    attitude_error_deg: float
+    rate_error_mdeg_s: float
+    momentum_error: float
+    momentum_unit: str
+    json_path: Path
+    figures: Mapping[str, Path] = field(default_factory=dict)
+    note: str = ""
+
+
+def nominal_row(
+    solution: Any, scenario: Any, *, json_path: Path, figures: Mapping[str, Path]
+) -> NominalRow:
+    """The report row of a nominal ``solution`` of ``scenario`` written to ``json_path``."""
+    return NominalRow(
+        scenario=scenario.name,
+        description=scenario.description,
+        formulation=solution.formulation,
+        order=int(solution.order),
+        status=solution.status,
+        cost=float(solution.cost),
+        peak_momentum_node=peak_momentum_node(solution),
+        peak_momentum_interpolated=peak_momentum_interpolated(solution),
+        h_max=float(solution.h_max),
+        iterations=int(solution.iterations),
+        solve_time_s=float(solution.solve_time_s),
+        momentum_unit=scenario.units.momentum,
+        torque_unit=scenario.units.torque,
+        time_unit=scenario.units.time,
+        json_path=Path(json_path),
+        figures=dict(figures),
+    )
+
+
+def flight_row(
+    result: Any,
+    scenario: Any,
+    solution: Any,
+    *,
+    label: str,
+    perturbation: Perturbation,
+    json_path: Path,
+    figures: Mapping[str, Path],
+    note: str = "",
+) -> FlightRow:
+    """The report row of a flight ``result`` of ``solution`` written to ``json_path``."""
+    return FlightRow(
+        label=label,
+        scenario=scenario.name,
+        formulation=solution.formulation,
+        command_interval_s=float(result.command_interval),
+        perturbation=perturbation.describe(scenario.units.momentum),
+        peak_momentum=float(result.peak_momentum),
+        peak_momentum_pct=float(result.peak_momentum_pct),
+        h_sat=float(result.h_sat),
+        saturated=bool(result.saturated),
+        saturation_time_s=result.saturation_time_s,
+        attitude_error_deg=float(result.attitude_error_deg),
+        rate_error_mdeg_s=float(result.rate_error_mdeg_s),
+        momentum_error=float(result.momentum_error),
+        momentum_unit=scenario.units.momentum,
+        json_path=Path(json_path),
+        figures=dict(figures),
+        note=note,
+    )
+
+
+# ---------------------------------------------------------------------------
+# rendering
+
+
+def _link(path: Path, base: Path) -> str:
+    """Relative POSIX link from ``base`` (a directory) to ``path``, safe in Markdown."""
+    rel = Path(os.path.relpath(Path(path).resolve(), base.resolve())).as_posix()
+    return f"<{rel}>" if any(c in rel for c in " ()<>") else rel
+
+
+def _cell(text: object) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> list[str]:
+    lines = [
+        "| " + " | ".join(_cell(h) for h in header) + " |",
+        "|" + "|".join("---" for _ in header) + "|",
+    ]
+    lines += ["| " + " | ".join(_cell(c) for c in row) + " |" for row in rows]
+    return lines
+
+
+def _units_note(rows: Sequence[NominalRow | FlightRow]) -> str:
+    units = sorted({r.momentum_unit for r in rows})
+    return ", ".join(units) if units else "momentum unit"
+
+
+def _nominal_table(rows: Sequence[NominalRow], base: Path) -> list[str]:
+    header = [
+        "scenario",
+        "formulation",
+        "order N (nodes)",
+        "status",
+        "cost",
+        "peak |h| at nodes",
+        "peak |h| interpolated",
+        "h_max",
+        "iterations",
+        "solve time (s)",
+        "data",
+    ]
+    body = [
+        [
+            r.scenario,
+            r.formulation,
+            f"{r.order} ({r.order + 1})",
+            r.status,
+            f"{r.cost:.6g} ({r.torque_unit})²·{r.time_unit}",
+            f"{r.peak_momentum_node:,.0f}",
+            f"{r.peak_momentum_interpolated:,.0f}",
+            f"{r.h_max:,.0f}",
+            r.iterations,
+            f"{r.solve_time_s:.2f}",
+            f"[{r.json_path.name}]({_link(r.json_path, base)})",
+        ]
+        for r in rows
+    ]
+    return _table(header, body)
+
+
+def _flight_table(rows: Sequence[FlightRow], base: Path) -> list[str]:
+    header = [
+        "flight",
+        "scenario",
+        "nominal",
+        "command interval (s)",
+        "initial-state perturbation",
+        "peak |h|",
+        "% of h_sat",
+        "saturated",
+        "final attitude error (deg)",
+        "final rate error (mdeg/s)",
+        "final momentum error",
+        "data",
+    ]
+    body = [
+        [
+            r.label,
+            r.scenario,
+            r.formulation,
+            f"{r.command_interval_s:g}",
+            r.perturbation,
+            f"{r.peak_momentum:,.0f}",
+            f"{r.peak_momentum_pct:.1f}",
+            (
+                f"**yes**, at t = {r.saturation_time_s:.0f} s"
+                if r.saturated and r.saturation_time_s is not None
+                else ("**yes**" if r.saturated else "no")
+            ),
+            f"{r.attitude_error_deg:.3g}",
+            f"{r.rate_error_mdeg_s:.3g}",
+            f"{r.momentum_error:,.0f}",
+            f"[{r.json_path.name}]({_link(r.json_path, base)})",
+        ]
+        for r in rows
+    ]
+    return _table(header, body)
+
+
+def _figures(title: str, figs: Mapping[str, Path], base: Path) -> list[str]:
+    lines = [title, ""]
+    for key, path in figs.items():
+        caption = _FIGURE_CAPTIONS.get(key, key)
+        lines += [f"![{caption}]({_link(path, base)})", ""]
+    return lines
+
+
+def render_report(
+    report_path: str | os.PathLike[str],
+    nominals: Sequence[NominalRow],
+    flights: Sequence[FlightRow],
+    *,
+    title: str = "zpm report",
+    intro: str = "",
+) -> str:
+    """Markdown text of the report that will live at ``report_path`` (links relative to it)."""
+    base = Path(report_path).parent
+    out: list[str] = [f"# {title}", ""]
+    if intro:
+        out += [intro.strip(), ""]
+    out += [f"Generated by zpm {__version__}.", ""]
+    if nominals:
+        out += [
+            "## Nominal maneuvers",
+            "",
+            "Cost: formulation Z (`zpm`) minimises ∫uᵀu dt; formulation S (`slack`) "
+            "minimises ½∫(uᵀu + u_a²) dt, so the two costs are not directly comparable. "
+            "Peak |h| at nodes is what the NLP constrains; the interpolated peak is the "
+            "maximum of the barycentric interpolant between nodes, which is what the "
+            f"command generator samples. Momentum in {_units_note(nominals)}.",
+            "",
+            *_nominal_table(nominals, base),
+            "",
+        ]
+    if flights:
+        out += [
+            "## Flights",
+            "",
+            "Open-loop flights of the nominal commands (PD law, zero-order hold) in the "
+            "nonlinear plant with CMG saturation. A flight that reaches h_sat has lost "
+            "control authority and counts as failed; its peak is reported as 100 % of "
+            "capacity. Final errors are against the scenario's target state at t_f. "
+            f"Momentum in {_units_note(flights)}.",
+            "",
+            *_flight_table(flights, base),
+            "",
+        ]
+        notes = [f"* {r.label}: {r.note}" for r in flights if r.note]
+        if notes:
+            out += [*notes, ""]
+    if nominals or flights:
+        out += ["## Figures", ""]
+    for scenario in dict.fromkeys([r.scenario for r in nominals] + [r.scenario for r in flights]):
+        desc = next((r.description for r in nominals if r.scenario == scenario), "")
+        out += [f"### {scenario}" + (f" — {desc}" if desc else ""), ""]
+        for n in (r for r in nominals if r.scenario == scenario):
+            out += _figures(
+                f"#### Nominal, formulation {n.formulation} (N = {n.order})", n.figures, base
+            )
+        for f in (r for r in flights if r.scenario == scenario):
+            out += _figures(f"#### Flight: {f.label}", f.figures, base)
+    return "\n".join(out).rstrip() + "\n"
+
+
+def write_report(
+    report_path: str | os.PathLike[str],
+    nominals: Sequence[NominalRow],
+    flights: Sequence[FlightRow],
+    *,
+    title: str = "zpm report",
+    intro: str = "",
+) -> Path:
+    """Render the report and write it to ``report_path`` atomically."""
+    text = render_report(report_path, nominals, flights, title=title, intro=intro)
+    return atomic_write_text(report_path, text)

@@ -1,0 +1,298 @@
+"""Result files of a nominal solve and of a flight: their JSON content, paths and writers.
+
+Layout of one result directory (the ``zpm`` command's ``--out``):
+
+* nominal — ``nominal.json`` (:func:`nominal_json`) and the figures
+  ``euler.png``, ``rates.png``, ``momentum.png``;
+* flight — ``simulation.json`` (:func:`simulation_json`) and the figures
+  ``flight-euler.png``, ``flight-rates.png``, ``flight-momentum.png``.
+
+The names differ, so a flight may be written next to its nominal.  Every
+file is written atomically (:mod:`zpm.report.files`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from zpm import __version__
+from zpm.nominal.solution import STATE_NAMES
+from zpm.report import figures
+from zpm.report.files import atomic_write_json
+from zpm.simulate import perturbed_state
+
+__all__ = [
+    "FLIGHT_JSON",
+    "NOMINAL_JSON",
+    "SIMULATION_FORMAT_VERSION",
+    "FlightFiles",
+    "NominalFiles",
+    "Perturbation",
+    "flight_paths",
+    "nominal_json",
+    "nominal_paths",
+    "peak_momentum_interpolated",
+    "peak_momentum_node",
+    "simulation_json",
+    "units_of",
+    "write_flight",
+    "write_nominal",
+]
+
+NOMINAL_JSON = "nominal.json"
+FLIGHT_JSON = "simulation.json"
+SIMULATION_FORMAT_VERSION = 1
+_PEAK_SAMPLES_PER_ORDER = 20
+
+
+def units_of(scenario: Any) -> dict[str, str]:
+    """Unit labels of the numbers in the result files of ``scenario``."""
+    u = scenario.units
+    return {
+        "inertia": u.inertia,
+        "momentum": u.momentum,
+        "torque": u.torque,
+        "time": u.time,
+        "rate": f"rad/{u.time}",
+        "angle": "deg",
+    }
+
+
+def peak_momentum_node(solution: Any) -> float:
+    """Max ``|h|`` over the LGL nodes: what the NLP constrains (momentum unit)."""
+    return float(np.max(solution.momentum_norm))
+
+
+def peak_momentum_interpolated(solution: Any) -> float:
+    """Max ``|h|`` of the barycentric interpolant between the nodes (momentum unit).
+
+    Uses the solution's own ``peak_momentum_interpolated`` when it has one,
+    else samples the interpolant densely (20 points per order, plus the nodes).
+    """
+    own = getattr(solution, "peak_momentum_interpolated", None)
+    if own is not None:
+        return float(own)
+    t = np.linspace(solution.t0, solution.tf, _PEAK_SAMPLES_PER_ORDER * solution.order + 1)
+    dense = float(np.linalg.norm(solution.state_at(t)[:, 3:6], axis=1).max())
+    return max(dense, peak_momentum_node(solution))
+
+
+# ---------------------------------------------------------------------------
+# perturbation of the initial state
+
+
+def _triple(values: Sequence[float], what: str) -> tuple[float, float, float]:
+    out = tuple(float(v) for v in values)
+    if len(out) != 3 or not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{what} must be three finite numbers, got {list(values)!r}")
+    return out
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """Initial-state perturbation of a flight (SPEC §8), in the units users give it.
+
+    ``attitude_deg``: (roll, pitch, yaw) deg added to the initial Euler angles;
+    ``rate_mdeg_s``: body rate per axis, mdeg/s; ``momentum``: CMG momentum per
+    axis, scenario momentum unit.
+    """
+
+    attitude_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rate_mdeg_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    momentum: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        set_(self, "attitude_deg", _triple(self.attitude_deg, "attitude perturbation"))
+        set_(self, "rate_mdeg_s", _triple(self.rate_mdeg_s, "rate perturbation"))
+        set_(self, "momentum", _triple(self.momentum, "momentum perturbation"))
+
+    @property
+    def is_zero(self) -> bool:
+        return not any(self.attitude_deg + self.rate_mdeg_s + self.momentum)
+
+    def initial_state(self, x0: Any) -> Any:
+        """``x0 = [ω, h, q]`` perturbed; ``x0`` itself (a copy) when there is no perturbation."""
+        if self.is_zero:
+            return np.array(x0, dtype=float)
+        return perturbed_state(
+            x0,
+            attitude_rad=np.radians(self.attitude_deg),
+            rate=np.radians(self.rate_mdeg_s) * 1e-3,
+            momentum=self.momentum,
+        )
+
+    def describe(self, momentum_unit: str) -> str:
+        """Short text, e.g. ``attitude (2.23, -2.48, -2.98) deg``; ``none`` if zero."""
+        parts = []
+        fmt = lambda v: "(" + ", ".join(f"{x:g}" for x in v) + ")"  # noqa: E731
+        if any(self.attitude_deg):
+            parts.append(f"attitude {fmt(self.attitude_deg)} deg")
+        if any(self.rate_mdeg_s):
+            parts.append(f"rate {fmt(self.rate_mdeg_s)} mdeg/s")
+        if any(self.momentum):
+            parts.append(f"momentum {fmt(self.momentum)} {momentum_unit}")
+        return "; ".join(parts) if parts else "none"
+
+    def to_json_dict(self) -> dict[str, list[float]]:
+        return {
+            "attitude_deg": list(self.attitude_deg),
+            "rate_mdeg_s": list(self.rate_mdeg_s),
+            "momentum": list(self.momentum),
+        }
+
+
+# ---------------------------------------------------------------------------
+# JSON content
+
+
+def nominal_json(solution: Any, scenario: Any) -> dict[str, Any]:
+    """Content of ``nominal.json``: the solution's own dict (``Solution.to_json_dict``,
+    which :meth:`zpm.nominal.Solution.load` reads back) plus both peak-momentum
+    measures, ``h_sat`` and provenance."""
+    data = dict(solution.to_json_dict(units_of(scenario)))
+    data.update(
+        {
+            "peak_momentum_node": peak_momentum_node(solution),
+            "peak_momentum_interpolated": peak_momentum_interpolated(solution),
+            "h_sat": float(scenario.h_sat),
+            "scenario_source": str(scenario.source),
+            "zpm_version": __version__,
+        }
+    )
+    return data
+
+
+def simulation_json(
+    result: Any,
+    scenario: Any,
+    solution: Any,
+    *,
+    perturbation: Perturbation,
+    nominal_source: str,
+    initial_state: Any,
+) -> dict[str, Any]:
+    """Content of ``simulation.json``: flight summary, what was flown and the history."""
+    summary = dict(result.summary(units_of(scenario)))
+    return {
+        "format_version": SIMULATION_FORMAT_VERSION,
+        "scenario": scenario.name,
+        "scenario_source": str(scenario.source),
+        "zpm_version": __version__,
+        **summary,
+        "h_max": float(scenario.h_max),
+        "command_interval_s": float(result.command_interval),
+        "perturbation": perturbation.to_json_dict(),
+        "nominal": {
+            "source": nominal_source,
+            "formulation": solution.formulation,
+            "order": int(solution.order),
+            "nodes": int(solution.order) + 1,
+            "status": solution.status,
+            "cost": float(solution.cost),
+            "peak_momentum_node": peak_momentum_node(solution),
+            "peak_momentum_interpolated": peak_momentum_interpolated(solution),
+        },
+        "initial_state": np.asarray(initial_state, dtype=float).tolist(),
+        "final_state": np.asarray(result.final_state, dtype=float).tolist(),
+        "state_names": list(STATE_NAMES[:10]),
+        "times": np.asarray(result.times, dtype=float).tolist(),
+        "states": np.asarray(result.states, dtype=float).tolist(),
+        "torques": np.asarray(result.torques, dtype=float).tolist(),
+    }
+
+
+# ---------------------------------------------------------------------------
+# writers
+
+
+@dataclass(frozen=True)
+class NominalFiles:
+    """Where a nominal was written: its JSON and figures (key -> path)."""
+
+    json: Path
+    figures: dict[str, Path]
+
+
+@dataclass(frozen=True)
+class FlightFiles:
+    """Where a flight was written: its JSON and figures (key -> path)."""
+
+    json: Path
+    figures: dict[str, Path]
+
+
+def nominal_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
+    """Every file :func:`write_nominal` writes into ``out_dir``."""
+    out = Path(out_dir)
+    return [out / NOMINAL_JSON, *(out / name for name in figures.NOMINAL_FIGURES.values())]
+
+
+def flight_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
+    """Every file :func:`write_flight` writes into ``out_dir``."""
+    out = Path(out_dir)
+    return [out / FLIGHT_JSON, *(out / name for name in figures.FLIGHT_FIGURES.values())]
+
+
+def _title(scenario: Any) -> str:
+    return f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
+
+
+def write_nominal(out_dir: str | os.PathLike[str], scenario: Any, solution: Any) -> NominalFiles:
+    """Write ``nominal.json`` and the nominal figures into ``out_dir`` (overwriting)."""
+    out = Path(out_dir)
+    data = nominal_json(solution, scenario)
+    # figures first: the JSON, written last, marks a complete result directory
+    figs = figures.nominal_figures(
+        solution,
+        out,
+        title=_title(scenario),
+        h_sat=float(scenario.h_sat),
+        momentum_unit=scenario.units.momentum,
+        time_unit=scenario.units.time,
+    )
+    return NominalFiles(json=atomic_write_json(out / NOMINAL_JSON, data), figures=figs)
+
+
+def write_flight(
+    out_dir: str | os.PathLike[str],
+    scenario: Any,
+    solution: Any,
+    result: Any,
+    *,
+    perturbation: Perturbation,
+    nominal_source: str,
+    initial_state: Any,
+) -> FlightFiles:
+    """Write ``simulation.json`` and the flight figures into ``out_dir`` (overwriting)."""
+    out = Path(out_dir)
+    data = simulation_json(
+        result,
+        scenario,
+        solution,
+        perturbation=perturbation,
+        nominal_source=nominal_source,
+        initial_state=initial_state,
+    )
+    title = (
+        f"{_title(scenario)}\nflown with {float(result.command_interval):g}-"
+        f"{scenario.units.time} commands, perturbation: "
+        f"{perturbation.describe(scenario.units.momentum)}"
+    )
+    figs = figures.flight_figures(
+        solution,
+        result,
+        out,
+        title=title,
+        h_sat=float(scenario.h_sat),
+        momentum_unit=scenario.units.momentum,
+        time_unit=scenario.units.time,
+    )
+    return FlightFiles(json=atomic_write_json(out / FLIGHT_JSON, data), figures=figs)
