@@ -19,7 +19,7 @@ from zpm.simulate import DEFAULT_BATCH_STEP_S, Target, simulate_batch
 
 FloatArray = NDArray[np.float64]
 
-#: Columns of the per-sample table, in order (units in COLUMN_UNITS).
+#: Columns of the per-sample table, in order (units: docs/campaigns.md).
 COLUMNS = (
     "index",
     "d_roll_deg", "d_pitch_deg", "d_yaw_deg",

@@ -1,0 +1,601 @@
+"""Run a Monte Carlo campaign in chunks, locally or on a Dask cluster (SPEC §8).
+
+The sample indices ``0 .. samples-1`` are cut into chunks; each chunk is one
+:func:`zpm.campaign.evaluate.evaluate` call.  A sample's perturbation comes
+from its own seeded generator and its flight uses only elementwise
+arithmetic, so its row is bit-identical whatever chunk, process, worker or
+executor computes it — the chunking is a matter of speed, never of results.
+
+Executors:
+
+* ``"local"`` — a :class:`concurrent.futures.ProcessPoolExecutor` with
+  ``workers`` processes (default ``os.cpu_count()``; fork start method on
+  Linux).  With one worker or one chunk the chunks run in this process.
+* ``"dask"`` — a ``distributed.Client`` on ``scheduler`` (e.g.
+  ``tcp://host:8786``, started with ``dask scheduler`` / ``dask worker``), or
+  without one a ``LocalCluster`` of ``workers`` (default 2) single-threaded
+  worker processes started and shut down here.  The context is scattered to
+  every worker once; one task per chunk.
+
+Finished chunks stream to an append-only store (:mod:`zpm.campaign.store`)
+as they complete, so a killed campaign resumes with ``resume=True``,
+computing only the missing samples.  At the end the columns are assembled
+from the chunk files in index order and ``campaign.json`` (summary) and
+``samples.csv`` (one row per sample) are written next to ``store/``.
+
+Memory: a campaign holds its final columns, ``samples × len(COLUMNS)``
+float64 (31 columns: 100,000 samples ≈ 25 MB), plus one in-flight chunk per
+worker (≤ 1000 samples each); no histories are kept anywhere.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zpm import control
+from zpm.campaign import analysis
+from zpm.campaign.evaluate import COLUMNS, MAGNITUDE, CampaignContext, evaluate
+from zpm.campaign.perturbations import RANGE_UNITS, CampaignError, validate_ranges
+from zpm.campaign.store import MAX_SAMPLES, ChunkStore, atomic_write, missing_ranges
+from zpm.simulate import DEFAULT_BATCH_STEP_S, Target
+
+if TYPE_CHECKING:
+    from zpm.nominal import Solution
+    from zpm.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+Chunk = tuple[int, int]
+
+EXECUTORS = ("local", "dask")
+#: Default chunking: about this many chunks per worker (load balance, resume
+#: granularity, progress), but never fewer than MIN_CHUNK nor more than
+#: MAX_CHUNK samples per chunk.  A chunk costs a fixed ~0.3 s (the RK4 steps
+#: are the same whatever the batch size) plus ~0.4 ms per sample, so few
+#: large chunks win: measured 250 samples in 0.41 s as one chunk against
+#: 1.3 s as four.  5000 samples are about 3 MB of results.
+CHUNKS_PER_WORKER = 2
+MIN_CHUNK = 250
+MAX_CHUNK = 5000
+#: Rows formatted at a time when samples.csv is written (bounds the text buffers).
+CSV_BLOCK = 1000
+#: Default number of LocalCluster workers for ``executor="dask"`` without a scheduler.
+DEFAULT_DASK_WORKERS = 2
+#: How long to wait for a Dask scheduler (and for its first worker), s.
+SCHEDULER_TIMEOUT_S = 10.0
+
+STORE_DIR = "store"
+SUMMARY_NAME = "campaign.json"
+CSV_NAME = "samples.csv"
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """A finished campaign.
+
+    summary : :func:`zpm.campaign.analysis.summarize` plus the campaign's
+        settings (as written to ``campaign.json``)
+    columns : column name → ``(samples,)`` float64 array in index order
+        (:data:`~zpm.campaign.evaluate.COLUMNS`)
+    out_dir : where ``campaign.json``, ``samples.csv`` and ``store/`` are
+    wall_time_s : wall time of this call (a resumed run counts only itself)
+    chunks_computed : chunks evaluated by this call
+    chunks_reused : finished chunks found in the store (resume)
+    chunks_discarded : unreadable chunk files found in the store, recomputed
+    """
+
+    summary: dict[str, Any]
+    columns: dict[str, FloatArray]
+    out_dir: Path
+    wall_time_s: float
+    chunks_computed: int = 0
+    chunks_reused: int = 0
+    chunks_discarded: int = 0
+
+
+# ---------------------------------------------------------------------------
+# context
+
+
+def build_context(
+    scenario: Scenario,
+    nominal: Solution,
+    factor: str,
+    seed: int,
+    ranges: dict[str, float] | None = None,
+    command_interval: float | None = None,
+    step_s: float = DEFAULT_BATCH_STEP_S,
+) -> CampaignContext:
+    """The :class:`CampaignContext` of a campaign on ``scenario`` flown with ``nominal``.
+
+    ``scenario`` is a :class:`zpm.scenario.Scenario`, ``nominal`` its
+    :class:`zpm.nominal.Solution`.  The commands are the nominal's
+    feed-forward commands (SPEC §3) every ``command_interval`` s (default the
+    scenario's), the controller gain ``K_d`` the scenario's; the target is
+    the scenario's final state.  ``ranges`` overrides the factor's default
+    half-widths (:data:`zpm.campaign.perturbations.DEFAULT_RANGES`).
+    ``step_s`` is the longest RK4 step of the batched plant simulation (s).
+    """
+    checked = validate_ranges(factor, ranges)
+    if not _is_int(seed) or int(seed) < 0:
+        raise CampaignError(f"seed: must be a non-negative integer, got {seed!r}")
+    name = getattr(nominal, "scenario_name", scenario.name)
+    if name != scenario.name:
+        raise CampaignError(
+            f"nominal: solves scenario {name!r}, not {scenario.name!r}; solve it for this scenario"
+        )
+    if not (
+        math.isclose(float(nominal.t0), scenario.t0, abs_tol=1e-9)
+        and math.isclose(float(nominal.tf), scenario.tf, rel_tol=1e-12, abs_tol=1e-9)
+    ):
+        raise CampaignError(
+            f"nominal: horizon [{nominal.t0:g}, {nominal.tf:g}] s differs from the scenario's "
+            f"[{scenario.t0:g}, {scenario.tf:g}] s; solve the nominal for this scenario"
+        )
+    interval = scenario.command_interval if command_interval is None else command_interval
+    if not _is_real(interval) or not 0.0 < float(interval) <= scenario.duration:
+        raise CampaignError(
+            f"command_interval: must be in (0, {scenario.duration:g}] s, got {interval!r}"
+        )
+    if not _is_real(step_s) or not 0.0 < float(step_s) < math.inf:
+        raise CampaignError(f"step: must be a positive finite RK4 step in s, got {step_s!r}")
+    commands = control.nominal_commands(nominal, scenario.inertia, scenario.kd, float(interval))
+    final = scenario.final
+    return CampaignContext(
+        scenario_name=scenario.name,
+        factor=factor,
+        seed=int(seed),
+        ranges=checked,
+        x0=scenario.initial.vector(),
+        t0=float(scenario.t0),
+        tf=float(scenario.tf),
+        inertia=np.array(scenario.inertia, dtype=float),
+        orbit_rate=float(scenario.orbit_rate),
+        h_sat=float(scenario.h_sat),
+        kp=float(scenario.kp),
+        kd=float(scenario.kd),
+        commands=commands,
+        target=Target(
+            omega=np.array(final.omega, dtype=float),
+            momentum=np.array(final.momentum, dtype=float),
+            quaternion=np.array(final.quaternion, dtype=float),
+        ),
+        step_s=float(step_s),
+    )
+
+
+# ---------------------------------------------------------------------------
+# argument checks and chunking
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def _is_real(value: object) -> bool:
+    return (_is_int(value) or isinstance(value, float | np.floating)) and math.isfinite(
+        float(value)  # type: ignore[arg-type]
+    )
+
+
+def _check_arguments(
+    ctx: object,
+    samples: object,
+    executor: object,
+    workers: object,
+    scheduler: object,
+    chunk_size: object,
+) -> None:
+    if not isinstance(ctx, CampaignContext):
+        raise CampaignError(
+            f"context: expected a CampaignContext (from build_context), got {type(ctx).__name__}"
+        )
+    if not _is_int(samples) or not 1 <= int(samples) <= MAX_SAMPLES:  # type: ignore[call-overload]
+        raise CampaignError(
+            f"samples: must be an integer from 1 to {MAX_SAMPLES:,}, got {samples!r}"
+        )
+    if executor not in EXECUTORS:
+        raise CampaignError(
+            f"executor: unknown executor {executor!r}; use one of {', '.join(EXECUTORS)}"
+        )
+    if workers is not None and (not _is_int(workers) or int(workers) < 1):  # type: ignore[call-overload]
+        raise CampaignError(f"workers: must be an integer >= 1, got {workers!r}")
+    if chunk_size is not None and (not _is_int(chunk_size) or int(chunk_size) < 1):  # type: ignore[call-overload]
+        raise CampaignError(f"chunk_size: must be an integer >= 1, got {chunk_size!r}")
+    if scheduler is not None:
+        if executor != "dask":
+            raise CampaignError(
+                "scheduler: only the dask executor uses a scheduler; pass --executor dask "
+                "or omit --scheduler"
+            )
+        if not isinstance(scheduler, str) or not scheduler.strip():
+            raise CampaignError(
+                f"scheduler: give an address such as tcp://HOST:8786, got {scheduler!r}"
+            )
+        if workers is not None:
+            raise CampaignError(
+                "workers: a scheduler's workers are started with `dask worker`; "
+                "omit --workers with --scheduler"
+            )
+
+
+def default_chunk_size(samples: int, workers: int) -> int:
+    """About :data:`CHUNKS_PER_WORKER` chunks per worker, clipped to [MIN_CHUNK, MAX_CHUNK]."""
+    size = math.ceil(samples / (CHUNKS_PER_WORKER * max(workers, 1)))
+    return int(min(max(size, MIN_CHUNK), MAX_CHUNK, max(samples, 1)))
+
+
+def split(ranges: Sequence[Chunk], chunk_size: int) -> list[Chunk]:
+    """Cut each ``[start, stop)`` into consecutive chunks of at most ``chunk_size``."""
+    out: list[Chunk] = []
+    for start, stop in ranges:
+        out.extend((a, min(a + chunk_size, stop)) for a in range(start, stop, chunk_size))
+    return out
+
+
+# ---------------------------------------------------------------------------
+# executors: each yields (start, stop, columns) as chunks finish
+
+
+def _evaluate_chunk(ctx: CampaignContext, start: int, stop: int) -> dict[str, FloatArray]:
+    return evaluate(ctx, range(start, stop))
+
+
+def _run_in_process(ctx: CampaignContext, chunks: list[Chunk]) -> Iterator[tuple[int, int, Any]]:
+    for start, stop in chunks:
+        yield start, stop, _evaluate_chunk(ctx, start, stop)
+
+
+def _mp_context() -> Any:
+    # fork: no re-import of the caller's __main__, workers start in milliseconds.
+    if sys.platform.startswith("linux"):
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context()
+
+
+def _run_pool(
+    ctx: CampaignContext, chunks: list[Chunk], workers: int
+) -> Iterator[tuple[int, int, Any]]:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context())
+    try:
+        # Keep a bounded number of chunks in flight so finished results are
+        # consumed (written, released) as they come.
+        todo = iter(chunks)
+        pending: dict[Future[dict[str, FloatArray]], Chunk] = {}
+
+        def refill() -> None:
+            while len(pending) < 2 * workers:
+                chunk = next(todo, None)
+                if chunk is None:
+                    return
+                pending[pool.submit(_evaluate_chunk, ctx, *chunk)] = chunk
+
+        refill()
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                start, stop = pending.pop(fut)
+                yield start, stop, fut.result()
+            refill()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def _dask_client(
+    scheduler: str | None, workers: int | None, timeout_s: float
+) -> Iterator[tuple[Any, int]]:
+    """A connected ``distributed.Client`` and its total worker threads."""
+    import logging
+
+    import distributed
+
+    cluster = None
+    try:
+        if scheduler is None:
+            cluster = distributed.LocalCluster(
+                n_workers=workers or DEFAULT_DASK_WORKERS,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                # The scheduler serves /health etc. even without a dashboard: on a
+                # free loopback port, not on 8787 (which may be taken).
+                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                silence_logs=logging.ERROR,
+            )
+            client = distributed.Client(cluster, timeout=timeout_s)
+        else:
+            try:
+                client = distributed.Client(scheduler, timeout=timeout_s)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise CampaignError(
+                    f"scheduler: cannot reach {scheduler} ({type(exc).__name__}); start one with "
+                    "`dask scheduler` or omit --scheduler for a local cluster"
+                ) from None
+        try:
+            try:
+                client.wait_for_workers(1, timeout=timeout_s)
+            except (OSError, TimeoutError) as exc:
+                if scheduler is None:
+                    raise CampaignError(
+                        f"executor: the local Dask cluster started no worker within "
+                        f"{timeout_s:g} s ({type(exc).__name__}); use --executor local"
+                    ) from None
+                raise CampaignError(
+                    f"scheduler: no workers joined {scheduler} within {timeout_s:g} s "
+                    f"({type(exc).__name__}); start some with `dask worker {scheduler}`"
+                ) from None
+            if scheduler is not None:
+                _check_worker_versions(client, scheduler)
+            info = client.scheduler_info(n_workers=-1)
+            threads = sum(int(w.get("nthreads", 1)) for w in info["workers"].values())
+            yield client, max(threads, 1)
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _versions() -> dict[str, str]:
+    import zpm
+
+    return {"zpm": zpm.__version__, "numpy": np.__version__}
+
+
+def _check_worker_versions(client: Any, scheduler: str) -> None:
+    """Every worker must fly the same code: same zpm and NumPy versions as this process."""
+    ours = _versions()
+    try:
+        theirs = client.run(_versions)
+    except Exception as exc:  # noqa: BLE001 - e.g. ModuleNotFoundError on a worker
+        raise CampaignError(
+            f"scheduler: a worker of {scheduler} cannot run zpm ({type(exc).__name__}: {exc}); "
+            "install the same zpm on every worker machine"
+        ) from None
+    for worker, versions in sorted(theirs.items()):
+        if versions != ours:
+            raise CampaignError(
+                f"scheduler: worker {worker} has {versions}, this process {ours}; "
+                "install the same zpm and numpy on every worker machine"
+            )
+
+
+def _run_dask(
+    client: Any, ctx: CampaignContext, chunks: list[Chunk]
+) -> Iterator[tuple[int, int, Any]]:
+    import distributed
+
+    ctx_future = client.scatter(ctx, broadcast=True)
+    # pure=False: random task keys, so two campaigns on one scheduler never share results.
+    futures = {
+        client.submit(_evaluate_chunk, ctx_future, start, stop, pure=False): (start, stop)
+        for start, stop in chunks
+    }
+    try:
+        for fut in distributed.as_completed(list(futures)):
+            start, stop = futures.pop(fut)
+            cols = fut.result()
+            fut.release()
+            yield start, stop, cols
+    finally:
+        if futures:
+            client.cancel(list(futures))
+        client.cancel([ctx_future])
+
+
+# ---------------------------------------------------------------------------
+# outputs
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def write_csv(path: Path, columns: dict[str, FloatArray], chunks: Sequence[Chunk]) -> None:
+    """``samples.csv``: header :data:`COLUMNS`, one row per sample in index order.
+
+    ``index`` is an integer, ``saturated`` 0/1, every other value the
+    shortest decimal that round-trips to the stored float64 (``repr``); NaN
+    (``saturation_time_s`` of a sample that never saturated) is written
+    ``nan``.  Rows are formatted chunk by chunk, so no full-table string is
+    ever built.
+    """
+    ints = {"index", "saturated"}
+
+    def write(f: IO[str]) -> None:
+        f.write(",".join(COLUMNS) + "\n")
+        for start, stop in chunks:
+            fields = [
+                (
+                    [str(int(v)) for v in columns[name][start:stop].tolist()]
+                    if name in ints
+                    else [repr(v) for v in columns[name][start:stop].tolist()]
+                )
+                for name in COLUMNS
+            ]
+            f.writelines(",".join(row) + "\n" for row in zip(*fields, strict=True))
+
+    atomic_write(path, write, text=True)
+
+
+# ---------------------------------------------------------------------------
+# the campaign
+
+
+def run_campaign(
+    ctx: CampaignContext,
+    samples: int,
+    out_dir: str | os.PathLike[str],
+    executor: str = "local",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    chunk_size: int | None = None,
+    resume: bool = False,
+    progress: bool | None = None,
+    *,
+    connect_timeout_s: float = SCHEDULER_TIMEOUT_S,
+) -> CampaignResult:
+    """Fly ``samples`` perturbed maneuvers of ``ctx`` and write the results under ``out_dir``.
+
+    Parameters
+    ----------
+    ctx : from :func:`build_context`
+    samples : number of samples, indices ``0 .. samples-1``
+    out_dir : output directory (``campaign.json``, ``samples.csv``, ``store/``)
+    executor : ``"local"`` (process pool) or ``"dask"``
+    workers : local processes (default ``os.cpu_count()``) or LocalCluster
+        workers (default 2); not allowed with ``scheduler``
+    scheduler : Dask scheduler address (``tcp://HOST:8786``); only with ``"dask"``
+    chunk_size : samples per chunk (default :func:`default_chunk_size`)
+    resume : continue the campaign already stored in ``out_dir/store``
+    progress : progress bar on stderr; ``None`` = only when stderr is a terminal
+    connect_timeout_s : how long to wait for the scheduler and its first worker
+
+    Raises :class:`CampaignError` (one line, naming the field) on bad
+    arguments, an existing store without ``resume``, a store of another
+    campaign, or an unreachable scheduler.  Results do not depend on
+    ``executor``, ``workers`` or ``chunk_size``.
+    """
+    t_start = time.perf_counter()
+    _check_arguments(ctx, samples, executor, workers, scheduler, chunk_size)
+    n = int(samples)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise CampaignError(f"out: {out} exists and is not a directory; choose another --out")
+    store = ChunkStore.open(out / STORE_DIR, ctx, n, bool(resume))
+    ctx = store.context(ctx)  # resuming: fly exactly the numbers the first run flew
+    finished, discarded = store.finished()
+    gaps = missing_ranges(finished, n)
+    remaining = sum(stop - start for start, stop in gaps)
+
+    with contextlib.ExitStack() as stack:
+        client = None
+        if executor == "local":
+            n_workers = int(workers) if workers is not None else (os.cpu_count() or 1)
+        elif remaining == 0:
+            n_workers = int(workers) if workers is not None else DEFAULT_DASK_WORKERS
+        else:
+            client, n_workers = stack.enter_context(
+                _dask_client(scheduler, workers, connect_timeout_s)
+            )
+        size = (
+            int(chunk_size)
+            if chunk_size is not None
+            else default_chunk_size(max(remaining, 1), n_workers)
+        )
+        chunks = split(gaps, size)
+        in_process = executor == "local" and (n_workers == 1 or len(chunks) <= 1)
+        store.create()
+        if not chunks:
+            stream: Iterator[tuple[int, int, Any]] = iter(())
+        elif in_process:
+            stream = _run_in_process(ctx, chunks)
+        elif executor == "local":
+            stream = _run_pool(ctx, chunks, min(n_workers, len(chunks)))
+        else:
+            stream = _run_dask(client, ctx, chunks)
+        stack.callback(getattr(stream, "close", lambda: None))
+        bar = stack.enter_context(_progress(n, n - remaining, progress))
+        computed = 0
+        for start, stop, cols in stream:
+            store.write_chunk(start, stop, cols)
+            computed += 1
+            bar.update(stop - start)
+            del cols
+
+    columns = store.assemble()
+    write_csv(out / CSV_NAME, columns, split([(0, n)], CSV_BLOCK))
+    wall = time.perf_counter() - t_start
+    summary = analysis.summarize(ctx.factor, columns, MAGNITUDE[ctx.factor])
+    summary.update(
+        {
+            "scenario": ctx.scenario_name,
+            "factor": ctx.factor,
+            "samples": n,
+            "seed": int(ctx.seed),
+            "ranges": dict(ctx.ranges),
+            "range_units": {k: RANGE_UNITS[k] for k in ctx.ranges},
+            "step_s": float(ctx.step_s),
+            "command_interval_s": store.manifest["command_interval_s"],
+            "executor": executor,
+            "scheduler": scheduler,
+            "workers": 1 if in_process else min(n_workers, max(len(chunks), 1)),
+            "in_process": in_process,
+            "chunk_size": size,
+            "chunks_computed": computed,
+            "chunks_reused": len(finished),
+            "chunks_discarded": discarded,
+            "resumed": bool(resume) and bool(finished),
+            "wall_time_s": wall,
+            "columns": list(COLUMNS),
+            "files": {"summary": SUMMARY_NAME, "samples": CSV_NAME, "store": STORE_DIR},
+        }
+    )
+    summary = _jsonable(summary)
+    text = json.dumps(summary, indent=2, allow_nan=False) + "\n"
+    atomic_write(out / SUMMARY_NAME, lambda f: f.write(text), text=True)
+    return CampaignResult(
+        summary=summary,
+        columns=columns,
+        out_dir=out,
+        wall_time_s=wall,
+        chunks_computed=computed,
+        chunks_reused=len(finished),
+        chunks_discarded=discarded,
+    )
+
+
+@contextlib.contextmanager
+def _progress(total: int, initial: int, progress: bool | None) -> Iterator[Any]:
+    from tqdm import tqdm
+
+    class Bar(tqdm):
+        # No monitor thread: the local executor forks its workers after the
+        # bar exists, and a fork should not copy a running thread.
+        monitor_interval = 0
+
+    disable = None if progress is None else not progress
+    with Bar(
+        total=total,
+        initial=initial,
+        unit="sample",
+        desc="campaign",
+        file=sys.stderr,
+        disable=disable,
+        dynamic_ncols=True,
+    ) as bar:
+        yield bar
+
+
+__all__ = [
+    "CampaignResult",
+    "build_context",
+    "default_chunk_size",
+    "run_campaign",
+    "split",
+    "write_csv",
+]

@@ -1,0 +1,175 @@
+"""A campaign on a real Dask cluster started with Dask's own commands (loopback only).
+
+One ``dask scheduler`` process and one ``dask worker --nworkers 2`` process
+(two single-threaded worker processes under nannies), exactly as on a real
+cluster, only all on 127.0.0.1.  Every wait is bounded; everything started
+here is stopped in ``finally``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from zpm.campaign.evaluate import COLUMNS, CampaignContext, evaluate
+from zpm.campaign.perturbations import CampaignError
+from zpm.campaign.runner import build_context, run_campaign
+
+distributed = pytest.importorskip("distributed")
+
+DASK = Path(sys.executable).parent / "dask"
+SAMPLES = 60
+STARTUP_TIMEOUT_S = 60.0
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    # Own session: the worker's nanny and worker children are stopped with it.
+    with open(log, "wb") as f:
+        return subprocess.Popen(
+            [str(DASK), *args],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is not None:
+        return
+    for sig, wait_s in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 10.0)):
+        try:
+            os.killpg(proc.pid, sig)  # the group this test started (start_new_session)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _logs(paths: list[Path]) -> str:
+    return "\n".join(f"--- {p.name}\n{p.read_text(errors='replace')[-3000:]}" for p in paths)
+
+
+@pytest.fixture(scope="module")
+def ctx(iss12: Any, nominal12_z: Any) -> CampaignContext:
+    return build_context(iss12, nominal12_z, "attitude", 31)
+
+
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """A ``dask scheduler`` on a free loopback port (no workers yet)."""
+    if not DASK.exists():
+        pytest.skip(f"no dask command next to {sys.executable}")
+    tmp = tmp_path_factory.mktemp("dask")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    log = tmp / "scheduler.log"
+    proc = _start(
+        [
+            "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+            "--dashboard-address", "127.0.0.1:0", "--idle-timeout", "600",
+        ],
+        log,
+    )  # fmt: skip
+    info: dict[str, Any] = {"address": address, "tmp": tmp, "procs": [proc], "logs": [log]}
+    try:
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while True:  # until it accepts connections
+            assert proc.poll() is None, _logs([log])
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "scheduler did not start\n" + _logs([log])
+                time.sleep(0.2)
+        yield info
+    finally:
+        for p in reversed(info["procs"]):
+            _stop(p)
+
+
+def test_scheduler_without_workers_is_reported(
+    scheduler: dict[str, Any], ctx: CampaignContext, tmp_path: Path
+) -> None:
+    with pytest.raises(CampaignError) as err:
+        run_campaign(
+            ctx, 5, tmp_path / "c", executor="dask", scheduler=scheduler["address"],
+            connect_timeout_s=1.0, progress=False,
+        )  # fmt: skip
+    msg = str(err.value)
+    assert msg.startswith("scheduler: no workers joined") and "dask worker" in msg
+    assert "\n" not in msg
+    assert not (tmp_path / "c" / "store").exists()
+
+
+def test_campaign_on_dask_scheduler_and_workers(
+    scheduler: dict[str, Any], ctx: CampaignContext, tmp_path: Path
+) -> None:
+    address, tmp = scheduler["address"], scheduler["tmp"]
+    log = tmp / "workers.log"
+    scheduler["logs"].append(log)
+    scheduler["procs"].append(
+        _start(
+            [
+                "worker",
+                address,
+                "--nworkers",
+                "2",
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+                "--host",
+                "127.0.0.1",
+                "--local-directory",
+                str(tmp / "workers"),
+                "--death-timeout",
+                "60",
+            ],
+            log,
+        )  # fmt: skip
+    )
+    with distributed.Client(address, timeout=STARTUP_TIMEOUT_S) as client:
+        try:
+            client.wait_for_workers(2, timeout=STARTUP_TIMEOUT_S)
+        except TimeoutError:
+            pytest.fail("2 workers did not join\n" + _logs(scheduler["logs"]))
+
+    res = run_campaign(
+        ctx, SAMPLES, tmp_path / "c", executor="dask", scheduler=address, chunk_size=15,
+        progress=False,
+    )  # fmt: skip
+    reference = evaluate(ctx, range(SAMPLES))
+    for name in COLUMNS:
+        assert np.array_equal(res.columns[name], reference[name], equal_nan=True), name
+    assert res.chunks_computed == 4
+    assert res.summary["executor"] == "dask"
+    assert res.summary["scheduler"] == address
+    assert res.summary["workers"] == 2
+    assert 0 < res.summary["failures"] < SAMPLES
+
+    # The cluster outlives the campaign: the same workers serve a second one
+    # (fresh task keys, no stale results), with the default chunking.
+    again = run_campaign(
+        ctx, SAMPLES, tmp_path / "again", executor="dask", scheduler=address, progress=False
+    )
+    for name in COLUMNS:
+        assert np.array_equal(again.columns[name], reference[name], equal_nan=True), name
