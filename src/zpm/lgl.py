@@ -50,8 +50,13 @@ class LGL:
         return to_time(self.tau, t_a, t_b)
 
     def interpolation_matrix(self, tau_at: ArrayLike) -> FloatArray:
-        """Matrix ``P`` with ``P @ values`` = barycentric interpolant at ``tau_at``."""
-        return interpolation_matrix(self.tau, tau_at)
+        """Matrix ``P`` with ``P @ values`` = barycentric interpolant at ``tau_at``.
+
+        The barycentric weights of the grid are computed once (cached
+        interpolator of the identity), so this costs ``O(len(tau_at) · N)``.
+        """
+        at = np.atleast_1d(np.asarray(tau_at, dtype=float))
+        return np.atleast_2d(np.asarray(_identity_interpolator(self.order)(at)))
 
 
 def to_time(tau: ArrayLike, t_a: float, t_b: float) -> FloatArray:
@@ -79,6 +84,12 @@ def _grid(order: int) -> LGL:
     for arr in (tau, weights, diff):
         arr.setflags(write=False)
     return LGL(order=order, tau=tau, weights=weights, diff=diff)
+
+
+@lru_cache(maxsize=64)
+def _identity_interpolator(order: int) -> BarycentricInterpolator:
+    grid = _grid(order)
+    return BarycentricInterpolator(grid.tau, np.eye(grid.size))
 
 
 def lgl(order: int) -> LGL:

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from zpm import attitude
-from zpm.lgl import interpolation_matrix, lgl, to_tau
+from zpm.lgl import lgl, to_tau
 from zpm.nominal.transcription import NLPResult
 
 FloatArray = NDArray[np.float64]
@@ -127,8 +127,12 @@ class Solution:
             raise ValueError(
                 f"time outside the maneuver [{self.t0}, {self.tf}] s: [{ta.min()}, {ta.max()}]"
             )
-        tau = to_tau(np.clip(ta, self.t0, self.tf), self.t0, self.tf)
-        return interpolation_matrix(lgl(self.order).tau, tau) @ values
+        return self.interpolation_matrix(ta) @ values
+
+    def interpolation_matrix(self, t: ArrayLike) -> FloatArray:
+        """Barycentric interpolation matrix from the nodes to times ``t`` (clipped to the horizon)."""
+        ta = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.t0, self.tf)
+        return lgl(self.order).interpolation_matrix(to_tau(ta, self.t0, self.tf))
 
     def state_at(self, t: ArrayLike) -> FloatArray:
         """States at times ``t`` (barycentric interpolation; unit quaternion)."""

@@ -1,0 +1,285 @@
+"""One correction: measured error → corrected trajectory and commands (SPEC §7.3–7.4).
+
+:class:`Corrector` holds a formulation-S nominal and a law (``"noc"`` or
+``"mpc"``).  :meth:`Corrector.correct` does the whole real-time job —
+interpolate the nominal on the LGL nodes of ``[t_c, t_f]``, linearise,
+assemble, solve the TPBVP, recover ``δu`` — and returns the corrected
+trajectory ``x* + δx``, ``u* + δu`` in physical units.  :meth:`Corrector.gain`
+precomputes the same map as a matrix for a fixed update time (the flight-
+software mode); :meth:`PrecomputedGain.correct` is then a matrix–vector
+product.  Every correction is computed against the original nominal.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from zpm import attitude
+from zpm.control import Commands, feedforward_commands
+from zpm.correction import tpbvp
+from zpm.correction.laws import LAWS, CorrectionError, LawMatrices, check_weights, law_matrices
+from zpm.correction.linearize import N_CONTROLS, N_REDUCED, linearize
+from zpm.lgl import lgl
+from zpm.nominal.problem import initial_slack, scales_for
+from zpm.nominal.solution import Solution
+
+FloatArray = NDArray[np.float64]
+
+SOLVERS = ("fast", "reference")
+#: Fast solver: LGL order of each segment, and segments per full maneuver length
+#: (a horizon [t_c, t_f] gets ceil(SEGMENTS · (t_f − t_c) / (t_f − t_0)) of them).
+DEFAULT_SEGMENT_ORDER = 10
+DEFAULT_SEGMENTS = 6
+#: Index of δa in the reduced variation (its terminal condition is redundant, tpbvp.solve_fast).
+SLACK = 9
+#: Reference solver: one LGL segment of this order.
+DEFAULT_REFERENCE_ORDER = 48
+#: A relative residual above this means the linear problem is inconsistent or
+#: singular.  The reference's weighted least-squares residual is 1 for a target
+#: the linear dynamics cannot reach at all; a consistent problem leaves
+#: discretisation error plus the second-order mismatch of the measured slack
+#: (measured 2e-4 … 2e-2 on 12A.1 at order 48).  The fast solver's is round-off.
+RESIDUAL_LIMIT = 0.25
+
+
+@dataclass(frozen=True)
+class Correction:
+    """A corrected trajectory on the LGL nodes of ``[t_c, t_f]``, physical units.
+
+    ``states`` (K, 11) ``[ω, h, q, a]``, ``controls`` (K, 4) ``[u, u_a]``;
+    ``dx`` (K, 10) the scaled reduced variation ``[δω̂, δĥ, δθ, δâ]`` and ``du``
+    (K, 4) the scaled control variation; ``residual`` the relative (T1)
+    residual; ``compute_time_s`` the wall time of the whole correction.
+    """
+
+    law: str
+    t_c: float
+    tf: float
+    mesh: tpbvp.Mesh
+    times: FloatArray
+    states: FloatArray
+    controls: FloatArray
+    dx: FloatArray
+    du: FloatArray
+    residual: float
+    compute_time_s: float
+
+    def _interp(self, values: FloatArray, t: ArrayLike) -> FloatArray:
+        return self.mesh.interpolation_matrix(t) @ values
+
+    def state_at(self, t: ArrayLike) -> FloatArray:
+        x = self._interp(self.states, t)
+        x[:, 6:10] = attitude.normalize(x[:, 6:10])
+        return x
+
+    def control_at(self, t: ArrayLike) -> FloatArray:
+        return self._interp(self.controls, t)
+
+    def commands(self, times: ArrayLike, inertia: ArrayLike, kd: float) -> Commands:
+        """Feed-forward commands (SPEC §3 rule) of the corrected trajectory at ``times``."""
+        t = np.asarray(times, dtype=float)
+        x = self.state_at(t)
+        return feedforward_commands(
+            t, x[:, 6:10], x[:, 0:3], self.control_at(t)[:, 0:3], inertia, kd
+        )
+
+
+def measured_error(nominal: Solution, scenario: Any, t_c: float, x_meas: ArrayLike) -> FloatArray:
+    """Scaled reduced error ``δx_c = [δω̂, δĥ, δθ, δâ]`` of a measured ``[ω, h, q]`` (SPEC §7.4).
+
+    ``δθ = 2·vec(q*⁻¹ ⊗ q)`` (sign with non-negative scalar part); the
+    slack part from the measured momentum, ``a = √(2(h_max² − |h|²))``
+    (zero when ``|h| ≥ h_max``).
+    """
+    x = np.asarray(x_meas, dtype=float)
+    if x.shape != (10,) or not np.all(np.isfinite(x)):
+        raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
+    sc = scales_for(scenario)
+    xs = nominal.state_at(t_c)[0]
+    qe = attitude.multiply(attitude.conjugate(xs[6:10]), attitude.normalize(x[6:10]))
+    if qe[0] < 0.0:
+        qe = -qe
+    a_meas = float(initial_slack(x[3:6], scenario.h_max))
+    dx = np.concatenate([x[0:3] - xs[0:3], x[3:6] - xs[3:6], 2.0 * qe[1:4], [a_meas - xs[10]]])
+    unit = np.concatenate([np.full(3, sc.rate), np.full(3, sc.momentum), np.ones(3), [sc.momentum]])
+    return np.asarray(dx / unit, dtype=float)
+
+
+class Corrector:
+    """NOC or linear MPC about a formulation-S nominal (SPEC §7).
+
+    Parameters
+    ----------
+    nominal : formulation-S solution of ``scenario`` (costates included)
+    law : ``"noc"`` (second variation, (N1')) or ``"mpc"`` (weights ``q``, ``r``)
+    q, r : MPC weights on the scaled reduced variables (default 0 and I)
+    solver : ``"fast"`` (segmented LGL, sparse LU) or ``"reference"`` (one LGL
+        segment, least squares; SPEC §7.3)
+    order : LGL order per segment (fast) or of the single segment (reference)
+    segments : fast solver's segments per full maneuver length
+    """
+
+    def __init__(
+        self,
+        nominal: Solution,
+        scenario: Any,
+        law: str = "noc",
+        q: ArrayLike | None = None,
+        r: ArrayLike | None = None,
+        solver: str = "fast",
+        order: int | None = None,
+        segments: int = DEFAULT_SEGMENTS,
+    ) -> None:
+        if law not in LAWS:
+            raise CorrectionError(f"guidance law must be one of {', '.join(LAWS)}, got {law!r}")
+        if solver not in SOLVERS:
+            raise CorrectionError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        if nominal.formulation != "slack":
+            raise CorrectionError("corrections need a formulation-S nominal (formulation 'slack')")
+        self.nominal = nominal
+        self.scenario = scenario
+        self.law = law
+        default = DEFAULT_SEGMENT_ORDER if solver == "fast" else DEFAULT_REFERENCE_ORDER
+        self.order = int(default if order is None else order)
+        lgl(self.order)
+        if int(segments) < 1:
+            raise CorrectionError(f"segments must be at least 1, got {segments}")
+        self.segments = int(segments)
+        self.q: FloatArray | None = None
+        self.r: FloatArray | None = None
+        if law == "mpc":
+            self.q, self.r = check_weights(q, r)
+        self.solver = solver
+        self.scales = scales_for(scenario)
+        self._x_unit = self.scales.state("slack")
+        self._u_unit = self.scales.control("slack")
+
+    # -- pieces ----------------------------------------------------------------------------
+    def _check_time(self, t_c: float) -> None:
+        if not np.isfinite(t_c) or not (self.nominal.t0 <= t_c < self.nominal.tf):
+            raise CorrectionError(
+                f"correction time {t_c} s is outside the maneuver [{self.nominal.t0}, "
+                f"{self.nominal.tf}) s"
+            )
+
+    def mesh(self, t_c: float) -> tpbvp.Mesh:
+        """Correction grid on ``[t_c, t_f]`` in scaled time."""
+        self._check_time(t_c)
+        nom = self.nominal
+        if self.solver == "reference":
+            segs = 1
+        else:
+            segs = max(1, int(np.ceil(self.segments * (nom.tf - t_c) / (nom.tf - nom.t0) - 1e-9)))
+        return tpbvp.Mesh(t_c / self.scales.time, nom.tf / self.scales.time, segs, self.order)
+
+    def matrices(self, t_c: float) -> tuple[tpbvp.Mesh, FloatArray, LawMatrices, Any]:
+        """Mesh (scaled time), node times (s) and law matrices on ``[t_c, t_f]``."""
+        mesh = self.mesh(t_c)
+        times = mesh.times * self.scales.time
+        times[0], times[-1] = t_c, self.nominal.tf  # exact ends despite the scaling round trip
+        lin = linearize(self.nominal, self.scenario, times)
+        return mesh, times, law_matrices(lin, self.law, self.q, self.r), lin
+
+    def _assemble(
+        self,
+        t_c: float,
+        mesh: tpbvp.Mesh,
+        times: FloatArray,
+        lin: Any,
+        mats: LawMatrices,
+        dx: FloatArray,
+        lam: FloatArray,
+        residual: float,
+        started: float,
+    ) -> Correction:
+        z = np.concatenate([dx, lam], axis=1)
+        du = np.einsum("kij,kj->ki", mats.G, z)[:, :N_CONTROLS]
+        x_nom = lin.x * self._x_unit
+        u_nom = lin.u * self._u_unit
+        states = x_nom.copy()
+        states[:, 0:3] += dx[:, 0:3] * self.scales.rate
+        states[:, 3:6] += dx[:, 3:6] * self.scales.momentum
+        dq = np.concatenate([np.ones((times.size, 1)), 0.5 * dx[:, 6:9]], axis=1)
+        states[:, 6:10] = attitude.normalize(attitude.multiply(x_nom[:, 6:10], dq))
+        states[:, 10] += dx[:, 9] * self.scales.momentum
+        controls = u_nom + du * self._u_unit
+        if not residual <= RESIDUAL_LIMIT or not np.all(np.isfinite(states)):
+            raise CorrectionError(
+                f"{self.law} correction at t = {t_c:.1f} s is inconsistent: relative TPBVP "
+                f"residual {residual:.2e} > {RESIDUAL_LIMIT:g}; not flown"
+            )
+        return Correction(
+            law=self.law,
+            t_c=float(t_c),
+            tf=float(self.nominal.tf),
+            mesh=tpbvp.Mesh(float(t_c), float(self.nominal.tf), mesh.segments, mesh.order),
+            times=times,
+            states=states,
+            controls=controls,
+            dx=dx,
+            du=du,
+            residual=residual,
+            compute_time_s=time.perf_counter() - started,
+        )
+
+    # -- the real-time call ------------------------------------------------------------------
+    def correct(self, t_c: float, x_meas: ArrayLike) -> Correction:
+        """Full correction from the measured state ``[ω, h, q]`` at ``t_c`` (physical units)."""
+        started = time.perf_counter()
+        self._check_time(t_c)
+        return self.correct_error(
+            t_c, measured_error(self.nominal, self.scenario, t_c, x_meas), started
+        )
+
+    def correct_error(self, t_c: float, dx0: ArrayLike, started: float | None = None) -> Correction:
+        """Correction for a given scaled reduced error ``δx_c`` (see :func:`measured_error`)."""
+        started = time.perf_counter() if started is None else started
+        dx0 = np.asarray(dx0, dtype=float)
+        if dx0.shape != (N_REDUCED,) or not np.all(np.isfinite(dx0)):
+            raise CorrectionError(f"state error must be {N_REDUCED} finite numbers")
+        mesh, times, mats, lin = self.matrices(t_c)
+        if self.solver == "fast":
+            sol = tpbvp.solve_fast(mesh, mats.M, dx0, free=SLACK)
+        else:
+            sol = tpbvp.solve_reference(mesh, mats.M, dx0)
+        return self._assemble(t_c, mesh, times, lin, mats, sol.dx, sol.lam, sol.residual, started)
+
+    def gain(self, t_c: float) -> PrecomputedGain:
+        """Precompute the correction map at update time ``t_c`` (flight-software mode)."""
+        mesh, times, mats, lin = self.matrices(t_c)
+        gain = tpbvp.Gain.from_fast(mesh, mats.M, free=SLACK)
+        residual = gain.residual
+        if not residual <= RESIDUAL_LIMIT:
+            raise CorrectionError(
+                f"{self.law} gain at t = {t_c:.1f} s is inconsistent: relative TPBVP residual "
+                f"{residual:.2e} > {RESIDUAL_LIMIT:g}"
+            )
+        return PrecomputedGain(self, float(t_c), mesh, times, lin, mats, gain, residual)
+
+
+@dataclass(frozen=True)
+class PrecomputedGain:
+    """``z = K δx_c`` for one update time; :meth:`correct` is a matrix–vector product."""
+
+    corrector: Corrector
+    t_c: float
+    mesh: tpbvp.Mesh
+    times: FloatArray
+    lin: Any
+    mats: LawMatrices
+    gain: tpbvp.Gain
+    residual: float
+
+    def correct(self, x_meas: ArrayLike) -> Correction:
+        """Correction at this gain's update time: one matrix–vector product."""
+        started = time.perf_counter()
+        dx0 = measured_error(self.corrector.nominal, self.corrector.scenario, self.t_c, x_meas)
+        dx, lam = self.gain.apply(dx0)
+        return self.corrector._assemble(
+            self.t_c, self.mesh, self.times, self.lin, self.mats, dx, lam, self.residual, started
+        )

@@ -1,0 +1,174 @@
+"""Linearisation of formulation S along a nominal (SPEC §6).
+
+Jacobians ``A = ∂f/∂x``, ``B = ∂f/∂u`` (L1), the path-equality Jacobians
+``g_x``, ``g_u`` of (S1) (L2) and the Hamiltonian Hessians ``H_xx``,
+``H_xu``, ``H_uu`` of (H1) are computed by CasADi's algorithmic
+differentiation of the same scaled model the nominal was optimised with
+(:mod:`zpm.nominal.model`), evaluated on the nominal's interpolated states,
+controls, costates and path multiplier.  Everything here is in the scaled
+units of SPEC §5.4.
+
+Quaternion variations (the choice SPEC §6 leaves open): zpm uses the
+3-parameter attitude error ``δθ = 2·vec(q*⁻¹ ⊗ q)``, body axes, so the
+variational state is ``δx = [δω, δh, δθ, δa]`` (n = 10) and the TPBVP is
+full rank.  With ``E(q) = ½ T(q)[:, 1:4]`` (``δq = E δθ`` to first order,
+``EᵀE = ¼ I``), ``P = diag(I₆, E, 1)`` and ``P⁺ = diag(I₆, 4Eᵀ, 1)``:
+
+    A_r = P⁺ A P + Ṗ⁺ P,   B_r = P⁺ B,   g_x,r = g_x P,
+    H_xx,r = Pᵀ H_xx P,    H_xu,r = Pᵀ H_xu,
+
+where ``Ṗ⁺`` uses ``Ė = ½ T(q̇*)[:, 1:4]``.  (The normal component of δq is
+of second order and drops out of the first-order correction.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from zpm import attitude
+from zpm.nominal import model
+from zpm.nominal.problem import scaled_parameters, scales_for
+from zpm.nominal.solution import Solution
+
+FloatArray = NDArray[np.float64]
+
+N_FULL = 11  # [ω, h, q, a]
+N_REDUCED = 10  # [δω, δh, δθ, δa]
+N_CONTROLS = 4  # [u, u_a]
+
+
+@lru_cache(maxsize=1)
+def _derivatives() -> ca.Function:
+    fns = model.model_functions("slack")
+    x = ca.SX.sym("x", N_FULL)
+    u = ca.SX.sym("u", N_CONTROLS)
+    lam = ca.SX.sym("lam", N_FULL)
+    mu = ca.SX.sym("mu", 1)
+    p = ca.SX.sym("p", model.n_params("slack"))
+    f = fns.dynamics(x, u, p)
+    g = fns.path(x, u, p)
+    h = fns.hamiltonian(x, u, lam, mu, p)
+    hx = ca.gradient(h, x)
+    hu = ca.gradient(h, u)
+    outs = [
+        f,
+        ca.jacobian(f, x),
+        ca.jacobian(f, u),
+        ca.jacobian(g, x),
+        ca.jacobian(g, u),
+        ca.jacobian(hx, x),
+        ca.jacobian(hx, u),
+        ca.jacobian(hu, u),
+    ]
+    return ca.Function("linearize", [x, u, lam, mu, p], outs)
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """Reduced, scaled linear model at times ``t`` (K,) along the nominal.
+
+    Shapes: ``A`` (K, 10, 10), ``B`` (K, 10, 4), ``gx`` (K, 1, 10), ``gu``
+    (K, 1, 4), ``Hxx`` (K, 10, 10), ``Hxu`` (K, 10, 4), ``Huu`` (K, 4, 4);
+    ``x``/``u``/``lam``/``mu`` the scaled nominal there.
+    """
+
+    t: FloatArray
+    x: FloatArray
+    u: FloatArray
+    lam: FloatArray
+    mu: FloatArray
+    A: FloatArray
+    B: FloatArray
+    gx: FloatArray
+    gu: FloatArray
+    Hxx: FloatArray
+    Hxu: FloatArray
+    Huu: FloatArray
+
+
+def attitude_map(q: ArrayLike) -> FloatArray:
+    """``E(q) = ½ T(q)[:, 1:4]``: ``δq ≈ E δθ`` (stacked (K, 4, 3))."""
+    return 0.5 * attitude.product_matrix(q)[..., :, 1:4]
+
+
+def reduction(q: FloatArray, q_dot: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``P`` (K, 11, 10), ``P⁺`` (K, 10, 11) and ``Ṗ⁺`` (K, 10, 11) of the module docstring."""
+    k = q.shape[0]
+    e = attitude_map(q)
+    e_dot = 0.5 * attitude.product_matrix(q_dot)[..., :, 1:4]
+    p = np.zeros((k, N_FULL, N_REDUCED))
+    pp = np.zeros((k, N_REDUCED, N_FULL))
+    pp_dot = np.zeros((k, N_REDUCED, N_FULL))
+    idx = np.arange(6)
+    p[:, idx, idx] = 1.0
+    pp[:, idx, idx] = 1.0
+    p[:, 6:10, 6:9] = e
+    pp[:, 6:9, 6:10] = 4.0 * np.swapaxes(e, 1, 2)
+    pp_dot[:, 6:9, 6:10] = 4.0 * np.swapaxes(e_dot, 1, 2)
+    p[:, 10, 9] = 1.0
+    pp[:, 9, 10] = 1.0
+    return p, pp, pp_dot
+
+
+def scaled_nominal(
+    nominal: Solution, scenario: object, t: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Nominal ``(x̂, û, λ̂, μ̂)`` at times ``t`` in scaled units (barycentric interpolation)."""
+    sc = scales_for(scenario)  # type: ignore[arg-type]
+    interp = nominal.interpolation_matrix(t)
+    x = interp @ nominal.states
+    x[:, 6:10] = attitude.normalize(x[:, 6:10])
+    x = x / sc.state("slack")
+    u = (interp @ nominal.controls) / sc.control("slack")
+    lam = (interp @ nominal.costates) / sc.costate("slack")
+    mu = (interp @ nominal.path_multipliers) / sc.path_multiplier("slack")
+    return x, u, lam, mu
+
+
+def linearize(nominal: Solution, scenario: object, t: ArrayLike) -> Linearization:
+    """Reduced scaled Jacobians and Hessians (SPEC §6) at times ``t`` along ``nominal``.
+
+    ``nominal`` must be a formulation-S solution of ``scenario``.
+    """
+    if nominal.formulation != "slack":
+        raise ValueError(
+            "corrections linearise formulation S: solve the nominal with formulation='slack'"
+        )
+    ta = np.atleast_1d(np.asarray(t, dtype=float))
+    x, u, lam, mu = scaled_nominal(nominal, scenario, ta)
+    params = scaled_parameters(scenario, "slack")  # type: ignore[arg-type]
+    k = ta.size
+    fn = _derivatives().map(k)
+    outs = fn(x.T, u.T, lam.T, mu[None, :], np.tile(params, (k, 1)).T)
+    f = np.asarray(outs[0]).T  # (K, 11)
+
+    def stack(m: ca.DM, rows: int) -> FloatArray:
+        # map() concatenates the per-node matrices horizontally: (rows, K*cols)
+        arr = np.asarray(m)
+        cols = arr.shape[1] // k
+        return arr.reshape(rows, k, cols).transpose(1, 0, 2)
+
+    a_f, b_f = stack(outs[1], N_FULL), stack(outs[2], N_FULL)
+    gx_f, gu_f = stack(outs[3], 1), stack(outs[4], 1)
+    hxx_f, hxu_f, huu_f = stack(outs[5], N_FULL), stack(outs[6], N_FULL), stack(outs[7], N_CONTROLS)
+    p, pp, pp_dot = reduction(x[:, 6:10], f[:, 6:10])
+    pt = np.swapaxes(p, 1, 2)
+    return Linearization(
+        t=ta,
+        x=x,
+        u=u,
+        lam=lam,
+        mu=mu,
+        A=pp @ a_f @ p + pp_dot @ p,
+        B=pp @ b_f,
+        gx=gx_f @ p,
+        gu=gu_f,
+        Hxx=pt @ hxx_f @ p,
+        Hxu=pt @ hxu_f,
+        Huu=huu_f,
+    )
