@@ -294,6 +294,27 @@ def test_realtime_case_all_modes(iss12: scenario.Scenario, nominal12_s: Solution
             print(guidance, interval, r.peak_momentum, r.attitude_error_deg, r.rate_error_mdeg_s)
 
 
+def test_precomputed_gains_fly_like_full_corrections(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    x0 = perturbed_state(iss12.initial.vector(), iss12.realtime_perturbation)
+    corrector = Corrector(nominal12_s, iss12, "noc")
+    gains = {t: corrector.gain(t) for t in update_schedule(iss12.t0, iss12.tf, 1000.0)}
+    with_gains = fly_guided(iss12, nominal12_s, "noc", 1000.0, x0=x0, gains=gains).flight
+    full = fly_guided(iss12, nominal12_s, "noc", 1000.0, x0=x0).flight
+    assert with_gains.peak_momentum == pytest.approx(full.peak_momentum, rel=1e-6)
+    assert with_gains.attitude_error_deg == pytest.approx(
+        full.attitude_error_deg, rel=1e-3, abs=1e-6
+    )
+    # the gain's commands equal the full correction's to first order
+    t_c = 1000.0
+    xm = nominal12_s.state_at(t_c)[0][:10] + np.r_[1e-5, -1e-5, 0, 200.0, -100.0, 50.0, 0, 0, 0, 0]
+    cmd = gains[t_c].commands(xm)
+    ref = corrector.correct(t_c, xm).commands(cmd.times, iss12.inertia, iss12.kd)
+    np.testing.assert_allclose(cmd.quaternions, ref.quaternions, atol=1e-9)
+    np.testing.assert_allclose(cmd.rates, ref.rates, rtol=0, atol=1e-12)
+
+
 def test_reoptimisation_mode(iss12: scenario.Scenario, nominal12_s: Solution) -> None:
     x0 = perturbed_state(iss12.initial.vector(), iss12.realtime_perturbation)
     f = fly_guided(iss12, nominal12_s, "reopt", None, x0=x0)

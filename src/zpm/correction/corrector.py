@@ -89,6 +89,27 @@ class Correction:
         )
 
 
+def error_units(scenario: Any) -> FloatArray:
+    """Units of the reduced variation ``[δω, δh, δθ, δa]`` (physical = scaled · unit)."""
+    sc = scales_for(scenario)
+    return np.concatenate([np.full(3, sc.rate), np.full(3, sc.momentum), np.ones(3), [sc.momentum]])
+
+
+def reduced_error(
+    x_star: FloatArray, x_meas: ArrayLike, h_max: float, units: FloatArray
+) -> FloatArray:
+    """``δx_c`` of measured ``[ω, h, q]`` (10,) or (S, 10) against nominal ``[ω, h, q, a]`` (11,)."""
+    x = np.asarray(x_meas, dtype=float)
+    q = x[..., 6:10] / np.linalg.norm(x[..., 6:10], axis=-1, keepdims=True)
+    qe = attitude.multiply(attitude.conjugate(x_star[6:10]), q)
+    qe = np.where(qe[..., :1] < 0.0, -qe, qe)
+    a_meas = initial_slack(x[..., 3:6], h_max)
+    dx = np.concatenate(
+        [x[..., 0:6] - x_star[0:6], 2.0 * qe[..., 1:4], (a_meas - x_star[10])[..., None]], axis=-1
+    )
+    return np.asarray(dx / units, dtype=float)
+
+
 def measured_error(nominal: Solution, scenario: Any, t_c: float, x_meas: ArrayLike) -> FloatArray:
     """Scaled reduced error ``δx_c = [δω̂, δĥ, δθ, δâ]`` of a measured ``[ω, h, q]`` (SPEC §7.4).
 
@@ -99,15 +120,7 @@ def measured_error(nominal: Solution, scenario: Any, t_c: float, x_meas: ArrayLi
     x = np.asarray(x_meas, dtype=float)
     if x.shape != (10,) or not np.all(np.isfinite(x)):
         raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
-    sc = scales_for(scenario)
-    xs = nominal.state_at(t_c)[0]
-    qe = attitude.multiply(attitude.conjugate(xs[6:10]), attitude.normalize(x[6:10]))
-    if qe[0] < 0.0:
-        qe = -qe
-    a_meas = float(initial_slack(x[3:6], scenario.h_max))
-    dx = np.concatenate([x[0:3] - xs[0:3], x[3:6] - xs[3:6], 2.0 * qe[1:4], [a_meas - xs[10]]])
-    unit = np.concatenate([np.full(3, sc.rate), np.full(3, sc.momentum), np.ones(3), [sc.momentum]])
-    return np.asarray(dx / unit, dtype=float)
+    return reduced_error(nominal.state_at(t_c)[0], x, scenario.h_max, error_units(scenario))
 
 
 class Corrector:
@@ -249,8 +262,12 @@ class Corrector:
             sol = tpbvp.solve_reference(mesh, mats.M, dx0)
         return self._assemble(t_c, mesh, times, lin, mats, sol.dx, sol.lam, sol.residual, started)
 
-    def gain(self, t_c: float) -> PrecomputedGain:
-        """Precompute the correction map at update time ``t_c`` (flight-software mode)."""
+    def gain(self, t_c: float, command_times: ArrayLike | None = None) -> PrecomputedGain:
+        """Precompute the correction map at update time ``t_c`` (flight-software mode).
+
+        ``command_times`` (default: every scenario command interval from
+        ``t_c``) are where :meth:`PrecomputedGain.commands` produces commands.
+        """
         mesh, times, mats, lin = self.matrices(t_c)
         gain = tpbvp.Gain.from_fast(mesh, mats.M, free=SLACK)
         residual = gain.residual
@@ -259,7 +276,15 @@ class Corrector:
                 f"{self.law} gain at t = {t_c:.1f} s is inconsistent: relative TPBVP residual "
                 f"{residual:.2e} > {RESIDUAL_LIMIT:g}"
             )
-        return PrecomputedGain(self, float(t_c), mesh, times, lin, mats, gain, residual)
+        if command_times is None:
+            step = float(self.scenario.command_interval)
+            command_times = t_c + step * np.arange(
+                int(np.ceil((self.nominal.tf - t_c) / step - 1e-9))
+            )
+        cmd = _command_map(
+            self, mesh, times, lin, mats, gain, np.asarray(command_times, dtype=float)
+        )
+        return PrecomputedGain(self, float(t_c), mesh, times, lin, mats, gain, residual, cmd)
 
 
 @dataclass(frozen=True)
@@ -274,6 +299,31 @@ class PrecomputedGain:
     mats: LawMatrices
     gain: tpbvp.Gain
     residual: float
+    command_map: _CommandMap
+
+    def commands(self, x_meas: ArrayLike) -> Commands:
+        """Corrected commands for a measured ``[ω, h, q]``: one matrix–vector product.
+
+        The map from ``δx_c`` to the attitude and rate commands is linear
+        (first order, like the correction itself); only the quaternions are
+        re-normalised afterwards.
+        """
+        m = self.command_map
+        x = np.asarray(x_meas, dtype=float)
+        if x.shape != (10,) or not np.all(np.isfinite(x)):
+            raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
+        qe = m.conj_product @ x[6:10]  # q*⁻¹ ⊗ q, (A1)
+        qe *= (1.0 if qe[0] >= 0.0 else -1.0) / np.sqrt(qe @ qe)
+        h2 = float(x[3:6] @ x[3:6])
+        a_meas = np.sqrt(2.0 * max(m.h_max**2 - h2, 0.0))
+        dx0 = np.empty(N_REDUCED)
+        dx0[0:6] = x[0:6] - m.x_star_c[0:6]
+        dx0[6:9] = 2.0 * qe[1:4]
+        dx0[9] = a_meas - m.x_star_c[10]
+        inc = (m.gain @ (dx0 / m.units)).reshape(-1, 7)
+        q = m.q_nominal + inc[:, 0:4]
+        q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+        return Commands(times=m.times, quaternions=q, rates=m.w_nominal + inc[:, 4:7])
 
     def correct(self, x_meas: ArrayLike) -> Correction:
         """Correction at this gain's update time: one matrix–vector product."""
@@ -283,3 +333,54 @@ class PrecomputedGain:
         return self.corrector._assemble(
             self.t_c, self.mesh, self.times, self.lin, self.mats, dx, lam, self.residual, started
         )
+
+
+@dataclass(frozen=True)
+class _CommandMap:
+    """Commands at ``times`` as ``nominal + gain @ δx_c`` (attitude unnormalised, rate)."""
+
+    times: FloatArray
+    q_nominal: FloatArray  # (M, 4)
+    w_nominal: FloatArray  # (M, 3)
+    gain: FloatArray  # (7M, 10): per time rows 0..3 quaternion, 4..6 rate command
+    x_star_c: FloatArray  # nominal [ω, h, q, a] at t_c
+    conj_product: FloatArray  # T(q*(t_c)⁻¹) of (A1)
+    h_max: float
+    units: FloatArray
+
+
+def _command_map(
+    corrector: Corrector,
+    mesh: tpbvp.Mesh,
+    times: FloatArray,
+    lin: Any,
+    mats: LawMatrices,
+    gain: tpbvp.Gain,
+    command_times: FloatArray,
+) -> _CommandMap:
+    """Linear map ``δx_c ↦`` command increments at ``command_times`` (SPEC §3 rule)."""
+    sc = corrector.scales
+    phys = tpbvp.Mesh(float(times[0]), float(times[-1]), mesh.segments, mesh.order)
+    interp = phys.interpolation_matrix(command_times)  # (M, K)
+    z_gain = np.concatenate([gain.dx_gain, gain.lam_gain], axis=1)  # (K, 2n, n)
+    du_gain = np.einsum("kij,kjl->kil", mats.G[:, :N_CONTROLS, :], z_gain)  # (K, 4, n)
+    x_nom = lin.x * corrector._x_unit
+    u_nom = lin.u * corrector._u_unit
+    e = 0.5 * attitude.product_matrix(x_nom[:, 6:10])[:, :, 1:4]  # q* ⊗ [1; δθ/2] ≈ q* + E δθ
+    q_gain = np.einsum("mk,kij,kjl->mil", interp, e, gain.dx_gain[:, 6:9, :])
+    kd_j_inv = np.linalg.inv(corrector.scenario.kd * np.asarray(corrector.scenario.inertia))
+    w_gain = sc.rate * np.einsum(
+        "mk,kil->mil", interp, gain.dx_gain[:, 0:3, :]
+    ) - sc.torque * np.einsum("ij,mk,kjl->mil", kd_j_inv, interp, du_gain[:, 0:3, :])
+    w_nominal = interp @ x_nom[:, 0:3] - (interp @ u_nom[:, 0:3]) @ kd_j_inv.T
+    x_star_c = corrector.nominal.state_at(times[0])[0]
+    return _CommandMap(
+        times=command_times,
+        q_nominal=interp @ x_nom[:, 6:10],
+        w_nominal=w_nominal,
+        gain=np.ascontiguousarray(np.concatenate([q_gain, w_gain], axis=1).reshape(-1, N_REDUCED)),
+        x_star_c=x_star_c,
+        conj_product=attitude.product_matrix(attitude.conjugate(x_star_c[6:10])),
+        h_max=float(corrector.scenario.h_max),
+        units=error_units(corrector.scenario),
+    )

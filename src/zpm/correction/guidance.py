@@ -135,7 +135,9 @@ def fly_guided(
     """Fly ``nominal`` (formulation S) in the plant with guidance updates (SPEC §7.4).
 
     ``gains`` optionally maps update times to precomputed gains
-    (:meth:`Corrector.gain`), the flight-software mode of NOC/MPC.
+    (:meth:`Corrector.gain`, built for this command grid), the
+    flight-software mode of NOC/MPC: an update is then a matrix–vector
+    product (:meth:`PrecomputedGain.commands`).
     A correction that fails (inconsistent linear problem, non-convergent
     re-optimisation, measured momentum outside what the scenario admits)
     is recorded in the update list and not flown: the previous commands stay.
@@ -161,6 +163,8 @@ def fly_guided(
     corrector = None
     if guidance in ("mpc", "noc"):
         corrector = Corrector(nominal, scenario, guidance, q=q, r=r, solver=solver)
+    elif gains is not None:
+        raise CorrectionError("precomputed gains apply to guidance 'noc' or 'mpc' only")
     schedule = update_schedule(t0, tf, update_interval) if guidance != "open" else np.array([])
     stops = np.concatenate([schedule[schedule > t0], [tf]])
     pieces: list[SimulationResult] = []
@@ -217,9 +221,9 @@ def _update(
             return Update(t_c, time.perf_counter() - started, True, "ok", sol), new
         assert corrector is not None
         if gains is not None and t_c in gains:
-            corr = gains[t_c].correct(x)
-        else:
-            corr = corrector.correct(t_c, x)
+            new = gains[t_c].commands(x)  # flight-software mode: one matrix–vector product
+            return Update(t_c, time.perf_counter() - started, True, "ok", None), new
+        corr = corrector.correct(t_c, x)
         new = corr.commands(times, scenario.inertia, scenario.kd)
         return Update(t_c, corr.compute_time_s, True, "ok", corr), new
     except (CorrectionError, ConvergenceError, ValueError) as err:

@@ -65,7 +65,21 @@ def _derivatives() -> ca.Function:
         ca.jacobian(hx, u),
         ca.jacobian(hu, u),
     ]
-    return ca.Function("linearize", [x, u, lam, mu, p], outs)
+    # one stacked column per node (row-major blocks): a single conversion to NumPy
+    stacked = ca.vertcat(*[ca.vec(o.T) for o in outs])
+    return ca.Function("linearize", [x, u, lam, mu, p], [stacked])
+
+
+#: (rows, cols) of the stacked outputs of :func:`_derivatives`, in order.
+_BLOCKS = (
+    (N_FULL, 1), (N_FULL, N_FULL), (N_FULL, N_CONTROLS), (1, N_FULL), (1, N_CONTROLS),
+    (N_FULL, N_FULL), (N_FULL, N_CONTROLS), (N_CONTROLS, N_CONTROLS),
+)  # fmt: skip
+
+
+@lru_cache(maxsize=64)
+def _mapped(k: int) -> ca.Function:
+    return _derivatives().map(k)
 
 
 @dataclass(frozen=True)
@@ -143,19 +157,14 @@ def linearize(nominal: Solution, scenario: object, t: ArrayLike) -> Linearizatio
     x, u, lam, mu = scaled_nominal(nominal, scenario, ta)
     params = scaled_parameters(scenario, "slack")  # type: ignore[arg-type]
     k = ta.size
-    fn = _derivatives().map(k)
-    outs = fn(x.T, u.T, lam.T, mu[None, :], np.tile(params, (k, 1)).T)
-    f = np.asarray(outs[0]).T  # (K, 11)
-
-    def stack(m: ca.DM, rows: int) -> FloatArray:
-        # map() concatenates the per-node matrices horizontally: (rows, K*cols)
-        arr = np.asarray(m)
-        cols = arr.shape[1] // k
-        return arr.reshape(rows, k, cols).transpose(1, 0, 2)
-
-    a_f, b_f = stack(outs[1], N_FULL), stack(outs[2], N_FULL)
-    gx_f, gu_f = stack(outs[3], 1), stack(outs[4], 1)
-    hxx_f, hxu_f, huu_f = stack(outs[5], N_FULL), stack(outs[6], N_FULL), stack(outs[7], N_CONTROLS)
+    stacked = np.asarray(_mapped(k)(x.T, u.T, lam.T, mu[None, :], np.tile(params, (k, 1)).T)).T
+    blocks = []
+    offset = 0
+    for rows, cols in _BLOCKS:
+        blocks.append(stacked[:, offset : offset + rows * cols].reshape(k, rows, cols))
+        offset += rows * cols
+    f = blocks[0][:, :, 0]
+    a_f, b_f, gx_f, gu_f, hxx_f, hxu_f, huu_f = blocks[1:]
     p, pp, pp_dot = reduction(x[:, 6:10], f[:, 6:10])
     pt = np.swapaxes(p, 1, 2)
     return Linearization(
