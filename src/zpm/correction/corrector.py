@@ -98,7 +98,7 @@ def error_units(scenario: Any) -> FloatArray:
 def reduced_error(
     x_star: FloatArray, x_meas: ArrayLike, h_max: float, units: FloatArray
 ) -> FloatArray:
-    """``δx_c`` of measured ``[ω, h, q]`` (10,) or (S, 10) against nominal ``[ω, h, q, a]`` (11,)."""
+    """``δx_c`` of measured ``[ω, h, q]`` (10,) or (S, 10) against nominal ``[ω, h, q, a]``."""
     x = np.asarray(x_meas, dtype=float)
     q = x[..., 6:10] / np.linalg.norm(x[..., 6:10], axis=-1, keepdims=True)
     qe = attitude.multiply(attitude.conjugate(x_star[6:10]), q)
