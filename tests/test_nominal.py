@@ -17,7 +17,7 @@ import pytest
 from zpm import attitude, scenario
 from zpm.lgl import lgl
 from zpm.nominal import ConvergenceError, Solution, model, solve
-from zpm.nominal.problem import initial_slack, scales_for
+from zpm.nominal.problem import initial_slack, scaled_parameters
 from zpm.nominal.transcription import OCP, Transcription, require_success
 
 
@@ -125,20 +125,11 @@ def test_interior_adjoint_rows_hold(name: str, request: pytest.FixtureRequest) -
     sc = scenario.load(sol.scenario_name)
     f = sol.formulation
     fns = model.model_functions(f)
-    scales = scales_for(sc)
     x, u = ca.SX.sym("x", model.n_states(f)), ca.SX.sym("u", model.n_controls(f))
     lam, mu = ca.SX.sym("lam", model.n_states(f)), ca.SX.sym("mu")
     p = ca.SX.sym("p", model.n_params(f))
     hx = ca.Function("hx", [x, u, lam, mu, p], [ca.gradient(fns.hamiltonian(x, u, lam, mu, p), x)])
-    x0 = sc.initial.vector()
-    if f == "slack":
-        x0 = np.append(x0, initial_slack(x0[3:6], sc.h_max))
-    params = model.pack_params(
-        np.asarray(sc.inertia) / scales.inertia,
-        sc.h_max / scales.momentum,
-        x0 / scales.state(f),
-        sc.final.vector() / scales.state("zpm"),
-    )
+    params = scaled_parameters(sc, f)
     grid = lgl(sol.order)
     lhs = (2.0 / r.duration) * (np.asarray(grid.diff) @ r.costates)
     rhs = np.array(
