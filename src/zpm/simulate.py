@@ -15,8 +15,9 @@ torque, so that the histories show what happens next.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -455,6 +456,18 @@ def fly(
     )
 
 
+class BatchUpdate(Protocol):
+    """A guidance update of a batch: at ``time_s``, states (S, 10) → per-sample commands.
+
+    ``commands`` returns quaternions (S, M, 4) and rates (S, M, 3) for the
+    command times from ``time_s`` to the end of the maneuver.
+    """
+
+    time_s: float
+
+    def commands(self, states: FloatArray) -> tuple[FloatArray, FloatArray]: ...
+
+
 @dataclass(frozen=True)
 class BatchResult:
     """Many flown maneuvers at once: per-sample summaries, no histories.
@@ -541,6 +554,7 @@ def simulate_batch(
     kd: float,
     target: Target,
     max_step: float = DEFAULT_BATCH_STEP_S,
+    updates: Sequence[BatchUpdate] = (),
 ) -> BatchResult:
     """Fly ``S`` initial states ``x0`` (S, 10) at once with fixed-step RK4.
 
@@ -552,6 +566,10 @@ def simulate_batch(
     re-normalised at every command update, as in the single run.  The peak
     ``|h|`` and the saturation time are taken on the step grid (saturation
     time interpolated linearly in ``|h|²`` within the step).
+
+    ``updates`` are guidance updates (SPEC §7.4) at command times: each
+    maps the batch's states at its time to per-sample commands for that and
+    every later command time, which replace the ones in force.
     """
     xs = np.asarray(x0, dtype=float)
     if xs.ndim != 2 or xs.shape[1] != 10:
@@ -588,11 +606,33 @@ def simulate_batch(
         return 2.0 * (state[3] * d[3] + state[4] * d[4] + state[5] * d[5])  # d|h|²/dt
 
     bounds = np.concatenate([commands.times[(commands.times > t0) & (commands.times < tf)], [tf]])
+    pending = sorted(updates, key=lambda u: u.time_s)
+    for u in pending:
+        k_u = commands.index_at(u.time_s)
+        if not (np.isclose(commands.times[k_u], u.time_s) and t0 <= u.time_s < tf):
+            raise ValueError(f"guidance update at {u.time_s} s is not a command time in [t0, tf)")
+    per_q: FloatArray | None = None  # per-sample commands once an update has happened
+    per_w: FloatArray | None = None
     t_start = float(t0)
     for t_end in bounds:
         k_cmd = commands.index_at(t_start)
-        qc = tuple(float(v) for v in commands.quaternions[k_cmd])
-        wc = tuple(float(v) for v in commands.rates[k_cmd])
+        while pending and pending[0].time_s <= t_start + 1e-9:
+            upd = pending.pop(0)
+            if per_q is None or per_w is None:
+                n = xs.shape[0]
+                per_q = np.repeat(commands.quaternions[None], n, axis=0)
+                per_w = np.repeat(commands.rates[None], n, axis=0)
+            q_new, w_new = upd.commands(np.column_stack(x))
+            per_q[:, k_cmd:] = q_new
+            per_w[:, k_cmd:] = w_new
+        qc: tuple[Any, ...]
+        wc: tuple[Any, ...]
+        if per_q is None or per_w is None:
+            qc = tuple(float(v) for v in commands.quaternions[k_cmd])
+            wc = tuple(float(v) for v in commands.rates[k_cmd])
+        else:
+            qc = tuple(np.ascontiguousarray(per_q[:, k_cmd, i]) for i in range(4))
+            wc = tuple(np.ascontiguousarray(per_w[:, k_cmd, i]) for i in range(3))
         n_sub = max(1, int(np.ceil((float(t_end) - t_start) / max_step - 1e-9)))
         h = (float(t_end) - t_start) / n_sub
         k1 = f(x, qc, wc)

@@ -299,31 +299,11 @@ class PrecomputedGain:
     mats: LawMatrices
     gain: tpbvp.Gain
     residual: float
-    command_map: _CommandMap
+    command_map: CommandGain
 
     def commands(self, x_meas: ArrayLike) -> Commands:
-        """Corrected commands for a measured ``[ω, h, q]``: one matrix–vector product.
-
-        The map from ``δx_c`` to the attitude and rate commands is linear
-        (first order, like the correction itself); only the quaternions are
-        re-normalised afterwards.
-        """
-        m = self.command_map
-        x = np.asarray(x_meas, dtype=float)
-        if x.shape != (10,) or not np.all(np.isfinite(x)):
-            raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
-        qe = m.conj_product @ x[6:10]  # q*⁻¹ ⊗ q, (A1)
-        qe *= (1.0 if qe[0] >= 0.0 else -1.0) / np.sqrt(qe @ qe)
-        h2 = float(x[3:6] @ x[3:6])
-        a_meas = np.sqrt(2.0 * max(m.h_max**2 - h2, 0.0))
-        dx0 = np.empty(N_REDUCED)
-        dx0[0:6] = x[0:6] - m.x_star_c[0:6]
-        dx0[6:9] = 2.0 * qe[1:4]
-        dx0[9] = a_meas - m.x_star_c[10]
-        inc = (m.gain @ (dx0 / m.units)).reshape(-1, 7)
-        q = m.q_nominal + inc[:, 0:4]
-        q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
-        return Commands(times=m.times, quaternions=q, rates=m.w_nominal + inc[:, 4:7])
+        """Corrected commands for a measured ``[ω, h, q]``: one matrix–vector product."""
+        return self.command_map.for_state(x_meas)
 
     def correct(self, x_meas: ArrayLike) -> Correction:
         """Correction at this gain's update time: one matrix–vector product."""
@@ -336,17 +316,49 @@ class PrecomputedGain:
 
 
 @dataclass(frozen=True)
-class _CommandMap:
-    """Commands at ``times`` as ``nominal + gain @ δx_c`` (attitude unnormalised, rate)."""
+class CommandGain:
+    """Commands at ``times`` as ``nominal + gain @ δx_c`` for the update at ``time_s``.
 
+    The map from the measured error ``δx_c`` to the attitude and rate
+    commands is linear to first order, like the correction itself; only the
+    quaternions are re-normalised afterwards.  Plain arrays: it pickles, so
+    batched campaigns ship it to their workers.
+    """
+
+    time_s: float
     times: FloatArray
-    q_nominal: FloatArray  # (M, 4)
+    q_nominal: FloatArray  # (M, 4), unnormalised
     w_nominal: FloatArray  # (M, 3)
     gain: FloatArray  # (7M, 10): per time rows 0..3 quaternion, 4..6 rate command
-    x_star_c: FloatArray  # nominal [ω, h, q, a] at t_c
-    conj_product: FloatArray  # T(q*(t_c)⁻¹) of (A1)
+    x_star_c: FloatArray  # nominal [ω, h, q, a] at time_s
+    conj_product: FloatArray  # T(q*(time_s)⁻¹) of (A1)
     h_max: float
     units: FloatArray
+
+    def for_state(self, x_meas: ArrayLike) -> Commands:
+        """Commands for one measured ``[ω, h, q]`` (the flight-software update)."""
+        x = np.asarray(x_meas, dtype=float)
+        if x.shape != (10,) or not np.all(np.isfinite(x)):
+            raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
+        qe = self.conj_product @ x[6:10]  # q*⁻¹ ⊗ q, (A1)
+        qe *= (1.0 if qe[0] >= 0.0 else -1.0) / np.sqrt(qe @ qe)
+        a_meas = np.sqrt(2.0 * max(self.h_max**2 - float(x[3:6] @ x[3:6]), 0.0))
+        dx0 = np.empty(N_REDUCED)
+        dx0[0:6] = x[0:6] - self.x_star_c[0:6]
+        dx0[6:9] = 2.0 * qe[1:4]
+        dx0[9] = a_meas - self.x_star_c[10]
+        inc = (self.gain @ (dx0 / self.units)).reshape(-1, 7)
+        q = self.q_nominal + inc[:, 0:4]
+        q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+        return Commands(times=self.times, quaternions=q, rates=self.w_nominal + inc[:, 4:7])
+
+    def commands(self, states: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Per-sample commands (S, M, 4) and (S, M, 3) for states (S, 10) (a batch update)."""
+        dx0 = reduced_error(self.x_star_c, states, self.h_max, self.units)  # (S, 10)
+        inc = (dx0 @ self.gain.T).reshape(states.shape[0], -1, 7)
+        q = self.q_nominal[None] + inc[:, :, 0:4]
+        q /= np.linalg.norm(q, axis=2, keepdims=True)
+        return q, self.w_nominal[None] + inc[:, :, 4:7]
 
 
 def _command_map(
@@ -357,7 +369,7 @@ def _command_map(
     mats: LawMatrices,
     gain: tpbvp.Gain,
     command_times: FloatArray,
-) -> _CommandMap:
+) -> CommandGain:
     """Linear map ``δx_c ↦`` command increments at ``command_times`` (SPEC §3 rule)."""
     sc = corrector.scales
     phys = tpbvp.Mesh(float(times[0]), float(times[-1]), mesh.segments, mesh.order)
@@ -374,7 +386,8 @@ def _command_map(
     ) - sc.torque * np.einsum("ij,mk,kjl->mil", kd_j_inv, interp, du_gain[:, 0:3, :])
     w_nominal = interp @ x_nom[:, 0:3] - (interp @ u_nom[:, 0:3]) @ kd_j_inv.T
     x_star_c = corrector.nominal.state_at(times[0])[0]
-    return _CommandMap(
+    return CommandGain(
+        time_s=float(times[0]),
         times=command_times,
         q_nominal=interp @ x_nom[:, 6:10],
         w_nominal=w_nominal,

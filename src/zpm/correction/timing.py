@@ -1,0 +1,126 @@
+"""Correction against re-optimisation compute time (SPEC §7.4, issue "Real-time corrections").
+
+Over a set of perturbed cases and update times, time each method on the
+same measured states:
+
+* ``noc`` / ``mpc`` — a full correction (interpolate, linearise, assemble,
+  solve the TPBVP, recover the commands);
+* ``noc_gain`` / ``mpc_gain`` — the flight-software update with gains
+  precomputed for that update time (the precomputation is timed apart);
+* ``reopt`` — a full re-optimisation of formulation S from the measured
+  state, warm-started from the nominal.
+
+Times are wall-clock on this machine, single-threaded Python; compare
+them as ratios measured in the same run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import numpy as np
+
+from zpm import attitude
+from zpm.correction.corrector import Corrector
+from zpm.correction.guidance import DEFAULT_UPDATE_INTERVAL_S, timing_stats, update_schedule
+from zpm.nominal import ConvergenceError, Solution, solve
+
+METHODS = ("noc", "mpc", "noc_gain", "mpc_gain", "reopt")
+
+
+def measured_states(
+    scenario: Any, nominal: Solution, times: np.ndarray, cases: int, seed: int,
+    attitude_deg: float = 3.0, rate_mdeg_s: float = 2.0, momentum: float = 100.0,
+) -> np.ndarray:
+    """(cases, len(times), 10) perturbed states about the nominal (uniform per axis)."""
+    rng = np.random.default_rng(seed)
+    x_nom = nominal.state_at(times)[:, :10]
+    out = np.empty((cases, times.size, 10))
+    for c in range(cases):
+        for k, x in enumerate(x_nom):
+            euler = attitude.to_euler(x[6:10]) + np.radians(rng.uniform(-1, 1, 3) * attitude_deg)
+            out[c, k, 6:10] = attitude.from_euler(*euler)
+            out[c, k, 0:3] = x[0:3] + np.radians(rng.uniform(-1, 1, 3) * rate_mdeg_s * 1e-3)
+            out[c, k, 3:6] = x[3:6] + rng.uniform(-1, 1, 3) * momentum
+    return out
+
+
+def timing_study(
+    scenario: Any,
+    nominal: Solution,
+    cases: int = 5,
+    seed: int = 0,
+    update_interval: float = DEFAULT_UPDATE_INTERVAL_S,
+    repeats: int = 3,
+    methods: tuple[str, ...] = METHODS,
+) -> dict[str, Any]:
+    """Compute-time statistics per method (mean, std, p99, median, count).
+
+    Each (case, update time) is timed ``repeats`` times for the fast methods
+    and once for ``reopt``.  Also returns the gain precomputation times and
+    the ratios of the medians to ``reopt``'s.
+    """
+    from zpm.scenario import BoundaryState
+
+    times = update_schedule(nominal.t0, nominal.tf, update_interval)
+    states = measured_states(scenario, nominal, times, cases, seed)
+    samples: dict[str, list[float]] = {m: [] for m in methods}
+    precompute: dict[str, list[float]] = {"noc_gain": [], "mpc_gain": []}
+    failures: dict[str, int] = {m: 0 for m in methods}
+    correctors = {law: Corrector(nominal, scenario, law) for law in ("noc", "mpc")}
+    for corr in correctors.values():
+        corr.correct(float(times[0]), states[0, 0])  # warm caches before timing
+    for k, t_c in enumerate(times):
+        gains = {}
+        for law in ("noc", "mpc"):
+            if f"{law}_gain" in methods:
+                t0 = time.perf_counter()
+                gains[law] = correctors[law].gain(float(t_c))
+                precompute[f"{law}_gain"].append(time.perf_counter() - t0)
+        for c in range(cases):
+            x = states[c, k]
+            for law in ("noc", "mpc"):
+                if law in methods:
+                    for _ in range(repeats):
+                        t0 = time.perf_counter()
+                        correctors[law].correct(float(t_c), x).commands(
+                            gains[law].command_map.times if law in gains else [float(t_c)],
+                            scenario.inertia, scenario.kd,
+                        )
+                        samples[law].append(time.perf_counter() - t0)
+                if law in gains:
+                    for _ in range(repeats):
+                        t0 = time.perf_counter()
+                        gains[law].commands(x)
+                        samples[f"{law}_gain"].append(time.perf_counter() - t0)
+            if "reopt" in methods:
+                t0 = time.perf_counter()
+                try:  # a measured |h| ≥ h_max has no formulation-S start: a failure
+                    start = BoundaryState(omega=x[0:3], momentum=x[3:6], quaternion=x[6:10])
+                    tail = dataclasses.replace(scenario, t0=float(t_c), initial=start)
+                    solve(tail, "slack", order=scenario.nodes, warm_start=nominal)
+                except (ConvergenceError, ValueError):
+                    failures["reopt"] += 1
+                    continue
+                samples["reopt"].append(time.perf_counter() - t0)
+    stats = {m: timing_stats(samples[m]) for m in methods}
+    ratios = {}
+    reopt_median = stats.get("reopt", {}).get("median_s")
+    for m in methods:
+        med = stats[m]["median_s"]
+        if m != "reopt" and med is not None and reopt_median:
+            ratios[m] = float(med) / float(reopt_median)
+    return {
+        "scenario": getattr(scenario, "name", "?"),
+        "cases": cases,
+        "seed": seed,
+        "update_interval_s": update_interval,
+        "update_times_s": [float(t) for t in times],
+        "repeats": repeats,
+        "methods": stats,
+        "gain_precompute": {m: timing_stats(v) for m, v in precompute.items() if v},
+        "ratio_to_reopt_median": ratios,
+        "failures": failures,
+    }
