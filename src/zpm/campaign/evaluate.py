@@ -8,6 +8,7 @@ indices into one table row per sample.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,7 +16,7 @@ from numpy.typing import NDArray
 from zpm import attitude
 from zpm.campaign.perturbations import CampaignError, sample
 from zpm.control import Commands
-from zpm.simulate import DEFAULT_BATCH_STEP_S, Target, simulate_batch
+from zpm.simulate import DEFAULT_BATCH_STEP_S, BatchResult, Target, simulate_batch
 
 FloatArray = NDArray[np.float64]
 
@@ -63,6 +64,49 @@ class CampaignContext:
     commands: Commands
     target: Target
     step_s: float = DEFAULT_BATCH_STEP_S
+    #: guidance (SPEC §7.4): "open", or "noc"/"mpc" flown through precomputed
+    #: gains, one per update time (batched); "reopt" flies sample by sample
+    guidance: str = "open"
+    update_interval_s: float | None = None
+    updates: tuple[Any, ...] = ()
+    #: for "reopt": the scenario and formulation-S nominal to re-optimise from
+    reopt_problem: tuple[Any, Any] | None = None
+
+
+def _fly_reoptimised(
+    ctx: CampaignContext, x0: FloatArray, j_plant: FloatArray, bias: FloatArray
+) -> BatchResult:
+    """The re-optimisation benchmark, one adaptive single run per sample (slow by design)."""
+    from zpm.correction.guidance import fly_guided
+    from zpm.dynamics import PlantModel
+
+    assert ctx.reopt_problem is not None
+    scenario, nominal = ctx.reopt_problem
+    rows = []
+    for x, j, b in zip(x0, j_plant, bias, strict=True):
+        plant = PlantModel(
+            inertia=ctx.inertia,
+            orbit_rate=ctx.orbit_rate,
+            h_sat=ctx.h_sat,
+            inertia_error=j - ctx.inertia,
+            bias_torque=b,
+        )
+        rows.append(
+            fly_guided(scenario, nominal, "reopt", ctx.update_interval_s, x0=x, plant=plant).flight
+        )
+    return BatchResult(
+        h_sat=ctx.h_sat,
+        peak_momentum=np.array([r.peak_momentum for r in rows]),
+        saturated=np.array([r.saturated for r in rows]),
+        saturation_time_s=np.array(
+            [r.saturation_time_s if r.saturation_time_s is not None else np.nan for r in rows]
+        ),
+        final_states=np.array([r.final_state for r in rows]),
+        attitude_error_deg=np.array([r.attitude_error_deg for r in rows]),
+        rate_error=np.array([r.rate_error for r in rows]),
+        momentum_error=np.array([r.momentum_error for r in rows]),
+        step_s=0.0,
+    )
 
 
 def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[str, FloatArray]:
@@ -80,21 +124,14 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
         raise CampaignError(
             "range: inertia_frac makes a plant inertia non positive definite; reduce it"
         )
-    res = simulate_batch(
-        ctx.commands,
-        x0,
-        ctx.t0,
-        ctx.tf,
-        j_plant,
-        p.bias_torque,
-        ctx.orbit_rate,
-        ctx.h_sat,
-        ctx.inertia,
-        ctx.kp,
-        ctx.kd,
-        ctx.target,
-        max_step=ctx.step_s,
-    )
+    if ctx.guidance == "reopt":
+        res = _fly_reoptimised(ctx, x0, j_plant, p.bias_torque)
+    else:
+        res = simulate_batch(
+            ctx.commands, x0, ctx.t0, ctx.tf, j_plant, p.bias_torque, ctx.orbit_rate,
+            ctx.h_sat, ctx.inertia, ctx.kp, ctx.kd, ctx.target, max_step=ctx.step_s,
+            updates=ctx.updates,
+        )  # fmt: skip
     att_mag = np.degrees(attitude.error_angle(ctx.x0[None, 6:10], x0[:, 6:10]))
     rel = np.abs(p.inertia_error) / np.where(ctx.inertia != 0.0, np.abs(ctx.inertia), 1.0)
     dj = p.inertia_error

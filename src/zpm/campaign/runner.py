@@ -118,6 +118,8 @@ def build_context(
     ranges: dict[str, float] | None = None,
     command_interval: float | None = None,
     step_s: float = DEFAULT_BATCH_STEP_S,
+    guidance: str = "open",
+    update_interval: float | None = 1000.0,
 ) -> CampaignContext:
     """The :class:`CampaignContext` of a campaign on ``scenario`` flown with ``nominal``.
 
@@ -128,6 +130,11 @@ def build_context(
     the scenario's final state.  ``ranges`` overrides the factor's default
     half-widths (:data:`zpm.campaign.perturbations.DEFAULT_RANGES`).
     ``step_s`` is the longest RK4 step of the batched plant simulation (s).
+    ``guidance`` is ``open``, ``noc``, ``mpc`` (corrections every
+    ``update_interval`` s from t0, or at t0 only with ``None``, applied to
+    every sample at once through gains precomputed here) or ``reopt``
+    (warm-started re-optimisation, sample by sample); the corrected modes
+    need a formulation-S ``nominal``.
     """
     checked = validate_ranges(factor, ranges)
     if not _is_int(seed) or int(seed) < 0:
@@ -153,6 +160,7 @@ def build_context(
     if not _is_real(step_s) or not 0.0 < float(step_s) < math.inf:
         raise CampaignError(f"step: must be a positive finite RK4 step in s, got {step_s!r}")
     commands = control.nominal_commands(nominal, scenario.inertia, scenario.kd, float(interval))
+    updates, reopt = _guidance(scenario, nominal, guidance, update_interval, float(interval))
     final = scenario.final
     return CampaignContext(
         scenario_name=scenario.name,
@@ -174,7 +182,62 @@ def build_context(
             quaternion=np.array(final.quaternion, dtype=float),
         ),
         step_s=float(step_s),
+        guidance=guidance,
+        update_interval_s=None if guidance == "open" else update_interval,
+        updates=updates,
+        reopt_problem=reopt,
     )
+
+
+GUIDANCE = ("open", "mpc", "noc", "reopt")
+
+
+def _guidance(
+    scenario: Scenario,
+    nominal: Solution,
+    guidance: str,
+    update_interval: float | None,
+    command_interval: float,
+) -> tuple[tuple[Any, ...], tuple[Any, Any] | None]:
+    """Precomputed gains (noc, mpc) or the re-optimisation problem (reopt)."""
+    if guidance not in GUIDANCE:
+        raise CampaignError(
+            f"guidance: unknown mode {guidance!r}; use one of {', '.join(GUIDANCE)}"
+        )
+    if guidance == "open":
+        return (), None
+    if getattr(nominal, "formulation", None) != "slack":
+        raise CampaignError(
+            f"formulation: guidance {guidance!r} corrects a formulation-S nominal; "
+            "use --formulation slack"
+        )
+    from zpm.correction.corrector import Corrector
+    from zpm.correction.guidance import update_schedule
+    from zpm.correction.laws import CorrectionError
+
+    try:
+        schedule = update_schedule(scenario.t0, scenario.tf, update_interval)
+    except CorrectionError as err:
+        raise CampaignError(f"update_interval: {err}") from None
+    ratio = schedule / command_interval
+    if not np.allclose(
+        ratio - scenario.t0 / command_interval, np.round(ratio - scenario.t0 / command_interval)
+    ):
+        raise CampaignError("update_interval: must be a multiple of the command interval")
+    if guidance == "reopt":
+        return (), (scenario, nominal)
+    corrector = Corrector(nominal, scenario, guidance)
+    step = command_interval
+    gains = []
+    for t_c in schedule:
+        times = scenario.t0 + step * np.arange(
+            int(np.ceil((scenario.tf - scenario.t0) / step - 1e-9))
+        )
+        try:
+            gains.append(corrector.gain(float(t_c), times[times >= t_c - 1e-9]).command_map)
+        except CorrectionError as err:
+            raise CampaignError(f"guidance: {err}") from None
+    return tuple(gains), None
 
 
 # ---------------------------------------------------------------------------

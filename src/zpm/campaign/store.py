@@ -71,6 +71,8 @@ IDENTITY_KEYS = (
     "samples",
     "step_s",
     "command_interval_s",
+    "guidance",
+    "update_interval_s",
     "zpm_version",
 )
 CONTEXT_NAME = "context.npz"
@@ -111,7 +113,16 @@ def context_arrays(ctx: CampaignContext) -> dict[str, FloatArray]:
         "kp": ctx.kp,
         "kd": ctx.kd,
     }
+    for k, upd in enumerate(ctx.updates):  # precomputed guidance gains, flown as stored
+        for field in _UPDATE_FIELDS:
+            named[f"update{k}.{field}"] = getattr(upd, field)
     return {k: np.array(v, dtype=np.float64, order="C") for k, v in named.items()}
+
+
+_UPDATE_FIELDS = (
+    "time_s", "times", "q_nominal", "w_nominal", "gain", "x_star_c", "conj_product", "h_max",
+    "units",
+)  # fmt: skip
 
 
 def with_context_arrays(ctx: CampaignContext, arrays: dict[str, FloatArray]) -> CampaignContext:
@@ -137,7 +148,16 @@ def with_context_arrays(ctx: CampaignContext, arrays: dict[str, FloatArray]) -> 
         h_sat=float(a["h_sat"]),
         kp=float(a["kp"]),
         kd=float(a["kd"]),
+        updates=tuple(_rebuilt_update(a, k, upd) for k, upd in enumerate(ctx.updates)),
     )
+
+
+def _rebuilt_update(arrays: dict[str, FloatArray], k: int, like: Any) -> Any:
+    values = {}
+    for field in _UPDATE_FIELDS:
+        v = arrays[f"update{k}.{field}"].copy()
+        values[field] = float(v) if v.ndim == 0 else v
+    return dataclasses.replace(like, **values)
 
 
 def _sha256(arrays: dict[str, FloatArray]) -> str:
@@ -161,6 +181,8 @@ def manifest_for(ctx: CampaignContext, samples: int) -> dict[str, Any]:
         "samples": int(samples),
         "step_s": float(ctx.step_s),
         "command_interval_s": command_interval_of(ctx),
+        "guidance": ctx.guidance,
+        "update_interval_s": ctx.update_interval_s,
         "zpm_version": __version__,
         "context_sha256": _sha256(context_arrays(ctx)),
         "columns": list(COLUMNS),

@@ -355,9 +355,11 @@ class CommandGain:
     def commands(self, states: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Per-sample commands (S, M, 4) and (S, M, 3) for states (S, 10) (a batch update)."""
         dx0 = reduced_error(self.x_star_c, states, self.h_max, self.units)  # (S, 10)
-        inc = (dx0 @ self.gain.T).reshape(states.shape[0], -1, 7)
+        # einsum's own loops (no BLAS): each sample's commands are bit-for-bit the same
+        # whatever the batch size, as campaigns need across chunkings
+        inc = np.einsum("sk,mk->sm", dx0, self.gain).reshape(states.shape[0], -1, 7)
         q = self.q_nominal[None] + inc[:, :, 0:4]
-        q /= np.linalg.norm(q, axis=2, keepdims=True)
+        q /= np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)[..., None]
         return q, self.w_nominal[None] + inc[:, :, 4:7]
 
 
