@@ -20,6 +20,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/corrections.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

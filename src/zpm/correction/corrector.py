@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from threadpoolctl import ThreadpoolController
 
 from zpm import attitude
 from zpm.control import Commands, feedforward_commands
@@ -31,6 +33,16 @@ from zpm.nominal.solution import Solution
 FloatArray = NDArray[np.float64]
 
 SOLVERS = ("fast", "reference")
+
+
+@lru_cache(maxsize=1)
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def _single_thread_blas() -> Any:
+    """A context with BLAS limited to one thread (the corrections' matrices are small)."""
+    return _blas_controller().limit(limits=1, user_api="blas")
 #: Fast solver: LGL order of each segment, and segments per full maneuver length
 #: (a horizon [t_c, t_f] gets ceil(SEGMENTS · (t_f − t_c) / (t_f − t_0)) of them).
 DEFAULT_SEGMENT_ORDER = 10
@@ -252,6 +264,10 @@ class Corrector:
     def correct_error(self, t_c: float, dx0: ArrayLike, started: float | None = None) -> Correction:
         """Correction for a given scaled reduced error ``δx_c`` (see :func:`measured_error`)."""
         started = time.perf_counter() if started is None else started
+        with _single_thread_blas():
+            return self._correct_error(t_c, dx0, started)
+
+    def _correct_error(self, t_c: float, dx0: ArrayLike, started: float) -> Correction:
         dx0 = np.asarray(dx0, dtype=float)
         if dx0.shape != (N_REDUCED,) or not np.all(np.isfinite(dx0)):
             raise CorrectionError(f"state error must be {N_REDUCED} finite numbers")
@@ -268,6 +284,10 @@ class Corrector:
         ``command_times`` (default: every scenario command interval from
         ``t_c``) are where :meth:`PrecomputedGain.commands` produces commands.
         """
+        with _single_thread_blas():
+            return self._gain(t_c, command_times)
+
+    def _gain(self, t_c: float, command_times: ArrayLike | None) -> PrecomputedGain:
         mesh, times, mats, lin = self.matrices(t_c)
         gain = tpbvp.Gain.from_fast(mesh, mats.M, free=SLACK)
         residual = gain.residual

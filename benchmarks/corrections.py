@@ -1,0 +1,99 @@
+"""Real-time correction benchmarks (``make bench``): corrections against re-optimisation.
+
+Measured side by side in one process, on the 12A.1 formulation-S nominal at
+the default orders, over perturbed measured states at the default update
+times (every 1000 s):
+
+* full correction (interpolate, linearise, assemble, solve, recover
+  commands) for NOC and MPC — target ≤ 5 ms median;
+* precomputed-gain update (one matrix–vector product to 500 commands) —
+  target ≤ 50 µs;
+* warm-started re-optimisation — target ≤ 0.2 s;
+* their ratios, with σ/mean and p99 of each;
+* a 250-sample NOC-corrected campaign with updates every 1000 s — target
+  ≤ 5 s wall, and its open-loop twin for the ratio.
+
+Usage: ``python benchmarks/corrections.py [--quick] [--out FILE]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from zpm import __version__, scenario
+from zpm.campaign.runner import build_context, run_campaign
+from zpm.correction.timing import timing_study
+from zpm.nominal import solve
+
+TARGETS_S = {"noc": 5e-3, "mpc": 5e-3, "noc_gain": 50e-6, "mpc_gain": 50e-6, "reopt": 0.2}
+
+
+def campaign_times(sc: Any, nominal: Any, repeat: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for guidance in ("open", "noc"):
+        ctx = build_context(sc, nominal, "attitude", 0, guidance=guidance)
+        walls = []
+        for _ in range(repeat):
+            with tempfile.TemporaryDirectory() as d:
+                t0 = time.perf_counter()
+                res = run_campaign(ctx, 250, Path(d) / "c", chunk_size=250, progress=False)
+                walls.append(time.perf_counter() - t0)
+        out[guidance] = {
+            "median_s": statistics.median(walls),
+            "repeats": repeat,
+            "failures": res.summary["failures"],
+        }
+    out["noc_over_open"] = out["noc"]["median_s"] / out["open"]["median_s"]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer cases and repeats")
+    parser.add_argument("--out", type=Path, default=Path("zpm-out/bench-corrections.json"))
+    args = parser.parse_args(argv)
+    sc = scenario.load("iss-12a1-yaw90")
+    nominal = solve(sc, "slack")
+    study = timing_study(sc, nominal, cases=3 if args.quick else 8, repeats=3 if args.quick else 5)
+    print(
+        f"{'method':<10} {'median':>10} {'mean':>10} {'sigma/mean':>11} {'p99':>10} {'count':>6}"
+        f"  {'ratio to reopt':>15}  target"
+    )
+    for m, st in study["methods"].items():
+        if st["count"] == 0:
+            continue
+        ratio = study["ratio_to_reopt_median"].get(m)
+        target = TARGETS_S[m]
+        verdict = "ok" if st["median_s"] <= target else "MISSED"
+        print(
+            f"{m:<10} {st['median_s'] * 1e3:>8.3f}ms {st['mean_s'] * 1e3:>8.3f}ms "
+            f"{st['std_s'] / st['mean_s']:>11.2f} {st['p99_s'] * 1e3:>8.3f}ms {st['count']:>6}"
+            f"  {'' if ratio is None else f'{ratio:.2e}':>15}  <= {target * 1e3:g} ms {verdict}"
+        )
+    camp = campaign_times(sc, nominal, 2 if args.quick else 5)
+    print(
+        f"250-sample attitude campaign: open {camp['open']['median_s']:.2f} s, "
+        f"NOC every 1000 s {camp['noc']['median_s']:.2f} s (<= 5 s "
+        f"{'ok' if camp['noc']['median_s'] <= 5 else 'MISSED'}), ratio {camp['noc_over_open']:.2f}; "
+        f"failures open {camp['open']['failures']}, NOC {camp['noc']['failures']}"
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"zpm": __version__, "python": sys.version.split()[0]}
+    args.out.write_text(
+        json.dumps(
+            {"meta": meta, "timing": study, "campaign": camp, "targets_s": TARGETS_S}, indent=1
+        )
+    )
+    print(f"results: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
