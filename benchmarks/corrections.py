@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"250-sample attitude campaign: open {camp['open']['median_s']:.2f} s, "
         f"NOC every 1000 s {camp['noc']['median_s']:.2f} s (<= 5 s "
-        f"{'ok' if camp['noc']['median_s'] <= 5 else 'MISSED'}), ratio {camp['noc_over_open']:.2f}; "
+        f"{'ok' if camp['noc']['median_s'] <= 5 else 'MISSED'}), "
+        f"ratio {camp['noc_over_open']:.2f}; "
         f"failures open {camp['open']['failures']}, NOC {camp['noc']['failures']}"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
