@@ -48,8 +48,14 @@ def test_draws_fill_their_ranges_and_nothing_else() -> None:
     assert abs(deg.mean()) < 0.15 and abs(deg.std() - 4 / np.sqrt(3)) < 0.1  # uniform ±4°
     assert not p.rate.any() and not p.momentum.any() and not p.bias_torque.any()
     q = sample("x", "window", 0, range(n), {"attitude_deg": 4.0, "rate_mdeg_s": 7.0}, J)
-    mdeg = np.degrees(q.rate) * 1e3
-    assert np.abs(mdeg).max() <= 7.0 and np.abs(mdeg).max() > 6.9
+    rate_mag = np.linalg.norm(np.degrees(q.rate) * 1e3, axis=1)
+    att_mag = np.linalg.norm(np.degrees(q.attitude_rad), axis=1)
+    assert rate_mag.max() <= 7.0 and att_mag.max() <= 4.0
+    # magnitudes uniform on [0, range]: quartiles at 1/4, 1/2, 3/4 of it
+    np.testing.assert_allclose(np.percentile(rate_mag, [25, 50, 75]), [1.75, 3.5, 5.25], atol=0.25)
+    np.testing.assert_allclose(np.percentile(att_mag, [25, 50, 75]), [1.0, 2.0, 3.0], atol=0.15)
+    # directions isotropic: each axis component averages to zero
+    assert np.abs(q.attitude_rad.mean(axis=0)).max() < 0.1 * np.radians(4.0)
     m = sample("x", "momentum", 0, range(n), {"momentum": 3000.0}, J)
     assert np.abs(m.momentum).max() <= 3000.0
 

@@ -17,6 +17,14 @@ window     attitude and rate together (coupled)     ``attitude_deg``, ``rate_mde
 inertia    plant inertia, each element relative     ``inertia_frac``
 bias       constant disturbance torque, per axis    ``bias_torque``
 =========  =======================================  ===================
+
+The single-factor draws are independent uniform per axis (SPEC §8).  A
+window campaign maps success over the *magnitudes* of the attitude and rate
+errors, so it draws each error with a uniformly random direction and a
+magnitude uniform in ``[0, range]`` (the range is then the radius): per-axis
+cube draws would leave the small-magnitude corner of the map, where the
+window lies, almost empty, and a window bounded by missing samples instead
+of by failures.
 """
 
 from __future__ import annotations
@@ -114,6 +122,13 @@ def _stream_key(scenario: str, factor: str) -> int:
     return zlib.crc32(f"{scenario}/{factor}".encode())
 
 
+def _uniform_magnitude(rng: np.random.Generator, radius: float) -> FloatArray:
+    """A 3-vector with uniformly random direction and magnitude uniform in [0, radius]."""
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    return np.asarray(direction * rng.uniform(0.0, radius), dtype=float)
+
+
 def sample(
     scenario_name: str,
     factor: str,
@@ -134,9 +149,12 @@ def sample(
     j = np.asarray(inertia, dtype=float)
     for row, i in enumerate(idx):
         rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(key, int(i))))
-        if factor in ("attitude", "window"):
+        if factor == "window":
+            att[row] = np.radians(_uniform_magnitude(rng, ranges["attitude_deg"]))
+            rate[row] = np.radians(_uniform_magnitude(rng, ranges["rate_mdeg_s"]) * 1e-3)
+        if factor == "attitude":
             att[row] = np.radians(rng.uniform(-1.0, 1.0, 3) * ranges["attitude_deg"])
-        if factor in ("rate", "window"):
+        if factor == "rate":
             rate[row] = np.radians(rng.uniform(-1.0, 1.0, 3) * ranges["rate_mdeg_s"] * 1e-3)
         if factor == "momentum":
             mom[row] = rng.uniform(-1.0, 1.0, 3) * ranges["momentum"]
