@@ -547,6 +547,11 @@ BAD: list[tuple[str, Edit, str]] = [
     ),
     ("perturbation-missing", _set("realtime", {}), "realtime.perturbation_deg"),
     ("realtime-not-table", _set("realtime", 1.0), "realtime"),
+    ("unknown-campaign", _set("campaign.attitude", 4.0), "campaign.attitude"),
+    ("campaign-negative", _set("campaign.window_rate_mdeg_s", -1.0), "campaign.window_rate_mdeg_s"),
+    ("campaign-zero", _set("campaign.momentum", 0.0), "campaign.momentum"),
+    ("campaign-nan", _set("campaign.attitude_deg", math.nan), "campaign.attitude_deg"),
+    ("campaign-inertia-big", _set("campaign.inertia_frac", 0.6), "campaign.inertia_frac"),
 ]
 
 

@@ -377,6 +377,66 @@ class Units:
 
 
 # Scenario attribute -> dotted TOML path (for error messages).
+@dataclass(frozen=True)
+class CampaignRanges:
+    """Default robustness-campaign half-widths of a scenario (SPEC §8), ``[campaign]``.
+
+    Single-factor draws are uniform per axis in ``±range``; window draws have
+    uniform magnitude in ``[0, window_*]``.  The window ranges should reach
+    well beyond the widest corrected window, so that every guidance mode's
+    window is bounded by failures, not by the sampled range.
+    """
+
+    attitude_deg: float = 4.0  # per YPR angle, deg
+    rate_mdeg_s: float = 7.0  # per body axis, mdeg/s
+    momentum: float = 3000.0  # per body axis, momentum unit
+    window_attitude_deg: float = 20.0  # attitude-error magnitude, deg
+    window_rate_mdeg_s: float = 20.0  # rate-error magnitude, mdeg/s
+    inertia_frac: float = 0.05  # each inertia element, fraction
+    bias_torque: float = 0.5  # per body axis, torque unit
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not np.isfinite(v)
+                or v <= 0
+            ):
+                raise _fail(
+                    f"campaign.{f.name}",
+                    f"must be a positive finite number, got {_short(v)}",
+                    f"give a positive half-width, e.g. {getattr(CampaignRanges, f.name)}",
+                    None,
+                )
+            object.__setattr__(self, f.name, float(v))
+        if self.inertia_frac >= 0.5:
+            raise _fail(
+                "campaign.inertia_frac",
+                f"{self.inertia_frac:g} is not below 0.5",
+                "give a fraction of each inertia element below 0.5",
+                None,
+            )
+
+    def for_factor(self, factor: str) -> dict[str, float]:
+        """The range keys of a campaign factor (``zpm.campaign.perturbations``)."""
+        table = {
+            "attitude": {"attitude_deg": self.attitude_deg},
+            "rate": {"rate_mdeg_s": self.rate_mdeg_s},
+            "momentum": {"momentum": self.momentum},
+            "window": {
+                "attitude_deg": self.window_attitude_deg,
+                "rate_mdeg_s": self.window_rate_mdeg_s,
+            },
+            "inertia": {"inertia_frac": self.inertia_frac},
+            "bias": {"bias_torque": self.bias_torque},
+        }
+        if factor not in table:
+            raise ValueError(f"unknown campaign factor {factor!r}")
+        return dict(table[factor])
+
+
 _TOML_PATH = {
     "name": "name",
     "description": "description",
@@ -425,6 +485,7 @@ class Scenario:
     kd: float = DEFAULT_KD
     command_interval: float = DEFAULT_COMMAND_INTERVAL
     realtime_perturbation: FloatArray | None = None
+    campaign: CampaignRanges = CampaignRanges()
     source: str = "<python>"
 
     def __post_init__(self) -> None:
@@ -552,6 +613,7 @@ _TOP_KEYS = (
     "solver",
     "controller",
     "realtime",
+    "campaign",
 )
 _UNITS_KEYS = tuple(f.name for f in fields(Units))
 _VEHICLE_KEYS = ("inertia", "h_sat")
@@ -561,6 +623,7 @@ _BOUNDARY_KEYS = ("euler_deg", "quaternion", "omega", "momentum")
 _SOLVER_KEYS = ("nodes",)
 _CONTROLLER_KEYS = ("kp", "kd", "command_interval")
 _REALTIME_KEYS = ("perturbation_deg",)
+_CAMPAIGN_KEYS = tuple(f.name for f in fields(CampaignRanges))
 
 _MISSING = object()
 
@@ -746,6 +809,23 @@ def _parse(data: Mapping[str, Any], source: str) -> Scenario:
         deg = realtime.vector("perturbation_deg", 3, "perturbation_deg = [roll, pitch, yaw]")
         perturbation = _readonly(np.deg2rad(deg))
 
+    campaign_table = top.table("campaign", _CAMPAIGN_KEYS, False, "[campaign]")
+    campaign = CampaignRanges()
+    if campaign_table is not None:
+        values = {}
+        for key in _CAMPAIGN_KEYS:
+            default = getattr(CampaignRanges, key)
+            v = campaign_table.number(key, f"{key} = {default}", default=default)
+            if not v > 0.0 or (key == "inertia_frac" and v >= 0.5):
+                raise _fail(
+                    campaign_table.field(key),
+                    f"{v:g} is not a usable half-width",
+                    "give a positive number (inertia_frac below 0.5)",
+                    source,
+                )
+            values[key] = v
+        campaign = CampaignRanges(**values)
+
     return Scenario(
         name=name,
         description=description,
@@ -763,6 +843,7 @@ def _parse(data: Mapping[str, Any], source: str) -> Scenario:
         kd=kd,
         command_interval=dt,
         realtime_perturbation=perturbation,
+        campaign=campaign,
         source=source,
     )
 
@@ -969,4 +1050,16 @@ def to_toml(s: Scenario) -> str:
             f"perturbation_deg = {_toml_vector(_deg_for(s.realtime_perturbation))}"
             "  # (roll, pitch, yaw) deg",
         ]
+    c = s.campaign
+    lines += [
+        "",
+        "[campaign]",
+        f"attitude_deg = {_toml_float(c.attitude_deg)}  # per YPR angle, deg",
+        f"rate_mdeg_s = {_toml_float(c.rate_mdeg_s)}  # per body axis, mdeg/s",
+        f"momentum = {_toml_float(c.momentum)}  # per body axis, {u.momentum}",
+        f"window_attitude_deg = {_toml_float(c.window_attitude_deg)}  # magnitude, deg",
+        f"window_rate_mdeg_s = {_toml_float(c.window_rate_mdeg_s)}  # magnitude, mdeg/s",
+        f"inertia_frac = {_toml_float(c.inertia_frac)}  # each inertia element",
+        f"bias_torque = {_toml_float(c.bias_torque)}  # per body axis, {u.torque}",
+    ]
     return "\n".join(lines) + "\n"

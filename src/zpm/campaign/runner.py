@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from zpm import control
 from zpm.campaign import analysis
 from zpm.campaign.evaluate import COLUMNS, MAGNITUDE, CampaignContext, evaluate
-from zpm.campaign.perturbations import RANGE_UNITS, CampaignError, validate_ranges
+from zpm.campaign.perturbations import FACTORS, RANGE_UNITS, CampaignError, validate_ranges
 from zpm.campaign.store import MAX_SAMPLES, ChunkStore, atomic_write, missing_ranges
 from zpm.simulate import DEFAULT_BATCH_STEP_S, Target
 
@@ -128,7 +128,7 @@ def build_context(
     feed-forward commands (SPEC §3) every ``command_interval`` s (default the
     scenario's), the controller gain ``K_d`` the scenario's; the target is
     the scenario's final state.  ``ranges`` overrides the factor's default
-    half-widths (:data:`zpm.campaign.perturbations.DEFAULT_RANGES`).
+    half-widths, the scenario's ``[campaign]`` ranges (:class:`zpm.scenario.CampaignRanges`).
     ``step_s`` is the longest RK4 step of the batched plant simulation (s).
     ``guidance`` is ``open``, ``noc``, ``mpc`` (corrections every
     ``update_interval`` s from t0, or at t0 only with ``None``, applied to
@@ -136,7 +136,8 @@ def build_context(
     (warm-started re-optimisation, sample by sample); the corrected modes
     need a formulation-S ``nominal``.
     """
-    checked = validate_ranges(factor, ranges)
+    defaults = scenario.campaign.for_factor(factor) if factor in FACTORS else {}
+    checked = validate_ranges(factor, {**defaults, **(ranges or {})})
     if not _is_int(seed) or int(seed) < 0:
         raise CampaignError(f"seed: must be a non-negative integer, got {seed!r}")
     name = getattr(nominal, "scenario_name", scenario.name)
