@@ -1,0 +1,240 @@
+"""The corrected robustness study of one scenario (SPEC §8–9; issue "corrected robustness study").
+
+For one scenario, every campaign a guidance review asks for, flown with
+open loop, NOC and MPC (updates every 1000 s by default):
+
+* single factors — attitude, rate, CMG momentum (the scenario's ``[campaign]``
+  ranges, SPEC §8 reference ±4°, ±7 mdeg/s, ±3000);
+* the coupled attitude-and-rate window campaign;
+* model errors the optimiser did not see — inertia error of ±5 % and ±10 %
+  on every element (principal moments and products), a constant bias torque.
+
+All modes fly the same formulation-S nominal (the corrections need its
+costates), with the same seeds, so each sample is the same perturbation in
+every mode.  Each campaign lands in its own directory (``campaign.json``,
+``samples.csv``, the resumable store); :func:`run_study` returns and writes
+``study.json`` with every number, the settings and seeds that reproduce it,
+and the software versions.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from zpm import __version__
+from zpm.campaign.runner import CampaignResult, build_context, run_campaign
+from zpm.nominal import Solution, solve
+
+GUIDANCE_MODES = ("open", "noc", "mpc")
+REFERENCE_SAMPLES = 250
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """One campaign of the study."""
+
+    key: str  # directory name and JSON key
+    factor: str
+    guidance: str
+    ranges: dict[str, float] | None = None
+    label: str = ""
+
+
+def study_plan(scenario: Any, modes: tuple[str, ...] = GUIDANCE_MODES) -> list[CampaignSpec]:
+    """The campaigns of the study, in the order they run."""
+    plan: list[CampaignSpec] = []
+    c = scenario.campaign
+    for factor in ("attitude", "rate", "momentum", "window"):
+        for g in modes:
+            plan.append(CampaignSpec(f"{factor}-{g}", factor, g, label=factor))
+    for frac in (0.05, 0.10):
+        for g in modes:
+            plan.append(
+                CampaignSpec(
+                    f"inertia{int(round(frac * 100)):02d}-{g}",
+                    "inertia",
+                    g,
+                    {"inertia_frac": frac},
+                    f"inertia ±{frac:.0%}",
+                )
+            )
+    for g in modes:
+        plan.append(
+            CampaignSpec(f"bias-{g}", "bias", g, {"bias_torque": c.bias_torque}, "bias torque")
+        )
+    return plan
+
+
+@dataclass
+class StudyResult:
+    """Everything :func:`run_study` measured (also written as ``study.json``)."""
+
+    scenario: str
+    out_dir: Path
+    nominal: dict[str, Any]
+    campaigns: dict[str, dict[str, Any]] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
+    software: dict[str, str] = field(default_factory=dict)
+    wall_time_s: float = 0.0
+    columns: dict[str, dict[str, Any]] = field(default_factory=dict, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario,
+            "nominal": self.nominal,
+            "campaigns": self.campaigns,
+            "summary": summary_table(self.campaigns),
+            "settings": self.settings,
+            "software": self.software,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def summary_table(campaigns: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per campaign: failures, tolerance limit or window, by factor and mode."""
+    rows = []
+    for key, s in campaigns.items():
+        row = {
+            "campaign": key,
+            "factor": s["factor"],
+            "guidance": s.get("guidance", "open"),
+            "samples": s["samples"],
+            "failures": s["failures"],
+            "failure_fraction": s["failure_fraction"],
+        }
+        if s["factor"] == "window":
+            w = s["window"]
+            row.update(
+                window_attitude_deg=w["attitude_deg"],
+                window_rate_mdeg_s=w["rate_mdeg_s"],
+                window_touches_range=w["touches_range"],
+            )
+        else:
+            ((col, lim),) = s["tolerance_limit"].items()
+            row.update(
+                tolerance_column=col, tolerance_limit=lim["value"], tolerance_bounded=lim["bounded"]
+            )
+        rows.append(row)
+    return rows
+
+
+def software_versions() -> dict[str, str]:
+    out = {"zpm": __version__, "python": sys.version.split()[0], "platform": platform.platform()}
+    for pkg in ("numpy", "scipy", "casadi", "matplotlib", "dask", "distributed"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def run_study(
+    scenario: Any,
+    out_dir: str | Path,
+    samples: int = REFERENCE_SAMPLES,
+    window_samples: int | None = None,
+    seed: int = 0,
+    modes: tuple[str, ...] = GUIDANCE_MODES,
+    update_interval: float | None = 1000.0,
+    executor: str = "local",
+    workers: int | None = None,
+    resume: bool = False,
+    progress: bool | None = None,
+    on_campaign: Callable[[int, int, CampaignSpec], None] | None = None,
+    nominal: Solution | None = None,
+) -> StudyResult:
+    """Run the study of ``scenario`` into ``out_dir`` (see module docstring).
+
+    ``samples`` per campaign (window campaigns: ``window_samples``, default
+    the same); ``seed`` is shared by all campaigns (each factor draws its own
+    stream, SPEC §8).  ``resume`` continues every campaign's store.
+    ``on_campaign(i, n, spec)`` is called before each campaign (progress).
+    """
+    started = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    nom = nominal if nominal is not None else solve(scenario, "slack")
+    nominal_time = time.perf_counter() - t0
+    plan = study_plan(scenario, modes)
+    result = StudyResult(
+        scenario=scenario.name,
+        out_dir=out,
+        nominal={
+            "formulation": nom.formulation,
+            "order": nom.order,
+            "cost": nom.cost,
+            "peak_momentum": nom.peak_momentum,
+            "h_max": nom.h_max,
+            "h_sat": float(scenario.h_sat),
+            "iterations": nom.iterations,
+            "solve_time_s": nominal_time,
+        },
+        settings={
+            "samples": samples,
+            "window_samples": window_samples or samples,
+            "seed": seed,
+            "modes": list(modes),
+            "update_interval_s": update_interval,
+            "command_interval_s": scenario.command_interval,
+            "executor": executor,
+            "workers": workers,
+            "scenario_source": scenario.source,
+            "campaign_ranges": {
+                k: getattr(scenario.campaign, k) for k in scenario.campaign.__dataclass_fields__
+            },
+            "units": {
+                "momentum": scenario.units.momentum,
+                "torque": scenario.units.torque,
+                "attitude": "deg",
+                "rate": "mdeg/s",
+            },
+        },
+        software=software_versions(),
+    )
+    for i, spec in enumerate(plan):
+        if on_campaign is not None:
+            on_campaign(i, len(plan), spec)
+        ctx = build_context(
+            scenario,
+            nom,
+            spec.factor,
+            seed,
+            ranges=spec.ranges,
+            guidance=spec.guidance,
+            update_interval=update_interval,
+        )
+        n = (window_samples or samples) if spec.factor == "window" else samples
+        res: CampaignResult = run_campaign(
+            ctx,
+            n,
+            out / spec.key,
+            executor=executor,
+            workers=workers,
+            resume=resume,
+            progress=progress,
+        )
+        summary = dict(res.summary)
+        summary["guidance"] = spec.guidance
+        summary["label"] = spec.label
+        result.campaigns[spec.key] = summary
+        result.columns[spec.key] = res.columns
+    result.wall_time_s = time.perf_counter() - started
+    (out / "study.json").write_text(json.dumps(result.to_json(), indent=1, default=_jsonable))
+    return result
+
+
+def _jsonable(value: Any) -> Any:
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
