@@ -1,0 +1,737 @@
+"""The corrected robustness study as one self-contained HTML page (SPEC §8; :mod:`zpm.study`).
+
+:func:`write_study_report` turns a study (``study.json`` and the per-sample
+columns of its campaigns) into a single HTML file a reviewer can open
+anywhere, mail or archive: figures are embedded as base64 PNG ``data:``
+URIs, the style sheet is inline, there is no script and no external
+resource.  The page holds
+
+* the scenario and its nominal maneuver (formulation, order, cost, peak
+  momentum against h_max and h_sat);
+* a summary table of tolerance limits and uncertainty windows by factor and
+  guidance mode, with units, and one row per campaign with its failures;
+* the figures of :mod:`zpm.report.study_figures` with captions;
+* "what this shows": sentences generated from the numbers (window widths
+  open loop vs NOC vs MPC, whether corrections help or hurt under model
+  errors — whichever the numbers say);
+* the settings and seed that reproduce the study, the ``zpm study`` command
+  line, the software versions and the wall time.
+
+:func:`write_combined_index` writes an index page linking several study
+reports (the demo).  Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import math
+import os
+import shlex
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from zpm.report import study_figures as sf
+from zpm.report.files import atomic_write_text
+
+__all__ = [
+    "REPORT_NAME",
+    "STUDY_JSON",
+    "figure_captions",
+    "headline",
+    "load_study",
+    "render_study_report",
+    "reproduce_command",
+    "what_this_shows",
+    "write_combined_index",
+    "write_study_dir_report",
+    "write_study_report",
+]
+
+#: default file name of the report inside a study directory
+REPORT_NAME = "report.html"
+#: the study's result file, written by :func:`zpm.study.run_study`
+STUDY_JSON = "study.json"
+_SAMPLES_CSV = "samples.csv"
+_REFERENCE_SAMPLES = 250  # SPEC §8 reference campaigns
+_INITIAL_STATE_FACTORS = ("attitude", "rate", "momentum")
+_MODEL_ERROR_FACTORS = ("inertia", "bias")
+
+Columns = Mapping[str, Mapping[str, ArrayLike]]
+
+_CSS = """
+:root { color-scheme: light; }
+body { font: 15px/1.5 system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif;
+  color: #1b1f24; background: #fff; max-width: 1180px; margin: 0 auto; padding: 1.5rem 2rem 3rem; }
+h1 { font-size: 1.7rem; margin-bottom: .2rem; }
+h2 { font-size: 1.3rem; margin-top: 2.2rem; border-bottom: 1px solid #d0d7de;
+  padding-bottom: .2rem; }
+h3 { font-size: 1.05rem; margin-top: 1.4rem; }
+p.lead { color: #57606a; margin-top: 0; }
+table { border-collapse: collapse; margin: .6rem 0 1rem; font-size: .92rem; }
+th, td { border: 1px solid #d0d7de; padding: .3rem .6rem; text-align: left; vertical-align: top; }
+th { background: #f6f8fa; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; }
+tr.fails td.fail { color: #b42318; font-weight: 600; }
+.unbounded { color: #57606a; }
+.touches { color: #9a6700; font-weight: 600; }
+figure { margin: 1.6rem 0; }
+figure img { max-width: 100%; height: auto; border: 1px solid #d0d7de; }
+figcaption { font-size: .92rem; color: #424a53; margin-top: .3rem; }
+code, pre { font-family: ui-monospace, SFMono-Regular, Menlo, Consolas, monospace;
+  font-size: .9rem; }
+pre { background: #f6f8fa; border: 1px solid #d0d7de; padding: .6rem .8rem; overflow-x: auto; }
+ul.shows li { margin-bottom: .4rem; }
+td code { white-space: nowrap; }
+footer { margin-top: 3rem; font-size: .85rem; color: #57606a; }
+"""
+
+
+# ---------------------------------------------------------------------------
+# reading a study directory
+
+
+def load_study(
+    study_dir: str | os.PathLike[str],
+) -> tuple[dict[str, Any], dict[str, dict[str, NDArray[np.float64]]]]:
+    """``study.json`` of ``study_dir`` and the columns of every campaign's ``samples.csv``.
+
+    A campaign whose ``samples.csv`` is missing has no columns (its figure
+    series is left out; the numbers of ``study.json`` are still reported).
+    """
+    root = Path(study_dir)
+    study: dict[str, Any] = json.loads((root / STUDY_JSON).read_text(encoding="utf-8"))
+    columns: dict[str, dict[str, NDArray[np.float64]]] = {}
+    for key in study["campaigns"]:
+        path = root / key / _SAMPLES_CSV
+        if path.exists():
+            columns[key] = _read_samples(path)
+    return study, columns
+
+
+def _read_samples(path: Path) -> dict[str, NDArray[np.float64]]:
+    with path.open(newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        rows = [[float(v) if v.strip() else math.nan for v in row] for row in reader if row]
+    data = np.asarray(rows, dtype=float).reshape(len(rows), len(header))
+    return {name: data[:, i].copy() for i, name in enumerate(header)}
+
+
+# ---------------------------------------------------------------------------
+# numbers as text
+
+
+def _num(value: float | None, digits: int = 3) -> str:
+    if value is None or not math.isfinite(float(value)):
+        return "–"
+    v = float(value)
+    if abs(v) >= 10**digits:
+        return f"{v:,.0f}"
+    return f"{v:.{digits}g}"
+
+
+def _e(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _mode_label(mode: str) -> str:
+    return sf.MODE_LABELS.get(mode, mode)
+
+
+def _units(study: Mapping[str, Any]) -> tuple[str, str]:
+    units = study.get("settings", {}).get("units", {})
+    return (
+        sf.pretty_unit(str(units.get("momentum", "momentum unit"))),
+        sf.pretty_unit(str(units.get("torque", "torque unit"))),
+    )
+
+
+def _range_text(study: Mapping[str, Any], factor: str, ranges: Mapping[str, Any]) -> str:
+    """The sampled range of a campaign in words, with units."""
+    momentum, torque = _units(study)
+    r = {k: float(v) for k, v in ranges.items() if v is not None}
+    if factor == "attitude" and "attitude_deg" in r:
+        return f"±{_num(r['attitude_deg'])} deg on each YPR angle"
+    if factor == "rate" and "rate_mdeg_s" in r:
+        return f"±{_num(r['rate_mdeg_s'])} mdeg/s per axis"
+    if factor == "momentum" and "momentum" in r:
+        return f"±{_num(r['momentum'])} {momentum} per axis"
+    if factor == "window" and "attitude_deg" in r and "rate_mdeg_s" in r:
+        return (
+            f"magnitudes uniform in [0, {_num(r['attitude_deg'])}] deg and "
+            f"[0, {_num(r['rate_mdeg_s'])}] mdeg/s, random directions"
+        )
+    if factor == "inertia" and "inertia_frac" in r:
+        return f"±{_num(100.0 * r['inertia_frac'])} % on every inertia element"
+    if factor == "bias" and "bias_torque" in r:
+        return f"±{_num(r['bias_torque'])} {torque} per axis"
+    return ", ".join(f"{k} = {_num(v)}" for k, v in r.items())
+
+
+def _limit_entry(summary: Mapping[str, Any], column: str) -> Mapping[str, Any] | None:
+    entry = (summary.get("tolerance_limit") or {}).get(column)
+    return entry if isinstance(entry, Mapping) else None
+
+
+def _limit_html(spec: sf.AxisSpec, entry: Mapping[str, Any] | None) -> str:
+    if entry is None or entry.get("value") is None:
+        return "–"
+    value = float(entry["value"])
+    if entry.get("bounded"):
+        return _e(spec.text(value))
+    return f'<span class="unbounded">not bounded (≥ {_e(spec.text(value))})</span>'
+
+
+def _limit_words(spec: sf.AxisSpec, entry: Mapping[str, Any] | None) -> str:
+    if entry is None or entry.get("value") is None:
+        return "no tolerance limit"
+    value = float(entry["value"])
+    if entry.get("bounded"):
+        return f"tolerance limit {spec.text(value)}"
+    return f"no failure up to {spec.text(value)} sampled (not bounded)"
+
+
+def _window_html(window: Mapping[str, Any] | None) -> str:
+    if not window:
+        return "–"
+    text = (
+        f"{_num(window['attitude_deg'])} deg × {_num(window['rate_mdeg_s'])} mdeg/s "
+        f"(area {_num(window.get('area'))} deg·mdeg/s)"
+    )
+    out = _e(text)
+    if window.get("touches_range"):
+        out += ' <span class="touches">touches sampled range (may be larger)</span>'
+    return out
+
+
+def _failures_text(summary: Mapping[str, Any]) -> str:
+    return f"{summary['failures']}/{summary['samples']} failed"
+
+
+# ---------------------------------------------------------------------------
+# "what this shows"
+
+
+def _ratio(new: float, old: float) -> str | None:
+    if old <= 0.0:
+        return None
+    return f"{new / old:.2f}×"
+
+
+def _window_sentences(study: Mapping[str, Any]) -> list[str]:
+    group = sf.WINDOW_GROUP
+    windows = {
+        mode: study["campaigns"][sf.campaign_key(group, mode)].get("window")
+        for mode in sf.study_modes(study)
+        if sf.campaign_key(group, mode) in study["campaigns"]
+    }
+    windows = {m: w for m, w in windows.items() if w}
+    if not windows:
+        return []
+    parts = []
+    for mode, w in windows.items():
+        touch = " (touches the sampled range: a lower bound)" if w.get("touches_range") else ""
+        parts.append(
+            f"{_mode_label(mode)} {_num(w['attitude_deg'])} deg × {_num(w['rate_mdeg_s'])} mdeg/s"
+            f"{touch}"
+        )
+    out = [
+        "Uncertainty window (largest-area failure-free box [0, a] × [0, r] of attitude-error "
+        "and rate-error magnitudes): " + "; ".join(parts) + "."
+    ]
+    base = windows.get("open")
+    if base is None:
+        return out
+    for mode, w in windows.items():
+        if mode == "open":
+            continue
+        wide_a = _ratio(float(w["attitude_deg"]), float(base["attitude_deg"]))
+        wide_r = _ratio(float(w["rate_mdeg_s"]), float(base["rate_mdeg_s"]))
+        area = _ratio(float(w.get("area") or 0.0), float(base.get("area") or 0.0))
+        if wide_a is None or wide_r is None or area is None:
+            out.append(
+                f"Open loop has no failure-free window (a side is 0); {_mode_label(mode)} "
+                f"keeps {_num(w['attitude_deg'])} deg × {_num(w['rate_mdeg_s'])} mdeg/s."
+            )
+            continue
+        out.append(
+            f"{_mode_label(mode)}'s window is {wide_a} open loop's in attitude and {wide_r} "
+            f"in rate (area {area})."
+        )
+    return out
+
+
+def _median_final_error(columns: Columns, key: str, column: str) -> float | None:
+    cols = columns.get(key)
+    if cols is None or column not in cols or "saturated" not in cols:
+        return None
+    err = np.asarray(cols[column], dtype=float)
+    ok = np.asarray(cols["saturated"], dtype=float) < 0.5
+    err = err[ok & np.isfinite(err)]
+    return float(np.median(err)) if err.size else None
+
+
+def _factor_sentence(
+    study: Mapping[str, Any], columns: Columns, group: str, prefix: str = ""
+) -> str:
+    campaigns = {
+        mode: study["campaigns"][sf.campaign_key(group, mode)]
+        for mode in sf.study_modes(study)
+        if sf.campaign_key(group, mode) in study["campaigns"]
+    }
+    first = next(iter(campaigns.values()))
+    factor = str(first["factor"])
+    spec = sf.axis_spec(study, factor)
+    label = sf.group_label(study, group)
+    detail = "; ".join(
+        f"{_mode_label(m)} {_failures_text(s)}, {_limit_words(spec, _limit_entry(s, spec.column))}"
+        for m, s in campaigns.items()
+    )
+    sampled = _range_text(study, factor, first.get("ranges") or {})
+    head = f"{prefix}{label}" if prefix else f"{label[0].upper()}{label[1:]}"
+    sentence = f"{head} ({sampled}): {detail}."
+    open_summary = campaigns.get("open")
+    corrected = {m: s for m, s in campaigns.items() if m != "open"}
+    if open_summary is None or not corrected:
+        return sentence
+    base = int(open_summary["failures"])
+    counts = {m: int(s["failures"]) for m, s in corrected.items()}
+    names = " and ".join(_mode_label(m) for m in corrected)
+    if all(c < base for c in counts.values()):
+        verdict = f"the corrections help: {names} fail less often than open loop"
+        verdict += f" ({', '.join(str(c) for c in counts.values())} vs {base})."
+    elif all(c > base for c in counts.values()):
+        verdict = f"the corrections hurt: {names} fail more often than open loop"
+        verdict += f" ({', '.join(str(c) for c in counts.values())} vs {base})."
+    elif all(c == base for c in counts.values()):
+        verdict = f"the corrections make no difference to the failures ({base} in every mode)."
+    else:
+        verdict = (
+            "mixed: "
+            + ", ".join(f"{_mode_label(m)} {c} vs {base} open loop" for m, c in counts.items())
+            + "."
+        )
+    sentence += f" Here {verdict}"
+    if factor in _MODEL_ERROR_FACTORS:
+        errors = {
+            m: _median_final_error(columns, sf.campaign_key(group, m), "attitude_error_deg")
+            for m in campaigns
+        }
+        if all(v is not None for v in errors.values()):
+            sentence += (
+                " Median final attitude error of the samples that did not saturate: "
+                + ", ".join(f"{_mode_label(m)} {_num(v)} deg" for m, v in errors.items())
+                + "."
+            )
+        if any(c > base for c in counts.values()):
+            sentence += (
+                " With a model error the corrections re-target the exact final state from "
+                "wherever the vehicle has drifted to, and the last update plans a fast, "
+                "momentum-hungry return; the open loop tolerates the drift by missing the "
+                "target (docs/corrections.md)."
+            )
+    return sentence
+
+
+def what_this_shows(study: Mapping[str, Any], columns: Columns) -> list[str]:
+    """Plain-text findings generated from the study's numbers (one string per finding)."""
+    out = _window_sentences(study)
+    groups = sf.single_factor_groups(study)
+    initial = [g for g in groups if _factor(study, g) in _INITIAL_STATE_FACTORS]
+    model = [g for g in groups if _factor(study, g) in _MODEL_ERROR_FACTORS]
+    other = [g for g in groups if g not in initial and g not in model]
+    for group in initial + other:
+        out.append(_factor_sentence(study, columns, group))
+    for group in model:
+        out.append(
+            _factor_sentence(study, columns, group, "Model error the optimiser did not see — ")
+        )
+    samples = study.get("settings", {}).get("samples")
+    if isinstance(samples, int) and samples < _REFERENCE_SAMPLES:
+        out.append(
+            f"This study flies {samples} samples per campaign (the SPEC §8 reference is "
+            f"{_REFERENCE_SAMPLES}): differences of a few failures are within sampling noise."
+        )
+    return out
+
+
+def _factor(study: Mapping[str, Any], group: str) -> str:
+    for mode in sf.study_modes(study):
+        summary = study["campaigns"].get(sf.campaign_key(group, mode))
+        if summary is not None:
+            return str(summary["factor"])
+    raise KeyError(group)
+
+
+def headline(study: Mapping[str, Any]) -> str:
+    """One line for an index page: the window of every mode, or the failures."""
+    sentences = _window_sentences(study)
+    if sentences:
+        return " ".join(sentences)
+    total = sum(int(s["failures"]) for s in study["campaigns"].values())
+    return f"{len(study['campaigns'])} campaigns, {total} failed samples in all."
+
+
+# ---------------------------------------------------------------------------
+# reproduce
+
+
+def reproduce_command(study: Mapping[str, Any]) -> str:
+    """``zpm study <scenario> --samples N --window-samples M --seed S`` for this study."""
+    settings = study.get("settings", {})
+    source = str(settings.get("scenario_source") or "")
+    scenario = source if source and not source.startswith("builtin:") else str(study["scenario"])
+    samples = settings.get("samples")
+    window = settings.get("window_samples") or samples
+    return (
+        f"zpm study {shlex.quote(scenario)} --samples {samples} "
+        f"--window-samples {window} --seed {settings.get('seed', 0)}"
+    )
+
+
+# ---------------------------------------------------------------------------
+# the page
+
+
+def figure_captions(study: Mapping[str, Any]) -> dict[str, str]:
+    """Figure key (:func:`zpm.report.study_figures.study_figures`) -> caption text."""
+    caps: dict[str, str] = {}
+    modes = ", ".join(_mode_label(m) for m in sf.study_modes(study))
+    nominal = study.get("nominal", {})
+    h_max_pct = (
+        100.0 * float(nominal["h_max"]) / float(nominal["h_sat"])
+        if nominal.get("h_max") and nominal.get("h_sat")
+        else None
+    )
+    h_max_text = f" = {h_max_pct:.1f} % of h_sat" if h_max_pct else ""
+    for group in sf.single_factor_groups(study):
+        factor = _factor(study, group)
+        spec = sf.axis_spec(study, factor)
+        first = next(
+            study["campaigns"][sf.campaign_key(group, m)]
+            for m in sf.study_modes(study)
+            if sf.campaign_key(group, m) in study["campaigns"]
+        )
+        caps[f"peak-{group}"] = (
+            f"{sf.group_label(study, group)[0].upper()}{sf.group_label(study, group)[1:]} "
+            f"({_range_text(study, factor, first.get('ranges') or {})}): peak CMG momentum "
+            f"in % of h_sat against the {spec.label} ({spec.unit}), {modes} overlaid on the "
+            f"same samples. Failures (saturation, 100 %) are crosses; the vertical lines are "
+            f"each mode's tolerance limit (the smallest failing magnitude; thinner and labelled "
+            f"'not bounded' when nothing failed); the dashed line is the design bound "
+            f"h_max{h_max_text}."
+        )
+    if sf.WINDOW_GROUP in sf.study_groups(study):
+        caps[sf.WINDOW_GROUP] = (
+            "Coupled attitude and rate errors: success (dots) and failure (red crosses) over "
+            "the attitude-error magnitude (principal angle, deg) and the rate-error magnitude "
+            "(norm, mdeg/s), one panel per mode. The box from the origin is the uncertainty "
+            "window — the largest-area box [0, a] × [0, r] with no failure inside; the dashed "
+            "box is the sampled range. A window that touches the sampled range may be larger."
+        )
+    caps[sf.FAILURE_SUMMARY] = (
+        "Failed samples (% of each campaign, count on the bar) by campaign and guidance mode."
+    )
+    return caps
+
+
+def _summary_table(study: Mapping[str, Any]) -> str:
+    modes = sf.study_modes(study)
+    head = "".join(f"<th>{_e(_mode_label(m))}</th>" for m in modes)
+    rows = []
+    for group in sf.study_groups(study):
+        factor = _factor(study, group)
+        first = next(
+            study["campaigns"][sf.campaign_key(group, m)]
+            for m in modes
+            if sf.campaign_key(group, m) in study["campaigns"]
+        )
+        if factor == sf.WINDOW_GROUP:
+            measure = "uncertainty window a × r (deg × mdeg/s)"
+        else:
+            spec = sf.axis_spec(study, factor)
+            measure = f"tolerance limit: {spec.label} ({spec.unit})"
+        cells = []
+        for mode in modes:
+            summary = study["campaigns"].get(sf.campaign_key(group, mode))
+            if summary is None:
+                cells.append("<td>–</td>")
+                continue
+            if factor == sf.WINDOW_GROUP:
+                value = _window_html(summary.get("window"))
+            else:
+                spec = sf.axis_spec(study, factor)
+                value = _limit_html(spec, _limit_entry(summary, spec.column))
+            cells.append(f"<td>{value}<br><small>{_e(_failures_text(summary))}</small></td>")
+        rows.append(
+            f'<tr data-group="{_e(group)}"><th>{_e(sf.group_label(study, group))}</th>'
+            f"<td>{_e(_range_text(study, factor, first.get('ranges') or {}))}</td>"
+            f"<td>{_e(measure)}</td>{''.join(cells)}</tr>"
+        )
+    return (
+        '<table class="summary"><thead><tr><th>factor</th><th>sampled range</th>'
+        f"<th>measure</th>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+    )
+
+
+def _campaign_table(study: Mapping[str, Any]) -> str:
+    rows = []
+    for key, s in study["campaigns"].items():
+        factor = str(s["factor"])
+        if factor == sf.WINDOW_GROUP:
+            result = _window_html(s.get("window"))
+        else:
+            spec = sf.axis_spec(study, factor)
+            result = _limit_html(spec, _limit_entry(s, spec.column))
+        fails = int(s["failures"])
+        css = ' class="fails"' if fails else ""
+        rows.append(
+            f'<tr id="campaign-{_e(key)}" data-campaign="{_e(key)}"{css}>'
+            f"<td><code>{_e(key)}</code></td><td>{_e(factor)}</td>"
+            f"<td>{_e(_mode_label(str(s.get('guidance') or 'open')))}</td>"
+            f'<td class="num">{_e(s["samples"])}</td>'
+            f'<td class="num fail">{fails}</td>'
+            f'<td class="num">{100.0 * float(s["failure_fraction"]):.1f} %</td>'
+            f"<td>{result}</td>"
+            f'<td class="num">{_num(s.get("peak_momentum_pct_max"))} %</td>'
+            f'<td class="num">{_num(s.get("wall_time_s"))}</td></tr>'
+        )
+    return (
+        '<table class="campaigns"><thead><tr><th>campaign</th><th>factor</th><th>guidance</th>'
+        "<th>samples</th><th>failures</th><th>failed</th><th>tolerance limit / window</th>"
+        "<th>max peak |h| (% of h_sat)</th><th>wall time (s)</th></tr></thead>"
+        f"<tbody>{''.join(rows)}</tbody></table>"
+    )
+
+
+def _nominal_table(study: Mapping[str, Any]) -> str:
+    n = study.get("nominal", {})
+    momentum, _ = _units(study)
+    h_sat = float(n.get("h_sat") or 0.0)
+
+    def pct(v: Any) -> str:
+        return f" ({100.0 * float(v) / h_sat:.1f} % of h_sat)" if v is not None and h_sat else ""
+
+    formulation = str(n.get("formulation", "–"))
+    if formulation == "slack":
+        formulation = "slack (formulation S: the corrections need its costates)"
+    rows = [
+        ("scenario", study["scenario"]),
+        ("scenario source", study.get("settings", {}).get("scenario_source", "–")),
+        ("nominal formulation", formulation),
+        ("LGL order N", n.get("order", "–")),
+        ("cost", _num(n.get("cost"), 6)),
+        (
+            "peak |h| of the nominal",
+            f"{_num(n.get('peak_momentum'), 5)} {momentum}{pct(n.get('peak_momentum'))}",
+        ),
+        ("h_max (design bound)", f"{_num(n.get('h_max'), 5)} {momentum}{pct(n.get('h_max'))}"),
+        ("h_sat (capacity, 100 %)", f"{_num(n.get('h_sat'), 5)} {momentum}"),
+        ("NLP iterations", n.get("iterations", "–")),
+        ("nominal solve time", f"{_num(n.get('solve_time_s'))} s"),
+    ]
+    return _kv_table(rows)
+
+
+def _kv_table(rows: Sequence[tuple[str, Any]]) -> str:
+    body = "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in rows)
+    return f'<table class="kv"><tbody>{body}</tbody></table>'
+
+
+def _settings_table(study: Mapping[str, Any]) -> str:
+    s = study.get("settings", {})
+    momentum, torque = _units(study)
+    ranges = s.get("campaign_ranges") or {}
+    range_text = {
+        "attitude_deg": "±{} deg on each YPR angle",
+        "rate_mdeg_s": "±{} mdeg/s per axis",
+        "momentum": f"±{{}} {momentum} per axis",
+        "window_attitude_deg": "{} deg (window campaign: largest attitude-error magnitude)",
+        "window_rate_mdeg_s": "{} mdeg/s (window campaign: largest rate-error magnitude)",
+        "bias_torque": f"±{{}} {torque} per axis",
+    }
+
+    def describe(key: str, value: Any) -> str:
+        if key == "inertia_frac":
+            return f"{_num(value)} (±{_num(100.0 * float(value))} % on every inertia element)"
+        return range_text.get(key, "{}").format(_num(value))
+
+    update = s.get("update_interval_s")
+    rows: list[tuple[str, Any]] = [
+        ("samples per campaign", s.get("samples", "–")),
+        ("window-campaign samples", s.get("window_samples", "–")),
+        ("seed (every campaign and mode)", s.get("seed", "–")),
+        ("guidance modes", ", ".join(_mode_label(str(m)) for m in s.get("modes", []))),
+        (
+            "correction update interval",
+            f"{_num(update)} s" if update is not None else "initial time only",
+        ),
+        ("command interval", f"{_num(s.get('command_interval_s'))} s"),
+        ("executor", f"{s.get('executor', '–')} (workers: {s.get('workers') or 'default'})"),
+    ]
+    rows += [(f"range {k}", describe(k, v)) for k, v in ranges.items() if v is not None]
+    return _kv_table(rows)
+
+
+def _software_table(study: Mapping[str, Any]) -> str:
+    rows = [(k, v) for k, v in (study.get("software") or {}).items()]
+    body = "".join(
+        f'<tr data-package="{_e(k)}"><th>{_e(k)}</th><td><code>{_e(v)}</code></td></tr>'
+        for k, v in rows
+    )
+    return f'<table class="software"><tbody>{body}</tbody></table>'
+
+
+def _wall_time_text(study: Mapping[str, Any]) -> str:
+    total = float(study.get("wall_time_s") or 0.0)
+    campaigns = sum(float(s.get("wall_time_s") or 0.0) for s in study["campaigns"].values())
+    solve = float(study.get("nominal", {}).get("solve_time_s") or 0.0)
+    return (
+        f"Wall time {total:.1f} s in all ({total / 60.0:.1f} min): nominal solve {solve:.1f} s, "
+        f"{len(study['campaigns'])} campaigns {campaigns:.1f} s."
+    )
+
+
+def _png_uri(png: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def render_study_report(
+    study: Mapping[str, Any], columns: Columns, *, pngs: Mapping[str, bytes] | None = None
+) -> str:
+    """The report page as a string (see the module docstring); ``pngs`` default
+    :func:`zpm.report.study_figures.study_figure_pngs`."""
+    figures = pngs if pngs is not None else sf.study_figure_pngs(study, columns)
+    captions = figure_captions(study)
+    scenario = str(study["scenario"])
+    modes = ", ".join(_mode_label(m) for m in sf.study_modes(study))
+    settings = study.get("settings", {})
+    update = settings.get("update_interval_s")
+    cadence = f"updates every {_num(update)} s" if update is not None else "initial-time updates"
+    fig_html = []
+    for k, (key, png) in enumerate(figures.items(), start=1):
+        caption = captions.get(key, key)
+        fig_html.append(
+            f'<figure id="figure-{_e(key)}"><img src="{_png_uri(png)}" '
+            f'alt="Figure {k}: {_e(key)}"><figcaption><strong>Figure {k}.</strong> '
+            f"{_e(caption)}</figcaption></figure>"
+        )
+    shows = "".join(f"<li>{_e(s)}</li>" for s in what_this_shows(study, columns))
+    command = reproduce_command(study)
+    notes = []
+    if update is not None and float(update) != 1000.0:
+        notes.append(f"correction update interval {_num(update)} s")
+    if list(settings.get("modes", [])) not in ([], ["open", "noc", "mpc"]):
+        notes.append(f"modes {', '.join(settings.get('modes', []))}")
+    note = (
+        f"<p>This study also used non-default settings ({_e('; '.join(notes))}): see the "
+        "table below.</p>"
+        if notes
+        else ""
+    )
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>Robustness study — {_e(scenario)}</title>
+<style>{_CSS}</style>
+</head>
+<body>
+<h1>Robustness study — {_e(scenario)}</h1>
+<p class="lead">Monte Carlo campaigns of the formulation-S nominal maneuver flown with
+{_e(modes)} ({_e(cadence)}); a sample fails when the CMG momentum reaches h_sat (SPEC §8).</p>
+
+<h2 id="scenario">Scenario and nominal</h2>
+{_nominal_table(study)}
+
+<h2 id="summary">Tolerance limits and uncertainty windows</h2>
+<p>Tolerance limit: the smallest perturbation magnitude that failed; when nothing failed it is
+only known to exceed the largest magnitude sampled (“not bounded (≥ value)”).
+Window: the largest-area box [0, a] × [0, r] of attitude-error magnitude × rate-error
+magnitude with no failure inside.</p>
+{_summary_table(study)}
+
+<h3>Every campaign</h3>
+{_campaign_table(study)}
+
+<h2 id="shows">What this shows</h2>
+<ul class="shows">{shows}</ul>
+
+<h2 id="figures">Figures</h2>
+{"".join(fig_html)}
+
+<h2 id="reproduce">Reproduce</h2>
+<p>Every sample is drawn from its own generator seeded by (scenario, factor, seed, sample
+index), so each sample is the same perturbation in every mode and on any executor:</p>
+<pre id="command"><code>{_e(command)}</code></pre>
+{note}
+{_settings_table(study)}
+
+<h2 id="software">Software</h2>
+{_software_table(study)}
+<p id="wall-time">{_e(_wall_time_text(study))}</p>
+
+<footer>Generated by zpm {_e((study.get("software") or {}).get("zpm", ""))} from
+<code>study.json</code>; self-contained: figures are embedded, no external resources.</footer>
+</body>
+</html>
+"""
+
+
+def write_study_report(
+    study: Mapping[str, Any], columns: Columns, out_path: str | os.PathLike[str]
+) -> Path:
+    """Write the study's self-contained HTML report to ``out_path`` (atomically); its path."""
+    return atomic_write_text(out_path, render_study_report(study, columns))
+
+
+def write_study_dir_report(
+    study_dir: str | os.PathLike[str], out_path: str | os.PathLike[str] | None = None
+) -> Path:
+    """:func:`load_study` then :func:`write_study_report`; default ``study_dir/report.html``."""
+    study, columns = load_study(study_dir)
+    return write_study_report(study, columns, out_path or Path(study_dir) / REPORT_NAME)
+
+
+def write_combined_index(
+    reports: Sequence[tuple[str, str]],
+    out_path: str | os.PathLike[str],
+    *,
+    title: str = "zpm robustness studies",
+    summaries: Mapping[str, str] | None = None,
+) -> Path:
+    """An index page linking several study reports; ``reports`` are ``(scenario name,
+    path relative to the index)`` pairs, ``summaries`` optional one-line texts by name
+    (e.g. :func:`headline`).  Written atomically; returns its path."""
+    items = []
+    for name, rel in reports:
+        href = quote(Path(rel).as_posix(), safe="/#")
+        extra = (summaries or {}).get(name)
+        text = f"<br><small>{_e(extra)}</small>" if extra else ""
+        items.append(f'<li><a href="{_e(href)}">{_e(name)}</a>{text}</li>')
+    page = f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{_e(title)}</title>
+<style>{_CSS}</style>
+</head>
+<body>
+<h1>{_e(title)}</h1>
+<p class="lead">One self-contained report per scenario: open loop, NOC and MPC flown on the
+same perturbations (SPEC §8).</p>
+<ul class="reports">{"".join(items)}</ul>
+</body>
+</html>
+"""
+    return atomic_write_text(out_path, page)
