@@ -529,9 +529,33 @@ def test_demo_writes_report_with_tables_figures_and_flights(tmp_path: Path) -> N
     np.testing.assert_allclose(realtime["perturbation"]["attitude_deg"], [2.23, -2.48, -2.98])
     assert "peak |h| interpolated" in text.replace("\\|", "|")
     assert "% of h_sat" in text
+    # the SPEC §8 reference campaigns of the 12A.1 zpm nominal, open loop, seed 0
+    assert "## Robustness campaigns" in text
+    lines = text.splitlines()
+    for factor, samples, ranges in (
+        ("attitude", 250, {"attitude_deg": 4.0}),
+        ("rate", 250, {"rate_mdeg_s": 7.0}),
+        ("momentum", 250, {"momentum": 3000.0}),
+        ("window", 500, None),  # the scenario's window ranges
+    ):
+        d = out / f"iss-12a1-yaw90-campaign-{factor}"
+        data = json.loads((d / "campaign.json").read_text())
+        assert (data["samples"], data["seed"]) == (samples, 0)
+        assert data["ranges"] == ranges or set(data["ranges"]) == {"attitude_deg", "rate_mdeg_s"}
+        assert data["guidance"] == "open" and data["nominal"]["formulation"] == "zpm"
+        assert data["executor"] == "local"
+        assert_png(d / ("window.png" if factor == "window" else "peak-momentum.png"))
+        row = next(line for line in lines if line.startswith(f"| {factor} | iss-12a1-yaw90 |"))
+        assert f"| {samples} |" in row and f"| {data['failures']} |" in row
+        assert f"| {data['failure_fraction']:.3f} |" in row
+        if factor == "window":
+            assert "window" in data and " deg × " in row
+        else:
+            limit = data["tolerance_limit"][next(iter(data["tolerance_limit"]))]
+            assert limit["bounded"] and limit["unit"] in row  # ±4°, ±7 mdeg/s, ±3000 all fail some
     # every link in the report resolves to a file next to it
     links = re.findall(r"\]\(<?([^)>]+)>?\)", text)
-    assert len(links) >= 4 * 3 + 6 * 3
+    assert len(links) >= 4 * 3 + 6 * 3 + 4 * 2
     for link in links:
         assert (out / link).is_file(), link
     assert no_temp_files(out)

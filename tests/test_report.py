@@ -7,6 +7,7 @@ import math
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -362,3 +363,164 @@ def test_empty_report_is_just_a_title(tmp_path: Path) -> None:
     text = report.render_report(tmp_path / "r.md", [], [], title="Nothing")
     assert text.startswith("# Nothing\n")
     assert "|" not in text
+
+
+# ---------------------------------------------------------------------------
+# robustness campaigns (synthetic columns: the figures and texts, not the flights)
+
+
+def synthetic_columns(factor: str, n: int = 80, seed: int = 5) -> dict[str, np.ndarray]:
+    """Campaign-like columns: failures (saturated, 100 %) above a magnitude threshold."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0.0, 6.0, n)
+    r = rng.uniform(0.0, 11.0, n)
+    m = rng.uniform(0.0, 5000.0, n)
+    score = {"attitude": a / 6.0, "window": (a / 6.0 + r / 11.0) / 2.0, "momentum": m / 5000.0}
+    failed = score[factor] > 0.7
+    pct = np.where(failed, 100.0, 60.0 + 35.0 * score[factor])
+    return {
+        "attitude_deg": a,
+        "rate_mdeg_s": r,
+        "momentum_norm": m,
+        "peak_momentum_pct": pct,
+        "saturated": failed.astype(float),
+    }
+
+
+def synthetic_result(factor: str, columns: dict[str, np.ndarray], **settings: object) -> Any:
+    """Stand-in for a :class:`zpm.campaign.runner.CampaignResult` (summary + columns)."""
+    from types import SimpleNamespace
+
+    from zpm.campaign import analysis
+    from zpm.campaign.evaluate import MAGNITUDE
+    from zpm.campaign.perturbations import DEFAULT_RANGES, FACTOR_RANGES, RANGE_UNITS
+
+    summary = analysis.summarize(factor, columns, MAGNITUDE[factor])
+    ranges = {k: DEFAULT_RANGES[k] for k in FACTOR_RANGES[factor]}
+    summary.update(
+        {
+            "scenario": "iss-12a1-yaw90",
+            "factor": factor,
+            "seed": 7,
+            "ranges": ranges,
+            "range_units": {k: RANGE_UNITS[k] for k in ranges},
+            "wall_time_s": 0.5,
+            "chunks_computed": 1,
+            "chunks_reused": 0,
+            "files": {"summary": "campaign.json", "samples": "samples.csv", "store": "store"},
+            **settings,
+        }
+    )
+    return SimpleNamespace(summary=summary, columns=columns)
+
+
+def test_peak_momentum_figure_overlays_several_series(tmp_path: Path) -> None:
+    from zpm.report.figures import plot_peak_momentum
+
+    series = [
+        ("open loop", synthetic_columns("attitude", seed=1)),
+        ("NOC", synthetic_columns("attitude", seed=2)),
+        ("MPC", {**synthetic_columns("attitude", seed=3), "saturated": np.zeros(80)}),
+    ]
+    path = plot_peak_momentum(
+        series,
+        tmp_path / "p.png",
+        magnitude="attitude_deg",
+        magnitude_label="attitude perturbation, principal angle",
+        unit="deg",
+        title="three guidance modes",
+        h_max_pct=69.4,
+    )
+    assert_png(path)
+    with pytest.raises(ValueError, match="no column 'attitude_deg'"):
+        plot_peak_momentum(
+            [("x", {"peak_momentum_pct": [1.0], "saturated": [0.0]})],
+            tmp_path / "q.png",
+            magnitude="attitude_deg",
+            magnitude_label="a",
+            unit="deg",
+            title="t",
+        )
+    assert not (tmp_path / "q.png").exists()
+    assert not leftovers(tmp_path)
+
+
+def test_window_figure_single_and_several_series(tmp_path: Path) -> None:
+    from zpm.report.figures import plot_campaign_window
+
+    one = synthetic_columns("window")
+    assert_png(plot_campaign_window([("", one)], tmp_path / "w1.png", title="one"))
+    two = [("open loop", one), ("MPC", synthetic_columns("window", seed=9))]
+    assert_png(plot_campaign_window(two, tmp_path / "w2.png", title="two"))
+
+
+@pytest.mark.parametrize("factor", ["attitude", "momentum", "window"])
+def test_write_campaign_adds_units_and_the_figure(
+    iss12: Scenario, nominal12_z: Solution, tmp_path: Path, factor: str
+) -> None:
+    from zpm.report.campaign import format_tolerance, format_window
+
+    result = synthetic_result(factor, synthetic_columns(factor))
+    files = report.write_campaign(tmp_path, iss12, nominal12_z, result)
+    data = json.loads(files.json.read_text())
+    assert data == files.summary
+    figure = "window.png" if factor == "window" else "peak-momentum.png"
+    assert data["files"]["figures"] == {"window" if factor == "window" else "peak_momentum": figure}
+    assert_png(tmp_path / figure)
+    assert [p.name for p in report.campaign_paths(tmp_path)] == [
+        "campaign.json", "samples.csv", "store", "peak-momentum.png", "window.png",
+    ]  # fmt: skip
+    unit = {"attitude": "deg", "momentum": "ft*lbf*s", "window": "deg"}[factor]
+    first = next(iter(data["tolerance_limit"].values()))
+    assert first["unit"] == unit and first["bounded"] is True
+    assert data["h_max_pct"] == pytest.approx(100.0 * iss12.h_max / iss12.h_sat)
+    assert data["nominal"]["order"] == nominal12_z.order
+    assert (data["guidance"], data["guidance_label"]) == ("open", "open loop")
+    assert "momentum unit" not in json.dumps(data["range_units"])
+    text = report.describe_campaign(data)
+    assert f"{data['failures']} of 80 samples failed" in text and "Wall time 0.50 s" in text
+    if factor == "window":
+        assert data["window"]["units"]["rate_mdeg_s"] == "mdeg/s"
+        assert "Uncertainty window:" in text and format_window(data) != "—"
+    else:
+        assert "window" not in data
+        assert f"Tolerance limit: {format_tolerance(data)}" in text
+        assert format_tolerance(data).endswith(unit) and format_window(data) == "—"
+
+
+def test_campaign_texts_when_nothing_failed(iss12: Scenario, nominal12_z: Solution) -> None:
+    from zpm.report.campaign import campaign_json, format_ranges, format_tolerance
+
+    cols = synthetic_columns("attitude")
+    cols["saturated"] = np.zeros(80)
+    data = campaign_json(synthetic_result("attitude", cols).summary, iss12, nominal12_z)
+    assert format_tolerance(data) == f"> {cols['attitude_deg'].max():.3g} deg (no failure)"
+    assert "no failure, so above the largest magnitude sampled" in report.describe_campaign(data)
+    assert format_ranges(data) == "±4 deg per axis"
+
+
+def test_report_campaign_section_links_resolve(
+    iss12: Scenario, nominal12_z: Solution, tmp_path: Path
+) -> None:
+    rows = []
+    for factor in ("attitude", "window"):
+        d = tmp_path / f"c-{factor}"
+        files = report.write_campaign(
+            d, iss12, nominal12_z, synthetic_result(factor, synthetic_columns(factor))
+        )
+        rows.append(report.campaign_row(files.summary, json_path=files.json, figures=files.figures))
+    text = report.render_report(tmp_path / "r.md", [], [], campaigns=rows)
+    assert "## Robustness campaigns" in text and "## Figures" in text
+    lines = text.splitlines()
+    header = next(line for line in lines if line.startswith("| factor |"))
+    for column in ("samples", "failures", "failure fraction", "tolerance limit", "window"):
+        assert f"| {column} |" in header
+    att = next(line for line in lines if line.startswith("| attitude |"))
+    assert f"| {rows[0].tolerance_limit} |" in att and rows[0].tolerance_limit.endswith(" deg")
+    win = next(line for line in lines if line.startswith("| window |"))
+    assert " deg × " in win and "mdeg/s" in win
+    assert len(re.split(r"(?<!\\)\|", header)) == len(re.split(r"(?<!\\)\|", att))
+    images = re.findall(r"!\[[^\]]*\]\(<?([^)>]+)>?\)", text)
+    assert sorted(Path(i).name for i in images) == ["peak-momentum.png", "window.png"]
+    for link in re.findall(r"\]\(<?([^)>]+)>?\)", text):
+        assert (tmp_path / link).is_file(), link

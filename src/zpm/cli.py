@@ -5,16 +5,20 @@ Commands (``zpm COMMAND --help`` for every option)::
     zpm scenarios                      list the built-in scenarios
     zpm solve SCENARIO                 nominal optimal maneuver -> DIR/nominal.json + figures
     zpm simulate SCENARIO              fly a nominal in the plant -> DIR/simulation.json + figures
-    zpm demo                           both ISS scenarios, both formulations, flown -> report.md
+    zpm campaign SCENARIO --factor F   Monte Carlo robustness campaign -> DIR/campaign.json + figure
+    zpm demo                           both ISS scenarios, both formulations, flown, and the
+                                       12A.1 reference campaigns -> report.md
 
 SCENARIO is a built-in name (``zpm scenarios``) or a path to a scenario TOML
 file.  Default output directories are under ``./zpm-out``:
-``<scenario>-<formulation>`` for ``solve`` and ``<scenario>-<formulation>-flight``
-for ``simulate``; ``demo`` writes the same layout under its ``--out``.
+``<scenario>-<formulation>`` for ``solve``, ``<scenario>-<formulation>-flight``
+for ``simulate`` and ``<scenario>-campaign-<factor>`` for ``campaign``;
+``demo`` writes the same layout under its ``--out``.
 
 Existing results are never overwritten silently: a command refuses (exit 2)
-when any file it would write exists, unless ``--force``.  Files are written
-atomically.
+when any file it would write exists, unless ``--force`` (``campaign`` also
+takes ``--resume``, to continue the campaign stored there).  Files are
+written atomically.
 
 Exit status: 0 success (also for a flight that saturates — that is a result,
 reported in ``simulation.json``); 1 the NLP solver did not converge (or the
@@ -31,7 +35,10 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
+import shutil
 import sys
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,11 +48,13 @@ import click
 import numpy as np
 
 from zpm import __version__, scenario
+from zpm.campaign.perturbations import FACTORS
 from zpm.scenario import NODES_RANGE, Scenario, ScenarioError
 
 if TYPE_CHECKING:
+    from zpm.campaign.runner import CampaignResult
     from zpm.nominal import Solution
-    from zpm.report import Perturbation
+    from zpm.report import CampaignFiles, Perturbation
     from zpm.simulate import SimulationResult
 
 # The numerical stack (CasADi, SciPy integrators, Matplotlib) is imported inside the
@@ -63,6 +72,24 @@ REPORT_NAME = "report.md"
 DEMO_SCENARIOS = ("iss-12a1-yaw90", "iss-13a1-recovery")
 # SPEC §3: the flown ISS 90° maneuver used 80 attitude-and-rate commands 90 s apart.
 DEMO_FLIGHT_COMMAND_INTERVAL = {"iss-12a1-yaw90": 90.0}
+# SPEC §8 reference campaigns on 12A.1 (ZPM nominal, open loop, seed 0): factor, samples,
+# ranges (attitude ±4°, rate ±7 mdeg/s, momentum ±3000 ft·lbf·s per axis); the window
+# couples attitude and rate over the scenario's [campaign] window ranges (more samples:
+# it maps a plane).
+DEMO_CAMPAIGN_SCENARIO = "iss-12a1-yaw90"
+DEMO_CAMPAIGNS: tuple[tuple[str, int, dict[str, float]], ...] = (
+    ("attitude", 250, {"attitude_deg": 4.0}),
+    ("rate", 250, {"rate_mdeg_s": 7.0}),
+    ("momentum", 250, {"momentum": 3000.0}),
+    ("window", 500, {}),
+)
+DEMO_CAMPAIGN_SEED = 0
+
+CAMPAIGN_EXECUTORS = ("local", "dask")
+DEFAULT_CAMPAIGN_SAMPLES = 250
+# chunk files and scratch files of a campaign store (zpm.campaign.store); --force only
+# deletes a store made of these
+_STORE_ENTRY = re.compile(r"^(manifest\.json|context\.npz|chunk-\d{9}-\d{9}\.npz|\..*\.tmp)$")
 
 # Sanity bounds for a loaded nominal against its scenario (the NLP meets the
 # boundary conditions to ~1e-10; these only catch a nominal of an edited scenario).
@@ -144,8 +171,30 @@ class PositiveSeconds(click.ParamType):
         return number
 
 
+class RangeItem(click.ParamType):
+    """``KEY=VALUE``: a campaign range half-width, e.g. ``attitude_deg=4``."""
+
+    name = "KEY=VALUE"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> tuple[str, float]:
+        if isinstance(value, tuple):
+            return value
+        key, sep, number = str(value).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            self.fail(f"expected KEY=VALUE such as attitude_deg=4, got {value!r}", param, ctx)
+        try:
+            half_width = float(number)
+        except ValueError:
+            self.fail(f"expected a number after {key}=, got {number.strip()!r}", param, ctx)
+        return key, half_width
+
+
 VECTOR3 = Vector3()
 POSITIVE_SECONDS = PositiveSeconds()
+RANGE_ITEM = RangeItem()
 
 _NODES_HELP = (
     f"LGL order N of the transcription: the NLP has N+1 nodes. Same meaning as "
@@ -513,6 +562,395 @@ def simulate_cmd(
 
 
 # ---------------------------------------------------------------------------
+# campaign
+
+
+def _campaign_ranges(factor: str, items: Sequence[tuple[str, float]]) -> dict[str, float]:
+    """``--range`` items as a dict, checked against ``factor`` (exit 2 on a bad one)."""
+    from zpm.campaign.perturbations import CampaignError, validate_ranges
+
+    ranges: dict[str, float] = {}
+    for key, value in items:
+        if key in ranges:
+            raise InputError(f"range: {key} given twice; pass each --range key once")
+        ranges[key] = value
+    try:
+        validate_ranges(factor, ranges)
+    except CampaignError as err:
+        raise InputError(str(err)) from err
+    return ranges
+
+
+def _check_campaign_options(
+    s: Scenario,
+    samples: int,
+    executor: str,
+    scheduler: str | None,
+    workers: int | None,
+    command_interval: float | None,
+) -> None:
+    """The runner's argument checks that can be made before the nominal is solved."""
+    from zpm.campaign.store import MAX_SAMPLES
+
+    if command_interval is not None and command_interval > s.duration:
+        raise InputError(
+            f"command_interval: must be in (0, {s.duration:g}] s, got {command_interval:g}"
+        )
+    if not 1 <= samples <= MAX_SAMPLES:
+        raise InputError(f"samples: must be an integer from 1 to {MAX_SAMPLES:,}, got {samples}")
+    if scheduler is not None and executor != "dask":
+        raise InputError(
+            "scheduler: only the dask executor uses a scheduler; pass --executor dask "
+            "or omit --scheduler"
+        )
+    if scheduler is not None and workers is not None:
+        raise InputError(
+            "workers: a scheduler's workers are started with `dask worker`; "
+            "omit --workers with --scheduler"
+        )
+
+
+def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
+    """Without --resume or --force, a directory holding campaign outputs is refused."""
+    from zpm.report import campaign_paths
+
+    store = out_dir / "store"
+    if force and os.path.lexists(store):
+        _check_store_is_ours(store)  # before any work: --force would refuse it later
+    if resume or force:
+        return
+    if os.path.lexists(store):
+        raise InputError(
+            f"{store} already holds a campaign store; pass --resume to continue it, --force "
+            "to replace it, or choose another --out"
+        )
+    _refuse_existing(campaign_paths(out_dir), force=False)
+
+
+def _check_store_is_ours(store: Path) -> None:
+    """--force deletes ``store`` only if it is a campaign store (nothing else inside)."""
+    if store.is_symlink() or not store.is_dir():
+        raise InputError(f"{store} is not a campaign store directory; remove it yourself")
+    foreign = sorted(p.name for p in store.iterdir() if not _STORE_ENTRY.match(p.name))
+    if foreign:
+        raise InputError(
+            f"{store} holds files that are not a campaign store's (e.g. {foreign[0]!r}); "
+            "--force will not delete it: remove it yourself or choose another --out"
+        )
+
+
+@contextlib.contextmanager
+def _replacing(out_dir: Path, force: bool) -> Iterator[None]:
+    """With ``force``, move the previous campaign outputs of ``out_dir`` aside for the run.
+
+    They are deleted once the new campaign has written its store, and put back if the run
+    fails before that (e.g. an unreachable scheduler): --force never loses the old results
+    to a run that computed nothing.
+    """
+    from zpm.report import campaign_paths
+
+    old = [p for p in campaign_paths(out_dir) if os.path.lexists(p)] if force else []
+    if not old:
+        yield
+        return
+    store = out_dir / "store"
+    if store in old:
+        _check_store_is_ours(store)
+    aside = Path(tempfile.mkdtemp(prefix=".zpm-replaced-", dir=out_dir))
+    for p in old:
+        os.replace(p, aside / p.name)
+    try:
+        yield
+    except BaseException:
+        if not os.path.lexists(store):  # the new run wrote nothing to keep: restore
+            for p in old:
+                if not os.path.lexists(p):
+                    os.replace(aside / p.name, p)
+        shutil.rmtree(aside, ignore_errors=True)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def _run_one_campaign(
+    s: Scenario,
+    sol: Solution,
+    *,
+    factor: str,
+    samples: int,
+    seed: int,
+    ranges: dict[str, float],
+    out_dir: Path,
+    command_interval: float | None = None,
+    step_s: float | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    chunk_size: int | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool | None = None,
+    connect_timeout_s: float | None = None,
+    step: str = "",
+) -> tuple[CampaignResult, CampaignFiles]:
+    """Build the context, run the campaign into ``out_dir``, write its figure and JSON."""
+    from zpm.campaign.perturbations import CampaignError
+    from zpm.campaign.runner import SCHEDULER_TIMEOUT_S, build_context, run_campaign
+    from zpm.report import write_campaign
+    from zpm.simulate import DEFAULT_BATCH_STEP_S
+
+    try:
+        ctx = build_context(
+            s,
+            sol,
+            factor,
+            seed,
+            ranges=ranges,
+            command_interval=command_interval,
+            step_s=DEFAULT_BATCH_STEP_S if step_s is None else step_s,
+        )
+    except CampaignError as err:
+        raise InputError(str(err)) from err
+    if scheduler:
+        where = f"the Dask scheduler {scheduler}"
+    elif executor == "dask":
+        where = "a local Dask cluster"
+    else:
+        where = "this machine (local executor)"
+    interval = s.command_interval if command_interval is None else command_interval
+    _progress(
+        f"{step}campaign {s.name}: factor {factor}, {samples:,} samples, seed {seed}, "
+        f"{interval:g}-{s.units.time} commands, {sol.formulation} nominal, open loop; on {where}"
+        + (" (resuming)" if resume else "")
+    )
+    with _replacing(out_dir, force):
+        try:
+            result = run_campaign(
+                ctx,
+                samples,
+                out_dir,
+                executor=executor,
+                workers=workers,
+                scheduler=scheduler,
+                chunk_size=chunk_size,
+                resume=resume,
+                progress=progress,
+                connect_timeout_s=(
+                    SCHEDULER_TIMEOUT_S if connect_timeout_s is None else connect_timeout_s
+                ),
+            )
+        except CampaignError as err:
+            raise InputError(str(err)) from err
+        files = write_campaign(out_dir, s, sol, result, guidance=ctx.guidance)
+    summary = files.summary
+    pct = 100.0 * float(summary["failure_fraction"])
+    _progress(
+        f"  {summary['failures']:,} of {samples:,} failed ({pct:.1f} %); "
+        f"chunks: {result.chunks_computed} computed, {result.chunks_reused} reused; "
+        f"{result.wall_time_s:.2f} s"
+    )
+    return result, files
+
+
+@cli.command("campaign")
+@click.argument("scenario_ref", metavar="SCENARIO")
+@click.option(
+    "--factor",
+    type=click.Choice(FACTORS),
+    required=True,
+    help="What to perturb: attitude (initial Euler angles), rate (initial body rate), "
+    "momentum (initial CMG momentum), window (attitude and rate together: uncertainty "
+    "window), inertia (plant inertia error), bias (constant disturbance torque).",
+)
+@click.option(
+    "--samples",
+    type=int,
+    default=DEFAULT_CAMPAIGN_SAMPLES,
+    show_default=True,
+    metavar="N",
+    help="Number of samples (indices 0 .. N-1).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    metavar="S",
+    help="Seed; sample i is drawn from (scenario, factor, seed, i) alone, so every run is "
+    "reproducible.",
+)
+@click.option(
+    "--range",
+    "range_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Range of the draws (repeatable): a half-width per axis, or for the window factor "
+    "the largest error magnitude. Keys: attitude_deg (deg; factors attitude, window), "
+    "rate_mdeg_s (mdeg/s; rate, window), momentum (scenario momentum unit, ISS ft*lbf*s; "
+    "momentum), inertia_frac (fraction of each inertia element; inertia), bias_torque "
+    "(scenario torque unit, ISS ft*lbf; bias). Default: the scenario's [campaign] ranges "
+    "(SPEC §8 references: attitude_deg=4, rate_mdeg_s=7, momentum=3000).",
+)
+@click.option(
+    "--formulation",
+    type=click.Choice(FORMULATIONS),
+    default="zpm",
+    show_default=True,
+    help="Formulation of the nominal flown (solved by this run, not saved).",
+)
+@click.option("--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=_NODES_HELP)
+@click.option(
+    "--command-interval",
+    type=POSITIVE_SECONDS,
+    help="Zero-order-hold interval of the attitude/rate commands, s (> 0). "
+    "Default: the scenario's controller.command_interval.",
+)
+@click.option(
+    "--step",
+    "step_s",
+    type=POSITIVE_SECONDS,
+    help="Longest RK4 step of the batched plant simulation, s (> 0). Default: 10.",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(CAMPAIGN_EXECUTORS),
+    default="local",
+    show_default=True,
+    help="local: a process pool on this machine (in this process for one chunk); dask: a "
+    "Dask cluster (--scheduler), or a local Dask cluster without one.",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDR",
+    help="Address of a running Dask scheduler, e.g. tcp://HOST:8786 (with --executor dask).",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    metavar="K",
+    help="Worker processes: local default the CPU count, local Dask cluster default 2; not "
+    "with --scheduler.",
+)
+@click.option(
+    "--chunk-size",
+    type=click.IntRange(min=1),
+    metavar="N",
+    help="Samples per chunk (the unit of work, storage and resume). Default: about two "
+    "chunks per worker, 250 to 5000 samples each.",
+)
+@click.option(
+    "--connect-timeout",
+    "connect_timeout_s",
+    type=POSITIVE_SECONDS,
+    default=10.0,
+    show_default=True,
+    help="How long to wait for the Dask scheduler and its first worker, s.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
+    help="Output directory. Default: zpm-out/<scenario>-campaign-<factor>.",
+)
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue the campaign stored in DIR/store (same settings), computing only the "
+    "missing samples; on a finished campaign nothing is recomputed.",
+)
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace a previous campaign in DIR (its store/, campaign.json, samples.csv, "
+    "figures; nothing else).",
+)
+@click.option(
+    "--progress/--no-progress",
+    default=None,
+    help="Progress bar on stderr. Default: only when stderr is a terminal.",
+)
+def campaign_cmd(
+    scenario_ref: str,
+    factor: str,
+    samples: int,
+    seed: int,
+    range_items: tuple[tuple[str, float], ...],
+    formulation: str,
+    order: int | None,
+    command_interval: float | None,
+    step_s: float | None,
+    executor: str,
+    scheduler: str | None,
+    workers: int | None,
+    chunk_size: int | None,
+    connect_timeout_s: float,
+    out: Path | None,
+    resume: bool,
+    force: bool,
+    progress: bool | None,
+) -> None:
+    """Monte Carlo robustness campaign of SCENARIO's nominal flown open loop (SPEC §8).
+
+    Solves the nominal, then flies N samples, each with a seeded uniform
+    perturbation of one factor, on the nominal commands in the nonlinear
+    plant (PD controller, CMG saturation: a sample fails when |h| reaches
+    h_sat). Prints a one-paragraph summary and the path of campaign.json.
+
+    \b
+    Outputs in DIR:
+      campaign.json      samples, failures, failure_fraction, tolerance_limit
+                         (smallest failing perturbation magnitude, with its unit:
+                         attitude principal angle in deg, rate norm in mdeg/s,
+                         momentum norm, ...), window (window factor), wall_time_s,
+                         settings and units
+      samples.csv        one row per sample (perturbation, peak |h|, errors at t_f)
+      store/             the finished chunks (what --resume continues)
+      peak-momentum.png  peak |h| (% of h_sat) against the perturbation magnitude
+      window.png         window factor: success/failure map and window box
+
+    Cluster: start `dask scheduler` and `dask worker tcp://HOST:8786
+    --nworkers K --nthreads 1` (same zpm installed), then pass --executor dask
+    --scheduler tcp://HOST:8786. See docs/campaigns.md.
+    """
+    from zpm.report import describe_campaign
+
+    if resume and force:
+        raise click.UsageError(
+            "--resume continues the stored campaign, --force replaces it; pass only one"
+        )
+    s = _load_scenario(scenario_ref)
+    ranges = _campaign_ranges(factor, range_items)
+    _check_campaign_options(s, samples, executor, scheduler, workers, command_interval)
+    out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-campaign-{factor}"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir} exists and is not a directory; choose another --out")
+    _refuse_existing_campaign(out_dir, resume, force)
+    with _output_dir(out_dir, (), force=True):
+        sol = _solve(s, formulation, order)
+        _, files = _run_one_campaign(
+            s,
+            sol,
+            factor=factor,
+            samples=samples,
+            seed=seed,
+            ranges=ranges,
+            out_dir=out_dir,
+            command_interval=command_interval,
+            step_s=step_s,
+            executor=executor,
+            scheduler=scheduler,
+            workers=workers,
+            chunk_size=chunk_size,
+            resume=resume,
+            force=force,
+            progress=progress,
+            connect_timeout_s=connect_timeout_s,
+        )
+    click.echo(describe_campaign(files.summary))
+    click.echo(f"Campaign: {files.json}")
+
+
+# ---------------------------------------------------------------------------
 # demo
 
 
@@ -585,7 +1023,18 @@ Both ISS scenarios (SPEC §9) solved with formulation Z (`zpm`) and formulation
 S (`slack`) at their default LGL order, and every nominal flown open loop in
 the nonlinear plant (PD law on the nominal commands, scenario command
 interval). The 12A.1 nominal is also flown with commands 90 s apart and with
-the real-time test-case attitude perturbation (no corrections)."""
+the real-time test-case attitude perturbation (no corrections), and stressed
+by the SPEC §8 reference Monte Carlo campaigns (open loop, seed 0): attitude
+±4° per axis, rate ±7 mdeg/s per axis and CMG momentum ±3000 ft·lbf·s per
+axis (250 samples each), and the attitude-and-rate uncertainty window over
+the scenario's window ranges (500 samples)."""
+
+
+def _demo_campaign_dirs(root: Path) -> list[tuple[str, int, dict[str, float], Path]]:
+    return [
+        (factor, n, ranges, root / f"{DEMO_CAMPAIGN_SCENARIO}-campaign-{factor}")
+        for factor, n, ranges in DEMO_CAMPAIGNS
+    ]
 
 
 @cli.command("demo")
@@ -606,21 +1055,31 @@ def demo_cmd(out: Path, force: bool) -> None:
     DIR/<scenario>-<formulation>-flight/ (as 'zpm simulate'). For 12A.1
     also DIR/iss-12a1-yaw90-zpm-flight-90s/ (90-s commands) and
     DIR/iss-12a1-yaw90-zpm-flight-realtime/ (real-time test-case
-    perturbation, open loop). Then DIR/report.md with the summary tables and
-    figures. Takes about half a minute.
+    perturbation, open loop), and the SPEC §8 reference campaigns of the
+    12A.1 zpm nominal, open loop, seed 0 (as 'zpm campaign'):
+    DIR/iss-12a1-yaw90-campaign-attitude/ (±4 deg per axis),
+    -campaign-rate/ (±7 mdeg/s), -campaign-momentum/ (±3000 ft*lbf*s), 250
+    samples each, and -campaign-window/ (500 samples over the scenario's
+    window ranges). Then DIR/report.md
+    with the summary tables and figures. Takes about half a minute.
     """
-    from zpm.report import flight_paths, nominal_paths
+    from zpm.report import campaign_paths, flight_paths, nominal_paths
 
     scenarios = [_load_scenario(name) for name in DEMO_SCENARIOS]
     nominal_jobs, flight_jobs = _demo_plan(scenarios, out)
+    campaign_jobs = _demo_campaign_dirs(out)
     report_path = out / REPORT_NAME
     planned = [report_path]
     for _, _, d in nominal_jobs:
         planned += nominal_paths(d)
     for f in flight_jobs:
         planned += flight_paths(f.out_dir)
+    for *_, d in campaign_jobs:
+        planned += campaign_paths(d)
     with _output_dir(out, planned, force):
-        path = _run_demo(scenarios, nominal_jobs, flight_jobs, report_path)
+        path = _run_demo(
+            scenarios, nominal_jobs, flight_jobs, campaign_jobs, report_path, force=force
+        )
     click.echo(f"Report: {path}")
 
 
@@ -628,11 +1087,16 @@ def _run_demo(
     scenarios: Sequence[Scenario],
     nominal_jobs: Sequence[tuple[Scenario, str, Path]],
     flight_jobs: Sequence[_Flight],
+    campaign_jobs: Sequence[tuple[str, int, dict[str, float], Path]],
     report_path: Path,
+    *,
+    force: bool,
 ) -> Path:
     from zpm.report import (
+        CampaignRow,
         FlightRow,
         NominalRow,
+        campaign_row,
         flight_row,
         nominal_row,
         write_flight,
@@ -640,7 +1104,7 @@ def _run_demo(
         write_report,
     )
 
-    total = len(nominal_jobs) + len(flight_jobs) + 1
+    total = len(nominal_jobs) + len(flight_jobs) + len(campaign_jobs) + 1
     step = iter(range(1, total + 1))
     tag: Callable[[], str] = lambda: f"[{next(step)}/{total}] "  # noqa: E731
     by_name = {s.name: s for s in scenarios}
@@ -677,6 +1141,29 @@ def _run_demo(
                 note=f.note,
             )
         )
+    campaign_rows: list[CampaignRow] = []
+    s = by_name[DEMO_CAMPAIGN_SCENARIO]
+    sol, _ = solutions[(DEMO_CAMPAIGN_SCENARIO, "zpm")]
+    for factor, samples, ranges, d in campaign_jobs:
+        _, files_c = _run_one_campaign(
+            s,
+            sol,
+            factor=factor,
+            samples=samples,
+            seed=DEMO_CAMPAIGN_SEED,
+            ranges=ranges,
+            out_dir=d,
+            force=force,
+            step=tag(),
+        )
+        campaign_rows.append(
+            campaign_row(
+                files_c.summary,
+                json_path=files_c.json,
+                figures=files_c.figures,
+                label=f"{s.name}-zpm {factor} campaign",
+            )
+        )
     _progress(f"{tag()}writing {report_path}")
     return write_report(
         report_path,
@@ -684,6 +1171,7 @@ def _run_demo(
         flight_rows,
         title="zpm demo: ISS zero-propellant maneuvers",
         intro=_DEMO_INTRO,
+        campaigns=campaign_rows,
     )
 
 

@@ -130,7 +130,7 @@ class Solution:
         return self.interpolation_matrix(ta) @ values
 
     def interpolation_matrix(self, t: ArrayLike) -> FloatArray:
-        """Barycentric interpolation matrix from the nodes to times ``t`` (clipped to the horizon)."""
+        """Barycentric interpolation matrix from the nodes to times ``t`` (clipped to [t0, tf])."""
         ta = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.t0, self.tf)
         return lgl(self.order).interpolation_matrix(to_tau(ta, self.t0, self.tf))
 

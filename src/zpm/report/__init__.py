@@ -1,4 +1,4 @@
-"""Figures, result files and the Markdown report of nominal maneuvers and their flights.
+"""Figures, result files and the Markdown report of nominal maneuvers, flights and campaigns.
 
 Nothing here knows about the command line: functions take solutions,
 simulation results, scenarios and paths.  Every file is written atomically.
@@ -6,15 +6,26 @@ simulation results, scenarios and paths.  Every file is written atomically.
 * :mod:`zpm.report.figures` — PNG figures of a nominal and of a flight;
 * :mod:`zpm.report.results` — ``nominal.json`` / ``simulation.json`` content
   and the writers of a result directory;
+* :mod:`zpm.report.campaign` — a robustness campaign's figure, ``campaign.json``
+  with units, and its one-paragraph summary;
 * :mod:`zpm.report.markdown` — the summary tables and the report;
 * :mod:`zpm.report.files` — atomic writes.
 """
 
-from zpm.report.figures import flight_figures, nominal_figures
+from zpm.report.campaign import (
+    CampaignFiles,
+    campaign_json,
+    campaign_paths,
+    describe_campaign,
+    write_campaign,
+)
+from zpm.report.figures import campaign_figures, flight_figures, nominal_figures
 from zpm.report.files import atomic_write_bytes, atomic_write_json, atomic_write_text
 from zpm.report.markdown import (
+    CampaignRow,
     FlightRow,
     NominalRow,
+    campaign_row,
     flight_row,
     nominal_row,
     render_report,
@@ -40,6 +51,8 @@ from zpm.report.results import (
 __all__ = [
     "FLIGHT_JSON",
     "NOMINAL_JSON",
+    "CampaignFiles",
+    "CampaignRow",
     "FlightFiles",
     "FlightRow",
     "NominalFiles",
@@ -48,6 +61,11 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_json",
     "atomic_write_text",
+    "campaign_figures",
+    "campaign_json",
+    "campaign_paths",
+    "campaign_row",
+    "describe_campaign",
     "flight_figures",
     "flight_paths",
     "flight_row",
@@ -60,6 +78,7 @@ __all__ = [
     "render_report",
     "simulation_json",
     "units_of",
+    "write_campaign",
     "write_flight",
     "write_nominal",
     "write_report",

@@ -1,7 +1,8 @@
-"""The Markdown study report: summary tables of nominals and flights, and their figures.
+"""The Markdown study report: summary tables of nominals, flights and campaigns, and figures.
 
-Rows are small frozen records built from a solution or a flight
-(:func:`nominal_row`, :func:`flight_row`); :func:`render_report` turns them
+Rows are small frozen records built from a solution, a flight or a
+campaign summary (:func:`nominal_row`, :func:`flight_row`,
+:func:`campaign_row`); :func:`render_report` turns them
 into Markdown with links relative to the report's own directory, so the
 report directory can be moved or published as a whole.
 """
@@ -15,12 +16,15 @@ from pathlib import Path
 from typing import Any
 
 from zpm import __version__
+from zpm.report.campaign import format_ranges, format_tolerance, format_window, guidance_label
 from zpm.report.files import atomic_write_text
 from zpm.report.results import Perturbation, peak_momentum_interpolated, peak_momentum_node
 
 __all__ = [
+    "CampaignRow",
     "FlightRow",
     "NominalRow",
+    "campaign_row",
     "flight_row",
     "nominal_row",
     "render_report",
@@ -31,6 +35,8 @@ _FIGURE_CAPTIONS = {
     "euler": "Euler angles (YPR)",
     "rates": "body rates",
     "momentum": "CMG momentum",
+    "peak_momentum": "peak CMG momentum against the perturbation magnitude",
+    "window": "success/failure map and uncertainty window",
 }
 
 
@@ -74,6 +80,28 @@ class FlightRow:
     rate_error_mdeg_s: float
     momentum_error: float
     momentum_unit: str
+    json_path: Path
+    figures: Mapping[str, Path] = field(default_factory=dict)
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class CampaignRow:
+    """One robustness campaign in the report (SPEC §8); texts carry their units."""
+
+    label: str
+    scenario: str
+    factor: str
+    guidance: str
+    formulation: str
+    ranges: str
+    samples: int
+    seed: int
+    failures: int
+    failure_fraction: float
+    tolerance_limit: str
+    window: str
+    wall_time_s: float
     json_path: Path
     figures: Mapping[str, Path] = field(default_factory=dict)
     note: str = ""
@@ -130,6 +158,38 @@ def flight_row(
         rate_error_mdeg_s=float(result.rate_error_mdeg_s),
         momentum_error=float(result.momentum_error),
         momentum_unit=scenario.units.momentum,
+        json_path=Path(json_path),
+        figures=dict(figures),
+        note=note,
+    )
+
+
+def campaign_row(
+    summary: Mapping[str, Any],
+    *,
+    json_path: Path,
+    figures: Mapping[str, Path],
+    label: str | None = None,
+    note: str = "",
+) -> CampaignRow:
+    """The report row of a campaign from its ``campaign.json`` content (with units, as
+    written by :func:`zpm.report.campaign.write_campaign`)."""
+    factor = str(summary["factor"])
+    nominal = summary.get("nominal") or {}
+    return CampaignRow(
+        label=label if label is not None else f"{summary['scenario']} {factor}",
+        scenario=str(summary["scenario"]),
+        factor=factor,
+        guidance=guidance_label(summary),
+        formulation=str(nominal.get("formulation", "")),
+        ranges=format_ranges(summary),
+        samples=int(summary["samples"]),
+        seed=int(summary["seed"]),
+        failures=int(summary["failures"]),
+        failure_fraction=float(summary["failure_fraction"]),
+        tolerance_limit="—" if factor == "window" else format_tolerance(summary),
+        window=format_window(summary),
+        wall_time_s=float(summary["wall_time_s"]),
         json_path=Path(json_path),
         figures=dict(figures),
         note=note,
@@ -236,6 +296,56 @@ def _flight_table(rows: Sequence[FlightRow], base: Path) -> list[str]:
     return _table(header, body)
 
 
+def _campaign_table(rows: Sequence[CampaignRow], base: Path) -> list[str]:
+    header = [
+        "factor",
+        "scenario",
+        "guidance (nominal)",
+        "ranges",
+        "samples",
+        "seed",
+        "failures",
+        "failure fraction",
+        "tolerance limit",
+        "window",
+        "wall time (s)",
+        "data",
+    ]
+    body = [
+        [
+            r.factor,
+            r.scenario,
+            f"{r.guidance} ({r.formulation})" if r.formulation else r.guidance,
+            r.ranges,
+            f"{r.samples:,}",
+            r.seed,
+            f"{r.failures:,}",
+            f"{r.failure_fraction:.3f}",
+            r.tolerance_limit,
+            r.window,
+            f"{r.wall_time_s:.2f}",
+            f"[{r.json_path.name}]({_link(r.json_path, base)})",
+        ]
+        for r in rows
+    ]
+    return _table(header, body)
+
+
+_CAMPAIGN_TEXT = (
+    "Monte Carlo campaigns (SPEC §8): single factors draw independent uniform perturbations "
+    "per axis within ±range; a window campaign draws attitude and rate errors of uniform "
+    "magnitude in [0, range] in a random direction. Each sample is flown in the nonlinear "
+    "plant with a fixed-step batched RK4 integration, open loop (the nominal commands, no "
+    "corrections) unless the guidance column says otherwise. A sample fails when its CMG "
+    "momentum reaches h_sat. The tolerance limit is the smallest perturbation magnitude "
+    "(attitude: principal angle; rate, momentum: Euclidean norm) among the failures — no "
+    "sample below it failed; '> x (no failure)' means none failed up to the largest magnitude "
+    "sampled. The uncertainty window is the largest-area box [0, a] × [0, r] over "
+    "(attitude-error magnitude, rate-error magnitude) with no failure inside; when it touches "
+    "the sampled range it may be larger."
+)
+
+
 def _figures(title: str, figs: Mapping[str, Path], base: Path) -> list[str]:
     lines = [title, ""]
     for key, path in figs.items():
@@ -251,6 +361,7 @@ def render_report(
     *,
     title: str = "zpm report",
     intro: str = "",
+    campaigns: Sequence[CampaignRow] = (),
 ) -> str:
     """Markdown text of the report that will live at ``report_path`` (links relative to it)."""
     base = Path(report_path).parent
@@ -287,9 +398,22 @@ def render_report(
         notes = [f"* {r.label}: {r.note}" for r in flights if r.note]
         if notes:
             out += [*notes, ""]
-    if nominals or flights:
+    if campaigns:
+        out += [
+            "## Robustness campaigns",
+            "",
+            _CAMPAIGN_TEXT,
+            "",
+            *_campaign_table(campaigns, base),
+            "",
+        ]
+        notes = [f"* {r.label}: {r.note}" for r in campaigns if r.note]
+        if notes:
+            out += [*notes, ""]
+    if nominals or flights or campaigns:
         out += ["## Figures", ""]
-    for scenario in dict.fromkeys([r.scenario for r in nominals] + [r.scenario for r in flights]):
+    names = [r.scenario for r in nominals] + [r.scenario for r in flights]
+    for scenario in dict.fromkeys(names + [r.scenario for r in campaigns]):
         desc = next((r.description for r in nominals if r.scenario == scenario), "")
         out += [f"### {scenario}" + (f" — {desc}" if desc else ""), ""]
         for n in (r for r in nominals if r.scenario == scenario):
@@ -298,6 +422,12 @@ def render_report(
             )
         for f in (r for r in flights if r.scenario == scenario):
             out += _figures(f"#### Flight: {f.label}", f.figures, base)
+        for c in (r for r in campaigns if r.scenario == scenario):
+            out += _figures(
+                f"#### Campaign: {c.factor}, {c.guidance}, {c.samples:,} samples (seed {c.seed})",
+                c.figures,
+                base,
+            )
     return "\n".join(out).rstrip() + "\n"
 
 
@@ -308,7 +438,10 @@ def write_report(
     *,
     title: str = "zpm report",
     intro: str = "",
+    campaigns: Sequence[CampaignRow] = (),
 ) -> Path:
     """Render the report and write it to ``report_path`` atomically."""
-    text = render_report(report_path, nominals, flights, title=title, intro=intro)
+    text = render_report(
+        report_path, nominals, flights, title=title, intro=intro, campaigns=campaigns
+    )
     return atomic_write_text(report_path, text)
