@@ -21,12 +21,14 @@ browser:
 	  echo "installing Debian's chromium for the report's browser test"; \
 	  apt-get update -qq && apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
 
+# Studies marked slow (e.g. the 13A.1 order-doubling check) run with the benchmarks.
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not slow"
 
-bench: $(STAMP)
+bench: $(STAMP) browser
 	$(BIN)/python benchmarks/run.py
 	$(BIN)/python benchmarks/corrections.py
+	$(BIN)/python -m pytest -q -m slow
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
