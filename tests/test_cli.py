@@ -553,6 +553,39 @@ def test_demo_writes_report_with_tables_figures_and_flights(tmp_path: Path) -> N
         else:
             limit = data["tolerance_limit"][next(iter(data["tolerance_limit"]))]
             assert limit["bounded"] and limit["unit"] in row  # ±4°, ±7 mdeg/s, ±3000 all fail some
+    # the SPEC §9.1 real-time case with corrections, the timing table, the reduced studies
+    assert "## Real-time corrections" in text and "## Correction compute time" in text
+    rt = json.loads((out / "iss-12a1-yaw90-realtime" / "realtime.json").read_text())
+    assert set(rt["flights"]) == {
+        "open",
+        "noc",
+        "mpc",
+        "reopt",
+        "noc-initial",
+        "mpc-initial",
+        "reopt-initial",
+    }
+    assert rt["flights"]["open"]["saturated"]
+    for key in ("noc", "mpc", "reopt"):
+        assert not rt["flights"][key]["saturated"]
+        assert len(rt["flights"][key]["update_times_s"]) == 6
+        assert len(rt["flights"][f"{key}-initial"]["update_times_s"]) == 1
+        assert rt["flights"][key]["correction_compute_time"]["count"] == 6
+    for fig in ("guidance-variations.png", "guidance-momentum.png"):
+        assert_png(out / "iss-12a1-yaw90-realtime" / fig)
+    assert any(line.startswith("| NOC every 1000 s |") for line in lines)
+    assert any(line.startswith("| re-optimisation (warm start) |") for line in lines)
+    timing = json.loads((out / "iss-12a1-yaw90-timing" / "timing.json").read_text())
+    assert set(timing["methods"]) == {"noc", "mpc", "noc_gain", "mpc_gain", "reopt"}
+    for name in ("iss-12a1-yaw90", "iss-13a1-recovery"):
+        study = json.loads((out / f"{name}-study" / "study.json").read_text())
+        assert study["settings"]["samples"] == 60
+        assert study["settings"]["window_samples"] == 120
+        assert len(study["campaigns"]) == 21
+        assert (out / f"{name}-study" / "report.html").is_file()
+        assert f"Study report ({name}): {out / f'{name}-study' / 'report.html'}" in proc.stdout
+        assert f"({name}-study/report.html)" in text
+    assert "(studies.html)" in text and (out / "studies.html").is_file()
     # every link in the report resolves to a file next to it
     links = re.findall(r"\]\(<?([^)>]+)>?\)", text)
     assert len(links) >= 4 * 3 + 6 * 3 + 4 * 2

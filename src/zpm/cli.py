@@ -6,6 +6,8 @@ Commands (``zpm COMMAND --help`` for every option)::
     zpm solve SCENARIO                 nominal optimal maneuver -> DIR/nominal.json + figures
     zpm simulate SCENARIO              fly a nominal in the plant -> DIR/simulation.json + figures
     zpm campaign SCENARIO --factor F   Monte Carlo robustness campaign -> DIR/campaign.json + figure
+    zpm timing SCENARIO                correction vs re-optimisation compute time -> DIR/timing.json
+    zpm study SCENARIO                 corrected robustness study -> DIR/study.json, report.html
     zpm demo                           both ISS scenarios, both formulations, flown, and the
                                        12A.1 reference campaigns -> report.md
 
@@ -33,6 +35,7 @@ This is the only module that knows about the command line.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import re
@@ -84,6 +87,20 @@ DEMO_CAMPAIGNS: tuple[tuple[str, int, dict[str, float]], ...] = (
     ("window", 500, {}),
 )
 DEMO_CAMPAIGN_SEED = 0
+# SPEC §9.1 real-time case (12A.1, slack nominal): guidance modes and update intervals flown
+DEMO_REALTIME_SCENARIO = "iss-12a1-yaw90"
+DEMO_REALTIME: tuple[tuple[str, float | None], ...] = (
+    ("open", None),
+    ("noc", 1000.0),
+    ("mpc", 1000.0),
+    ("reopt", 1000.0),
+    ("noc", None),
+    ("mpc", None),
+    ("reopt", None),
+)
+DEMO_TIMING = {"cases": 2, "repeats": 2, "seed": 0}
+DEMO_STUDY = {"samples": 60, "window_samples": 120, "seed": 0}
+DEMO_STUDIES_INDEX = "studies.html"
 
 CAMPAIGN_EXECUTORS = ("local", "dask")
 DEFAULT_CAMPAIGN_SAMPLES = 250
@@ -192,9 +209,71 @@ class RangeItem(click.ParamType):
         return key, half_width
 
 
+class UpdateInterval(click.ParamType):
+    """Seconds between guidance updates (a finite number > 0), or ``initial`` (t_0 only)."""
+
+    name = "SECONDS|initial"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float | None:
+        if value is None or isinstance(value, float):
+            return value
+        text = str(value).strip()
+        if text.lower() == "initial":
+            return None
+        try:
+            number = float(text)
+        except ValueError:
+            self.fail(
+                f"expected a number of seconds > 0 or 'initial' (update at t0 only), got {value!r}",
+                param,
+                ctx,
+            )
+        if not math.isfinite(number) or number <= 0.0:
+            self.fail(
+                f"must be a finite number of seconds > 0 or 'initial', got {value!r}", param, ctx
+            )
+        return number
+
+
+class Weights(click.ParamType):
+    """A number or a comma-separated list of finite numbers (MPC diagonal weights)."""
+
+    name = "V[,V...]"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> tuple[float, ...]:
+        if isinstance(value, tuple):
+            return value
+        try:
+            numbers = tuple(float(p) for p in str(value).split(","))
+        except ValueError:
+            self.fail(f"expected a number or comma-separated numbers, got {value!r}", param, ctx)
+        if not all(math.isfinite(x) for x in numbers):
+            self.fail(f"weights must be finite, got {value!r}", param, ctx)
+        return numbers
+
+
 VECTOR3 = Vector3()
 POSITIVE_SECONDS = PositiveSeconds()
 RANGE_ITEM = RangeItem()
+UPDATE_INTERVAL = UpdateInterval()
+WEIGHTS = Weights()
+
+GUIDANCE_MODES = ("open", "mpc", "noc", "reopt")
+DEFAULT_UPDATE_INTERVAL_S = 1000.0
+_GUIDANCE_HELP = (
+    "Closed-loop guidance (SPEC §7.4): open (nominal commands only), noc (neighboring "
+    "optimal control corrections), mpc (linear MPC corrections) or reopt (warm-started "
+    "re-optimisation, the benchmark). Anything but open needs a formulation-slack nominal "
+    "(the default then)."
+)
+_UPDATE_HELP = (
+    "Seconds between guidance updates from t0 (> 0), or 'initial' for one update at t0 only. "
+    "Ignored with --guidance open."
+)
 
 _NODES_HELP = (
     f"LGL order N of the transcription: the NLP has N+1 nodes. Same meaning as "
@@ -382,6 +461,122 @@ def _default_dir(s: Scenario, formulation: str, suffix: str = "") -> Path:
     return DEFAULT_OUT_ROOT / f"{s.name}-{formulation}{suffix}"
 
 
+def _guided_formulation(guidance: str, formulation: str | None) -> str | None:
+    """The formulation to solve: slack by default with guidance; refuse zpm with guidance."""
+    if guidance == "open":
+        return formulation
+    if formulation == "zpm":
+        raise InputError(
+            f"--guidance {guidance} needs a formulation-slack nominal (the corrections use "
+            "its slack state and costates); pass --formulation slack or omit --formulation"
+        )
+    return "slack"
+
+
+def _check_guided_nominal(guidance: str, sol: Solution, file: Path) -> None:
+    if guidance != "open" and sol.formulation != "slack":
+        raise InputError(
+            f"{file}: nominal has formulation {sol.formulation!r}, but --guidance {guidance} "
+            "needs a formulation-slack nominal; solve one with 'zpm solve SCENARIO "
+            "--formulation slack' or omit --nominal"
+        )
+
+
+def _mpc_weights(
+    guidance: str, q: tuple[float, ...] | None, r: tuple[float, ...] | None
+) -> tuple[Any, Any]:
+    """--mpc-q / --mpc-r as matrices (a scalar times I, or a diagonal); exit 2 if unusable."""
+    from zpm.correction.laws import CorrectionError, check_weights
+
+    if q is None and r is None:
+        return None, None
+
+    def matrix(values: tuple[float, ...] | None, n: int, name: str) -> Any:
+        if values is None:
+            return None
+        if len(values) == 1:
+            return values[0] * np.eye(n)
+        if len(values) == n:
+            return np.diag(values)
+        raise InputError(
+            f"{name}: expected one number or {n} comma-separated diagonal weights, "
+            f"got {len(values)}"
+        )
+
+    qm = matrix(q, 10, "--mpc-q")
+    rm = matrix(r, 4, "--mpc-r")
+    try:
+        check_weights(qm, rm)
+    except CorrectionError as err:
+        raise InputError(str(err)) from err
+    if guidance != "mpc":
+        raise click.UsageError("--mpc-q and --mpc-r apply only with --guidance mpc")
+    return qm, rm
+
+
+def _describe_updates(update_interval: float | None) -> str:
+    if update_interval is None:
+        return "at t0 only"
+    return f"every {update_interval:g} s"
+
+
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{1e3 * float(value):.3g} ms"
+
+
+def _fly_guided(
+    s: Scenario,
+    sol: Solution,
+    x0: Any,
+    *,
+    guidance: str,
+    update_interval: float | None,
+    command_interval: float | None = None,
+    q: Any = None,
+    r: Any = None,
+    solver: str = "fast",
+    step: str = "",
+) -> Any:
+    """Fly ``sol`` with guidance updates (zpm.correction.guidance.fly_guided); progress lines."""
+    from zpm.correction.guidance import fly_guided
+    from zpm.correction.laws import CorrectionError
+
+    _progress(
+        f"{step}flying {s.name} ({sol.formulation} nominal) with {guidance} guidance, "
+        f"updates {_describe_updates(update_interval)}"
+    )
+    try:
+        g = fly_guided(
+            s,
+            sol,
+            guidance=guidance,
+            update_interval=update_interval,
+            x0=x0,
+            command_interval=command_interval,
+            q=q,
+            r=r,
+            solver=solver,
+        )
+    except CorrectionError as err:
+        raise InputError(str(err)) from err
+    res = g.flight
+    t = g.timing_summary()
+    failed = sum(1 for u in g.updates if not u.ok)
+    sat = (
+        f"SATURATED at t = {res.saturation_time_s:.0f} {s.units.time}"
+        if res.saturated
+        else "not saturated"
+    )
+    _progress(
+        f"  {len(g.updates)} updates ({failed} failed), correction time median "
+        f"{_ms(t['median_s'])}, p99 {_ms(t['p99_s'])}; peak |h| {res.peak_momentum:,.0f} "
+        f"{s.units.momentum} ({res.peak_momentum_pct:.1f} % of h_sat), {sat}; final errors: "
+        f"attitude {res.attitude_error_deg:.3g} deg, rate {res.rate_error_mdeg_s:.3g} mdeg/s, "
+        f"momentum {res.momentum_error:,.0f} {s.units.momentum}"
+    )
+    return g
+
+
 # ---------------------------------------------------------------------------
 # commands
 
@@ -460,7 +655,8 @@ def solve_cmd(
     "--formulation",
     type=click.Choice(FORMULATIONS),
     default=None,
-    help="Formulation of the nominal to solve (default zpm); with --nominal it must match.",
+    help="Formulation of the nominal to solve (default zpm; slack with --guidance other than "
+    "open); with --nominal it must match.",
 )
 @click.option(
     "--nodes",
@@ -496,11 +692,47 @@ def solve_cmd(
     "Default: the scenario's controller.command_interval.",
 )
 @click.option(
+    "--guidance",
+    type=click.Choice(GUIDANCE_MODES),
+    default="open",
+    show_default=True,
+    help=_GUIDANCE_HELP,
+)
+@click.option(
+    "--update-interval",
+    type=UPDATE_INTERVAL,
+    default=str(DEFAULT_UPDATE_INTERVAL_S),
+    show_default=True,
+    help=_UPDATE_HELP,
+)
+@click.option(
+    "--mpc-q",
+    type=WEIGHTS,
+    metavar="V[,V...]",
+    help="MPC state weight Q on the scaled reduced variables: one number (times I) or 10 "
+    "diagonal weights [dω, dh, dθ, da], >= 0. Default 0. Only with --guidance mpc.",
+)
+@click.option(
+    "--mpc-r",
+    type=WEIGHTS,
+    metavar="V[,V...]",
+    help="MPC control weight R on the scaled reduced controls: one number (times I) or 4 "
+    "diagonal weights, > 0. Default I. Only with --guidance mpc.",
+)
+@click.option(
+    "--solver",
+    type=click.Choice(("fast", "reference")),
+    default="fast",
+    show_default=True,
+    help="TPBVP solver of the NOC/MPC corrections: fast (segmented LGL, real time) or "
+    "reference (one LGL segment, least squares).",
+)
+@click.option(
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
     metavar="DIR",
     help="Output directory (may be the nominal's). Default: "
-    "zpm-out/<scenario>-<formulation>-flight.",
+    "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>).",
 )
 @click.option("--force", is_flag=True, help="Overwrite existing results in DIR.")
 def simulate_cmd(
@@ -512,6 +744,11 @@ def simulate_cmd(
     perturb_rate: tuple[float, float, float] | None,
     perturb_momentum: tuple[float, float, float] | None,
     command_interval: float | None,
+    guidance: str,
+    update_interval: float | None,
+    mpc_q: tuple[float, ...] | None,
+    mpc_r: tuple[float, ...] | None,
+    solver: str,
     out: Path | None,
     force: bool,
 ) -> None:
@@ -524,31 +761,65 @@ def simulate_cmd(
     and the flown history) and the figures DIR/flight-euler.png,
     DIR/flight-rates.png, DIR/flight-momentum.png (flown vs optimised).
     A saturated flight is a result, not an error: exit status 0.
+
+    \b
+    With --guidance noc|mpc|reopt the flight is closed loop (SPEC §7.4): at
+    every update the remaining commands are replaced by those of a correction
+    computed from the measured state. simulation.json then also holds
+    guidance, update_interval_s, update_times_s, updates_failed and
+    correction_compute_time (mean_s, std_s, p99_s, median_s, count), and
+    the figures DIR/guidance-variations.png (δθ, δω, δh about the nominal)
+    and DIR/guidance-momentum.png (|h| guided vs the open-loop flight from
+    the same start, with h_max and h_sat) are written too.
     """
     from zpm.report import Perturbation, flight_paths, write_flight
 
     s = _load_scenario(scenario_ref)
+    weights = _mpc_weights(guidance, mpc_q, mpc_r)
+    if solver != "fast" and guidance not in ("noc", "mpc"):
+        raise click.UsageError("--solver applies only with --guidance noc or mpc")
+    solve_form = _guided_formulation(guidance, formulation)  # exit 2: zpm with guidance
     sol: Solution | None = None
     source = ""
     if nominal_path is not None:
         if order is not None:
             raise click.UsageError("--nodes applies only when solving; drop it with --nominal")
         sol, file = _load_nominal(nominal_path, s, formulation)
+        _check_guided_nominal(guidance, sol, file)
         source = str(file)
-    form = formulation or (sol.formulation if sol is not None else "zpm")
+    form = sol.formulation if sol is not None else (solve_form or "zpm")
     perturbation = Perturbation(
         attitude_deg=perturb_attitude or (0.0, 0.0, 0.0),
         rate_mdeg_s=perturb_rate or (0.0, 0.0, 0.0),
         momentum=perturb_momentum or (0.0, 0.0, 0.0),
     )
-    out_dir = out if out is not None else _default_dir(s, form, "-flight")
-    with _output_dir(out_dir, flight_paths(out_dir), force):
+    guided = guidance != "open"
+    suffix = f"-flight-{guidance}" if guided else "-flight"
+    out_dir = out if out is not None else _default_dir(s, form, suffix)
+    with _output_dir(out_dir, flight_paths(out_dir, guided=guided), force):
         if sol is None:
             sol = _solve(s, form, order)
             source = f"solved by this run (formulation {form}, N = {sol.order}; not saved)"
         else:
             _progress(f"nominal: {source} ({sol.formulation}, N = {sol.order})")
-        result, x0 = _fly(s, sol, perturbation, command_interval)
+        open_loop, x0 = _fly(
+            s, sol, perturbation, command_interval, step="open loop: " if guided else ""
+        )
+        flight = None
+        result = open_loop
+        if guided:
+            flight = _fly_guided(
+                s,
+                sol,
+                x0,
+                guidance=guidance,
+                update_interval=update_interval,
+                command_interval=command_interval,
+                q=weights[0],
+                r=weights[1],
+                solver=solver,
+            )
+            result = flight.flight
         files = write_flight(
             out_dir,
             s,
@@ -557,6 +828,8 @@ def simulate_cmd(
             perturbation=perturbation,
             nominal_source=source,
             initial_state=x0,
+            guided=flight,
+            open_loop=open_loop if guided else None,
         )
     click.echo(f"Simulation: {files.json}")
 
@@ -691,6 +964,8 @@ def _run_one_campaign(
     progress: bool | None = None,
     connect_timeout_s: float | None = None,
     step: str = "",
+    guidance: str = "open",
+    update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
 ) -> tuple[CampaignResult, CampaignFiles]:
     """Build the context, run the campaign into ``out_dir``, write its figure and JSON."""
     from zpm.campaign.perturbations import CampaignError
@@ -707,6 +982,8 @@ def _run_one_campaign(
             ranges=ranges,
             command_interval=command_interval,
             step_s=DEFAULT_BATCH_STEP_S if step_s is None else step_s,
+            guidance=guidance,
+            update_interval=update_interval,
         )
     except CampaignError as err:
         raise InputError(str(err)) from err
@@ -717,9 +994,14 @@ def _run_one_campaign(
     else:
         where = "this machine (local executor)"
     interval = s.command_interval if command_interval is None else command_interval
+    mode = (
+        "open loop"
+        if guidance == "open"
+        else f"{guidance} guidance, updates {_describe_updates(update_interval)}"
+    )
     _progress(
         f"{step}campaign {s.name}: factor {factor}, {samples:,} samples, seed {seed}, "
-        f"{interval:g}-{s.units.time} commands, {sol.formulation} nominal, open loop; on {where}"
+        f"{interval:g}-{s.units.time} commands, {sol.formulation} nominal, {mode}; on {where}"
         + (" (resuming)" if resume else "")
     )
     with _replacing(out_dir, force):
@@ -794,9 +1076,24 @@ def _run_one_campaign(
 @click.option(
     "--formulation",
     type=click.Choice(FORMULATIONS),
-    default="zpm",
+    default=None,
+    help="Formulation of the nominal flown (solved by this run, not saved). Default: zpm "
+    "open loop, slack with --guidance other than open.",
+)
+@click.option(
+    "--guidance",
+    type=click.Choice(GUIDANCE_MODES),
+    default="open",
     show_default=True,
-    help="Formulation of the nominal flown (solved by this run, not saved).",
+    help=_GUIDANCE_HELP + " NOC and MPC fly every sample batched through precomputed gains; "
+    "reopt re-optimises sample by sample (slow).",
+)
+@click.option(
+    "--update-interval",
+    type=UPDATE_INTERVAL,
+    default=str(DEFAULT_UPDATE_INTERVAL_S),
+    show_default=True,
+    help=_UPDATE_HELP,
 )
 @click.option("--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=_NODES_HELP)
 @click.option(
@@ -875,7 +1172,9 @@ def campaign_cmd(
     samples: int,
     seed: int,
     range_items: tuple[tuple[str, float], ...],
-    formulation: str,
+    formulation: str | None,
+    guidance: str,
+    update_interval: float | None,
     order: int | None,
     command_interval: float | None,
     step_s: float | None,
@@ -889,7 +1188,7 @@ def campaign_cmd(
     force: bool,
     progress: bool | None,
 ) -> None:
-    """Monte Carlo robustness campaign of SCENARIO's nominal flown open loop (SPEC §8).
+    """Monte Carlo robustness campaign of SCENARIO's nominal (SPEC §8), open loop or guided.
 
     Solves the nominal, then flies N samples, each with a seeded uniform
     perturbation of one factor, on the nominal commands in the nonlinear
@@ -919,6 +1218,7 @@ def campaign_cmd(
             "--resume continues the stored campaign, --force replaces it; pass only one"
         )
     s = _load_scenario(scenario_ref)
+    form = _guided_formulation(guidance, formulation) or "zpm"
     ranges = _campaign_ranges(factor, range_items)
     _check_campaign_options(s, samples, executor, scheduler, workers, command_interval)
     out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-campaign-{factor}"
@@ -926,7 +1226,7 @@ def campaign_cmd(
         raise InputError(f"{out_dir} exists and is not a directory; choose another --out")
     _refuse_existing_campaign(out_dir, resume, force)
     with _output_dir(out_dir, (), force=True):
-        sol = _solve(s, formulation, order)
+        sol = _solve(s, form, order)
         _, files = _run_one_campaign(
             s,
             sol,
@@ -945,9 +1245,321 @@ def campaign_cmd(
             force=force,
             progress=progress,
             connect_timeout_s=connect_timeout_s,
+            guidance=guidance,
+            update_interval=update_interval,
         )
     click.echo(describe_campaign(files.summary))
     click.echo(f"Campaign: {files.json}")
+
+
+# ---------------------------------------------------------------------------
+# timing
+
+TIMING_JSON = "timing.json"
+
+
+def _timing_text(timing: dict[str, Any]) -> str:
+    from zpm.report import timing_table
+
+    header, rows = timing_table(timing)
+    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)).rstrip()]
+    for r in rows:
+        lines.append(
+            "  ".join(
+                (c.ljust(w) if k == 0 else c.rjust(w))
+                for k, (c, w) in enumerate(zip(r, widths, strict=True))
+            ).rstrip()
+        )
+    return "\n".join(lines)
+
+
+def _run_timing(
+    s: Scenario,
+    sol: Solution,
+    *,
+    cases: int,
+    seed: int,
+    update_interval: float | None,
+    repeats: int,
+    step: str = "",
+) -> dict[str, Any]:
+    from zpm.correction.timing import timing_study
+
+    _progress(
+        f"{step}timing corrections on {s.name}: {cases} cases, seed {seed}, updates "
+        f"{_describe_updates(update_interval)}, {repeats} repeats (reopt once)"
+    )
+    timing = timing_study(
+        s,
+        sol,
+        cases=cases,
+        seed=seed,
+        update_interval=update_interval,  # type: ignore[arg-type]
+        repeats=repeats,
+    )
+    failed = sum(int(v) for v in timing.get("failures", {}).values())
+    if failed:
+        _progress(f"  {failed} timed re-optimisations failed (not counted)")
+    return timing
+
+
+@cli.command("timing")
+@click.argument("scenario_ref", metavar="SCENARIO")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
+    help="Output directory. Default: zpm-out/<scenario>-timing.",
+)
+@click.option(
+    "--cases",
+    type=click.IntRange(min=1),
+    default=5,
+    show_default=True,
+    metavar="N",
+    help="Perturbed measured states per update time.",
+)
+@click.option(
+    "--seed", type=click.IntRange(min=0), default=0, show_default=True, metavar="S", help="Seed."
+)
+@click.option(
+    "--update-interval",
+    type=UPDATE_INTERVAL,
+    default=str(DEFAULT_UPDATE_INTERVAL_S),
+    show_default=True,
+    help="Seconds between the timed update times from t0 (> 0), or 'initial' (t0 only).",
+)
+@click.option(
+    "--repeats",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    metavar="K",
+    help="Timings of each fast method per case (re-optimisation: once).",
+)
+@click.option("--force", is_flag=True, help="Overwrite an existing DIR/timing.json.")
+def timing_cmd(
+    scenario_ref: str,
+    out: Path | None,
+    cases: int,
+    seed: int,
+    update_interval: float | None,
+    repeats: int,
+    force: bool,
+) -> None:
+    """Compute time of the corrections against re-optimisation (SPEC §7.4).
+
+    Solves the formulation-slack nominal of SCENARIO, then times on the same
+    perturbed measured states, at every update time: NOC and MPC full
+    corrections, their precomputed-gain (flight-software) updates, and a
+    warm-started re-optimisation. Prints a table (median, mean, std/mean,
+    p99, count, ratio of the medians to re-optimisation's) and writes
+    DIR/timing.json: for each method mean_s, std_s, p99_s, median_s, count;
+    ratio_to_reopt_median, gain_precompute, failures and the settings.
+    Times are wall-clock on this machine.
+    """
+    from zpm.report import atomic_write_json
+
+    s = _load_scenario(scenario_ref)
+    out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-timing"
+    path = out_dir / TIMING_JSON
+    with _output_dir(out_dir, [path], force):
+        sol = _solve(s, "slack", None)
+        timing = _run_timing(
+            s, sol, cases=cases, seed=seed, update_interval=update_interval, repeats=repeats
+        )
+        atomic_write_json(path, timing)
+    click.echo(_timing_text(timing))
+    click.echo(f"Timing: {path}")
+
+
+# ---------------------------------------------------------------------------
+# study
+
+STUDY_JSON = "study.json"
+STUDY_REPORT = "report.html"
+
+
+def _study_outputs(s: Scenario, out_dir: Path) -> list[Path]:
+    """What --force may remove: the study's campaign directories, study.json, report.html."""
+    from zpm.study import study_plan
+
+    return [out_dir / spec.key for spec in study_plan(s)] + [
+        out_dir / STUDY_JSON,
+        out_dir / STUDY_REPORT,
+    ]
+
+
+def _clear_study(s: Scenario, out_dir: Path) -> None:
+    for p in _study_outputs(s, out_dir):
+        if p.is_symlink() or p.is_file():
+            p.unlink()
+        elif p.is_dir():
+            store = p / "store"
+            if os.path.lexists(store):
+                _check_store_is_ours(store)
+            shutil.rmtree(p)
+
+
+def _run_study(
+    s: Scenario,
+    sol: Solution,
+    out_dir: Path,
+    *,
+    samples: int,
+    window_samples: int | None,
+    seed: int,
+    update_interval: float | None,
+    executor: str = "local",
+    workers: int | None = None,
+    resume: bool = False,
+    step: str = "",
+) -> tuple[Path, str]:
+    """run_study + write_study_report; returns the report path and its headline."""
+    from zpm.campaign.perturbations import CampaignError
+    from zpm.report.study_html import headline, write_study_report
+    from zpm.study import run_study
+
+    def on_campaign(i: int, n: int, spec: Any) -> None:
+        _progress(f"{step}[{i + 1}/{n}] {spec.key}")
+
+    _progress(
+        f"{step}study {s.name}: {samples} samples per campaign"
+        + (f", {window_samples} per window campaign" if window_samples else "")
+        + f", seed {seed}, open/noc/mpc, updates {_describe_updates(update_interval)}"
+    )
+    try:
+        result = run_study(
+            s,
+            out_dir,
+            samples=samples,
+            window_samples=window_samples,
+            seed=seed,
+            update_interval=update_interval,
+            executor=executor,
+            workers=workers,
+            resume=resume,
+            on_campaign=on_campaign,
+            nominal=sol,
+        )
+    except CampaignError as err:
+        raise InputError(str(err)) from err
+    study = result.to_json()
+    report = write_study_report(study, result.columns, out_dir / STUDY_REPORT)
+    _progress(f"  {headline(study)} ({result.wall_time_s:.1f} s)")
+    return Path(report), headline(study)
+
+
+@cli.command("study")
+@click.argument("scenario_ref", metavar="SCENARIO")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
+    help="Output directory. Default: zpm-out/<scenario>-study.",
+)
+@click.option(
+    "--samples",
+    type=click.IntRange(min=1),
+    default=DEFAULT_CAMPAIGN_SAMPLES,
+    show_default=True,
+    metavar="N",
+    help="Samples per campaign.",
+)
+@click.option(
+    "--window-samples",
+    type=click.IntRange(min=1),
+    metavar="N",
+    help="Samples per window campaign. Default: --samples.",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    metavar="S",
+    help="Seed shared by every campaign (each factor draws its own stream).",
+)
+@click.option(
+    "--update-interval",
+    type=UPDATE_INTERVAL,
+    default=str(DEFAULT_UPDATE_INTERVAL_S),
+    show_default=True,
+    help="Seconds between NOC/MPC updates from t0 (> 0), or 'initial' (t0 only).",
+)
+@click.option(
+    "--executor",
+    type=click.Choice(CAMPAIGN_EXECUTORS),
+    default="local",
+    show_default=True,
+    help="local: a process pool; dask: a local Dask cluster.",
+)
+@click.option("--workers", type=click.IntRange(min=1), metavar="K", help="Worker processes.")
+@click.option("--resume", is_flag=True, help="Continue the study stored in DIR (same settings).")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace a previous study in DIR (its campaign directories, study.json, "
+    "report.html; nothing else).",
+)
+def study_cmd(
+    scenario_ref: str,
+    out: Path | None,
+    samples: int,
+    window_samples: int | None,
+    seed: int,
+    update_interval: float | None,
+    executor: str,
+    workers: int | None,
+    resume: bool,
+    force: bool,
+) -> None:
+    """The corrected robustness study of SCENARIO (SPEC §8): open loop, NOC and MPC.
+
+    Solves the formulation-slack nominal, then runs 21 campaigns (attitude,
+    rate, momentum, window, inertia ±5 % and ±10 %, bias torque; each open
+    loop, NOC and MPC, same samples in every mode), one directory each in
+    DIR, and writes DIR/study.json (every number, settings, seeds, software
+    versions) and DIR/report.html (self-contained: tables, figures, what
+    the numbers show). Progress: one line per campaign on stderr.
+    """
+    from zpm.campaign.store import MAX_SAMPLES
+
+    if resume and force:
+        raise click.UsageError(
+            "--resume continues the stored study, --force replaces it; pass only one"
+        )
+    s = _load_scenario(scenario_ref)
+    for name, n in (("samples", samples), ("window-samples", window_samples)):
+        if n is not None and n > MAX_SAMPLES:
+            raise InputError(f"{name}: must be an integer from 1 to {MAX_SAMPLES:,}, got {n}")
+    out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-study"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir} exists and is not a directory; choose another --out")
+    if not (resume or force) and os.path.lexists(out_dir / STUDY_JSON):
+        raise InputError(
+            f"{out_dir / STUDY_JSON} already exists; pass --resume to continue the study, "
+            "--force to replace it, or choose another --out"
+        )
+    with _output_dir(out_dir, (), force=True):
+        if force:
+            _clear_study(s, out_dir)
+        sol = _solve(s, "slack", None)
+        report, _ = _run_study(
+            s,
+            sol,
+            out_dir,
+            samples=samples,
+            window_samples=window_samples,
+            seed=seed,
+            update_interval=update_interval,
+            executor=executor,
+            workers=workers,
+            resume=resume,
+        )
+    click.echo(f"Study: {out_dir / STUDY_JSON}")
+    click.echo(f"Report: {report}")
 
 
 # ---------------------------------------------------------------------------
@@ -1027,7 +1639,10 @@ the real-time test-case attitude perturbation (no corrections), and stressed
 by the SPEC §8 reference Monte Carlo campaigns (open loop, seed 0): attitude
 ±4° per axis, rate ±7 mdeg/s per axis and CMG momentum ±3000 ft·lbf·s per
 axis (250 samples each), and the attitude-and-rate uncertainty window over
-the scenario's window ranges (500 samples)."""
+the scenario's window ranges (500 samples). The 12A.1 real-time test case is
+also flown with corrections (NOC, MPC, re-optimisation), their compute time is
+measured, and a reduced corrected robustness study (open loop, NOC, MPC; 60
+samples per campaign, 120 per window campaign) is run for both scenarios."""
 
 
 def _demo_campaign_dirs(root: Path) -> list[tuple[str, int, dict[str, float], Path]]:
@@ -1060,27 +1675,130 @@ def demo_cmd(out: Path, force: bool) -> None:
     DIR/iss-12a1-yaw90-campaign-attitude/ (±4 deg per axis),
     -campaign-rate/ (±7 mdeg/s), -campaign-momentum/ (±3000 ft*lbf*s), 250
     samples each, and -campaign-window/ (500 samples over the scenario's
-    window ranges). Then DIR/report.md
-    with the summary tables and figures. Takes about half a minute.
+    window ranges). The SPEC §9.1 real-time case flown open loop and with
+    NOC, MPC and re-optimisation updates (every 1000 s and at t0 only):
+    DIR/iss-12a1-yaw90-realtime/ (realtime.json, guidance figures); the
+    correction timing DIR/iss-12a1-yaw90-timing/timing.json; a reduced
+    corrected study of both scenarios (60 samples, 120 per window):
+    DIR/<scenario>-study/ (study.json, report.html) and DIR/studies.html.
+    Then DIR/report.md with the summary tables and figures. Takes about
+    100 s.
     """
     from zpm.report import campaign_paths, flight_paths, nominal_paths
+    from zpm.report.guidance import GUIDANCE_FIGURES
 
     scenarios = [_load_scenario(name) for name in DEMO_SCENARIOS]
     nominal_jobs, flight_jobs = _demo_plan(scenarios, out)
     campaign_jobs = _demo_campaign_dirs(out)
     report_path = out / REPORT_NAME
-    planned = [report_path]
+    planned = [report_path, out / DEMO_STUDIES_INDEX, *_demo_timing_paths(out)]
+    realtime_dir = _demo_realtime_dir(out)
+    planned += [
+        realtime_dir / REALTIME_JSON,
+        *(realtime_dir / n for n in GUIDANCE_FIGURES.values()),
+    ]
     for _, _, d in nominal_jobs:
         planned += nominal_paths(d)
     for f in flight_jobs:
         planned += flight_paths(f.out_dir)
     for *_, d in campaign_jobs:
         planned += campaign_paths(d)
+    for sc in scenarios:
+        planned += _study_outputs(sc, _demo_study_dir(out, sc))
     with _output_dir(out, planned, force):
-        path = _run_demo(
+        if force:
+            for sc in scenarios:
+                _clear_study(sc, _demo_study_dir(out, sc))
+        path, studies = _run_demo(
             scenarios, nominal_jobs, flight_jobs, campaign_jobs, report_path, force=force
         )
+    for name, report in studies:
+        click.echo(f"Study report ({name}): {report}")
+    click.echo(f"Studies index: {out / DEMO_STUDIES_INDEX}")
     click.echo(f"Report: {path}")
+
+
+REALTIME_JSON = "realtime.json"
+
+
+def _demo_realtime_dir(root: Path) -> Path:
+    return root / f"{DEMO_REALTIME_SCENARIO}-realtime"
+
+
+def _demo_timing_paths(root: Path) -> list[Path]:
+    return [root / f"{DEMO_REALTIME_SCENARIO}-timing" / TIMING_JSON]
+
+
+def _demo_study_dir(root: Path, s: Scenario) -> Path:
+    return root / f"{s.name}-study"
+
+
+def _demo_realtime(s: Scenario, sol: Solution, out_dir: Path, tag: Callable[[], str]) -> Any:
+    """SPEC §9.1 real-time case: every DEMO_REALTIME flight from the perturbed start."""
+    from zpm.report import GuidedRow, atomic_write_json, guidance_label, guided_row, units_of
+    from zpm.report.guidance import guidance_figures
+    from zpm.simulate import fly, perturbed_state
+
+    assert s.realtime_perturbation is not None
+    x0 = perturbed_state(s.initial.vector(), s.realtime_perturbation)
+    rows: list[GuidedRow] = []
+    flights: list[tuple[str, Any]] = []
+    summaries: dict[str, Any] = {}
+    for guidance, interval in DEMO_REALTIME:
+        label = guidance_label(guidance, interval)
+        if guidance == "open":
+            _progress(f"{tag()}real-time case: flying {s.name} open loop from the perturbed start")
+            res = fly(s, sol, x0=x0)
+            summary = res.summary(units_of(s))
+            summary.update(
+                guidance="open",
+                update_interval_s=None,
+                update_times_s=[],
+                updates_failed=[],
+                correction_compute_time={
+                    "mean_s": None,
+                    "std_s": None,
+                    "p99_s": None,
+                    "median_s": None,
+                    "count": 0,
+                },
+            )
+        else:
+            g = _fly_guided(s, sol, x0, guidance=guidance, update_interval=interval, step=tag())
+            res = g.flight
+            summary = g.summary(units_of(s))
+        key = guidance if interval is not None or guidance == "open" else f"{guidance}-initial"
+        summaries[key] = {"label": label, **summary}
+        flights.append((label, res))
+        rows.append(guided_row(summary, label=label, momentum_unit=s.units.momentum))
+    r, p, y = np.degrees(s.realtime_perturbation)
+    title = (
+        f"{s.name}: real-time test case, attitude perturbation ({r:.2f}, {p:.2f}, {y:.2f}) deg, "
+        "slack nominal"
+    )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figs = guidance_figures(
+        sol,
+        flights,
+        out_dir,
+        title=title,
+        h_max=float(s.h_max),
+        h_sat=float(s.h_sat),
+        momentum_unit=s.units.momentum,
+        time_unit=s.units.time,
+    )
+    json_path = atomic_write_json(
+        out_dir / REALTIME_JSON,
+        {
+            "scenario": s.name,
+            "perturbation_deg": [float(r), float(p), float(y)],
+            "initial_state": x0.tolist(),
+            "nominal": {"formulation": sol.formulation, "order": int(sol.order)},
+            "flights": summaries,
+        },
+    )
+    rows = [dataclasses.replace(row, json_path=json_path) for row in rows]
+    return rows, figs
 
 
 def _run_demo(
@@ -1091,11 +1809,13 @@ def _run_demo(
     report_path: Path,
     *,
     force: bool,
-) -> Path:
+) -> tuple[Path, list[tuple[str, Path]]]:
     from zpm.report import (
         CampaignRow,
         FlightRow,
         NominalRow,
+        StudyLink,
+        atomic_write_json,
         campaign_row,
         flight_row,
         nominal_row,
@@ -1103,8 +1823,17 @@ def _run_demo(
         write_nominal,
         write_report,
     )
+    from zpm.report.study_html import write_combined_index
 
-    total = len(nominal_jobs) + len(flight_jobs) + len(campaign_jobs) + 1
+    total = (
+        len(nominal_jobs)
+        + len(flight_jobs)
+        + len(campaign_jobs)
+        + len(DEMO_REALTIME)
+        + 1
+        + len(scenarios)
+        + 1
+    )
     step = iter(range(1, total + 1))
     tag: Callable[[], str] = lambda: f"[{next(step)}/{total}] "  # noqa: E731
     by_name = {s.name: s for s in scenarios}
@@ -1164,15 +1893,69 @@ def _run_demo(
                 label=f"{s.name}-zpm {factor} campaign",
             )
         )
+    root = report_path.parent
+    rt = by_name[DEMO_REALTIME_SCENARIO]
+    rt_sol, _ = solutions[(DEMO_REALTIME_SCENARIO, "slack")]
+    guided_rows, guided_figs = _demo_realtime(rt, rt_sol, _demo_realtime_dir(root), tag)
+    timing = _run_timing(
+        rt,
+        rt_sol,
+        cases=DEMO_TIMING["cases"],
+        seed=DEMO_TIMING["seed"],
+        update_interval=DEFAULT_UPDATE_INTERVAL_S,
+        repeats=DEMO_TIMING["repeats"],
+        step=tag(),
+    )
+    (timing_path,) = _demo_timing_paths(root)
+    timing_path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(timing_path, timing)
+    click.echo(_timing_text(timing), err=True)
+    links: list[StudyLink] = []
+    studies: list[tuple[str, Path]] = []
+    for sc in scenarios:
+        sc_sol, _ = solutions[(sc.name, "slack")]
+        report, head = _run_study(
+            sc,
+            sc_sol,
+            _demo_study_dir(root, sc),
+            samples=DEMO_STUDY["samples"],
+            window_samples=DEMO_STUDY["window_samples"],
+            seed=DEMO_STUDY["seed"],
+            update_interval=DEFAULT_UPDATE_INTERVAL_S,
+            step=tag(),
+        )
+        links.append(StudyLink(sc.name, report, head))
+        studies.append((sc.name, report))
+    index = write_combined_index(
+        [(link.scenario, os.path.relpath(link.path, root)) for link in links],
+        root / DEMO_STUDIES_INDEX,
+        summaries={link.scenario: link.headline for link in links},
+    )
     _progress(f"{tag()}writing {report_path}")
-    return write_report(
+    path = write_report(
         report_path,
         nominal_rows,
         flight_rows,
         title="zpm demo: ISS zero-propellant maneuvers",
         intro=_DEMO_INTRO,
         campaigns=campaign_rows,
+        guided=guided_rows,
+        guided_text=_DEMO_REALTIME_TEXT,
+        guided_figures=guided_figs,
+        timing=timing,
+        studies=links,
+        studies_index=Path(index),
     )
+    return path, studies
+
+
+_DEMO_REALTIME_TEXT = """\
+SPEC §9.1 real-time test case: the 12A.1 formulation-S (`slack`) nominal flown from
+the initial attitude perturbed by (2.23°, −2.48°, −2.98°) on the Euler angles, open
+loop (nominal commands) and with NOC, MPC (Q = 0, R = I) and warm-started
+re-optimisation updates every 1000 s or at t₀ only. Correction time is the
+wall-clock time of one update on this machine (full NOC/MPC correction; the
+re-optimisation for reopt)."""
 
 
 # ---------------------------------------------------------------------------

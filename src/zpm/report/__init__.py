@@ -6,6 +6,7 @@ simulation results, scenarios and paths.  Every file is written atomically.
 * :mod:`zpm.report.figures` — PNG figures of a nominal and of a flight;
 * :mod:`zpm.report.results` — ``nominal.json`` / ``simulation.json`` content
   and the writers of a result directory;
+* :mod:`zpm.report.guidance` — figures of guided flights (variations, momentum);
 * :mod:`zpm.report.campaign` — a robustness campaign's figure, ``campaign.json``
   with units, and its one-paragraph summary;
 * :mod:`zpm.report.markdown` — the summary tables and the report;
@@ -21,14 +22,19 @@ from zpm.report.campaign import (
 )
 from zpm.report.figures import campaign_figures, flight_figures, nominal_figures
 from zpm.report.files import atomic_write_bytes, atomic_write_json, atomic_write_text
+from zpm.report.guidance import guidance_figures
 from zpm.report.markdown import (
     CampaignRow,
     FlightRow,
+    GuidedRow,
     NominalRow,
+    StudyLink,
     campaign_row,
     flight_row,
+    guided_row,
     nominal_row,
     render_report,
+    timing_table,
     write_report,
 )
 from zpm.report.results import (
@@ -38,6 +44,7 @@ from zpm.report.results import (
     NominalFiles,
     Perturbation,
     flight_paths,
+    guidance_label,
     nominal_json,
     nominal_paths,
     peak_momentum_interpolated,
@@ -55,8 +62,10 @@ __all__ = [
     "CampaignRow",
     "FlightFiles",
     "FlightRow",
+    "GuidedRow",
     "NominalFiles",
     "NominalRow",
+    "StudyLink",
     "Perturbation",
     "atomic_write_bytes",
     "atomic_write_json",
@@ -69,6 +78,9 @@ __all__ = [
     "flight_figures",
     "flight_paths",
     "flight_row",
+    "guidance_figures",
+    "guidance_label",
+    "guided_row",
     "nominal_figures",
     "nominal_json",
     "nominal_paths",
@@ -77,6 +89,7 @@ __all__ = [
     "peak_momentum_node",
     "render_report",
     "simulation_json",
+    "timing_table",
     "units_of",
     "write_campaign",
     "write_flight",

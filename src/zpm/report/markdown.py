@@ -23,9 +23,13 @@ from zpm.report.results import Perturbation, peak_momentum_interpolated, peak_mo
 __all__ = [
     "CampaignRow",
     "FlightRow",
+    "GuidedRow",
     "NominalRow",
+    "StudyLink",
     "campaign_row",
     "flight_row",
+    "guided_row",
+    "timing_table",
     "nominal_row",
     "render_report",
     "write_report",
@@ -37,6 +41,8 @@ _FIGURE_CAPTIONS = {
     "momentum": "CMG momentum",
     "peak_momentum": "peak CMG momentum against the perturbation magnitude",
     "window": "success/failure map and uncertainty window",
+    "variations": "variational states about the nominal (δθ, δω, δh)",
+    "guided_momentum": "CMG momentum magnitude, guided vs open loop",
 }
 
 
@@ -194,6 +200,146 @@ def campaign_row(
         figures=dict(figures),
         note=note,
     )
+
+
+@dataclass(frozen=True)
+class GuidedRow:
+    """One flight of the real-time case (SPEC §7.4, §9.1) with its guidance."""
+
+    label: str
+    guidance: str
+    update_interval_s: float | None
+    peak_momentum: float
+    peak_momentum_pct: float
+    saturated: bool
+    saturation_time_s: float | None
+    attitude_error_deg: float
+    rate_error_mdeg_s: float
+    momentum_error: float
+    updates: int
+    updates_failed: int
+    compute_median_s: float | None
+    compute_p99_s: float | None
+    momentum_unit: str
+    json_path: Path | None = None
+
+
+def guided_row(
+    summary: Mapping[str, Any], *, label: str, momentum_unit: str, json_path: Path | None = None
+) -> GuidedRow:
+    """The row of a guided flight from its summary
+    (:meth:`zpm.correction.guidance.GuidedFlight.summary` or ``simulation.json``)."""
+    timing = summary.get("correction_compute_time") or {}
+    return GuidedRow(
+        label=label,
+        guidance=str(summary.get("guidance", "open")),
+        update_interval_s=summary.get("update_interval_s"),
+        peak_momentum=float(summary["peak_momentum"]),
+        peak_momentum_pct=float(summary["peak_momentum_pct"]),
+        saturated=bool(summary["saturated"]),
+        saturation_time_s=summary.get("saturation_time_s"),
+        attitude_error_deg=float(summary["attitude_error_deg"]),
+        rate_error_mdeg_s=float(summary["rate_error_mdeg_s"]),
+        momentum_error=float(summary["momentum_error"]),
+        updates=len(summary.get("update_times_s") or []),
+        updates_failed=len(summary.get("updates_failed") or []),
+        compute_median_s=timing.get("median_s"),
+        compute_p99_s=timing.get("p99_s"),
+        momentum_unit=momentum_unit,
+        json_path=json_path,
+    )
+
+
+@dataclass(frozen=True)
+class StudyLink:
+    """A robustness study's HTML report in the report (``headline`` one line)."""
+
+    scenario: str
+    path: Path
+    headline: str = ""
+
+
+def _ms(value: float | None) -> str:
+    return "—" if value is None else f"{1e3 * float(value):.3g}"
+
+
+_TIMING_HEADER = (
+    "method",
+    "median (ms)",
+    "mean (ms)",
+    "std/mean",
+    "p99 (ms)",
+    "count",
+    "median / reopt",
+)
+_TIMING_NAMES = {
+    "noc": "NOC (full correction)",
+    "mpc": "MPC (full correction)",
+    "noc_gain": "NOC, precomputed gain",
+    "mpc_gain": "MPC, precomputed gain",
+    "reopt": "re-optimisation (warm start)",
+}
+
+
+def timing_table(timing: Mapping[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a :func:`zpm.correction.timing.timing_study` result."""
+    rows = []
+    ratios = timing.get("ratio_to_reopt_median") or {}
+    for method, st in (timing.get("methods") or {}).items():
+        mean, std = st.get("mean_s"), st.get("std_s")
+        cv = "—" if not mean or std is None else f"{float(std) / float(mean):.2f}"
+        ratio = ratios.get(method)
+        rows.append(
+            [
+                _TIMING_NAMES.get(method, method),
+                _ms(st.get("median_s")),
+                _ms(mean),
+                cv,
+                _ms(st.get("p99_s")),
+                str(st.get("count", 0)),
+                "1" if method == "reopt" else ("—" if ratio is None else f"{ratio:.2g}"),
+            ]
+        )
+    return list(_TIMING_HEADER), rows
+
+
+def _guided_table(rows: Sequence[GuidedRow], base: Path) -> list[str]:
+    header = [
+        "flight",
+        "updates (failed)",
+        "peak |h|",
+        "% of h_sat",
+        "saturated",
+        "attitude error (deg)",
+        "rate error (mdeg/s)",
+        "momentum error",
+        "correction time median / p99 (ms)",
+        "data",
+    ]
+    body = []
+    for r in rows:
+        sat = (
+            f"yes, t = {r.saturation_time_s:,.0f} s"
+            if r.saturated and r.saturation_time_s is not None
+            else ("yes" if r.saturated else "no")
+        )
+        body.append(
+            [
+                r.label,
+                "—" if r.guidance == "open" else f"{r.updates} ({r.updates_failed})",
+                f"{r.peak_momentum:,.0f}",
+                f"{r.peak_momentum_pct:.1f}",
+                sat,
+                f"{r.attitude_error_deg:.3g}",
+                f"{r.rate_error_mdeg_s:.3g}",
+                f"{r.momentum_error:,.0f}",
+                "—"
+                if r.compute_median_s is None
+                else f"{_ms(r.compute_median_s)} / {_ms(r.compute_p99_s)}",
+                "—" if r.json_path is None else f"[{r.json_path.name}]({_link(r.json_path, base)})",
+            ]
+        )
+    return _table(header, body)
 
 
 # ---------------------------------------------------------------------------
@@ -362,8 +508,19 @@ def render_report(
     title: str = "zpm report",
     intro: str = "",
     campaigns: Sequence[CampaignRow] = (),
+    guided: Sequence[GuidedRow] = (),
+    guided_text: str = "",
+    guided_figures: Mapping[str, Path] | None = None,
+    timing: Mapping[str, Any] | None = None,
+    studies: Sequence[StudyLink] = (),
+    studies_index: Path | None = None,
 ) -> str:
-    """Markdown text of the report that will live at ``report_path`` (links relative to it)."""
+    """Markdown text of the report that will live at ``report_path`` (links relative to it).
+
+    Optional sections: ``guided`` (the real-time case, SPEC §7.4: one row per
+    guidance mode, ``guided_text`` above it, ``guided_figures`` below), ``timing`` (a
+    :func:`zpm.correction.timing.timing_study` result) and ``studies`` (links to the
+    HTML study reports and their ``studies_index``)."""
     base = Path(report_path).parent
     out: list[str] = [f"# {title}", ""]
     if intro:
@@ -410,6 +567,41 @@ def render_report(
         notes = [f"* {r.label}: {r.note}" for r in campaigns if r.note]
         if notes:
             out += [*notes, ""]
+    if guided:
+        unit = guided[0].momentum_unit
+        out += ["## Real-time corrections (SPEC §7.4)", ""]
+        if guided_text:
+            out += [guided_text.strip(), ""]
+        out += [f"Momentum in {unit}.", "", *_guided_table(guided, base), ""]
+        if guided_figures:
+            out += _figures("Guided flights, overlaid:", guided_figures, base)
+    if timing:
+        header, rows = timing_table(timing)
+        out += [
+            "## Correction compute time",
+            "",
+            f"Wall-clock time per update on this machine (single-threaded Python), "
+            f"{timing.get('cases')} perturbed cases × {len(timing.get('update_times_s') or [])} "
+            f"update times, {timing.get('repeats')} repeats for the fast methods; compare "
+            "ratios measured in the same run.",
+            "",
+            *_table(header, rows),
+            "",
+        ]
+    if studies:
+        out += [
+            "## Robustness studies (open loop, NOC, MPC)",
+            "",
+            "Self-contained HTML reports of the corrected robustness study (SPEC §8), "
+            "reduced sample counts for the demo:",
+            "",
+        ]
+        if studies_index is not None:
+            out += [f"* [index of the study reports]({_link(studies_index, base)})"]
+        for st in studies:
+            extra = f" — {st.headline}" if st.headline else ""
+            out += [f"* [{st.scenario}]({_link(st.path, base)}){extra}"]
+        out += [""]
     if nominals or flights or campaigns:
         out += ["## Figures", ""]
     names = [r.scenario for r in nominals] + [r.scenario for r in flights]
@@ -439,9 +631,17 @@ def write_report(
     title: str = "zpm report",
     intro: str = "",
     campaigns: Sequence[CampaignRow] = (),
+    **sections: Any,
 ) -> Path:
-    """Render the report and write it to ``report_path`` atomically."""
+    """Render the report and write it to ``report_path`` atomically (``sections``: the
+    optional sections of :func:`render_report`)."""
     text = render_report(
-        report_path, nominals, flights, title=title, intro=intro, campaigns=campaigns
+        report_path,
+        nominals,
+        flights,
+        title=title,
+        intro=intro,
+        campaigns=campaigns,
+        **sections,
     )
     return atomic_write_text(report_path, text)

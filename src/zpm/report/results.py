@@ -25,6 +25,7 @@ import numpy as np
 from zpm import __version__
 from zpm.nominal.solution import STATE_NAMES
 from zpm.report import figures
+from zpm.report import guidance as guidance_figures
 from zpm.report.files import atomic_write_json
 from zpm.simulate import perturbed_state
 
@@ -36,6 +37,7 @@ __all__ = [
     "NominalFiles",
     "Perturbation",
     "flight_paths",
+    "guidance_label",
     "nominal_json",
     "nominal_paths",
     "peak_momentum_interpolated",
@@ -178,9 +180,32 @@ def simulation_json(
     perturbation: Perturbation,
     nominal_source: str,
     initial_state: Any,
+    guided: Any = None,
 ) -> dict[str, Any]:
-    """Content of ``simulation.json``: flight summary, what was flown and the history."""
-    summary = dict(result.summary(units_of(scenario)))
+    """Content of ``simulation.json``: flight summary, what was flown and the history.
+
+    ``guided``: the :class:`zpm.correction.guidance.GuidedFlight` whose ``.flight`` is
+    ``result`` (adds its guidance, update times, failed updates and correction compute
+    times); without it the flight is open loop."""
+    if guided is not None:
+        summary = dict(guided.summary(units_of(scenario)))
+    else:
+        summary = dict(result.summary(units_of(scenario)))
+        summary.update(
+            {
+                "guidance": "open",
+                "update_interval_s": None,
+                "update_times_s": [],
+                "updates_failed": [],
+                "correction_compute_time": {
+                    "mean_s": None,
+                    "std_s": None,
+                    "p99_s": None,
+                    "median_s": None,
+                    "count": 0,
+                },
+            }
+        )
     return {
         "format_version": SIMULATION_FORMAT_VERSION,
         "scenario": scenario.name,
@@ -235,10 +260,14 @@ def nominal_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
     return [out / NOMINAL_JSON, *(out / name for name in figures.NOMINAL_FIGURES.values())]
 
 
-def flight_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
-    """Every file :func:`write_flight` writes into ``out_dir``."""
+def flight_paths(out_dir: str | os.PathLike[str], guided: bool = False) -> list[Path]:
+    """Every file :func:`write_flight` writes into ``out_dir`` (``guided``: with the
+    guidance figures of :mod:`zpm.report.guidance`)."""
     out = Path(out_dir)
-    return [out / FLIGHT_JSON, *(out / name for name in figures.FLIGHT_FIGURES.values())]
+    names = list(figures.FLIGHT_FIGURES.values())
+    if guided:
+        names += list(guidance_figures.GUIDANCE_FIGURES.values())
+    return [out / FLIGHT_JSON, *(out / name for name in names)]
 
 
 def _title(scenario: Any) -> str:
@@ -270,8 +299,14 @@ def write_flight(
     perturbation: Perturbation,
     nominal_source: str,
     initial_state: Any,
+    guided: Any = None,
+    open_loop: Any = None,
 ) -> FlightFiles:
-    """Write ``simulation.json`` and the flight figures into ``out_dir`` (overwriting)."""
+    """Write ``simulation.json`` and the flight figures into ``out_dir`` (overwriting).
+
+    With ``guided`` (a :class:`zpm.correction.guidance.GuidedFlight` of ``result``)
+    also the guidance figures: variations about the nominal and ``|h|`` against
+    ``open_loop`` (the open-loop flight from the same start), when given."""
     out = Path(out_dir)
     data = simulation_json(
         result,
@@ -280,12 +315,30 @@ def write_flight(
         perturbation=perturbation,
         nominal_source=nominal_source,
         initial_state=initial_state,
+        guided=guided,
     )
     title = (
         f"{_title(scenario)}\nflown with {float(result.command_interval):g}-"
         f"{scenario.units.time} commands, perturbation: "
         f"{perturbation.describe(scenario.units.momentum)}"
     )
+    extra: dict[str, Path] = {}
+    if guided is not None:
+        label = guidance_label(guided.guidance, guided.update_interval_s)
+        flights = [(label, result)]
+        if open_loop is not None:
+            flights.insert(0, ("open loop", open_loop))
+        extra = guidance_figures.guidance_figures(
+            solution,
+            flights,
+            out,
+            title=title,
+            h_max=float(scenario.h_max),
+            h_sat=float(scenario.h_sat),
+            momentum_unit=scenario.units.momentum,
+            time_unit=scenario.units.time,
+            update_times=guided.update_times,
+        )
     figs = figures.flight_figures(
         solution,
         result,
@@ -295,4 +348,18 @@ def write_flight(
         momentum_unit=scenario.units.momentum,
         time_unit=scenario.units.time,
     )
+    figs.update(extra)
     return FlightFiles(json=atomic_write_json(out / FLIGHT_JSON, data), figures=figs)
+
+
+_GUIDANCE_NAMES = {"open": "open loop", "noc": "NOC", "mpc": "MPC", "reopt": "reopt"}
+
+
+def guidance_label(guidance: str, update_interval_s: float | None) -> str:
+    """E.g. ``NOC every 1000 s``, ``MPC initial only``, ``open loop``."""
+    name = _GUIDANCE_NAMES.get(guidance, guidance)
+    if guidance == "open":
+        return name
+    if update_interval_s is None:
+        return f"{name} initial only"
+    return f"{name} every {update_interval_s:g} s"

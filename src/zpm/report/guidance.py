@@ -1,0 +1,217 @@
+"""Figures of guided flights (SPEC §7.4): variational states and momentum against open loop.
+
+* :func:`variations` — the variational states of a flown trajectory against
+  the nominal: ``δθ = 2·vec(q*⁻¹ ⊗ q)`` (attitude error, body axes, deg),
+  ``δh`` (momentum unit) and ``δω`` (mdeg/s), at the flight's output times;
+* :func:`plot_variations` — δθ, δω, δh against time (rows) per body axis
+  (columns), one colour per flight, so several guidance modes (open loop,
+  NOC, MPC, re-optimisation) flown from the same start share the axes;
+* :func:`plot_momentum_comparison` — ``|h|`` of each flight with the h_max and
+  h_sat lines and the update times;
+* :func:`guidance_figures` — both, written as PNG files (atomically).
+
+Figures are :class:`matplotlib.figure.Figure` objects (Agg, no pyplot), as
+in :mod:`zpm.report.figures`.  A *flight* here is ``(label, result)`` with
+``result`` a :class:`zpm.simulate.SimulationResult`.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from zpm import attitude  # noqa: E402
+from zpm.report.files import atomic_write_bytes  # noqa: E402
+
+__all__ = [
+    "GUIDANCE_FIGURES",
+    "LabelledFlight",
+    "guidance_figures",
+    "plot_momentum_comparison",
+    "plot_variations",
+    "variations",
+]
+
+FloatArray = NDArray[np.float64]
+#: ``(legend label, SimulationResult)``
+LabelledFlight = tuple[str, Any]
+
+#: figure key -> file name, for :func:`guidance_figures`
+GUIDANCE_FIGURES: Mapping[str, str] = {
+    "variations": "guidance-variations.png",
+    "guided_momentum": "guidance-momentum.png",
+}
+
+_AXES = ("x", "y", "z")
+_STYLE = {
+    "open": ("tab:gray", "--"),
+    "noc": ("tab:blue", "-"),
+    "mpc": ("tab:green", "-"),
+    "reopt": ("tab:red", ":"),
+}
+_PALETTE = ("tab:blue", "tab:green", "tab:red", "tab:purple", "tab:orange", "tab:brown")
+_DPI = 120
+
+
+def variations(nominal: Any, flight: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``(t, δθ deg (K, 3), δh (K, 3), δω mdeg/s (K, 3))`` of ``flight`` about ``nominal``."""
+    t = np.asarray(flight.times, dtype=float)
+    x = np.asarray(flight.states, dtype=float)
+    ref = np.asarray(nominal.state_at(np.clip(t, nominal.t0, nominal.tf)), dtype=float)
+    q_nom = attitude.normalize(ref[:, 6:10])
+    dq = attitude.multiply(attitude.conjugate(q_nom), attitude.normalize(x[:, 6:10]))
+    dq = np.where(dq[:, :1] < 0.0, -dq, dq)  # the short way round
+    dtheta = np.degrees(2.0 * dq[:, 1:4])
+    dh = x[:, 3:6] - ref[:, 3:6]
+    domega = np.degrees(x[:, 0:3] - ref[:, 0:3]) * 1e3
+    return t, dtheta, dh, domega
+
+
+def _style(label: str, k: int) -> tuple[str, str]:
+    key = label.split()[0].lower() if label else ""
+    colour, ls = _STYLE.get(key, (_PALETTE[k % len(_PALETTE)], "-"))
+    if "initial" in label and key != "open":
+        ls = "-."
+    return colour, ls
+
+
+def plot_variations(
+    nominal: Any,
+    flights: Sequence[LabelledFlight],
+    *,
+    title: str,
+    momentum_unit: str,
+    time_unit: str = "s",
+) -> Figure:
+    """δθ (deg), δω (mdeg/s), δh (momentum unit) of each flight against ``nominal``."""
+    fig = Figure(figsize=(12.0, 8.0), layout="constrained")
+    axes = fig.subplots(3, 3, sharex=True)
+    fig.suptitle(f"{title}\nvariations about the nominal", fontsize="medium")
+    rows = (
+        ("δθ", "deg"),
+        ("δω", f"mdeg/{time_unit}"),
+        ("δh", momentum_unit),
+    )
+    for k, (label, flight) in enumerate(flights):
+        colour, ls = _style(label, k)
+        t, dtheta, dh, domega = variations(nominal, flight)
+        for row, data in enumerate((dtheta, domega, dh)):
+            for col in range(3):
+                axes[row][col].plot(
+                    t,
+                    data[:, col],
+                    ls,
+                    color=colour,
+                    linewidth=1.1,
+                    label=label if row == col == 0 else None,
+                )
+    for row, (name, unit) in enumerate(rows):
+        for col in range(3):
+            ax = axes[row][col]
+            ax.axhline(0.0, color="black", linewidth=0.6)
+            ax.grid(True, alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(f"{name} ({unit})")
+            if row == 0:
+                ax.set_title(f"{_AXES[col]} axis", fontsize="small")
+            if row == 2:
+                ax.set_xlabel(f"t ({time_unit})")
+    if flights:
+        axes[0][0].legend(loc="best", fontsize="small")
+    return fig
+
+
+def plot_momentum_comparison(
+    flights: Sequence[LabelledFlight],
+    *,
+    title: str,
+    h_max: float,
+    h_sat: float,
+    momentum_unit: str,
+    time_unit: str = "s",
+    update_times: Sequence[float] = (),
+) -> Figure:
+    """``|h|`` of each flight with h_max and h_sat lines (and the update times)."""
+    fig = Figure(figsize=(8.0, 4.8), layout="constrained")
+    ax = fig.subplots()
+    fig.suptitle(f"{title}\nCMG momentum magnitude", fontsize="medium")
+    top = float(h_sat)
+    for k, (label, flight) in enumerate(flights):
+        colour, ls = _style(label, k)
+        norm = np.linalg.norm(np.asarray(flight.states)[:, 3:6], axis=1)
+        top = max(top, float(norm.max()))
+        ax.plot(flight.times, norm, ls, color=colour, linewidth=1.3, label=label)
+        if flight.saturation_time_s is not None:
+            ax.axvline(float(flight.saturation_time_s), color=colour, linewidth=0.8, alpha=0.6)
+    ax.axhline(
+        h_max, color="tab:orange", linestyle="-.", linewidth=1.0, label=f"h_max {h_max:,.0f}"
+    )
+    ax.axhline(h_sat, color="tab:red", linestyle="-", linewidth=1.0, label=f"h_sat {h_sat:,.0f}")
+    for j, t in enumerate(update_times):
+        ax.axvline(
+            float(t),
+            color="black",
+            linestyle=":",
+            linewidth=0.7,
+            label="updates" if j == 0 else None,
+        )
+    ax.set_ylim(0.0, 1.08 * top)
+    ax.set_xlabel(f"t ({time_unit})")
+    ax.set_ylabel(f"|h| ({momentum_unit})")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=_DPI)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def guidance_figures(
+    nominal: Any,
+    flights: Sequence[LabelledFlight],
+    out_dir: str | os.PathLike[str],
+    *,
+    title: str,
+    h_max: float,
+    h_sat: float,
+    momentum_unit: str,
+    time_unit: str = "s",
+    update_times: Sequence[float] = (),
+) -> dict[str, Path]:
+    """Write :data:`GUIDANCE_FIGURES` into ``out_dir``: variations of every flight,
+    and their momentum magnitudes (put the open-loop flight among ``flights``)."""
+    out = Path(out_dir)
+    return {
+        "variations": _save(
+            plot_variations(
+                nominal, flights, title=title, momentum_unit=momentum_unit, time_unit=time_unit
+            ),
+            out / GUIDANCE_FIGURES["variations"],
+        ),
+        "guided_momentum": _save(
+            plot_momentum_comparison(
+                flights,
+                title=title,
+                h_max=h_max,
+                h_sat=h_sat,
+                momentum_unit=momentum_unit,
+                time_unit=time_unit,
+                update_times=update_times,
+            ),
+            out / GUIDANCE_FIGURES["guided_momentum"],
+        ),
+    }

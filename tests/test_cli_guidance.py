@@ -1,0 +1,207 @@
+"""End-to-end tests of guided flights, timing, guided campaigns and the study (subprocess).
+
+Guidance needs the formulation-slack nominal of 12A.1 (a fast solve); the one
+study run uses a few samples per campaign.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+ISS12 = "iss-12a1-yaw90"
+REALTIME = "2.23,-2.48,-2.98"
+TIMING_KEYS = {"mean_s", "std_s", "p99_s", "count"}
+
+
+def zpm(
+    *args: str | os.PathLike[str], cwd: Path, timeout: float = 600
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "zpm.cli", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "ZPM_DEBUG": ""},
+    )
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str], code: int) -> str:
+    assert proc.returncode == code, (proc.returncode, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("zpm: error: ")
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+def assert_png(path: Path) -> None:
+    assert path.read_bytes()[:8] == PNG_MAGIC, path
+
+
+def test_simulate_noc_real_time_case(tmp_path: Path) -> None:
+    out = tmp_path / "noc"
+    proc = zpm(
+        "simulate",
+        ISS12,
+        "--guidance",
+        "noc",
+        "--perturb-attitude",
+        REALTIME,
+        "--out",
+        out,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"Simulation: {out / 'simulation.json'}"
+    data = json.loads((out / "simulation.json").read_text())
+    assert data["guidance"] == "noc"
+    assert data["update_interval_s"] == 1000.0
+    assert data["update_times_s"] == [0.0, 1000.0, 2000.0, 3000.0, 4000.0, 5000.0]
+    assert TIMING_KEYS <= set(data["correction_compute_time"])
+    assert data["correction_compute_time"]["count"] == 6
+    assert data["updates_failed"] == []
+    assert not data["saturated"]
+    assert data["nominal"]["formulation"] == "slack"
+    for fig in ("guidance-variations.png", "guidance-momentum.png", "flight-momentum.png"):
+        assert_png(out / fig)
+    assert "open loop: flying" in proc.stderr and "6 updates (0 failed)" in proc.stderr
+
+
+def test_simulate_initial_only_mpc_one_update(tmp_path: Path) -> None:
+    out = tmp_path / "mpc"
+    proc = zpm(
+        "simulate",
+        ISS12,
+        "--guidance",
+        "mpc",
+        "--update-interval",
+        "initial",
+        "--mpc-r",
+        "1,1,1,1",
+        "--perturb-attitude",
+        REALTIME,
+        "--out",
+        out,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "simulation.json").read_text())
+    assert data["guidance"] == "mpc"
+    assert data["update_interval_s"] is None
+    assert data["update_times_s"] == [0.0]
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--guidance", "noc", "--formulation", "zpm"), "--formulation slack"),
+        (("--guidance", "noc", "--update-interval", "-5"), "update-interval"),
+        (("--guidance", "noc", "--update-interval", "abc"), "update-interval"),
+        (("--guidance", "mpc", "--mpc-r", "0"), "positive definite"),
+        (("--guidance", "mpc", "--mpc-q", "1,2"), "10"),
+        (("--guidance", "noc", "--mpc-r", "2"), "--guidance mpc"),
+        (("--guidance", "fly"), "guidance"),
+    ],
+)
+def test_simulate_bad_guidance_input(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
+    proc = zpm("simulate", ISS12, *args, "--out", tmp_path / "x", cwd=tmp_path)
+    line = one_line_error(proc, 2)
+    assert needle in line
+    assert not (tmp_path / "x").exists()
+
+
+def test_simulate_guidance_refuses_zpm_nominal(tmp_path: Path) -> None:
+    nominal = tmp_path / "nom"
+    assert zpm("solve", ISS12, "--out", nominal, cwd=tmp_path).returncode == 0
+    proc = zpm(
+        "simulate",
+        ISS12,
+        "--nominal",
+        nominal,
+        "--guidance",
+        "noc",
+        "--out",
+        tmp_path / "f",
+        cwd=tmp_path,
+    )
+    line = one_line_error(proc, 2)
+    assert "formulation-slack" in line and "'zpm'" in line
+
+
+def test_timing_writes_json_and_table(tmp_path: Path) -> None:
+    out = tmp_path / "timing"
+    proc = zpm("timing", ISS12, "--cases", "1", "--out", out, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "timing.json").read_text())
+    assert set(data["methods"]) == {"noc", "mpc", "noc_gain", "mpc_gain", "reopt"}
+    for stats in data["methods"].values():
+        assert TIMING_KEYS <= set(stats)
+        assert stats["count"] > 0
+    assert "ratio_to_reopt_median" in data
+    assert "median / reopt" in proc.stdout and "re-optimisation" in proc.stdout
+    assert proc.stdout.strip().splitlines()[-1] == f"Timing: {out / 'timing.json'}"
+    again = zpm("timing", ISS12, "--cases", "1", "--out", out, cwd=tmp_path)
+    assert "--force" in one_line_error(again, 2)
+
+
+def test_campaign_with_noc_guidance(tmp_path: Path) -> None:
+    out = tmp_path / "camp"
+    proc = zpm(
+        "campaign",
+        ISS12,
+        "--factor",
+        "attitude",
+        "--samples",
+        "30",
+        "--guidance",
+        "noc",
+        "--out",
+        out,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "campaign.json").read_text())
+    assert data["guidance"] == "noc"
+    assert data["guidance_label"] == "NOC"
+    assert data["nominal"]["formulation"] == "slack"
+    assert "noc guidance" in proc.stderr
+    bad = zpm(
+        "campaign",
+        ISS12,
+        "--factor",
+        "attitude",
+        "--samples",
+        "3",
+        "--guidance",
+        "mpc",
+        "--formulation",
+        "zpm",
+        "--out",
+        tmp_path / "bad",
+        cwd=tmp_path,
+    )
+    assert "--formulation slack" in one_line_error(bad, 2)
+
+
+def test_study_writes_json_and_report(tmp_path: Path) -> None:
+    out = tmp_path / "study"
+    proc = zpm(
+        "study", ISS12, "--samples", "12", "--window-samples", "12", "--out", out, cwd=tmp_path
+    )
+    assert proc.returncode == 0, proc.stderr
+    study = json.loads((out / "study.json").read_text())
+    assert len(study["campaigns"]) == 21
+    assert (out / "report.html").read_text().startswith("<!DOCTYPE html>")
+    assert "zpm: [1/21] attitude-open" in proc.stderr
+    assert "zpm: [21/21] bias-mpc" in proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == f"Report: {out / 'report.html'}"
+    again = zpm("study", ISS12, "--samples", "12", "--out", out, cwd=tmp_path)
+    assert "--resume" in one_line_error(again, 2)
