@@ -446,6 +446,35 @@ def _fmt(value: float) -> str:
     return f"{value:,.0f}" if abs(value) >= 100.0 else f"{value:.3g}"
 
 
+def _plot_outcomes(
+    ax: Axes,
+    x: FloatArray,
+    y: FloatArray,
+    bad: NDArray[np.bool_],
+    colour: Any,
+    fail_colour: Any,
+    prefix: str,
+) -> None:
+    """Successes as dots, failures (saturated samples) as crosses, with their counts."""
+    ax.plot(
+        x[~bad],
+        y[~bad],
+        "o",
+        color=colour,
+        markersize=3.0,
+        alpha=0.7,
+        label=f"{prefix}not saturated ({int((~bad).sum())})",
+    )
+    ax.plot(
+        x[bad],
+        y[bad],
+        "x",
+        color=fail_colour,
+        markersize=5.5,
+        label=f"{prefix}saturated = failed ({int(bad.sum())})",
+    )
+
+
 def plot_peak_momentum(
     series: Sequence[Series],
     path: str | os.PathLike[str],
@@ -476,23 +505,7 @@ def plot_peak_momentum(
         colour, fail_colour = _series_style(k, len(data))
         x, pct, bad = cols[magnitude], cols["peak_momentum_pct"], cols["saturated"] > 0.5
         prefix = f"{label}: " if label else ""
-        ax.plot(
-            x[~bad],
-            pct[~bad],
-            "o",
-            color=colour,
-            markersize=3.0,
-            alpha=0.7,
-            label=f"{prefix}not saturated ({int((~bad).sum())})",
-        )
-        ax.plot(
-            x[bad],
-            pct[bad],
-            "x",
-            color=fail_colour,
-            markersize=5.5,
-            label=f"{prefix}saturated = failed ({int(bad.sum())})",
-        )
+        _plot_outcomes(ax, x, pct, bad, colour, fail_colour, prefix)
         limit = analysis.tolerance_limit(x, bad)
         if limit["value"] is not None:
             value = float(limit["value"])
@@ -555,23 +568,7 @@ def plot_campaign_window(
         colour, fail_colour = _series_style(k, len(data))
         a, r, bad = cols["attitude_deg"], cols["rate_mdeg_s"], cols["saturated"] > 0.5
         prefix = f"{label}: " if label else ""
-        ax.plot(
-            a[~bad],
-            r[~bad],
-            "o",
-            color=colour,
-            markersize=3.0,
-            alpha=0.7,
-            label=f"{prefix}not saturated ({int((~bad).sum())})",
-        )
-        ax.plot(
-            a[bad],
-            r[bad],
-            "x",
-            color=fail_colour,
-            markersize=5.5,
-            label=f"{prefix}saturated = failed ({int(bad.sum())})",
-        )
+        _plot_outcomes(ax, a, r, bad, colour, fail_colour, prefix)
         w = analysis.uncertainty_window(a, r, bad)
         note = " — touches the sampled range, may be larger" if w["touches_range"] else ""
         ax.add_patch(
