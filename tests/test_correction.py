@@ -353,3 +353,76 @@ def test_timing_stats() -> None:
     assert s["mean_s"] == 2.5 and s["count"] == 4 and s["median_s"] == 2.5
     assert s["std_s"] == pytest.approx(np.std([1, 2, 3, 4], ddof=1))
     assert timing_stats([])["count"] == 0
+
+
+def test_mesh_interpolation_is_exact_for_piecewise_polynomials() -> None:
+    """Each segment's order-p interpolant reproduces a continuous piecewise degree-p polynomial."""
+    mesh = tpbvp.Mesh(-3.0, 5.0, 4, 6)
+    rng = np.random.default_rng(3)
+    coeffs = rng.normal(size=(mesh.segments, mesh.order + 1))
+    bounds = mesh.bounds
+    for s in range(1, mesh.segments):  # continuous at the junctions
+        coeffs[s, -1] += np.polyval(coeffs[s - 1], bounds[s]) - np.polyval(coeffs[s], bounds[s])
+
+    def piecewise(t: np.ndarray) -> np.ndarray:
+        seg = np.clip(np.searchsorted(bounds, t, side="right") - 1, 0, mesh.segments - 1)
+        return np.array([np.polyval(coeffs[s], ti) for s, ti in zip(seg, t, strict=True)])
+
+    t = np.concatenate([rng.uniform(-3.0, 5.0, 200), bounds])
+    interp = mesh.interpolation_matrix(t)
+    assert np.all(np.count_nonzero(interp, axis=1) <= mesh.order + 1)  # its segment's nodes
+    np.testing.assert_allclose(interp.sum(axis=1), 1.0, atol=1e-13)
+    np.testing.assert_allclose(interp @ piecewise(mesh.times), piecewise(t), rtol=0, atol=1e-11)
+    np.testing.assert_allclose(mesh.interpolation_matrix(mesh.times), np.eye(mesh.size), atol=1e-14)
+
+
+def test_linearisation_buffer_evaluation_matches_casadi_call(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    """The in-place buffer evaluation lays the derivatives out as CasADi's own call does,
+    and gives the same numbers from concurrent threads."""
+    import threading
+
+    from zpm.correction import linearize as lin_mod
+
+    t = np.linspace(iss12.t0, iss12.tf, 7)
+    lin = linearize(nominal12_s, iss12, t)
+    x, u, lam, mu = lin_mod.scaled_nominal(nominal12_s, iss12, t)
+    params = scaled_parameters(iss12, "slack")
+    fn = lin_mod._derivatives()
+    for k in range(t.size):
+        col = np.asarray(fn(x[k], u[k], lam[k], mu[k], params)).ravel()
+        np.testing.assert_allclose(lin_mod._evaluator(t.size)(x, u, lam, mu, params)[k], col)
+    results: dict[int, np.ndarray] = {}
+
+    def work(i: int) -> None:
+        for _ in range(20):
+            results[i] = linearize(nominal12_s, iss12, t).A
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for a in results.values():
+        np.testing.assert_array_equal(a, lin.A)
+
+
+def test_gain_commands_are_fresh_and_validated(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    cmap = Corrector(nominal12_s, iss12, "noc").gain(1000.0).command_map
+    x = nominal12_s.state_at(1000.0)[0][:10]
+    a = cmap.for_state(x + np.r_[1e-5, 0, 0, 100.0, 0, 0, 0, 0, 0, 0])
+    a_q = a.quaternions.copy()
+    b = cmap.for_state(x - np.r_[1e-5, 0, 0, 100.0, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(a.quaternions, a_q)  # a second update leaves the first alone
+    assert not np.array_equal(a.rates, b.rates)
+    np.testing.assert_allclose(np.linalg.norm(a.quaternions, axis=1), 1.0, atol=1e-15)
+    assert not a.times.flags.writeable  # shared time tags cannot be changed through a result
+    with pytest.raises(ValueError, match="do not match"):
+        dataclasses.replace(cmap, w_nominal=cmap.w_nominal[1:])
+    with pytest.raises(ValueError, match="increasing"):
+        dataclasses.replace(cmap, times=cmap.times[::-1].copy())
+    with pytest.raises(CorrectionError, match="finite"):
+        cmap.for_state(np.full(10, np.nan))

@@ -81,6 +81,20 @@ class Commands:
         ):
             raise ValueError("command arrays must be (M, 4) quaternions and (M, 3) rates")
 
+    @classmethod
+    def trusted(cls, times: FloatArray, quaternions: FloatArray, rates: FloatArray) -> Commands:
+        """Commands from arrays already known to satisfy the checks (no validation).
+
+        For the flight-software update path, whose time tags and shapes are
+        validated once when its gains are built; anything else should use
+        the checking constructor.
+        """
+        obj = object.__new__(cls)
+        object.__setattr__(obj, "times", times)
+        object.__setattr__(obj, "quaternions", quaternions)
+        object.__setattr__(obj, "rates", rates)
+        return obj
+
     def __len__(self) -> int:
         return int(self.times.size)
 

@@ -23,6 +23,7 @@ of second order and drops out of the first-order correction.)
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -65,8 +66,9 @@ def _derivatives() -> ca.Function:
         ca.jacobian(hx, u),
         ca.jacobian(hu, u),
     ]
-    # one stacked column per node (row-major blocks): a single conversion to NumPy
-    stacked = ca.vertcat(*[ca.vec(o.T) for o in outs])
+    # one dense column per node (row-major blocks, common subexpressions shared): the buffer
+    # API below reads and writes NumPy arrays in place
+    stacked = ca.cse(ca.densify(ca.vertcat(*[ca.vec(o.T) for o in outs])))
     return ca.Function("linearize", [x, u, lam, mu, p], [stacked])
 
 
@@ -77,9 +79,62 @@ _BLOCKS = (
 )  # fmt: skip
 
 
-@lru_cache(maxsize=64)
-def _mapped(k: int) -> ca.Function:
-    return _derivatives().map(k)
+#: Stacked output width per node.
+_WIDTH = sum(rows * cols for rows, cols in _BLOCKS)
+
+
+class _Evaluator:
+    """:func:`_derivatives` mapped over ``k`` nodes, called through CasADi's buffer API.
+
+    The buffer interface reads the inputs from and writes the outputs to
+    NumPy arrays in place (no ``DM`` round trip, which costs more than the
+    derivatives themselves here).  A buffer is not reentrant, so each
+    thread gets its own evaluators (:func:`_evaluator`).
+    """
+
+    def __init__(self, k: int) -> None:
+        self._fn = _derivatives().map(k)
+        self._buffer, self._call = self._fn.buffer()
+        # column-major (rows, k) inputs are row-major (k, rows) arrays
+        self.x = np.zeros((k, N_FULL))
+        self.u = np.zeros((k, N_CONTROLS))
+        self.lam = np.zeros((k, N_FULL))
+        self.mu = np.zeros((k, 1))
+        self.p = np.zeros((k, model.n_params("slack")))
+        self.out = np.zeros((k, _WIDTH))
+        # (the stubs list a size argument the Python binding does not take; it checks the
+        # buffer's length itself)
+        for i, arr in enumerate((self.x, self.u, self.lam, self.mu, self.p)):
+            self._buffer.set_arg(i, arr.reshape(-1).data)  # type: ignore[call-arg]
+        self._buffer.set_res(0, self.out.reshape(-1).data)  # type: ignore[call-arg]
+
+    def __call__(
+        self, x: FloatArray, u: FloatArray, lam: FloatArray, mu: FloatArray, p: FloatArray
+    ) -> FloatArray:
+        self.x[:] = x
+        self.u[:] = u
+        self.lam[:] = lam
+        self.mu[:, 0] = mu
+        self.p[:] = p
+        self._call()
+        if self._buffer.ret() != 0:
+            raise RuntimeError("CasADi evaluation of the linearisation failed")
+        return self.out.copy()
+
+
+_local = threading.local()
+
+
+def _evaluator(k: int) -> _Evaluator:
+    cache: dict[int, _Evaluator] | None = getattr(_local, "evaluators", None)
+    if cache is None:
+        cache = _local.evaluators = {}
+    ev = cache.get(k)
+    if ev is None:
+        if len(cache) >= 64:
+            cache.clear()
+        ev = cache[k] = _Evaluator(k)
+    return ev
 
 
 @dataclass(frozen=True)
@@ -157,7 +212,7 @@ def linearize(nominal: Solution, scenario: object, t: ArrayLike) -> Linearizatio
     x, u, lam, mu = scaled_nominal(nominal, scenario, ta)
     params = scaled_parameters(scenario, "slack")  # type: ignore[arg-type]
     k = ta.size
-    stacked = np.asarray(_mapped(k)(x.T, u.T, lam.T, mu[None, :], np.tile(params, (k, 1)).T)).T
+    stacked = _evaluator(k)(x, u, lam, mu, params)
     blocks = []
     offset = 0
     for rows, cols in _BLOCKS:

@@ -31,8 +31,14 @@ METHODS = ("noc", "mpc", "noc_gain", "mpc_gain", "reopt")
 
 
 def measured_states(
-    scenario: Any, nominal: Solution, times: np.ndarray, cases: int, seed: int,
-    attitude_deg: float = 3.0, rate_mdeg_s: float = 2.0, momentum: float = 100.0,
+    scenario: Any,
+    nominal: Solution,
+    times: np.ndarray,
+    cases: int,
+    seed: int,
+    attitude_deg: float = 3.0,
+    rate_mdeg_s: float = 2.0,
+    momentum: float = 100.0,
 ) -> np.ndarray:
     """(cases, len(times), 10) perturbed states about the nominal (uniform per axis)."""
     rng = np.random.default_rng(seed)
@@ -87,7 +93,8 @@ def timing_study(
                         t0 = time.perf_counter()
                         correctors[law].correct(float(t_c), x).commands(
                             gains[law].command_map.times if law in gains else [float(t_c)],
-                            scenario.inertia, scenario.kd,
+                            scenario.inertia,
+                            scenario.kd,
                         )
                         samples[law].append(time.perf_counter() - t0)
                 if law in gains:

@@ -87,18 +87,19 @@ class Mesh:
         return np.diff(self.bounds) / 2.0
 
     def interpolation_matrix(self, t: ArrayLike) -> FloatArray:
-        """Piecewise barycentric interpolation from the mesh nodes to times ``t``."""
+        """Piecewise barycentric interpolation from the mesh nodes to times ``t``.
+
+        All segments share one LGL grid, so the Lagrange basis is evaluated
+        in one call for every point (at its segment's local τ) and scattered
+        into the segment's columns.
+        """
         ta = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), self.t_a, self.t_b)
         b = self.bounds
         seg = np.clip(np.searchsorted(b, ta, side="right") - 1, 0, self.segments - 1)
+        basis = lgl(self.order).interpolation_matrix(to_tau(ta, b[seg], b[seg + 1]))
         out = np.zeros((ta.size, self.size))
-        grid = lgl(self.order)
-        for s in np.unique(seg):
-            rows = np.flatnonzero(seg == s)
-            tau = to_tau(ta[rows], b[s], b[s + 1])
-            out[np.ix_(rows, np.arange(s * self.order, (s + 1) * self.order + 1))] = (
-                grid.interpolation_matrix(tau)
-            )
+        cols = seg[:, None] * self.order + np.arange(self.order + 1)[None, :]
+        out[np.arange(ta.size)[:, None], cols] = basis
         return out
 
 
@@ -221,17 +222,30 @@ def _segment_maps(mesh: Mesh, m: FloatArray) -> FloatArray:
     """
     two_n = m.shape[1]
     p, segs = mesh.order, mesh.segments
-    d = np.asarray(lgl(p).diff)
-    eye = np.eye(two_n)
-    local = np.broadcast_to(np.kron(d[1:, 1:], eye), (segs, p * two_n, p * two_n)).copy()
+    d_part, rhs_part = _segment_constants(p, two_n)
     node = np.arange(segs)[:, None] * p + np.arange(1, p + 1)[None, :]
     blocks = mesh.half_lengths[:, None, None, None] * m[node]  # (S, p, 2n, 2n)
-    for j in range(p):
-        sl = slice(j * two_n, (j + 1) * two_n)
-        local[:, sl, sl] -= blocks[:, j]
-    rhs = np.broadcast_to(-np.kron(d[1:, 0:1], eye), (segs, p * two_n, two_n))
-    psi = np.linalg.solve(local, rhs)
+    local = np.broadcast_to(d_part, (segs, p * two_n, p * two_n)).copy()
+    diag = local.reshape(segs, p, two_n, p, two_n)  # view: [s, j, i, l, k]
+    j = np.arange(p)
+    diag[:, j, :, j, :] -= np.moveaxis(blocks, 1, 0)  # the h_s M_j blocks on the diagonal
+    rhs = np.broadcast_to(rhs_part, (segs, p * two_n, two_n))
+    psi = np.asarray(np.linalg.solve(local, rhs), dtype=np.float64)
     return psi.reshape(segs, p, two_n, two_n)
+
+
+@lru_cache(maxsize=32)
+def _segment_constants(p: int, two_n: int) -> tuple[FloatArray, FloatArray]:
+    """``kron(D[1:, 1:], I)`` and ``−kron(D[1:, 0], I)`` of one segment (read-only)."""
+    d = np.asarray(lgl(p).diff)
+    eye = np.eye(two_n)
+    out = (
+        np.asarray(np.kron(d[1:, 1:], eye), dtype=np.float64),
+        np.asarray(-np.kron(d[1:, 0:1], eye), dtype=np.float64),
+    )
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 @dataclass(frozen=True)
