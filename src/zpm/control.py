@@ -128,7 +128,7 @@ def feedforward_commands(
     """Commands that make (C2) return ``torques`` on the given trajectory (the SPEC §3 rule)."""
     j = np.asarray(inertia, dtype=float)
     u = np.asarray(torques, dtype=float)
-    bias = np.linalg.solve(kd * j, u.T).T  # (K_d J)⁻¹ u*
+    bias = u @ np.linalg.inv(kd * j).T  # (K_d J)⁻¹ u*: one 3×3 inverse for every time
     q = attitude.normalize(quaternions)
     return Commands(
         times=np.asarray(times, dtype=float).copy(),

@@ -120,8 +120,7 @@ def context_arrays(ctx: CampaignContext) -> dict[str, FloatArray]:
 
 
 _UPDATE_FIELDS = (
-    "time_s", "times", "q_nominal", "w_nominal", "gain", "x_star_c", "conj_product", "h_max",
-    "units",
+    "time_s", "times", "q_nominal", "w_nominal", "gain", "x_star_c", "h_max", "units",
 )  # fmt: skip
 
 

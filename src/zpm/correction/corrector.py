@@ -12,6 +12,7 @@ product.  Every correction is computed against the original nominal.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -25,7 +26,7 @@ from zpm import attitude
 from zpm.control import Commands, feedforward_commands
 from zpm.correction import tpbvp
 from zpm.correction.laws import LAWS, CorrectionError, LawMatrices, check_weights, law_matrices
-from zpm.correction.linearize import N_CONTROLS, N_REDUCED, linearize
+from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearizer, attitude_map
 from zpm.lgl import lgl
 from zpm.nominal.problem import initial_slack, scales_for
 from zpm.nominal.solution import Solution
@@ -125,17 +126,50 @@ def reduced_error(
     return np.asarray(dx / units, dtype=float)
 
 
-def measured_error(nominal: Solution, scenario: Any, t_c: float, x_meas: ArrayLike) -> FloatArray:
+def _state_error(x_star: FloatArray, x: FloatArray, h_max: float, units: FloatArray) -> FloatArray:
+    """:func:`reduced_error` of one validated measured state, in scalar arithmetic.
+
+    The real-time paths (:meth:`Corrector.correct`, :meth:`CommandGain.for_state`) call
+    this per update; a handful of Python floats is several times faster than the array
+    version's small-array calls.  Same formulas: ``δθ = 2·vec(q*⁻¹ ⊗ q)`` (A1) with a
+    non-negative scalar part, ``a = √(2 max(h_max² − |h|², 0))``.
+    """
+    a0, a1, a2, a3 = (float(v) for v in x_star[6:10])
+    b0, b1, b2, b3 = (float(v) for v in x[6:10])
+    # conj(a) ⊗ b, the Hamilton product with a's vector part negated
+    e0 = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3
+    e1 = a0 * b1 - a1 * b0 - a2 * b3 + a3 * b2
+    e2 = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
+    e3 = a0 * b3 - a1 * b2 + a2 * b1 - a3 * b0
+    scale = (2.0 if e0 >= 0.0 else -2.0) / math.sqrt(b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3)
+    h0, h1, h2 = (float(v) for v in x[3:6])
+    a_meas = math.sqrt(2.0 * max(h_max * h_max - (h0 * h0 + h1 * h1 + h2 * h2), 0.0))
+    dx = np.empty(N_REDUCED)
+    dx[0:6] = x[0:6] - x_star[0:6]
+    dx[6:9] = (scale * e1, scale * e2, scale * e3)
+    dx[9] = a_meas - float(x_star[10])
+    dx /= units
+    return dx
+
+
+def measured_error(
+    nominal: Solution,
+    scenario: Any,
+    t_c: float,
+    x_meas: ArrayLike,
+    units: FloatArray | None = None,
+) -> FloatArray:
     """Scaled reduced error ``δx_c = [δω̂, δĥ, δθ, δâ]`` of a measured ``[ω, h, q]`` (SPEC §7.4).
 
     ``δθ = 2·vec(q*⁻¹ ⊗ q)`` (sign with non-negative scalar part); the
     slack part from the measured momentum, ``a = √(2(h_max² − |h|²))``
-    (zero when ``|h| ≥ h_max``).
+    (zero when ``|h| ≥ h_max``).  ``units`` defaults to :func:`error_units`.
     """
     x = np.asarray(x_meas, dtype=float)
     if x.shape != (10,) or not np.all(np.isfinite(x)):
         raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
-    return reduced_error(nominal.state_at(t_c)[0], x, scenario.h_max, error_units(scenario))
+    units = error_units(scenario) if units is None else units
+    return _state_error(nominal.state_at(t_c)[0], x, float(scenario.h_max), units)
 
 
 class Corrector:
@@ -184,6 +218,8 @@ class Corrector:
             self.q, self.r = check_weights(q, r)
         self.solver = solver
         self.scales = scales_for(scenario)
+        self._linearizer = Linearizer(nominal, scenario)
+        self._error_units = error_units(scenario)
         self._x_unit = self.scales.state("slack")
         self._u_unit = self.scales.control("slack")
 
@@ -210,8 +246,8 @@ class Corrector:
         mesh = self.mesh(t_c)
         times = mesh.times * self.scales.time
         times[0], times[-1] = t_c, self.nominal.tf  # exact ends despite the scaling round trip
-        lin = linearize(self.nominal, self.scenario, times)
-        return mesh, times, law_matrices(lin, self.law, self.q, self.r), lin
+        lin = self._linearizer(times)
+        return mesh, times, law_matrices(lin, self.law, self.q, self.r, validated=True), lin
 
     def _assemble(
         self,
@@ -232,8 +268,9 @@ class Corrector:
         states = x_nom.copy()
         states[:, 0:3] += dx[:, 0:3] * self.scales.rate
         states[:, 3:6] += dx[:, 3:6] * self.scales.momentum
-        dq = np.concatenate([np.ones((times.size, 1)), 0.5 * dx[:, 6:9]], axis=1)
-        states[:, 6:10] = attitude.normalize(attitude.multiply(x_nom[:, 6:10], dq))
+        # q* ⊗ [1; δθ/2] = q* + E(q*) δθ, E = ½ T(q*)[:, 1:4] (A1)
+        q = x_nom[:, 6:10] + np.einsum("kij,kj->ki", attitude_map(x_nom[:, 6:10]), dx[:, 6:9])
+        states[:, 6:10] = attitude.normalize(q)
         states[:, 10] += dx[:, 9] * self.scales.momentum
         controls = u_nom + du * self._u_unit
         if not residual <= RESIDUAL_LIMIT or not np.all(np.isfinite(states)):
@@ -261,7 +298,9 @@ class Corrector:
         started = time.perf_counter()
         self._check_time(t_c)
         return self.correct_error(
-            t_c, measured_error(self.nominal, self.scenario, t_c, x_meas), started
+            t_c,
+            measured_error(self.nominal, self.scenario, t_c, x_meas, self._error_units),
+            started,
         )
 
     def correct_error(self, t_c: float, dx0: ArrayLike, started: float | None = None) -> Correction:
@@ -331,7 +370,8 @@ class PrecomputedGain:
     def correct(self, x_meas: ArrayLike) -> Correction:
         """Correction at this gain's update time: one matrix–vector product."""
         started = time.perf_counter()
-        dx0 = measured_error(self.corrector.nominal, self.corrector.scenario, self.t_c, x_meas)
+        c = self.corrector
+        dx0 = measured_error(c.nominal, c.scenario, self.t_c, x_meas, c._error_units)
         dx, lam = self.gain.apply(dx0)
         return self.corrector._assemble(
             self.t_c, self.mesh, self.times, self.lin, self.mats, dx, lam, self.residual, started
@@ -358,7 +398,6 @@ class CommandGain:
     w_nominal: FloatArray  # (M, 3)
     gain: FloatArray  # (10, 7M): columns 0..4M−1 quaternions, then 3M rates
     x_star_c: FloatArray  # nominal [ω, h, q, a] at time_s
-    conj_product: FloatArray  # T(q*(time_s)⁻¹) of (A1)
     h_max: float
     units: FloatArray
     _base: FloatArray = field(init=False, repr=False, compare=False)
@@ -382,16 +421,7 @@ class CommandGain:
         x = np.asarray(x_meas, dtype=float)
         if x.shape != (10,) or not np.isfinite(x).all():
             raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
-        qe = self.conj_product @ x[6:10]  # q*⁻¹ ⊗ q, (A1)
-        qe *= (1.0 if qe[0] >= 0.0 else -1.0) / np.sqrt(qe @ qe)
-        h2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
-        a_meas = np.sqrt(2.0 * max(self.h_max**2 - h2, 0.0))
-        dx0 = np.empty(N_REDUCED)
-        dx0[0:6] = x[0:6] - self.x_star_c[0:6]
-        dx0[6:9] = 2.0 * qe[1:4]
-        dx0[9] = a_meas - self.x_star_c[10]
-        dx0 /= self.units
-        out = dx0 @ self.gain
+        out = _state_error(self.x_star_c, x, self.h_max, self.units) @ self.gain
         out += self._base
         m = self.times.size
         q = out[: 4 * m].reshape(m, 4)
@@ -444,7 +474,6 @@ def _command_map(
             np.concatenate([q_gain.reshape(-1, N_REDUCED), w_gain.reshape(-1, N_REDUCED)]).T
         ),
         x_star_c=x_star_c,
-        conj_product=attitude.product_matrix(attitude.conjugate(x_star_c[6:10])),
         h_max=float(corrector.scenario.h_max),
         units=error_units(corrector.scenario),
     )

@@ -68,8 +68,17 @@ class LawMatrices:
 
 
 def law_matrices(
-    lin: Linearization, law: str, q: FloatArray | None = None, r: FloatArray | None = None
+    lin: Linearization,
+    law: str,
+    q: FloatArray | None = None,
+    r: FloatArray | None = None,
+    validated: bool = False,
 ) -> LawMatrices:
+    """``M`` and ``G`` of the module docstring at every node of ``lin``.
+
+    ``validated`` says ``q`` and ``r`` are already the output of
+    :func:`check_weights` (the corrector checks them once, not per update).
+    """
     if law not in LAWS:
         raise CorrectionError(f"law must be one of {LAWS}, got {law!r}")
     k = lin.t.size
@@ -77,7 +86,10 @@ def law_matrices(
     if law == "noc":
         hxx, hxu, huu = lin.Hxx, lin.Hxu, lin.Huu
     else:
-        qm, rm = check_weights(q, r)
+        if validated and q is not None and r is not None:
+            qm, rm = q, r
+        else:
+            qm, rm = check_weights(q, r)
         hxx = np.broadcast_to(qm, (k, n, n))
         hxu = np.zeros((k, n, m))
         huu = np.broadcast_to(rm, (k, m, m))

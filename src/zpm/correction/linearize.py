@@ -184,19 +184,76 @@ def reduction(q: FloatArray, q_dot: FloatArray) -> tuple[FloatArray, FloatArray,
     return p, pp, pp_dot
 
 
+class Linearizer:
+    """:func:`linearize` for one nominal, with its units and model parameters computed once.
+
+    ``Linearizer(nominal, scenario)(t)`` equals ``linearize(nominal, scenario, t)``; the
+    real-time corrector keeps one so each correction only interpolates and differentiates.
+    """
+
+    def __init__(self, nominal: Solution, scenario: object) -> None:
+        if nominal.formulation != "slack":
+            raise ValueError(
+                "corrections linearise formulation S: solve the nominal with formulation='slack'"
+            )
+        sc = scales_for(scenario)  # type: ignore[arg-type]
+        self.nominal = nominal
+        self._units = (
+            sc.state("slack"),
+            sc.control("slack"),
+            sc.costate("slack"),
+            sc.path_multiplier("slack"),
+        )
+        self._params = scaled_parameters(scenario, "slack")  # type: ignore[arg-type]
+
+    def scaled_nominal(self, t: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Nominal ``(x̂, û, λ̂, μ̂)`` at times ``t`` in scaled units (barycentric interpolation)."""
+        nom = self.nominal
+        x_unit, u_unit, lam_unit, mu_unit = self._units
+        interp = nom.interpolation_matrix(t)
+        x = interp @ nom.states
+        x[:, 6:10] = attitude.normalize(x[:, 6:10])
+        x = x / x_unit
+        u = (interp @ nom.controls) / u_unit
+        lam = (interp @ nom.costates) / lam_unit
+        mu = (interp @ nom.path_multipliers) / mu_unit
+        return x, u, lam, mu
+
+    def __call__(self, t: ArrayLike) -> Linearization:
+        ta = np.atleast_1d(np.asarray(t, dtype=float))
+        x, u, lam, mu = self.scaled_nominal(ta)
+        k = ta.size
+        stacked = _evaluator(k)(x, u, lam, mu, self._params)
+        blocks = []
+        offset = 0
+        for rows, cols in _BLOCKS:
+            blocks.append(stacked[:, offset : offset + rows * cols].reshape(k, rows, cols))
+            offset += rows * cols
+        f = blocks[0][:, :, 0]
+        a_f, b_f, gx_f, gu_f, hxx_f, hxu_f, huu_f = blocks[1:]
+        p, pp, pp_dot = reduction(x[:, 6:10], f[:, 6:10])
+        pt = np.swapaxes(p, 1, 2)
+        return Linearization(
+            t=ta,
+            x=x,
+            u=u,
+            lam=lam,
+            mu=mu,
+            A=pp @ a_f @ p + pp_dot @ p,
+            B=pp @ b_f,
+            gx=gx_f @ p,
+            gu=gu_f,
+            Hxx=pt @ hxx_f @ p,
+            Hxu=pt @ hxu_f,
+            Huu=huu_f,
+        )
+
+
 def scaled_nominal(
     nominal: Solution, scenario: object, t: ArrayLike
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Nominal ``(x̂, û, λ̂, μ̂)`` at times ``t`` in scaled units (barycentric interpolation)."""
-    sc = scales_for(scenario)  # type: ignore[arg-type]
-    interp = nominal.interpolation_matrix(t)
-    x = interp @ nominal.states
-    x[:, 6:10] = attitude.normalize(x[:, 6:10])
-    x = x / sc.state("slack")
-    u = (interp @ nominal.controls) / sc.control("slack")
-    lam = (interp @ nominal.costates) / sc.costate("slack")
-    mu = (interp @ nominal.path_multipliers) / sc.path_multiplier("slack")
-    return x, u, lam, mu
+    return Linearizer(nominal, scenario).scaled_nominal(t)
 
 
 def linearize(nominal: Solution, scenario: object, t: ArrayLike) -> Linearization:
@@ -204,35 +261,4 @@ def linearize(nominal: Solution, scenario: object, t: ArrayLike) -> Linearizatio
 
     ``nominal`` must be a formulation-S solution of ``scenario``.
     """
-    if nominal.formulation != "slack":
-        raise ValueError(
-            "corrections linearise formulation S: solve the nominal with formulation='slack'"
-        )
-    ta = np.atleast_1d(np.asarray(t, dtype=float))
-    x, u, lam, mu = scaled_nominal(nominal, scenario, ta)
-    params = scaled_parameters(scenario, "slack")  # type: ignore[arg-type]
-    k = ta.size
-    stacked = _evaluator(k)(x, u, lam, mu, params)
-    blocks = []
-    offset = 0
-    for rows, cols in _BLOCKS:
-        blocks.append(stacked[:, offset : offset + rows * cols].reshape(k, rows, cols))
-        offset += rows * cols
-    f = blocks[0][:, :, 0]
-    a_f, b_f, gx_f, gu_f, hxx_f, hxu_f, huu_f = blocks[1:]
-    p, pp, pp_dot = reduction(x[:, 6:10], f[:, 6:10])
-    pt = np.swapaxes(p, 1, 2)
-    return Linearization(
-        t=ta,
-        x=x,
-        u=u,
-        lam=lam,
-        mu=mu,
-        A=pp @ a_f @ p + pp_dot @ p,
-        B=pp @ b_f,
-        gx=gx_f @ p,
-        gu=gu_f,
-        Hxx=pt @ hxx_f @ p,
-        Hxu=pt @ hxu_f,
-        Huu=huu_f,
-    )
+    return Linearizer(nominal, scenario)(t)

@@ -98,8 +98,8 @@ class Mesh:
         seg = np.clip(np.searchsorted(b, ta, side="right") - 1, 0, self.segments - 1)
         basis = lgl(self.order).interpolation_matrix(to_tau(ta, b[seg], b[seg + 1]))
         out = np.zeros((ta.size, self.size))
-        cols = seg[:, None] * self.order + np.arange(self.order + 1)[None, :]
-        out[np.arange(ta.size)[:, None], cols] = basis
+        first = np.arange(ta.size) * self.size + seg * self.order  # flat index of column 0
+        out.reshape(-1)[first[:, None] + np.arange(self.order + 1)[None, :]] = basis
         return out
 
 
