@@ -45,7 +45,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn, TypeVar
 
 import click
 import numpy as np
@@ -280,6 +280,127 @@ _NODES_HELP = (
     f"solver.nodes in a scenario file; {NODES_RANGE[0]} <= N <= {NODES_RANGE[1]}. "
     "Default: the scenario's solver.nodes."
 )
+
+
+# ---------------------------------------------------------------------------
+# shared options
+#
+# An option that several commands take is declared once here (name, type, default,
+# metavar); a factory's arguments are what differs between the commands: the help text
+# and, where given, the default or the type.
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+_FORCE_HELP = "Overwrite existing results in DIR."
+
+_SCENARIO_ARGUMENT = click.argument("scenario_ref", metavar="SCENARIO")
+
+_COMMAND_INTERVAL_OPTION = click.option(
+    "--command-interval",
+    type=POSITIVE_SECONDS,
+    help="Zero-order-hold interval of the attitude/rate commands, s (> 0). "
+    "Default: the scenario's controller.command_interval.",
+)
+
+
+def _out_option(help_text: str, default: Path | None = None) -> Callable[[_F], _F]:
+    """``--out DIR``; only with a ``default`` is one set (and shown)."""
+    shown: dict[str, Any] = {} if default is None else {"default": default, "show_default": True}
+    return click.option(
+        "--out",
+        type=click.Path(file_okay=False, path_type=Path),
+        metavar="DIR",
+        help=help_text,
+        **shown,
+    )
+
+
+def _force_option(help_text: str = _FORCE_HELP) -> Callable[[_F], _F]:
+    return click.option("--force", is_flag=True, help=help_text)
+
+
+def _resume_option(help_text: str) -> Callable[[_F], _F]:
+    return click.option("--resume", is_flag=True, help=help_text)
+
+
+def _formulation_option(help_text: str, default: str | None = None) -> Callable[[_F], _F]:
+    """``--formulation``; a ``default`` other than None is shown in the help."""
+    return click.option(
+        "--formulation",
+        type=click.Choice(FORMULATIONS),
+        default=default,
+        show_default=True if default is not None else None,
+        help=help_text,
+    )
+
+
+def _nodes_option(help_text: str = _NODES_HELP) -> Callable[[_F], _F]:
+    return click.option(
+        "--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=help_text
+    )
+
+
+def _guidance_option(help_text: str = _GUIDANCE_HELP) -> Callable[[_F], _F]:
+    return click.option(
+        "--guidance",
+        type=click.Choice(GUIDANCE_MODES),
+        default="open",
+        show_default=True,
+        help=help_text,
+    )
+
+
+def _update_interval_option(help_text: str = _UPDATE_HELP) -> Callable[[_F], _F]:
+    return click.option(
+        "--update-interval",
+        type=UPDATE_INTERVAL,
+        default=str(DEFAULT_UPDATE_INTERVAL_S),
+        show_default=True,
+        help=help_text,
+    )
+
+
+def _seed_option(help_text: str = "Seed.") -> Callable[[_F], _F]:
+    return click.option(
+        "--seed",
+        type=click.IntRange(min=0),
+        default=0,
+        show_default=True,
+        metavar="S",
+        help=help_text,
+    )
+
+
+def _samples_option(help_text: str, value_type: click.ParamType | type[int]) -> Callable[[_F], _F]:
+    """``--samples N``; ``value_type`` differs on purpose: 'campaign' takes a plain int and
+    checks the range itself (its own message, with the store's upper limit)."""
+    return click.option(
+        "--samples",
+        type=value_type,
+        default=DEFAULT_CAMPAIGN_SAMPLES,
+        show_default=True,
+        metavar="N",
+        help=help_text,
+    )
+
+
+def _executor_option(help_text: str) -> Callable[[_F], _F]:
+    return click.option(
+        "--executor",
+        type=click.Choice(CAMPAIGN_EXECUTORS),
+        default="local",
+        show_default=True,
+        help=help_text,
+    )
+
+
+def _workers_option(help_text: str) -> Callable[[_F], _F]:
+    return click.option("--workers", type=click.IntRange(min=1), metavar="K", help=help_text)
+
+
+def _mpc_weight_option(name: str, help_text: str) -> Callable[[_F], _F]:
+    """``--mpc-q`` / ``--mpc-r``: MPC diagonal weights (zpm.cli.Weights)."""
+    return click.option(name, type=WEIGHTS, metavar="V[,V...]", help=help_text)
 
 
 # ---------------------------------------------------------------------------
@@ -605,22 +726,14 @@ def scenarios_cmd() -> None:
 
 
 @cli.command("solve")
-@click.argument("scenario_ref", metavar="SCENARIO")
-@click.option(
-    "--formulation",
-    type=click.Choice(FORMULATIONS),
+@_SCENARIO_ARGUMENT
+@_formulation_option(
+    "zpm: formulation Z, |h| <= h_max at the nodes; slack: formulation S (slack state).",
     default="zpm",
-    show_default=True,
-    help="zpm: formulation Z, |h| <= h_max at the nodes; slack: formulation S (slack state).",
 )
-@click.option("--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=_NODES_HELP)
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    metavar="DIR",
-    help="Output directory. Default: zpm-out/<scenario>-<formulation>.",
-)
-@click.option("--force", is_flag=True, help="Overwrite existing results in DIR.")
+@_nodes_option()
+@_out_option("Output directory. Default: zpm-out/<scenario>-<formulation>.")
+@_force_option()
 def solve_cmd(
     scenario_ref: str, formulation: str, order: int | None, out: Path | None, force: bool
 ) -> None:
@@ -642,7 +755,7 @@ def solve_cmd(
 
 
 @cli.command("simulate")
-@click.argument("scenario_ref", metavar="SCENARIO")
+@_SCENARIO_ARGUMENT
 @click.option(
     "--nominal",
     "nominal_path",
@@ -651,20 +764,11 @@ def solve_cmd(
     help="Fly the nominal in DIR/nominal.json (or this .json file) written by 'zpm solve' "
     "for the same scenario. Default: solve the nominal first (not saved).",
 )
-@click.option(
-    "--formulation",
-    type=click.Choice(FORMULATIONS),
-    default=None,
-    help="Formulation of the nominal to solve (default zpm; slack with --guidance other than "
-    "open); with --nominal it must match.",
+@_formulation_option(
+    "Formulation of the nominal to solve (default zpm; slack with --guidance other than "
+    "open); with --nominal it must match."
 )
-@click.option(
-    "--nodes",
-    "order",
-    type=click.IntRange(*NODES_RANGE),
-    metavar="N",
-    help=_NODES_HELP + " Only when solving (not with --nominal).",
-)
+@_nodes_option(_NODES_HELP + " Only when solving (not with --nominal).")
 @click.option(
     "--perturb-attitude",
     type=VECTOR3,
@@ -685,38 +789,17 @@ def solve_cmd(
     help="Initial CMG momentum perturbation per body axis, in the scenario's momentum "
     "unit (ISS: ft*lbf*s).",
 )
-@click.option(
-    "--command-interval",
-    type=POSITIVE_SECONDS,
-    help="Zero-order-hold interval of the attitude/rate commands, s (> 0). "
-    "Default: the scenario's controller.command_interval.",
-)
-@click.option(
-    "--guidance",
-    type=click.Choice(GUIDANCE_MODES),
-    default="open",
-    show_default=True,
-    help=_GUIDANCE_HELP,
-)
-@click.option(
-    "--update-interval",
-    type=UPDATE_INTERVAL,
-    default=str(DEFAULT_UPDATE_INTERVAL_S),
-    show_default=True,
-    help=_UPDATE_HELP,
-)
-@click.option(
+@_COMMAND_INTERVAL_OPTION
+@_guidance_option()
+@_update_interval_option()
+@_mpc_weight_option(
     "--mpc-q",
-    type=WEIGHTS,
-    metavar="V[,V...]",
-    help="MPC state weight Q on the scaled reduced variables: one number (times I) or 10 "
+    "MPC state weight Q on the scaled reduced variables: one number (times I) or 10 "
     "diagonal weights [dω, dh, dθ, da], >= 0. Default 0. Only with --guidance mpc.",
 )
-@click.option(
+@_mpc_weight_option(
     "--mpc-r",
-    type=WEIGHTS,
-    metavar="V[,V...]",
-    help="MPC control weight R on the scaled reduced controls: one number (times I) or 4 "
+    "MPC control weight R on the scaled reduced controls: one number (times I) or 4 "
     "diagonal weights, > 0. Default I. Only with --guidance mpc.",
 )
 @click.option(
@@ -727,14 +810,11 @@ def solve_cmd(
     help="TPBVP solver of the NOC/MPC corrections: fast (segmented LGL, real time) or "
     "reference (one LGL segment, least squares).",
 )
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    metavar="DIR",
-    help="Output directory (may be the nominal's). Default: "
-    "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>).",
+@_out_option(
+    "Output directory (may be the nominal's). Default: "
+    "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>)."
 )
-@click.option("--force", is_flag=True, help="Overwrite existing results in DIR.")
+@_force_option()
 def simulate_cmd(
     scenario_ref: str,
     nominal_path: Path | None,
@@ -1034,7 +1114,7 @@ def _run_one_campaign(
 
 
 @cli.command("campaign")
-@click.argument("scenario_ref", metavar="SCENARIO")
+@_SCENARIO_ARGUMENT
 @click.option(
     "--factor",
     type=click.Choice(FACTORS),
@@ -1043,22 +1123,9 @@ def _run_one_campaign(
     "momentum (initial CMG momentum), window (attitude and rate together: uncertainty "
     "window), inertia (plant inertia error), bias (constant disturbance torque).",
 )
-@click.option(
-    "--samples",
-    type=int,
-    default=DEFAULT_CAMPAIGN_SAMPLES,
-    show_default=True,
-    metavar="N",
-    help="Number of samples (indices 0 .. N-1).",
-)
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=0,
-    show_default=True,
-    metavar="S",
-    help="Seed; sample i is drawn from (scenario, factor, seed, i) alone, so every run is "
-    "reproducible.",
+@_samples_option("Number of samples (indices 0 .. N-1).", value_type=int)
+@_seed_option(
+    "Seed; sample i is drawn from (scenario, factor, seed, i) alone, so every run is reproducible."
 )
 @click.option(
     "--range",
@@ -1073,60 +1140,35 @@ def _run_one_campaign(
     "(scenario torque unit, ISS ft*lbf; bias). Default: the scenario's [campaign] ranges "
     "(SPEC §8 references: attitude_deg=4, rate_mdeg_s=7, momentum=3000).",
 )
-@click.option(
-    "--formulation",
-    type=click.Choice(FORMULATIONS),
-    default=None,
-    help="Formulation of the nominal flown (solved by this run, not saved). Default: zpm "
-    "open loop, slack with --guidance other than open.",
+@_formulation_option(
+    "Formulation of the nominal flown (solved by this run, not saved). Default: zpm "
+    "open loop, slack with --guidance other than open."
 )
-@click.option(
-    "--guidance",
-    type=click.Choice(GUIDANCE_MODES),
-    default="open",
-    show_default=True,
-    help=_GUIDANCE_HELP + " NOC and MPC fly every sample batched through precomputed gains; "
-    "reopt re-optimises sample by sample (slow).",
+@_guidance_option(
+    _GUIDANCE_HELP + " NOC and MPC fly every sample batched through precomputed gains; "
+    "reopt re-optimises sample by sample (slow)."
 )
-@click.option(
-    "--update-interval",
-    type=UPDATE_INTERVAL,
-    default=str(DEFAULT_UPDATE_INTERVAL_S),
-    show_default=True,
-    help=_UPDATE_HELP,
-)
-@click.option("--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=_NODES_HELP)
-@click.option(
-    "--command-interval",
-    type=POSITIVE_SECONDS,
-    help="Zero-order-hold interval of the attitude/rate commands, s (> 0). "
-    "Default: the scenario's controller.command_interval.",
-)
+@_update_interval_option()
+@_nodes_option()
+@_COMMAND_INTERVAL_OPTION
 @click.option(
     "--step",
     "step_s",
     type=POSITIVE_SECONDS,
     help="Longest RK4 step of the batched plant simulation, s (> 0). Default: 10.",
 )
-@click.option(
-    "--executor",
-    type=click.Choice(CAMPAIGN_EXECUTORS),
-    default="local",
-    show_default=True,
-    help="local: a process pool on this machine (in this process for one chunk); dask: a "
-    "Dask cluster (--scheduler), or a local Dask cluster without one.",
+@_executor_option(
+    "local: a process pool on this machine (in this process for one chunk); dask: a "
+    "Dask cluster (--scheduler), or a local Dask cluster without one."
 )
 @click.option(
     "--scheduler",
     metavar="ADDR",
     help="Address of a running Dask scheduler, e.g. tcp://HOST:8786 (with --executor dask).",
 )
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    metavar="K",
-    help="Worker processes: local default the CPU count, local Dask cluster default 2; not "
-    "with --scheduler.",
+@_workers_option(
+    "Worker processes: local default the CPU count, local Dask cluster default 2; not "
+    "with --scheduler."
 )
 @click.option(
     "--chunk-size",
@@ -1143,23 +1185,14 @@ def _run_one_campaign(
     show_default=True,
     help="How long to wait for the Dask scheduler and its first worker, s.",
 )
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    metavar="DIR",
-    help="Output directory. Default: zpm-out/<scenario>-campaign-<factor>.",
+@_out_option("Output directory. Default: zpm-out/<scenario>-campaign-<factor>.")
+@_resume_option(
+    "Continue the campaign stored in DIR/store (same settings), computing only the "
+    "missing samples; on a finished campaign nothing is recomputed."
 )
-@click.option(
-    "--resume",
-    is_flag=True,
-    help="Continue the campaign stored in DIR/store (same settings), computing only the "
-    "missing samples; on a finished campaign nothing is recomputed.",
-)
-@click.option(
-    "--force",
-    is_flag=True,
-    help="Replace a previous campaign in DIR (its store/, campaign.json, samples.csv, "
-    "figures; nothing else).",
+@_force_option(
+    "Replace a previous campaign in DIR (its store/, campaign.json, samples.csv, "
+    "figures; nothing else)."
 )
 @click.option(
     "--progress/--no-progress",
@@ -1305,13 +1338,8 @@ def _run_timing(
 
 
 @cli.command("timing")
-@click.argument("scenario_ref", metavar="SCENARIO")
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    metavar="DIR",
-    help="Output directory. Default: zpm-out/<scenario>-timing.",
-)
+@_SCENARIO_ARGUMENT
+@_out_option("Output directory. Default: zpm-out/<scenario>-timing.")
 @click.option(
     "--cases",
     type=click.IntRange(min=1),
@@ -1320,15 +1348,9 @@ def _run_timing(
     metavar="N",
     help="Perturbed measured states per update time.",
 )
-@click.option(
-    "--seed", type=click.IntRange(min=0), default=0, show_default=True, metavar="S", help="Seed."
-)
-@click.option(
-    "--update-interval",
-    type=UPDATE_INTERVAL,
-    default=str(DEFAULT_UPDATE_INTERVAL_S),
-    show_default=True,
-    help="Seconds between the timed update times from t0 (> 0), or 'initial' (t0 only).",
+@_seed_option()
+@_update_interval_option(
+    "Seconds between the timed update times from t0 (> 0), or 'initial' (t0 only)."
 )
 @click.option(
     "--repeats",
@@ -1338,7 +1360,7 @@ def _run_timing(
     metavar="K",
     help="Timings of each fast method per case (re-optimisation: once).",
 )
-@click.option("--force", is_flag=True, help="Overwrite an existing DIR/timing.json.")
+@_force_option("Overwrite an existing DIR/timing.json.")
 def timing_cmd(
     scenario_ref: str,
     out: Path | None,
@@ -1452,56 +1474,23 @@ def _run_study(
 
 
 @cli.command("study")
-@click.argument("scenario_ref", metavar="SCENARIO")
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    metavar="DIR",
-    help="Output directory. Default: zpm-out/<scenario>-study.",
-)
-@click.option(
-    "--samples",
-    type=click.IntRange(min=1),
-    default=DEFAULT_CAMPAIGN_SAMPLES,
-    show_default=True,
-    metavar="N",
-    help="Samples per campaign.",
-)
+@_SCENARIO_ARGUMENT
+@_out_option("Output directory. Default: zpm-out/<scenario>-study.")
+@_samples_option("Samples per campaign.", value_type=click.IntRange(min=1))
 @click.option(
     "--window-samples",
     type=click.IntRange(min=1),
     metavar="N",
     help="Samples per window campaign. Default: --samples.",
 )
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=0,
-    show_default=True,
-    metavar="S",
-    help="Seed shared by every campaign (each factor draws its own stream).",
-)
-@click.option(
-    "--update-interval",
-    type=UPDATE_INTERVAL,
-    default=str(DEFAULT_UPDATE_INTERVAL_S),
-    show_default=True,
-    help="Seconds between NOC/MPC updates from t0 (> 0), or 'initial' (t0 only).",
-)
-@click.option(
-    "--executor",
-    type=click.Choice(CAMPAIGN_EXECUTORS),
-    default="local",
-    show_default=True,
-    help="local: a process pool; dask: a local Dask cluster.",
-)
-@click.option("--workers", type=click.IntRange(min=1), metavar="K", help="Worker processes.")
-@click.option("--resume", is_flag=True, help="Continue the study stored in DIR (same settings).")
-@click.option(
-    "--force",
-    is_flag=True,
-    help="Replace a previous study in DIR (its campaign directories, study.json, "
-    "report.html; nothing else).",
+@_seed_option("Seed shared by every campaign (each factor draws its own stream).")
+@_update_interval_option("Seconds between NOC/MPC updates from t0 (> 0), or 'initial' (t0 only).")
+@_executor_option("local: a process pool; dask: a local Dask cluster.")
+@_workers_option("Worker processes.")
+@_resume_option("Continue the study stored in DIR (same settings).")
+@_force_option(
+    "Replace a previous study in DIR (its campaign directories, study.json, "
+    "report.html; nothing else)."
 )
 def study_cmd(
     scenario_ref: str,
@@ -1653,15 +1642,11 @@ def _demo_campaign_dirs(root: Path) -> list[tuple[str, int, dict[str, float], Pa
 
 
 @cli.command("demo")
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
+@_out_option(
+    "Output directory: one sub-directory per nominal and per flight, and DIR/report.md.",
     default=DEFAULT_OUT_ROOT,
-    show_default=True,
-    metavar="DIR",
-    help="Output directory: one sub-directory per nominal and per flight, and DIR/report.md.",
 )
-@click.option("--force", is_flag=True, help="Overwrite existing results in DIR.")
+@_force_option()
 def demo_cmd(out: Path, force: bool) -> None:
     """Solve and fly both ISS scenarios and write a Markdown report.
 
