@@ -23,27 +23,23 @@ with :mod:`zpm.campaign.analysis`, the same functions that fill
 
 from __future__ import annotations
 
-import io
 import os
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.colors import to_rgb
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from numpy.typing import ArrayLike, NDArray
 
-matplotlib.use("Agg")  # headless: never try to open a window (no pyplot is used anyway)
-
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.colors import to_rgb  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-from numpy.typing import ArrayLike, NDArray  # noqa: E402
-
-from zpm import attitude  # noqa: E402
-from zpm.campaign import analysis  # noqa: E402
-from zpm.report.files import atomic_write_bytes  # noqa: E402
+from zpm import attitude
+from zpm.campaign import analysis
+from zpm.report.plotting import peak_pct_axis, plot_outcomes, save_png, single_axes
 
 __all__ = [
     "CAMPAIGN_FIGURES",
@@ -89,6 +85,7 @@ Series = tuple[str, Mapping[str, ArrayLike]]
 
 _AXES = ("x", "y", "z")
 _EULER_NAMES = ("roll", "pitch", "yaw")
+_EULER_LABELS = tuple(f"{name} (deg)" for name in _EULER_NAMES)
 _COLOURS = ("tab:blue", "tab:orange", "tab:green")
 _FIGSIZE = (8.0, 7.5)
 _DPI = 120
@@ -130,9 +127,11 @@ def _node_indices(dense: FloatArray, nodes: FloatArray) -> NDArray[np.intp]:
 
 
 def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=_DPI)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_png(fig, path, _DPI)
+
+
+def _rate_labels(time_unit: str) -> tuple[str, ...]:
+    return tuple(f"$\\omega_{axis}$ (mdeg/{time_unit})" for axis in _AXES)
 
 
 def _new_figure(rows: int, title: str) -> tuple[Figure, list[Axes]]:
@@ -162,48 +161,68 @@ def _mark_saturation(axes: list[Axes], saturation_time: float | None, time_unit:
         )
 
 
-def _nominal_label(solution: Any) -> str:
-    return f"{solution.formulation}, N = {solution.order}"
+def _figure_title(title: str, what: str, solution: Any, quantity: str) -> str:
+    """``title``, then e.g. ``nominal (zpm, N = 12): body rates`` on a second line."""
+    return f"{title}\n{what} ({solution.formulation}, N = {solution.order}): {quantity}"
 
 
-# ---------------------------------------------------------------------------
-# nominal
-
-
-def plot_nominal_euler(
-    solution: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+def _legend_finish_save(
+    fig: Figure, axes: list[Axes], solution: Any, path: str | os.PathLike[str], time_unit: str
 ) -> Path:
-    """YPR Euler angles (deg) of a nominal: interpolant and node markers, one panel per angle."""
-    t = _dense_times(solution)
-    euler = _euler_deg(solution.state_at(t)[:, 6:10])
-    idx = _node_indices(t, np.asarray(solution.times))
-    fig, axes = _new_figure(3, f"{title}\nnominal ({_nominal_label(solution)}): Euler angles (YPR)")
-    for k, ax in enumerate(axes):
-        ax.plot(t, euler[:, k], color=_COLOURS[k], label="interpolant")
-        ax.plot(t[idx], euler[idx, k], "o", color=_COLOURS[k], markersize=3.5, label="LGL nodes")
-        ax.set_ylabel(f"{_EULER_NAMES[k]} (deg)")
+    """Legend on the top panel, grid and time axis on every panel, and the PNG file."""
     axes[0].legend(loc="best", fontsize="small")
     _finish(axes, time_unit, solution.t0, solution.tf)
     return _save(fig, path)
 
 
-def plot_nominal_rates(
-    solution: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+def _nominal_panels(
+    solution: Any,
+    path: str | os.PathLike[str],
+    *,
+    title: str,
+    ylabels: Sequence[str],
+    dense: tuple[ArrayLike, FloatArray],
+    nodes: tuple[ArrayLike, FloatArray],
+    time_unit: str,
 ) -> Path:
-    """Body inertial rates ω (mdeg/s) of a nominal, one panel per body axis."""
-    t = _dense_times(solution)
-    omega = _mdeg_s(solution.state_at(t)[:, 0:3])
-    nodes = _mdeg_s(np.asarray(solution.states)[:, 0:3])
-    fig, axes = _new_figure(3, f"{title}\nnominal ({_nominal_label(solution)}): body rates")
+    """One panel per component of a nominal: ``dense`` (times, (K, 3) values) drawn as
+    the interpolant, ``nodes`` (times, (N+1, 3) values) as markers."""
+    fig, axes = _new_figure(3, title)
     for k, ax in enumerate(axes):
-        ax.plot(t, omega[:, k], color=_COLOURS[k], label="interpolant")
+        ax.plot(dense[0], dense[1][:, k], color=_COLOURS[k], label="interpolant")
+        ax.plot(nodes[0], nodes[1][:, k], "o", color=_COLOURS[k], markersize=3.5, label="LGL nodes")
+        ax.set_ylabel(ylabels[k])
+    return _legend_finish_save(fig, axes, solution, path, time_unit)
+
+
+def _flight_panels(
+    solution: Any,
+    flight: Any,
+    path: str | os.PathLike[str],
+    *,
+    title: str,
+    ylabels: Sequence[str],
+    optimised: tuple[ArrayLike, FloatArray],
+    flown: FloatArray,
+    time_unit: str,
+) -> Path:
+    """One panel per component of a flight: ``optimised`` (times, (K, 3) values) dashed,
+    ``flown`` ((flight samples, 3) values) solid, and the saturation time if any."""
+    fig, axes = _new_figure(3, title)
+    for k, ax in enumerate(axes):
         ax.plot(
-            solution.times, nodes[:, k], "o", color=_COLOURS[k], markersize=3.5, label="LGL nodes"
+            optimised[0],
+            optimised[1][:, k],
+            "--",
+            color="black",
+            linewidth=1.2,
+            zorder=3,
+            label="optimised",
         )
-        ax.set_ylabel(f"$\\omega_{_AXES[k]}$ (mdeg/{time_unit})")
-    axes[0].legend(loc="best", fontsize="small")
-    _finish(axes, time_unit, solution.t0, solution.tf)
-    return _save(fig, path)
+        ax.plot(flight.times, flown[:, k], color=_COLOURS[k], label="flown (simulated)")
+        ax.set_ylabel(ylabels[k])
+    _mark_saturation(axes, flight.saturation_time_s, time_unit)
+    return _legend_finish_save(fig, axes, solution, path, time_unit)
 
 
 def _bound_lines(ax: Axes, h_max: float, h_sat: float, unit: str) -> None:
@@ -223,6 +242,78 @@ def _bound_lines(ax: Axes, h_max: float, h_sat: float, unit: str) -> None:
     )
 
 
+def _norm_axis(ax: Axes, h_max: float, h_sat: float, unit: str, peak: float) -> None:
+    """The ``|h|`` panel of a momentum figure: h_max and h_sat lines, limits and label."""
+    _bound_lines(ax, h_max, h_sat, unit)
+    ax.set_ylim(0.0, 1.08 * max(h_sat, peak))
+    ax.set_ylabel(f"|h| ({unit})")
+
+
+def _write_figures(
+    names: Mapping[str, str],
+    plots: Sequence[Callable[..., Path]],
+    out_dir: str | os.PathLike[str],
+    *,
+    title: str,
+    h_sat: float,
+    momentum_unit: str,
+    time_unit: str,
+) -> dict[str, Path]:
+    """Write the figures of a nominal or a flight into ``out_dir`` (file names ``names``):
+    ``plots`` draw the Euler angles, rates and momentum (output path first)."""
+    out = Path(out_dir)
+    euler, rates, momentum = plots
+    return {
+        "euler": euler(out / names["euler"], title=title, time_unit=time_unit),
+        "rates": rates(out / names["rates"], title=title, time_unit=time_unit),
+        "momentum": momentum(
+            out / names["momentum"],
+            title=title,
+            h_sat=h_sat,
+            momentum_unit=momentum_unit,
+            time_unit=time_unit,
+        ),
+    }
+
+
+# ---------------------------------------------------------------------------
+# nominal
+
+
+def plot_nominal_euler(
+    solution: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+) -> Path:
+    """YPR Euler angles (deg) of a nominal: interpolant and node markers, one panel per angle."""
+    t = _dense_times(solution)
+    euler = _euler_deg(solution.state_at(t)[:, 6:10])
+    idx = _node_indices(t, np.asarray(solution.times))
+    return _nominal_panels(
+        solution,
+        path,
+        title=_figure_title(title, "nominal", solution, "Euler angles (YPR)"),
+        ylabels=_EULER_LABELS,
+        dense=(t, euler),
+        nodes=(t[idx], euler[idx]),
+        time_unit=time_unit,
+    )
+
+
+def plot_nominal_rates(
+    solution: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+) -> Path:
+    """Body inertial rates ω (mdeg/s) of a nominal, one panel per body axis."""
+    t = _dense_times(solution)
+    return _nominal_panels(
+        solution,
+        path,
+        title=_figure_title(title, "nominal", solution, "body rates"),
+        ylabels=_rate_labels(time_unit),
+        dense=(t, _mdeg_s(solution.state_at(t)[:, 0:3])),
+        nodes=(solution.times, _mdeg_s(np.asarray(solution.states)[:, 0:3])),
+        time_unit=time_unit,
+    )
+
+
 def plot_nominal_momentum(
     solution: Any,
     path: str | os.PathLike[str],
@@ -236,9 +327,7 @@ def plot_nominal_momentum(
     t = _dense_times(solution)
     h = solution.state_at(t)[:, 3:6]
     h_nodes = np.asarray(solution.states)[:, 3:6]
-    fig, (ax_c, ax_n) = _new_figure(
-        2, f"{title}\nnominal ({_nominal_label(solution)}): CMG momentum"
-    )
+    fig, (ax_c, ax_n) = _new_figure(2, _figure_title(title, "nominal", solution, "CMG momentum"))
     for k in range(3):
         ax_c.plot(t, h[:, k], color=_COLOURS[k], label=f"$h_{_AXES[k]}$")
         ax_c.plot(solution.times, h_nodes[:, k], "o", color=_COLOURS[k], markersize=3.0)
@@ -254,9 +343,8 @@ def plot_nominal_momentum(
         markersize=3.5,
         label="|h| at LGL nodes",
     )
-    _bound_lines(ax_n, float(solution.h_max), float(h_sat), momentum_unit)
-    ax_n.set_ylim(0.0, 1.08 * max(float(h_sat), float(np.linalg.norm(h, axis=1).max())))
-    ax_n.set_ylabel(f"|h| ({momentum_unit})")
+    peak = float(np.linalg.norm(h, axis=1).max())
+    _norm_axis(ax_n, float(solution.h_max), float(h_sat), momentum_unit, peak)
     ax_n.legend(loc="best", fontsize="small")
     _finish([ax_c, ax_n], time_unit, solution.t0, solution.tf)
     return _save(fig, path)
@@ -272,23 +360,16 @@ def nominal_figures(
     time_unit: str = "s",
 ) -> dict[str, Path]:
     """Write the three nominal figures (:data:`NOMINAL_FIGURES`) into ``out_dir``."""
-    out = Path(out_dir)
-    return {
-        "euler": plot_nominal_euler(
-            solution, out / NOMINAL_FIGURES["euler"], title=title, time_unit=time_unit
-        ),
-        "rates": plot_nominal_rates(
-            solution, out / NOMINAL_FIGURES["rates"], title=title, time_unit=time_unit
-        ),
-        "momentum": plot_nominal_momentum(
-            solution,
-            out / NOMINAL_FIGURES["momentum"],
-            title=title,
-            h_sat=h_sat,
-            momentum_unit=momentum_unit,
-            time_unit=time_unit,
-        ),
-    }
+    plots = (plot_nominal_euler, plot_nominal_rates, plot_nominal_momentum)
+    return _write_figures(
+        NOMINAL_FIGURES,
+        [partial(plot, solution) for plot in plots],
+        out_dir,
+        title=title,
+        h_sat=h_sat,
+        momentum_unit=momentum_unit,
+        time_unit=time_unit,
+    )
 
 
 # ---------------------------------------------------------------------------
@@ -301,18 +382,16 @@ def plot_flight_euler(
     """YPR Euler angles (deg), optimised (dashed) and flown (solid)."""
     t = _dense_times(solution)
     nominal = _euler_deg(solution.state_at(t)[:, 6:10])
-    flown = _align_deg(_euler_deg(np.asarray(flight.states)[:, 6:10]), nominal[0])
-    fig, axes = _new_figure(
-        3, f"{title}\nflight vs nominal ({_nominal_label(solution)}): Euler angles (YPR)"
+    return _flight_panels(
+        solution,
+        flight,
+        path,
+        title=_figure_title(title, "flight vs nominal", solution, "Euler angles (YPR)"),
+        ylabels=_EULER_LABELS,
+        optimised=(t, nominal),
+        flown=_align_deg(_euler_deg(np.asarray(flight.states)[:, 6:10]), nominal[0]),
+        time_unit=time_unit,
     )
-    for k, ax in enumerate(axes):
-        ax.plot(t, nominal[:, k], "--", color="black", linewidth=1.2, zorder=3, label="optimised")
-        ax.plot(flight.times, flown[:, k], color=_COLOURS[k], label="flown (simulated)")
-        ax.set_ylabel(f"{_EULER_NAMES[k]} (deg)")
-    _mark_saturation(axes, flight.saturation_time_s, time_unit)
-    axes[0].legend(loc="best", fontsize="small")
-    _finish(axes, time_unit, solution.t0, solution.tf)
-    return _save(fig, path)
 
 
 def plot_flight_rates(
@@ -320,19 +399,16 @@ def plot_flight_rates(
 ) -> Path:
     """Body inertial rates (mdeg/s), optimised (dashed) and flown (solid)."""
     t = _dense_times(solution)
-    nominal = _mdeg_s(solution.state_at(t)[:, 0:3])
-    flown = _mdeg_s(np.asarray(flight.states)[:, 0:3])
-    fig, axes = _new_figure(
-        3, f"{title}\nflight vs nominal ({_nominal_label(solution)}): body rates"
+    return _flight_panels(
+        solution,
+        flight,
+        path,
+        title=_figure_title(title, "flight vs nominal", solution, "body rates"),
+        ylabels=_rate_labels(time_unit),
+        optimised=(t, _mdeg_s(solution.state_at(t)[:, 0:3])),
+        flown=_mdeg_s(np.asarray(flight.states)[:, 0:3]),
+        time_unit=time_unit,
     )
-    for k, ax in enumerate(axes):
-        ax.plot(t, nominal[:, k], "--", color="black", linewidth=1.2, zorder=3, label="optimised")
-        ax.plot(flight.times, flown[:, k], color=_COLOURS[k], label="flown (simulated)")
-        ax.set_ylabel(f"$\\omega_{_AXES[k]}$ (mdeg/{time_unit})")
-    _mark_saturation(axes, flight.saturation_time_s, time_unit)
-    axes[0].legend(loc="best", fontsize="small")
-    _finish(axes, time_unit, solution.t0, solution.tf)
-    return _save(fig, path)
 
 
 def plot_flight_momentum(
@@ -350,7 +426,7 @@ def plot_flight_momentum(
     h_nom = solution.state_at(t)[:, 3:6]
     h_fly = np.asarray(flight.states)[:, 3:6]
     fig, (ax_c, ax_n) = _new_figure(
-        2, f"{title}\nflight vs nominal ({_nominal_label(solution)}): CMG momentum"
+        2, _figure_title(title, "flight vs nominal", solution, "CMG momentum")
     )
     for k in range(3):
         ax_c.plot(t, h_nom[:, k], "--", color=_COLOURS[k], linewidth=1.0, zorder=3)
@@ -369,9 +445,7 @@ def plot_flight_momentum(
         label="|h| optimised",
     )
     ax_n.plot(flight.times, norm_fly, color="tab:purple", label="|h| flown (simulated)")
-    _bound_lines(ax_n, float(solution.h_max), float(h_sat), momentum_unit)
-    ax_n.set_ylim(0.0, 1.08 * max(float(h_sat), float(norm_fly.max())))
-    ax_n.set_ylabel(f"|h| ({momentum_unit})")
+    _norm_axis(ax_n, float(solution.h_max), float(h_sat), momentum_unit, float(norm_fly.max()))
     _mark_saturation([ax_c, ax_n], flight.saturation_time_s, time_unit)
     ax_c.legend(loc="best", fontsize="small", ncol=3)
     ax_n.legend(loc="best", fontsize="small")
@@ -390,24 +464,16 @@ def flight_figures(
     time_unit: str = "s",
 ) -> dict[str, Path]:
     """Write the three flight figures (:data:`FLIGHT_FIGURES`) into ``out_dir``."""
-    out = Path(out_dir)
-    return {
-        "euler": plot_flight_euler(
-            solution, flight, out / FLIGHT_FIGURES["euler"], title=title, time_unit=time_unit
-        ),
-        "rates": plot_flight_rates(
-            solution, flight, out / FLIGHT_FIGURES["rates"], title=title, time_unit=time_unit
-        ),
-        "momentum": plot_flight_momentum(
-            solution,
-            flight,
-            out / FLIGHT_FIGURES["momentum"],
-            title=title,
-            h_sat=h_sat,
-            momentum_unit=momentum_unit,
-            time_unit=time_unit,
-        ),
-    }
+    plots = (plot_flight_euler, plot_flight_rates, plot_flight_momentum)
+    return _write_figures(
+        FLIGHT_FIGURES,
+        [partial(plot, solution, flight) for plot in plots],
+        out_dir,
+        title=title,
+        h_sat=h_sat,
+        momentum_unit=momentum_unit,
+        time_unit=time_unit,
+    )
 
 
 # ---------------------------------------------------------------------------
@@ -456,22 +522,14 @@ def _plot_outcomes(
     prefix: str,
 ) -> None:
     """Successes as dots, failures (saturated samples) as crosses, with their counts."""
-    ax.plot(
-        x[~bad],
-        y[~bad],
-        "o",
-        color=colour,
-        markersize=3.0,
-        alpha=0.7,
-        label=f"{prefix}not saturated ({int((~bad).sum())})",
-    )
-    ax.plot(
-        x[bad],
-        y[bad],
-        "x",
-        color=fail_colour,
-        markersize=5.5,
-        label=f"{prefix}saturated = failed ({int(bad.sum())})",
+    plot_outcomes(
+        ax,
+        x,
+        y,
+        bad,
+        ok=("o", {"color": colour, "markersize": 3.0, "alpha": 0.7}),
+        failed=("x", {"color": fail_colour, "markersize": 5.5}),
+        prefix=prefix,
     )
 
 
@@ -497,9 +555,7 @@ def plot_peak_momentum(
     h_sat) is drawn dashed when given.
     """
     data = _series_arrays(series, (magnitude, "peak_momentum_pct", "saturated"))
-    fig = Figure(figsize=_CAMPAIGN_FIGSIZE, layout="constrained")
-    ax = fig.subplots()
-    fig.suptitle(title)
+    fig, ax = single_axes(_CAMPAIGN_FIGSIZE, title)
     lowest = 100.0
     for k, (label, cols) in enumerate(data):
         colour, fail_colour = _series_style(k, len(data))
@@ -523,21 +579,9 @@ def plot_peak_momentum(
             )
         if pct.size:
             lowest = min(lowest, float(np.nanmin(pct)))
-    ax.axhline(100.0, color="red", linestyle="-", linewidth=1.0, label="h_sat = 100 % (capacity)")
-    if h_max_pct is not None:
-        ax.axhline(
-            h_max_pct,
-            color="tab:brown",
-            linestyle=(0, (6, 3)),
-            linewidth=1.2,
-            label=f"h_max = {h_max_pct:.1f} % of h_sat (design bound)",
-        )
-        lowest = min(lowest, h_max_pct)
-    ax.set_ylim(max(0.0, 5.0 * np.floor((lowest - 5.0) / 5.0)), 104.0)
+    peak_pct_axis(ax, lowest, h_max_pct, h_sat_colour="red", h_sat_width=1.0, h_max_width=1.2)
     ax.set_xlim(left=0.0)
     ax.set_xlabel(f"{magnitude_label} ({unit})")
-    ax.set_ylabel("peak |h| (% of h_sat)")
-    ax.grid(True, alpha=0.3)
     ax.legend(loc="lower left", fontsize="small")
     return _save(fig, path)
 
@@ -560,9 +604,7 @@ def plot_campaign_window(
     range rather than by a failure (the window may then be larger).
     """
     data = _series_arrays(series, ("attitude_deg", "rate_mdeg_s", "saturated"))
-    fig = Figure(figsize=_CAMPAIGN_FIGSIZE, layout="constrained")
-    ax = fig.subplots()
-    fig.suptitle(title)
+    fig, ax = single_axes(_CAMPAIGN_FIGSIZE, title)
     top = 0.0
     for k, (label, cols) in enumerate(data):
         colour, fail_colour = _series_style(k, len(data))

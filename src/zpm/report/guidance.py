@@ -17,22 +17,17 @@ in :mod:`zpm.report.figures`.  A *flight* here is ``(label, result)`` with
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
 
-matplotlib.use("Agg")
-
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
-
-from zpm import attitude  # noqa: E402
-from zpm.report.files import atomic_write_bytes  # noqa: E402
+from zpm import attitude
+from zpm.report.plotting import save_png, single_axes
 
 __all__ = [
     "GUIDANCE_FIGURES",
@@ -143,9 +138,7 @@ def plot_momentum_comparison(
     update_times: Sequence[float] = (),
 ) -> Figure:
     """``|h|`` of each flight with h_max and h_sat lines (and the update times)."""
-    fig = Figure(figsize=(8.0, 4.8), layout="constrained")
-    ax = fig.subplots()
-    fig.suptitle(f"{title}\nCMG momentum magnitude", fontsize="medium")
+    fig, ax = single_axes((8.0, 4.8), f"{title}\nCMG momentum magnitude", title_size="medium")
     top = float(h_sat)
     for k, (label, flight) in enumerate(flights):
         colour, ls = _style(label, k)
@@ -174,12 +167,6 @@ def plot_momentum_comparison(
     return fig
 
 
-def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=_DPI)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
 def guidance_figures(
     nominal: Any,
     flights: Sequence[LabelledFlight],
@@ -196,13 +183,14 @@ def guidance_figures(
     and their momentum magnitudes (put the open-loop flight among ``flights``)."""
     out = Path(out_dir)
     return {
-        "variations": _save(
+        "variations": save_png(
             plot_variations(
                 nominal, flights, title=title, momentum_unit=momentum_unit, time_unit=time_unit
             ),
             out / GUIDANCE_FIGURES["variations"],
+            _DPI,
         ),
-        "guided_momentum": _save(
+        "guided_momentum": save_png(
             plot_momentum_comparison(
                 flights,
                 title=title,
@@ -213,5 +201,6 @@ def guidance_figures(
                 update_times=update_times,
             ),
             out / GUIDANCE_FIGURES["guided_momentum"],
+            _DPI,
         ),
     }

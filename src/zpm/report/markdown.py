@@ -303,43 +303,35 @@ def timing_table(timing: Mapping[str, Any]) -> tuple[list[str], list[list[str]]]
     return list(_TIMING_HEADER), rows
 
 
-def _guided_table(rows: Sequence[GuidedRow], base: Path) -> list[str]:
-    header = [
-        "flight",
-        "updates (failed)",
-        "peak |h|",
-        "% of h_sat",
-        "saturated",
-        "attitude error (deg)",
-        "rate error (mdeg/s)",
-        "momentum error",
-        "correction time median / p99 (ms)",
-        "data",
+_GUIDED_HEADER = (
+    "flight",
+    "updates (failed)",
+    "peak |h|",
+    "% of h_sat",
+    "saturated",
+    "attitude error (deg)",
+    "rate error (mdeg/s)",
+    "momentum error",
+    "correction time median / p99 (ms)",
+    "data",
+)
+
+
+def _guided_cells(r: GuidedRow, base: Path) -> list[object]:
+    return [
+        r.label,
+        "—" if r.guidance == "open" else f"{r.updates} ({r.updates_failed})",
+        f"{r.peak_momentum:,.0f}",
+        f"{r.peak_momentum_pct:.1f}",
+        _saturation_cell(r, "yes", "t = {:,.0f} s"),
+        f"{r.attitude_error_deg:.3g}",
+        f"{r.rate_error_mdeg_s:.3g}",
+        f"{r.momentum_error:,.0f}",
+        "—"
+        if r.compute_median_s is None
+        else f"{_ms(r.compute_median_s)} / {_ms(r.compute_p99_s)}",
+        "—" if r.json_path is None else _data_link(r.json_path, base),
     ]
-    body = []
-    for r in rows:
-        sat = (
-            f"yes, t = {r.saturation_time_s:,.0f} s"
-            if r.saturated and r.saturation_time_s is not None
-            else ("yes" if r.saturated else "no")
-        )
-        body.append(
-            [
-                r.label,
-                "—" if r.guidance == "open" else f"{r.updates} ({r.updates_failed})",
-                f"{r.peak_momentum:,.0f}",
-                f"{r.peak_momentum_pct:.1f}",
-                sat,
-                f"{r.attitude_error_deg:.3g}",
-                f"{r.rate_error_mdeg_s:.3g}",
-                f"{r.momentum_error:,.0f}",
-                "—"
-                if r.compute_median_s is None
-                else f"{_ms(r.compute_median_s)} / {_ms(r.compute_p99_s)}",
-                "—" if r.json_path is None else f"[{r.json_path.name}]({_link(r.json_path, base)})",
-            ]
-        )
-    return _table(header, body)
 
 
 # ---------------------------------------------------------------------------
@@ -352,11 +344,26 @@ def _link(path: Path, base: Path) -> str:
     return f"<{rel}>" if any(c in rel for c in " ()<>") else rel
 
 
+def _data_link(path: Path, base: Path) -> str:
+    """The ``data`` cell of a table row: a link to the row's JSON file, named by its file name."""
+    return f"[{path.name}]({_link(path, base)})"
+
+
+def _saturation_cell(r: FlightRow | GuidedRow, yes: str, time_format: str) -> str:
+    """``no``, or ``yes`` followed by the saturation time (``time_format``) when it is known."""
+    if not r.saturated:
+        return "no"
+    if r.saturation_time_s is None:
+        return yes
+    return f"{yes}, {time_format.format(r.saturation_time_s)}"
+
+
 def _cell(text: object) -> str:
     return str(text).replace("|", "\\|")
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> list[str]:
+    """Lines of a Markdown table: ``header``, the separator, one line per row (``|`` escaped)."""
     lines = [
         "| " + " | ".join(_cell(h) for h in header) + " |",
         "|" + "|".join("---" for _ in header) + "|",
@@ -365,116 +372,121 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> list[str]
     return lines
 
 
+def _section(heading: str, paragraphs: Sequence[str], table: Sequence[str]) -> list[str]:
+    """Lines of a report section: ``heading``, ``paragraphs`` and ``table``, each followed by
+    an empty line."""
+    lines = [heading, ""]
+    for text in paragraphs:
+        lines += [text, ""]
+    return [*lines, *table, ""]
+
+
+def _notes(rows: Sequence[FlightRow | CampaignRow]) -> list[str]:
+    """A bullet per row with a note (``* label: note``) and an empty line; none without notes."""
+    notes = [f"* {r.label}: {r.note}" for r in rows if r.note]
+    return [*notes, ""] if notes else []
+
+
 def _units_note(rows: Sequence[NominalRow | FlightRow]) -> str:
     units = sorted({r.momentum_unit for r in rows})
     return ", ".join(units) if units else "momentum unit"
 
 
-def _nominal_table(rows: Sequence[NominalRow], base: Path) -> list[str]:
-    header = [
-        "scenario",
-        "formulation",
-        "order N (nodes)",
-        "status",
-        "cost",
-        "peak |h| at nodes",
-        "peak |h| interpolated",
-        "h_max",
-        "iterations",
-        "solve time (s)",
-        "data",
-    ]
-    body = [
-        [
-            r.scenario,
-            r.formulation,
-            f"{r.order} ({r.order + 1})",
-            r.status,
-            f"{r.cost:.6g} ({r.torque_unit})²·{r.time_unit}",
-            f"{r.peak_momentum_node:,.0f}",
-            f"{r.peak_momentum_interpolated:,.0f}",
-            f"{r.h_max:,.0f}",
-            r.iterations,
-            f"{r.solve_time_s:.2f}",
-            f"[{r.json_path.name}]({_link(r.json_path, base)})",
-        ]
-        for r in rows
-    ]
-    return _table(header, body)
+_NOMINAL_HEADER = (
+    "scenario",
+    "formulation",
+    "order N (nodes)",
+    "status",
+    "cost",
+    "peak |h| at nodes",
+    "peak |h| interpolated",
+    "h_max",
+    "iterations",
+    "solve time (s)",
+    "data",
+)
 
 
-def _flight_table(rows: Sequence[FlightRow], base: Path) -> list[str]:
-    header = [
-        "flight",
-        "scenario",
-        "nominal",
-        "command interval (s)",
-        "initial-state perturbation",
-        "peak |h|",
-        "% of h_sat",
-        "saturated",
-        "final attitude error (deg)",
-        "final rate error (mdeg/s)",
-        "final momentum error",
-        "data",
+def _nominal_cells(r: NominalRow, base: Path) -> list[object]:
+    return [
+        r.scenario,
+        r.formulation,
+        f"{r.order} ({r.order + 1})",
+        r.status,
+        f"{r.cost:.6g} ({r.torque_unit})²·{r.time_unit}",
+        f"{r.peak_momentum_node:,.0f}",
+        f"{r.peak_momentum_interpolated:,.0f}",
+        f"{r.h_max:,.0f}",
+        r.iterations,
+        f"{r.solve_time_s:.2f}",
+        _data_link(r.json_path, base),
     ]
-    body = [
-        [
-            r.label,
-            r.scenario,
-            r.formulation,
-            f"{r.command_interval_s:g}",
-            r.perturbation,
-            f"{r.peak_momentum:,.0f}",
-            f"{r.peak_momentum_pct:.1f}",
-            (
-                f"**yes**, at t = {r.saturation_time_s:.0f} s"
-                if r.saturated and r.saturation_time_s is not None
-                else ("**yes**" if r.saturated else "no")
-            ),
-            f"{r.attitude_error_deg:.3g}",
-            f"{r.rate_error_mdeg_s:.3g}",
-            f"{r.momentum_error:,.0f}",
-            f"[{r.json_path.name}]({_link(r.json_path, base)})",
-        ]
-        for r in rows
-    ]
-    return _table(header, body)
 
 
-def _campaign_table(rows: Sequence[CampaignRow], base: Path) -> list[str]:
-    header = [
-        "factor",
-        "scenario",
-        "guidance (nominal)",
-        "ranges",
-        "samples",
-        "seed",
-        "failures",
-        "failure fraction",
-        "tolerance limit",
-        "window",
-        "wall time (s)",
-        "data",
+_FLIGHT_HEADER = (
+    "flight",
+    "scenario",
+    "nominal",
+    "command interval (s)",
+    "initial-state perturbation",
+    "peak |h|",
+    "% of h_sat",
+    "saturated",
+    "final attitude error (deg)",
+    "final rate error (mdeg/s)",
+    "final momentum error",
+    "data",
+)
+
+
+def _flight_cells(r: FlightRow, base: Path) -> list[object]:
+    return [
+        r.label,
+        r.scenario,
+        r.formulation,
+        f"{r.command_interval_s:g}",
+        r.perturbation,
+        f"{r.peak_momentum:,.0f}",
+        f"{r.peak_momentum_pct:.1f}",
+        _saturation_cell(r, "**yes**", "at t = {:.0f} s"),
+        f"{r.attitude_error_deg:.3g}",
+        f"{r.rate_error_mdeg_s:.3g}",
+        f"{r.momentum_error:,.0f}",
+        _data_link(r.json_path, base),
     ]
-    body = [
-        [
-            r.factor,
-            r.scenario,
-            f"{r.guidance} ({r.formulation})" if r.formulation else r.guidance,
-            r.ranges,
-            f"{r.samples:,}",
-            r.seed,
-            f"{r.failures:,}",
-            f"{r.failure_fraction:.3f}",
-            r.tolerance_limit,
-            r.window,
-            f"{r.wall_time_s:.2f}",
-            f"[{r.json_path.name}]({_link(r.json_path, base)})",
-        ]
-        for r in rows
+
+
+_CAMPAIGN_HEADER = (
+    "factor",
+    "scenario",
+    "guidance (nominal)",
+    "ranges",
+    "samples",
+    "seed",
+    "failures",
+    "failure fraction",
+    "tolerance limit",
+    "window",
+    "wall time (s)",
+    "data",
+)
+
+
+def _campaign_cells(r: CampaignRow, base: Path) -> list[object]:
+    return [
+        r.factor,
+        r.scenario,
+        f"{r.guidance} ({r.formulation})" if r.formulation else r.guidance,
+        r.ranges,
+        f"{r.samples:,}",
+        r.seed,
+        f"{r.failures:,}",
+        f"{r.failure_fraction:.3f}",
+        r.tolerance_limit,
+        r.window,
+        f"{r.wall_time_s:.2f}",
+        _data_link(r.json_path, base),
     ]
-    return _table(header, body)
 
 
 _CAMPAIGN_TEXT = (
@@ -527,67 +539,60 @@ def render_report(
         out += [intro.strip(), ""]
     out += [f"Generated by zpm {__version__}.", ""]
     if nominals:
-        out += [
+        out += _section(
             "## Nominal maneuvers",
-            "",
-            "Cost: formulation Z (`zpm`) minimises ∫uᵀu dt; formulation S (`slack`) "
-            "minimises ½∫(uᵀu + u_a²) dt, so the two costs are not directly comparable. "
-            "Peak |h| at nodes is what the NLP constrains; the interpolated peak is the "
-            "maximum of the barycentric interpolant between nodes, which is what the "
-            f"command generator samples. Momentum in {_units_note(nominals)}.",
-            "",
-            *_nominal_table(nominals, base),
-            "",
-        ]
+            [
+                "Cost: formulation Z (`zpm`) minimises ∫uᵀu dt; formulation S (`slack`) "
+                "minimises ½∫(uᵀu + u_a²) dt, so the two costs are not directly comparable. "
+                "Peak |h| at nodes is what the NLP constrains; the interpolated peak is the "
+                "maximum of the barycentric interpolant between nodes, which is what the "
+                f"command generator samples. Momentum in {_units_note(nominals)}."
+            ],
+            _table(_NOMINAL_HEADER, [_nominal_cells(r, base) for r in nominals]),
+        )
     if flights:
-        out += [
+        out += _section(
             "## Flights",
-            "",
-            "Open-loop flights of the nominal commands (PD law, zero-order hold) in the "
-            "nonlinear plant with CMG saturation. A flight that reaches h_sat has lost "
-            "control authority and counts as failed; its peak is reported as 100 % of "
-            "capacity. Final errors are against the scenario's target state at t_f. "
-            f"Momentum in {_units_note(flights)}.",
-            "",
-            *_flight_table(flights, base),
-            "",
-        ]
-        notes = [f"* {r.label}: {r.note}" for r in flights if r.note]
-        if notes:
-            out += [*notes, ""]
+            [
+                "Open-loop flights of the nominal commands (PD law, zero-order hold) in the "
+                "nonlinear plant with CMG saturation. A flight that reaches h_sat has lost "
+                "control authority and counts as failed; its peak is reported as 100 % of "
+                "capacity. Final errors are against the scenario's target state at t_f. "
+                f"Momentum in {_units_note(flights)}."
+            ],
+            _table(_FLIGHT_HEADER, [_flight_cells(r, base) for r in flights]),
+        )
+        out += _notes(flights)
     if campaigns:
-        out += [
+        out += _section(
             "## Robustness campaigns",
-            "",
-            _CAMPAIGN_TEXT,
-            "",
-            *_campaign_table(campaigns, base),
-            "",
-        ]
-        notes = [f"* {r.label}: {r.note}" for r in campaigns if r.note]
-        if notes:
-            out += [*notes, ""]
+            [_CAMPAIGN_TEXT],
+            _table(_CAMPAIGN_HEADER, [_campaign_cells(r, base) for r in campaigns]),
+        )
+        out += _notes(campaigns)
     if guided:
-        unit = guided[0].momentum_unit
-        out += ["## Real-time corrections (SPEC §7.4)", ""]
-        if guided_text:
-            out += [guided_text.strip(), ""]
-        out += [f"Momentum in {unit}.", "", *_guided_table(guided, base), ""]
+        out += _section(
+            "## Real-time corrections (SPEC §7.4)",
+            [
+                *([guided_text.strip()] if guided_text else []),
+                f"Momentum in {guided[0].momentum_unit}.",
+            ],
+            _table(_GUIDED_HEADER, [_guided_cells(r, base) for r in guided]),
+        )
         if guided_figures:
             out += _figures("Guided flights, overlaid:", guided_figures, base)
     if timing:
-        header, rows = timing_table(timing)
-        out += [
+        out += _section(
             "## Correction compute time",
-            "",
-            f"Wall-clock time per update on this machine (single-threaded Python), "
-            f"{timing.get('cases')} perturbed cases × {len(timing.get('update_times_s') or [])} "
-            f"update times, {timing.get('repeats')} repeats for the fast methods; compare "
-            "ratios measured in the same run.",
-            "",
-            *_table(header, rows),
-            "",
-        ]
+            [
+                f"Wall-clock time per update on this machine (single-threaded Python), "
+                f"{timing.get('cases')} perturbed cases × "
+                f"{len(timing.get('update_times_s') or [])} update times, "
+                f"{timing.get('repeats')} repeats for the fast methods; compare "
+                "ratios measured in the same run."
+            ],
+            _table(*timing_table(timing)),
+        )
     if studies:
         out += [
             "## Robustness studies (open loop, NOC, MPC)",

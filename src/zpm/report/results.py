@@ -18,7 +18,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -274,19 +274,28 @@ def _title(scenario: Any) -> str:
     return f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
 
 
+class _FigureUnits(TypedDict):
+    """Keywords of the figure writers that come from the scenario."""
+
+    h_sat: float
+    momentum_unit: str
+    time_unit: str
+
+
+def _figure_units(scenario: Any) -> _FigureUnits:
+    return {
+        "h_sat": float(scenario.h_sat),
+        "momentum_unit": scenario.units.momentum,
+        "time_unit": scenario.units.time,
+    }
+
+
 def write_nominal(out_dir: str | os.PathLike[str], scenario: Any, solution: Any) -> NominalFiles:
     """Write ``nominal.json`` and the nominal figures into ``out_dir`` (overwriting)."""
     out = Path(out_dir)
     data = nominal_json(solution, scenario)
     # figures first: the JSON, written last, marks a complete result directory
-    figs = figures.nominal_figures(
-        solution,
-        out,
-        title=_title(scenario),
-        h_sat=float(scenario.h_sat),
-        momentum_unit=scenario.units.momentum,
-        time_unit=scenario.units.time,
-    )
+    figs = figures.nominal_figures(solution, out, title=_title(scenario), **_figure_units(scenario))
     return NominalFiles(json=atomic_write_json(out / NOMINAL_JSON, data), figures=figs)
 
 
@@ -334,20 +343,10 @@ def write_flight(
             out,
             title=title,
             h_max=float(scenario.h_max),
-            h_sat=float(scenario.h_sat),
-            momentum_unit=scenario.units.momentum,
-            time_unit=scenario.units.time,
             update_times=guided.update_times,
+            **_figure_units(scenario),
         )
-    figs = figures.flight_figures(
-        solution,
-        result,
-        out,
-        title=title,
-        h_sat=float(scenario.h_sat),
-        momentum_unit=scenario.units.momentum,
-        time_unit=scenario.units.time,
-    )
+    figs = figures.flight_figures(solution, result, out, title=title, **_figure_units(scenario))
     figs.update(extra)
     return FlightFiles(json=atomic_write_json(out / FLIGHT_JSON, data), figures=figs)
 

@@ -22,26 +22,22 @@ numbers of ``study.json``, so a figure and the report's table always agree.
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.colors import to_rgb
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from numpy.typing import ArrayLike, NDArray
 
-matplotlib.use("Agg")  # headless: never try to open a window (no pyplot is used anyway)
-
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.colors import to_rgb  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
-from numpy.typing import ArrayLike, NDArray  # noqa: E402
-
-from zpm.campaign.evaluate import MAGNITUDE  # noqa: E402
-from zpm.report.files import atomic_write_bytes  # noqa: E402
+from zpm.campaign.evaluate import MAGNITUDE
+from zpm.report import plotting
+from zpm.report.files import atomic_write_bytes
 
 __all__ = [
     "FAILURE_SUMMARY",
@@ -241,9 +237,9 @@ def plot_factor_peak_momentum(study: Mapping[str, Any], columns: Columns, group:
         raise ValueError("the window campaign is plotted by plot_window_maps")
     spec = axis_spec(study, factor)
     campaigns = _group_campaigns(study, group)
-    fig = Figure(figsize=_PEAK_FIGSIZE, layout="constrained")
-    ax = fig.subplots()
-    fig.suptitle(f"{study['scenario']}: {group_label(study, group)} — peak CMG momentum")
+    fig, ax = plotting.single_axes(
+        _PEAK_FIGSIZE, f"{study['scenario']}: {group_label(study, group)} — peak CMG momentum"
+    )
     lowest, widest = 100.0, 0.0
     for mode, summary in campaigns.items():
         key = campaign_key(group, mode)
@@ -254,27 +250,26 @@ def plot_factor_peak_momentum(study: Mapping[str, Any], columns: Columns, group:
         sat = _column(columns, key, "saturated")
         if x is not None and pct is not None and sat is not None:
             x = spec.scale * x
-            bad = sat > 0.5
-            ax.plot(
-                x[~bad],
-                pct[~bad],
-                marker,
-                linestyle="none",
-                color=colour,
-                markersize=3.6,
-                alpha=0.65,
-                label=f"{label}: not saturated ({int((~bad).sum())})",
-            )
-            ax.plot(
-                x[bad],
-                pct[bad],
-                fail_marker,
-                linestyle="none",
-                color=colour,
-                markersize=9.0,
-                markeredgewidth=1.8,
-                zorder=4,
-                label=f"{label}: saturated = failed ({int(bad.sum())})",
+            plotting.plot_outcomes(
+                ax,
+                x,
+                pct,
+                sat > 0.5,
+                ok=(
+                    marker,
+                    {"linestyle": "none", "color": colour, "markersize": 3.6, "alpha": 0.65},
+                ),
+                failed=(
+                    fail_marker,
+                    {
+                        "linestyle": "none",
+                        "color": colour,
+                        "markersize": 9.0,
+                        "markeredgewidth": 1.8,
+                        "zorder": 4,
+                    },
+                ),
+                prefix=f"{label}: ",
             )
             if pct.size:
                 lowest = min(lowest, float(np.nanmin(pct)))
@@ -296,22 +291,16 @@ def plot_factor_peak_momentum(study: Mapping[str, Any], columns: Columns, group:
                 label=f"{label}: {text}",
             )
             widest = max(widest, spec.scale * value)
-    ax.axhline(100.0, color="firebrick", linewidth=1.2, label="h_sat = 100 % (capacity)")
-    h_max_pct = _h_max_pct(study)
-    if h_max_pct is not None:
-        ax.axhline(
-            h_max_pct,
-            color="tab:brown",
-            linestyle=(0, (6, 3)),
-            linewidth=1.3,
-            label=f"h_max = {h_max_pct:.1f} % of h_sat (design bound)",
-        )
-        lowest = min(lowest, h_max_pct)
-    ax.set_ylim(max(0.0, 5.0 * np.floor((lowest - 5.0) / 5.0)), 104.0)
+    plotting.peak_pct_axis(
+        ax,
+        lowest,
+        _h_max_pct(study),
+        h_sat_colour="firebrick",
+        h_sat_width=1.2,
+        h_max_width=1.3,
+    )
     ax.set_xlim(0.0, 1.04 * widest if widest > 0.0 else None)
     ax.set_xlabel(f"{spec.label} ({spec.unit})")
-    ax.set_ylabel("peak |h| (% of h_sat)")
-    ax.grid(True, alpha=0.3)
     fig.legend(loc="outside lower center", ncols=2, fontsize="small")
     return fig
 
@@ -344,24 +333,13 @@ def plot_window_maps(
         r = _column(columns, key, "rate_mdeg_s")
         sat = _column(columns, key, "saturated")
         if a is not None and r is not None and sat is not None:
-            bad = sat > 0.5
-            ax.plot(
-                a[~bad],
-                r[~bad],
-                "o",
-                color=colour,
-                markersize=3.2,
-                alpha=0.7,
-                label=f"not saturated ({int((~bad).sum())})",
-            )
-            ax.plot(
-                a[bad],
-                r[bad],
-                "x",
-                color="red",
-                markersize=6.0,
-                markeredgewidth=1.5,
-                label=f"saturated = failed ({int(bad.sum())})",
+            plotting.plot_outcomes(
+                ax,
+                a,
+                r,
+                sat > 0.5,
+                ok=("o", {"color": colour, "markersize": 3.2, "alpha": 0.7}),
+                failed=("x", {"color": "red", "markersize": 6.0, "markeredgewidth": 1.5}),
             )
         w = summary.get("window") or {}
         ranges = summary.get("ranges") or {}
@@ -425,9 +403,10 @@ def plot_failure_summary(study: Mapping[str, Any]) -> Figure:
     """Failed samples (% of the campaign) of every campaign, grouped by factor, bars by mode."""
     groups = study_groups(study)
     modes = study_modes(study)
-    fig = Figure(figsize=(max(7.0, 1.25 * len(groups) + 2.0), 4.8), layout="constrained")
-    ax = fig.subplots()
-    fig.suptitle(f"{study['scenario']}: failed samples by campaign and guidance")
+    fig, ax = plotting.single_axes(
+        (max(7.0, 1.25 * len(groups) + 2.0), 4.8),
+        f"{study['scenario']}: failed samples by campaign and guidance",
+    )
     width = 0.8 / max(len(modes), 1)
     centres = np.arange(len(groups), dtype=float)
     for k, mode in enumerate(modes):
@@ -477,9 +456,7 @@ def study_figures(study: Mapping[str, Any], columns: Columns) -> dict[str, Figur
 
 def figure_png(fig: Figure, dpi: int = _DPI) -> bytes:
     """``fig`` rendered as PNG bytes."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return buf.getvalue()
+    return plotting.figure_png(fig, dpi)
 
 
 def study_figure_pngs(
