@@ -6,8 +6,9 @@ times (every 1000 s):
 
 * full correction (interpolate, linearise, assemble, solve, recover
   commands) for NOC and MPC — target ≤ 5 ms median;
-* precomputed-gain update (one matrix–vector product to 500 commands) —
-  target ≤ 50 µs;
+* precomputed-gain update (one matrix–vector product to 100–600 commands)
+  — target ≤ 50 µs; and the same update after 10 ms of idling, with a bare
+  product of the same size for scale (no target: it measures the machine);
 * warm-started re-optimisation — target ≤ 0.2 s;
 * their ratios, with σ/mean and p99 of each;
 * a 250-sample NOC-corrected campaign with updates every 1000 s — target
@@ -54,6 +55,37 @@ def campaign_times(sc: Any, nominal: Any, repeat: int) -> dict[str, Any]:
     return out
 
 
+def idle_gain_updates(sc: Any, nominal: Any, samples: int) -> dict[str, float]:
+    """Gain updates each after 10 ms of idling (how a flight loop would call them).
+
+    Back-to-back repeats (the table) keep caches and the core warm; on a shared
+    VM the first computation after an idle period is several times slower,
+    whatever it is — a bare (10 × 4200) product is measured alongside for scale.
+    """
+    import numpy as np
+
+    from zpm.correction.corrector import Corrector
+
+    gain = Corrector(nominal, sc, "noc").gain(0.0)
+    x = nominal.state_at(0.0)[0][:10] + np.r_[1e-5, 0, 0, 100.0, 0, 0, 0, 0, 0, 0]
+    g = np.ones((10, 4200))
+    v = np.ones(10)
+    upd, bare = [], []
+    for _ in range(samples):
+        time.sleep(0.01)
+        t0 = time.perf_counter()
+        gain.commands(x)
+        upd.append(time.perf_counter() - t0)
+        time.sleep(0.01)
+        t0 = time.perf_counter()
+        v @ g
+        bare.append(time.perf_counter() - t0)
+    return {
+        "gain_update_median_s": statistics.median(upd),
+        "bare_product_median_s": statistics.median(bare),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer cases and repeats")
@@ -77,6 +109,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{st['std_s'] / st['mean_s']:>11.2f} {st['p99_s'] * 1e3:>8.3f}ms {st['count']:>6}"
             f"  {'' if ratio is None else f'{ratio:.2e}':>15}  <= {target * 1e3:g} ms {verdict}"
         )
+    idle = idle_gain_updates(sc, nominal, 20 if args.quick else 100)
+    print(
+        f"after 10 ms idle: NOC gain update (600 commands) {idle['gain_update_median_s'] * 1e6:.0f}"
+        f" us median; a bare (10 x 4200) product {idle['bare_product_median_s'] * 1e6:.0f} us"
+    )
     camp = campaign_times(sc, nominal, 2 if args.quick else 5)
     print(
         f"250-sample attitude campaign: open {camp['open']['median_s']:.2f} s, "
@@ -89,7 +126,14 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"zpm": __version__, "python": sys.version.split()[0]}
     args.out.write_text(
         json.dumps(
-            {"meta": meta, "timing": study, "campaign": camp, "targets_s": TARGETS_S}, indent=1
+            {
+                "meta": meta,
+                "timing": study,
+                "idle": idle,
+                "campaign": camp,
+                "targets_s": TARGETS_S,
+            },
+            indent=1,
         )
     )
     print(f"results: {args.out}")
