@@ -589,7 +589,10 @@ def render_report(
                 f"{timing.get('cases')} perturbed cases × "
                 f"{len(timing.get('update_times_s') or [])} update times, "
                 f"{timing.get('repeats')} repeats for the fast methods; compare "
-                "ratios measured in the same run."
+                "ratios measured in the same run. Each method's first repeat follows "
+                "the other methods' calls and runs with cold caches, so with few "
+                "repeats the medians include it (`make bench` times 5 repeats of 8 "
+                "cases and, separately, updates after idling)."
             ],
             _table(*timing_table(timing)),
         )
