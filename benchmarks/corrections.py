@@ -28,8 +28,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from zpm import __version__, scenario
 from zpm.campaign.runner import build_context, run_campaign
+from zpm.correction.corrector import Corrector
 from zpm.correction.timing import timing_study
 from zpm.nominal import solve
 
@@ -62,10 +65,6 @@ def idle_gain_updates(sc: Any, nominal: Any, samples: int) -> dict[str, float]:
     VM the first computation after an idle period is several times slower,
     whatever it is — a bare (10 × 4200) product is measured alongside for scale.
     """
-    import numpy as np
-
-    from zpm.correction.corrector import Corrector
-
     gain = Corrector(nominal, sc, "noc").gain(0.0)
     x = nominal.state_at(0.0)[0][:10] + np.r_[1e-5, 0, 0, 100.0, 0, 0, 0, 0, 0, 0]
     g = np.ones((10, 4200))

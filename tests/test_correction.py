@@ -390,9 +390,10 @@ def test_linearisation_buffer_evaluation_matches_casadi_call(
     x, u, lam, mu = lin_mod.scaled_nominal(nominal12_s, iss12, t)
     params = scaled_parameters(iss12, "slack")
     fn = lin_mod._derivatives()
+    buffered = lin_mod._evaluator(t.size)(x, u, lam, mu, params)
     for k in range(t.size):
         col = np.asarray(fn(x[k], u[k], lam[k], mu[k], params)).ravel()
-        np.testing.assert_allclose(lin_mod._evaluator(t.size)(x, u, lam, mu, params)[k], col)
+        np.testing.assert_allclose(buffered[k], col)
     results: dict[int, np.ndarray] = {}
 
     def work(i: int) -> None:

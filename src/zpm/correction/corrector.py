@@ -152,6 +152,14 @@ def _state_error(x_star: FloatArray, x: FloatArray, h_max: float, units: FloatAr
     return dx
 
 
+def _measured_state(x_meas: ArrayLike) -> FloatArray:
+    """A measured ``[ω, h, q]`` as 10 floats; a clear error otherwise."""
+    x = np.asarray(x_meas, dtype=float)
+    if x.shape != (10,) or not np.isfinite(x).all():
+        raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
+    return x
+
+
 def measured_error(
     nominal: Solution,
     scenario: Any,
@@ -165,9 +173,7 @@ def measured_error(
     slack part from the measured momentum, ``a = √(2(h_max² − |h|²))``
     (zero when ``|h| ≥ h_max``).  ``units`` defaults to :func:`error_units`.
     """
-    x = np.asarray(x_meas, dtype=float)
-    if x.shape != (10,) or not np.all(np.isfinite(x)):
-        raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
+    x = _measured_state(x_meas)
     units = error_units(scenario) if units is None else units
     return _state_error(nominal.state_at(t_c)[0], x, float(scenario.h_max), units)
 
@@ -418,9 +424,7 @@ class CommandGain:
 
     def for_state(self, x_meas: ArrayLike) -> Commands:
         """Commands for one measured ``[ω, h, q]`` (the flight-software update)."""
-        x = np.asarray(x_meas, dtype=float)
-        if x.shape != (10,) or not np.isfinite(x).all():
-            raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
+        x = _measured_state(x_meas)
         out = _state_error(self.x_star_c, x, self.h_max, self.units) @ self.gain
         out += self._base
         m = self.times.size
