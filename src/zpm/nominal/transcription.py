@@ -270,16 +270,25 @@ class Transcription:
         self._lbg = np.concatenate(lbg)
         self._ubg = np.concatenate(ubg)
         self._options = {**_IPOPT_COMMON, **(ipopt_options or {})}
-        self._solvers: dict[bool, ca.Function] = {}
+        self._solvers: dict[tuple[bool, int | None, float | None], ca.Function] = {}
         self._solver(warm=False)
         self.build_time_s = time.perf_counter() - t_build
 
-    def _solver(self, warm: bool) -> ca.Function:
-        if warm not in self._solvers:
+    def _solver(
+        self, warm: bool, max_iter: int | None = None, max_wall_time_s: float | None = None
+    ) -> ca.Function:
+        """IPOPT on this NLP; one instance per (warm start, iteration cap, wall-time budget)."""
+        key = (warm, max_iter, max_wall_time_s)
+        if key not in self._solvers:
             ipopt = {**self._options, **(_IPOPT_WARM if warm else {})}
+            if max_iter is not None:
+                ipopt["max_iter"] = int(max_iter)
+            if max_wall_time_s is not None:
+                ipopt["max_wall_time"] = float(max_wall_time_s)
             opts: dict[str, Any] = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
-            self._solvers[warm] = ca.nlpsol("lgl_nlp", "ipopt", self._nlp, opts)
-        return self._solvers[warm]
+            opts["expand"] = True  # SX: the constraint Jacobian evaluates ~60x faster than MX
+            self._solvers[key] = ca.nlpsol("lgl_nlp", "ipopt", self._nlp, opts)
+        return self._solvers[key]
 
     @property
     def n_decision(self) -> int:
@@ -343,12 +352,18 @@ class Transcription:
         controls_guess: FloatArray,
         warm: NLPResult | None = None,
         free_guess: FloatArray | None = None,
+        max_iter: int | None = None,
+        max_wall_time_s: float | None = None,
     ) -> NLPResult:
         """Solve the NLP for parameters ``params`` on a horizon of length ``duration``.
 
         ``warm`` (a previous result of this transcription) supplies the
         multipliers and switches IPOPT to its warm-start initialisation;
         the primal guess is always ``states_guess`` / ``controls_guess``.
+        ``max_iter`` and ``max_wall_time_s`` cap IPOPT's iterations and wall
+        time (IPOPT's own ``max_iter`` and ``max_wall_time``); a capped solve
+        that stops early reports ``Maximum_Iterations_Exceeded`` or
+        ``Maximum_WallTime_Exceeded`` and is not a success.
         Returns the result whatever the solver status; callers check
         ``success`` (see :func:`require_success`).
         """
@@ -359,7 +374,7 @@ class Transcription:
         if warm is not None:
             args["lam_g0"] = warm.multipliers
             args["lam_x0"] = warm.bound_multipliers
-        solver = self._solver(warm=warm is not None)
+        solver = self._solver(warm is not None, max_iter, max_wall_time_s)
         t0 = time.perf_counter()
         sol = solver(**args)
         elapsed = time.perf_counter() - t0
