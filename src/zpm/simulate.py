@@ -530,6 +530,7 @@ class BatchResult:
     #: plan), the number of plans refused or failed, the last model-error estimate
     planned_peak: FloatArray | None = None
     updates_refused: FloatArray | None = None
+    updates_fallback: FloatArray | None = None  # reopt: correction flown for a failed solve
     estimate_delta_inertia: FloatArray | None = None
     estimate_bias_torque: FloatArray | None = None
 

@@ -40,9 +40,10 @@ from zpm.nominal import Solution, solve
 #: is judged against); re-optimisation campaigns fly ``reopt_samples`` samples.
 GUIDANCE_MODES = GUIDANCE
 REFERENCE_SAMPLES = 250
-#: Re-optimisation flies one full NLP solve per sample and update (seconds each on
-#: 13A.1): its campaigns run with this many samples unless told otherwise.
-DEFAULT_REOPT_SAMPLES = 10
+#: Re-optimisation flies one capped NLP solve per sample and update, sample by
+#: sample: its campaigns fly the full sample count (``None``) unless told to fly
+#: fewer, which the report then says.
+DEFAULT_REOPT_SAMPLES: int | None = None
 
 
 @dataclass(frozen=True)

@@ -85,6 +85,10 @@ def summarize(
     refused = np.asarray(columns.get("updates_refused", np.full(n, np.nan)), dtype=float)
     if n and np.isfinite(refused).any():
         out["updates_refused"] = int(np.nansum(refused))
+    fallback = np.asarray(columns.get("updates_fallback", np.full(n, np.nan)), dtype=float)
+    if n and np.isfinite(fallback).any():
+        out["updates_fallback"] = int(np.nansum(fallback))
+        out["samples_with_fallback"] = int(np.sum(fallback > 0))
     for col in ("estimate_inertia_error", "estimate_bias_error"):
         vals = np.asarray(columns.get(col, np.full(n, np.nan)), dtype=float)
         if n and np.isfinite(vals).any():

@@ -32,7 +32,8 @@ COLUMNS = (
     "attitude_deg", "rate_mdeg_s", "momentum_norm", "inertia_frac", "bias_norm",
     "peak_momentum", "peak_momentum_pct", "saturated", "saturation_time_s",
     "attitude_error_deg", "rate_error_mdeg_s", "momentum_error",
-    "planned_peak_momentum", "updates_refused", "estimate_inertia_error", "estimate_bias_error",
+    "planned_peak_momentum", "updates_refused", "updates_fallback",
+    "estimate_inertia_error", "estimate_bias_error",
 )  # fmt: skip
 
 #: The perturbation-magnitude column(s) each factor is judged by (docs/method.md §8).
@@ -70,20 +71,28 @@ class CampaignContext:
     guidance: str = "open"
     update_interval_s: float | None = None
     updates: tuple[Any, ...] = ()
-    #: for "reopt": the scenario and formulation-S nominal to re-optimise from
-    reopt_problem: tuple[Any, Any] | None = None
+    #: for "reopt": the scenario and formulation-S nominal to re-optimise from, the
+    #: fallback correction (grids prepared) and the expected flight at the update times
+    reopt_problem: tuple[Any, ...] | None = None
 
 
 def _fly_reoptimised(
     ctx: CampaignContext, x0: FloatArray, j_plant: FloatArray, bias: FloatArray
 ) -> BatchResult:
-    """The re-optimisation benchmark, one adaptive single run per sample (slow by design)."""
+    """Re-optimisation guidance, one adaptive single run per sample (docs/method.md §7.4).
+
+    Each update is capped at :data:`~zpm.correction.reopt.DEFAULT_MAX_ITER`
+    IPOPT iterations and has no wall-time budget, so a sample flies the same
+    whatever the machine's load; a re-optimisation that does not converge flies the bound-aware
+    correction and is counted in ``updates_fallback``.
+    """
+    from zpm.correction import reopt
     from zpm.correction.guidance import fly_guided
     from zpm.dynamics import PlantModel
 
     assert ctx.reopt_problem is not None
-    scenario, nominal = ctx.reopt_problem
-    rows = []
+    scenario, nominal, fallback, reference = ctx.reopt_problem
+    rows, planned, refused, fallbacks = [], [], [], []
     for x, j, b in zip(x0, j_plant, bias, strict=True):
         plant = PlantModel(
             inertia=ctx.inertia,
@@ -92,9 +101,18 @@ def _fly_reoptimised(
             inertia_error=j - ctx.inertia,
             bias_torque=b,
         )
-        rows.append(
-            fly_guided(scenario, nominal, "reopt", ctx.update_interval_s, x0=x, plant=plant).flight
+        law = reopt.Reoptimiser(
+            scenario, nominal, fallback, max_iter=reopt.DEFAULT_MAX_ITER, time_budget_s=None
         )
+        flight = fly_guided(
+            scenario, nominal, "reopt", ctx.update_interval_s, x0=x, plant=plant,
+            reoptimiser=law, reference=reference,
+        )  # fmt: skip
+        rows.append(flight.flight)
+        peaks = [u.planned_peak for u in flight.updates if u.planned_peak is not None]
+        planned.append(max(peaks) if peaks else np.nan)
+        refused.append(sum(not u.ok for u in flight.updates))
+        fallbacks.append(sum(u.fallback for u in flight.updates))
     return BatchResult(
         h_sat=ctx.h_sat,
         peak_momentum=np.array([r.peak_momentum for r in rows]),
@@ -107,6 +125,9 @@ def _fly_reoptimised(
         rate_error=np.array([r.rate_error for r in rows]),
         momentum_error=np.array([r.momentum_error for r in rows]),
         step_s=0.0,
+        planned_peak=np.array(planned, dtype=float),
+        updates_refused=np.array(refused, dtype=float),
+        updates_fallback=np.array(fallbacks, dtype=float),
     )
 
 
@@ -181,6 +202,8 @@ def _guidance_columns(
 
     ``planned_peak_momentum``: the largest peak |h| any update planned;
     ``updates_refused``: plans refused or failed (previous commands kept);
+    ``updates_fallback``: re-optimisations not converged within their cap, the
+    bound-aware correction flown instead (``reopt`` only);
     ``estimate_inertia_error``: largest element of the last estimated minus the true
     inertia error, relative to the mean principal moment; ``estimate_bias_error``:
     norm of the last estimated minus the true bias torque (torque unit).
@@ -190,6 +213,7 @@ def _guidance_columns(
     out = {
         "planned_peak_momentum": nan if res.planned_peak is None else res.planned_peak,
         "updates_refused": nan if res.updates_refused is None else res.updates_refused,
+        "updates_fallback": nan if res.updates_fallback is None else res.updates_fallback,
         "estimate_inertia_error": nan,
         "estimate_bias_error": nan,
     }

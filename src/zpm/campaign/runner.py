@@ -218,7 +218,7 @@ def _guidance(
     update_interval: float | None,
     command_interval: float,
     step_s: float = DEFAULT_BATCH_STEP_S,
-) -> tuple[tuple[Any, ...], tuple[Any, Any] | None]:
+) -> tuple[tuple[Any, ...], tuple[Any, ...] | None]:
     """Batch updates (linear laws: precomputed gains; bounded: per-sample solves) or reopt."""
     if guidance not in GUIDANCE:
         raise CampaignError(
@@ -245,14 +245,19 @@ def _guidance(
         schedule = update_schedule(scenario.t0, scenario.tf, update_interval)
     except CorrectionError as err:
         raise CampaignError(f"update_interval: {err}") from None
-    if guidance == "reopt":
-        return (), (scenario, nominal)
     step = command_interval
     times = scenario.t0 + step * np.arange(int(np.ceil((scenario.tf - scenario.t0) / step - 1e-9)))
     reference = None
     if guidance not in THESIS_MODES:
         nominal_cmds = control.nominal_commands(nominal, scenario.inertia, scenario.kd, step)
-        reference = expected_flight(scenario, nominal_cmds, schedule, step_s)
+        # reopt flies each sample with the adaptive single run: its reference is that run's
+        reference = expected_flight(
+            scenario, nominal_cmds, schedule, None if guidance == "reopt" else step_s
+        )
+    if guidance == "reopt":  # the fallback correction, its grids built once for every worker
+        fallback = BoundedCorrector(nominal, scenario)
+        fallback.prepare(schedule)
+        return (), (scenario, nominal, fallback, reference)
     updates: list[Any] = []
     if guidance == "bounded":
         bounded = BoundedCorrector(nominal, scenario)

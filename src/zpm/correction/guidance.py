@@ -14,8 +14,11 @@ corrected trajectory.  Guidance modes (:data:`GUIDANCE`):
   (:mod:`zpm.correction.bounded`): momentum bound at every node, soft
   terminal, the model error estimated from the flight so far
   (:mod:`zpm.correction.estimate`) fed into its dynamics;
-* ``reopt`` — the benchmark: a full re-optimisation of formulation S from
-  the measured state, warm-started from the nominal;
+* ``reopt`` — re-optimisation of formulation S from the measured state with
+  bounded latency (:mod:`zpm.correction.reopt`): warm-started from the
+  bound-aware correction's trajectory and the latest optimal plan's
+  multipliers, capped in iterations and wall time, and the correction's
+  plan flown (and reported as a fallback) when it does not converge;
 * ``noc-thesis`` / ``mpc-thesis`` — the thesis's exact laws, the error
   measured against the nominal itself (reference variants).
 
@@ -48,9 +51,10 @@ from zpm.correction.corrector import (
 from zpm.correction.estimate import DEFAULT_WINDOW_S, ModelError, estimate_flight
 from zpm.correction.laws import CorrectionError
 from zpm.correction.reference import expected_flight
+from zpm.correction.reopt import Reoptimiser
 from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
-from zpm.nominal import ConvergenceError, Solution, solve
+from zpm.nominal import ConvergenceError, Solution
 from zpm.simulate import SimulationResult, Target, final_errors, simulate
 
 FloatArray = NDArray[np.float64]
@@ -63,7 +67,9 @@ class Update:
     ``planned_peak`` is the largest ``|h|`` of the plan at its nodes (momentum
     unit; ``None`` when nothing was planned or precomputed gains gave the
     commands), ``flown_peak`` the largest ``|h|`` flown from this update to
-    the next; ``estimate`` the model error the plan used (``bounded``).
+    the next; ``estimate`` the model error the plan used (``bounded``,
+    ``reopt``'s correction); ``fallback`` is true when a re-optimisation
+    did not converge in its budget and the correction's plan flew instead.
     """
 
     time_s: float
@@ -74,11 +80,13 @@ class Update:
     planned_peak: float | None = None
     flown_peak: float | None = None
     estimate: ModelError | None = None
+    fallback: bool = False
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "time_s": self.time_s,
             "ok": self.ok,
+            "fallback": self.fallback,
             "message": self.message,
             "compute_time_s": self.compute_time_s,
             "planned_peak_momentum": self.planned_peak,
@@ -125,6 +133,9 @@ class GuidedFlight:
                 "updates_failed": [
                     {"time_s": u.time_s, "message": u.message} for u in self.updates if not u.ok
                 ],
+                "updates_fallback": [
+                    {"time_s": u.time_s, "message": u.message} for u in self.updates if u.fallback
+                ],
                 "correction_compute_time": self.timing_summary(),
                 "updates": [u.summary() for u in self.updates],
             }
@@ -157,14 +168,6 @@ def update_schedule(t0: float, tf: float, interval: float | None) -> FloatArray:
     return command_times(t0, tf, interval)
 
 
-def _reoptimise(nominal: Solution, scenario: Any, t_c: float, x: FloatArray) -> Solution:
-    from zpm.scenario import BoundaryState
-
-    start = BoundaryState(omega=x[0:3], momentum=x[3:6], quaternion=x[6:10])
-    tail = dataclasses.replace(scenario, t0=float(t_c), initial=start)
-    return solve(tail, "slack", warm_start=nominal)  # on the scenario's own mesh
-
-
 def fly_guided(
     scenario: Any,
     nominal: Solution,
@@ -178,6 +181,8 @@ def fly_guided(
     solver: str = "fast",
     gains: dict[float, Any] | None = None,
     bounded: BoundedCorrector | None = None,
+    reoptimiser: Reoptimiser | None = None,
+    reference: FloatArray | None = None,
 ) -> GuidedFlight:
     """Fly ``nominal`` (formulation S) in the plant with guidance updates (docs/method.md §7.4).
 
@@ -186,7 +191,11 @@ def fly_guided(
     flight-software mode of the linear laws: an update is then a
     matrix–vector product (:meth:`PrecomputedGain.commands`).  ``bounded``
     optionally supplies a configured :class:`BoundedCorrector` (default
-    weights otherwise).  A correction that fails (inconsistent linear
+    weights otherwise), ``reoptimiser`` a configured :class:`Reoptimiser`
+    (iteration cap, time budget; a fresh one, warm-started from ``nominal``,
+    otherwise); ``reference`` the expected flight at the update times
+    (:func:`~zpm.correction.reference.expected_flight` of the nominal
+    commands; computed when ``None``).  A correction that fails (inconsistent linear
     problem, convex solve not converged, non-convergent re-optimisation,
     measured momentum outside what the scenario admits) is recorded in the
     update list and not flown: the previous commands stay.
@@ -209,17 +218,28 @@ def fly_guided(
     x = scenario.initial.vector() if x0 is None else np.asarray(x0, dtype=float).copy()
     t0, tf = nominal.t0, nominal.tf
     updates: list[Update] = []
-    law: Corrector | BoundedCorrector | None = None
+    law: Corrector | BoundedCorrector | Reoptimiser | None = None
     if guidance in LINEAR_LAWS:
         law = Corrector(nominal, scenario, LINEAR_LAWS[guidance], q=q, r=r, solver=solver)
     elif gains is not None:
         raise CorrectionError("precomputed gains apply to the linear laws (noc, mpc) only")
     if guidance == "bounded":
         law = bounded if bounded is not None else BoundedCorrector(nominal, scenario)
+    if guidance == "reopt":
+        law = reoptimiser
+        if law is None:
+            corrector = bounded if bounded is not None else BoundedCorrector(nominal, scenario)
+            law = Reoptimiser(scenario, nominal, corrector)
     schedule = update_schedule(t0, tf, update_interval) if guidance != "open" else np.array([])
-    reference: FloatArray | None = None
-    if guidance in ("noc", "mpc", "bounded") and schedule.size:
+    if guidance not in ("noc", "mpc", "bounded", "reopt") or not schedule.size:
+        reference = None
+    elif reference is None:
         reference = expected_flight(scenario, commands, schedule)
+    elif np.shape(reference) != (schedule.size, 10):
+        raise CorrectionError(
+            f"reference must hold one state [ω, h, q] per update time ({schedule.size} × 10), "
+            f"got shape {np.shape(reference)}"
+        )
     stops = np.concatenate([schedule[schedule > t0], [tf]])
     pieces: list[SimulationResult] = []
     t_now = t0
@@ -230,7 +250,7 @@ def fly_guided(
             if reference is not None:
                 ref = reference[int(np.argmin(np.abs(schedule - t_now)))]
             estimate = None
-            if guidance == "bounded" and pieces:
+            if guidance in ("bounded", "reopt") and pieces:
                 history = _join(pieces, target, interval)
                 estimate = estimate_flight(
                     history.times, history.states, scenario.inertia, scenario.orbit_rate,
@@ -268,7 +288,7 @@ def fly_guided(
 
 def _update(
     guidance: str,
-    law: Corrector | BoundedCorrector | None,
+    law: Corrector | BoundedCorrector | Reoptimiser | None,
     gains: dict[float, Any] | None,
     nominal: Solution,
     scenario: Any,
@@ -281,12 +301,8 @@ def _update(
     started = time.perf_counter()
     times = np.concatenate([[t_c], grid[grid > t_c + 1e-9]])
     try:
-        if guidance == "reopt":
-            sol = _reoptimise(nominal, scenario, t_c, x)
-            x_new = sol.state_at(times)
-            new = _commands_from(times, x_new, sol.control_at(times), scenario)
-            peak = float(sol.peak_momentum)
-            return Update(t_c, time.perf_counter() - started, True, "ok", sol, peak), new
+        if isinstance(law, Reoptimiser):
+            return _reoptimised(law, scenario, t_c, x, times, reference, estimate)
         if isinstance(law, BoundedCorrector):
             plan = law.correct(t_c, x, reference=reference, error=estimate)
             corr = plan.correction
@@ -329,6 +345,35 @@ def _update(
     except (CorrectionError, ConvergenceError, ValueError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         return Update(t_c, time.perf_counter() - started, False, msg, None), None
+
+
+def _reoptimised(
+    law: Reoptimiser,
+    scenario: Any,
+    t_c: float,
+    x: FloatArray,
+    times: FloatArray,
+    reference: FloatArray | None,
+    estimate: ModelError | None,
+) -> tuple[Update, Commands | None]:
+    """A ``reopt`` update: the re-optimised plan, else the correction's, else none."""
+    out = law.update(t_c, x, reference=reference, estimate=estimate)
+    if isinstance(out.plan, Solution):
+        sol = out.plan
+        new = _commands_from(times, sol.state_at(times), sol.control_at(times), scenario)
+        return Update(t_c, out.compute_time_s, True, "ok", sol, out.planned_peak), new
+    if out.plan is None:
+        msg = (
+            f"re-optimisation failed ({out.reason}) and so did the correction "
+            f"({out.correction_message}); previous commands kept"
+        )
+        return Update(t_c, out.compute_time_s, False, msg, None, None, None, estimate), None
+    corr = out.plan.correction
+    msg = f"re-optimisation not flown ({out.reason}); bound-aware correction flown"
+    return (
+        Update(t_c, out.compute_time_s, True, msg, corr, out.planned_peak, None, estimate, True),
+        corr.commands(times, scenario.inertia, scenario.kd),
+    )
 
 
 def _refused(peak: float, scenario: Any) -> str:

@@ -9,8 +9,13 @@ same measured states:
   precomputed for that update time (the precomputation is timed apart);
 * ``bounded`` — the bound-aware convex correction (grid set-up of an update time
   is timed apart, as it is shared by every state measured then), commands included;
-* ``reopt`` — a full re-optimisation of formulation S from the measured
-  state, warm-started from the nominal.
+* ``reopt`` — the real-time re-optimisation update of
+  :mod:`zpm.correction.reopt`: the bound-aware correction, then formulation S
+  from the measured state warm-started from it and the nominal's
+  multipliers, capped at ``max_iter`` iterations and ``time_budget_s`` of
+  wall time; when it does not converge the correction is the update (a
+  *fallback*, counted in ``fallbacks``).  Its time is the whole update's.
+  ``failures`` counts updates that produced nothing to fly.
 
 Times are wall-clock on this machine, single-threaded Python; compare
 them as ratios measured in the same run.
@@ -18,7 +23,6 @@ them as ratios measured in the same run.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Any
 
@@ -29,7 +33,8 @@ from zpm.correction.bounded import BoundedCorrector
 from zpm.correction.corrector import Corrector
 from zpm.correction.guidance import DEFAULT_UPDATE_INTERVAL_S, timing_stats, update_schedule
 from zpm.correction.laws import CorrectionError
-from zpm.nominal import ConvergenceError, Solution, solve
+from zpm.correction.reopt import DEFAULT_MAX_ITER, DEFAULT_TIME_BUDGET_S, Reoptimiser
+from zpm.nominal import Solution
 
 METHODS = ("noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt")
 
@@ -65,15 +70,16 @@ def timing_study(
     update_interval: float = DEFAULT_UPDATE_INTERVAL_S,
     repeats: int = 3,
     methods: tuple[str, ...] = METHODS,
+    max_iter: int | None = DEFAULT_MAX_ITER,
+    time_budget_s: float | None = DEFAULT_TIME_BUDGET_S,
 ) -> dict[str, Any]:
     """Compute-time statistics per method (mean, std, p99, median, count).
 
     Each (case, update time) is timed ``repeats`` times for the fast methods
-    and once for ``reopt``.  Also returns the gain precomputation times and
-    the ratios of the medians to ``reopt``'s.
+    and once for ``reopt`` (``max_iter``, ``time_budget_s``: its caps).  Also
+    returns the gain precomputation times and the ratios of the medians to
+    ``reopt``'s.
     """
-    from zpm.scenario import BoundaryState
-
     times = update_schedule(nominal.t0, nominal.tf, update_interval)
     states = measured_states(scenario, nominal, times, cases, seed)
     samples: dict[str, list[float]] = {m: [] for m in methods}
@@ -83,6 +89,10 @@ def timing_study(
     for corr in correctors.values():
         corr.correct(float(times[0]), states[0, 0])  # warm caches before timing
     bounded = BoundedCorrector(nominal, scenario)
+    reopt = Reoptimiser(scenario, nominal, bounded, max_iter=max_iter, time_budget_s=time_budget_s)
+    fallbacks: list[dict[str, Any]] = []
+    if "reopt" in methods:  # build the capped IPOPT instance before timing
+        reopt.update(float(times[0]), states[0, 0])
     command_times = np.arange(float(times[0]), nominal.tf, float(scenario.command_interval))
     for k, t_c in enumerate(times):
         if "bounded" in methods:
@@ -124,15 +134,14 @@ def timing_study(
                     plan.correction.commands(cmd_times, scenario.inertia, scenario.kd)
                     samples["bounded"].append(time.perf_counter() - t0)
             if "reopt" in methods:
-                t0 = time.perf_counter()
-                try:  # a measured |h| ≥ h_max has no formulation-S start: a failure
-                    start = BoundaryState(omega=x[0:3], momentum=x[3:6], quaternion=x[6:10])
-                    tail = dataclasses.replace(scenario, t0=float(t_c), initial=start)
-                    solve(tail, "slack", warm_start=nominal)
-                except (ConvergenceError, ValueError):
+                reopt.latest = nominal  # every case is timed from the same plan on hand
+                out = reopt.update(float(t_c), x)
+                if out.plan is None:
                     failures["reopt"] += 1
                     continue
-                samples["reopt"].append(time.perf_counter() - t0)
+                if out.fallback:
+                    fallbacks.append({"time_s": float(t_c), "case": c, "reason": out.reason})
+                samples["reopt"].append(out.compute_time_s)
     stats = {m: timing_stats(samples[m]) for m in methods}
     ratios = {}
     reopt_median = stats.get("reopt", {}).get("median_s")
@@ -151,4 +160,25 @@ def timing_study(
         "gain_precompute": {m: timing_stats(v) for m, v in precompute.items() if v},
         "ratio_to_reopt_median": ratios,
         "failures": failures,
+        "reopt": {
+            "max_iter": max_iter,
+            "time_budget_s": time_budget_s,
+            "fallbacks": len(fallbacks),
+            "fallback_reasons": _reasons(fallbacks),
+        },
     }
+
+
+def _reasons(fallbacks: list[dict[str, Any]]) -> dict[str, int]:
+    """Fallback counts by cause: IPOPT's status, a refused result, or no start."""
+    out: dict[str, int] = {}
+    for f in fallbacks:
+        text = f["reason"]
+        if "not re-optimised" in text:
+            key = "measured |h| >= h_max"
+        elif "violates" in text:
+            key = "result refused by the checks"
+        else:
+            key = text.split(":")[-1].split(" after ")[0].strip() or text
+        out[key] = out.get(key, 0) + 1
+    return out

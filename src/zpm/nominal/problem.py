@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import casadi as ca
 import numpy as np
@@ -168,6 +168,30 @@ def default_guess(
     return states, u
 
 
+class Trajectory(Protocol):
+    """A state and control history: what :func:`solve` accepts as a primal ``guess``."""
+
+    def state_at(self, t: FloatArray) -> FloatArray: ...
+
+    def control_at(self, t: FloatArray) -> FloatArray: ...
+
+
+def _primal_guess(
+    guess: Trajectory, scenario: Scenario, formulation: str, grid: Mesh, sc: Scales
+) -> tuple[FloatArray, FloatArray]:
+    """``guess`` at the mesh nodes, scaled; S's slack and its rate rebuilt from ``h``."""
+    t = grid.times(scenario.t0, scenario.tf)
+    x = np.array(guess.state_at(t), dtype=float)[:, :10]
+    u = np.array(guess.control_at(t), dtype=float)[:, :3]
+    x[:, 6:10] = attitude.normalize(x[:, 6:10])
+    if formulation == "slack":
+        a = initial_slack(x[:, 3:6], scenario.h_max)
+        ua = _derivative(grid, a, scenario.t0, scenario.tf)
+        x = np.hstack([x, a[:, None]])
+        u = np.hstack([u, ua[:, None]])
+    return x / sc.state(formulation), u / sc.control(formulation)
+
+
 def _warm_guess(
     warm: Solution,
     scenario: Scenario,
@@ -228,6 +252,9 @@ def solve(
     order: int | None = None,
     warm_start: Solution | None = None,
     mesh: Mesh | None = None,
+    guess: Trajectory | None = None,
+    max_iter: int | None = None,
+    time_budget_s: float | None = None,
 ) -> Solution:
     """Optimal nominal maneuver of ``scenario`` (docs/method.md §5).
 
@@ -243,6 +270,16 @@ def solve(
     warm_start : a previous solution of the same formulation (any mesh or
         horizon); its states, controls, costates and multipliers seed IPOPT
     mesh : a multi-segment mesh (:func:`zpm.lgl.mesh`) instead of ``order``
+    guess : a trajectory on ``[t0, tf]`` (anything with ``state_at`` and
+        ``control_at``, e.g. a :class:`~zpm.correction.corrector.Correction`)
+        that replaces ``warm_start``'s states and controls as the primal
+        guess; ``warm_start`` still supplies the multipliers.  Formulation
+        S's slack is recomputed from the guess's ``h``.
+    max_iter, time_budget_s : cap IPOPT's iterations and wall time (s); a
+        solve stopped by either raises :class:`ConvergenceError` with IPOPT's
+        status (``Maximum_Iterations_Exceeded``, ``Maximum_WallTime_Exceeded``).
+        The budget is IPOPT's: interpolating the guess and checking the
+        result come on top (a few ms).
 
     Raises
     ------
@@ -289,9 +326,26 @@ def solve(
         us = us / sc.control(formulation)
     else:
         xs, us, dual = _warm_guess(warm_start, scenario, formulation, tr, sc, duration)
+    if guess is not None:
+        xs, us = _primal_guess(guess, scenario, formulation, grid, sc)
     if warm_start is not None and warm_start.gamma is not None and peak:
         free_guess = np.array([warm_start.gamma / sc.momentum**2])
-    result = require_success(tr.solve(params, duration, xs, us, warm=dual, free_guess=free_guess))
+    if max_iter is not None and not (isinstance(max_iter, int) and max_iter > 0):
+        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
+    if time_budget_s is not None and not (np.isfinite(time_budget_s) and time_budget_s > 0.0):
+        raise ValueError(f"time_budget_s must be a positive number of seconds, got {time_budget_s}")
+    result = require_success(
+        tr.solve(
+            params,
+            duration,
+            xs,
+            us,
+            warm=dual,
+            free_guess=free_guess,
+            max_iter=max_iter,
+            max_wall_time_s=time_budget_s,
+        )  # fmt: skip
+    )
     elapsed = time.perf_counter() - t_start
     sol = _to_solution(scenario, formulation, grid, sc, params, result, elapsed)
     return verify.check(scenario, sol)

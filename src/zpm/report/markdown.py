@@ -284,6 +284,20 @@ _TIMING_NAMES = {
 }
 
 
+def _reopt_name(timing: Mapping[str, Any]) -> str:
+    """The re-optimisation row's label: its caps and how many updates fell back."""
+    info = timing.get("reopt")
+    if not isinstance(info, Mapping):
+        return _TIMING_NAMES["reopt"]
+    caps = []
+    if info.get("max_iter") is not None:
+        caps.append(f"<= {info['max_iter']} iterations")
+    if info.get("time_budget_s") is not None:
+        caps.append(f"<= {float(info['time_budget_s']):g} s")
+    cap = ", ".join(caps) if caps else "uncapped"
+    return f"re-optimisation ({cap}; {info.get('fallbacks', 0)} fell back to bound-aware)"
+
+
 def timing_table(timing: Mapping[str, Any]) -> tuple[list[str], list[list[str]]]:
     """Header and rows of a :func:`zpm.correction.timing.timing_study` result."""
     rows = []
@@ -294,7 +308,7 @@ def timing_table(timing: Mapping[str, Any]) -> tuple[list[str], list[list[str]]]
         ratio = ratios.get(method)
         rows.append(
             [
-                _TIMING_NAMES.get(method, method),
+                _reopt_name(timing) if method == "reopt" else _TIMING_NAMES.get(method, method),
                 _ms(st.get("median_s")),
                 _ms(mean),
                 cv,

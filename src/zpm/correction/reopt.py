@@ -1,0 +1,209 @@
+"""Re-optimisation with bounded latency and a correction to fall back on (docs/method.md §7.4).
+
+A guidance update in mode ``reopt`` solves formulation S again on
+``[t_c, t_f]`` from the measured state.  For this to fly in real time it
+must always return something within a known time, so each update:
+
+1. computes the bound-aware correction (:mod:`zpm.correction.bounded`,
+   a few ms) about the plan being flown — the nominal until a
+   re-optimisation has converged, the latest converged re-optimisation
+   after that: the plan on hand, and the fallback.  (A correction about the
+   original nominal is no fallback once re-optimised plans have taken the
+   flight away from it: measured on 13A.1, a rate error of 6 mdeg/s, the
+   nominal's correction at 3000 s planned a peak of 18,806 ft·lbf·s after
+   two re-optimised segments, and the flight saturated.)  The error is
+   measured against the expected flight of the nominal's commands while
+   the nominal flies (:mod:`zpm.correction.reference`), against the
+   re-optimised plan itself afterwards;
+2. re-optimises, warm-started from the best plan on hand — the primal
+   guess is the correction's trajectory (it starts at the measured state),
+   the multipliers are those of the latest optimal plan (the previous
+   re-optimisation when it converged, else the nominal);
+3. caps IPOPT at :attr:`Reoptimiser.max_iter` iterations and
+   :attr:`Reoptimiser.time_budget_s` seconds of wall time;
+4. flies the re-optimised plan when IPOPT converged and the plan passed
+   :mod:`zpm.nominal.verify`, else the correction's plan, and reports the
+   fallback with the reason (IPOPT's status, the violated condition, or a
+   measured ``|h| ≥ h_max``, from which formulation S has no start).
+
+Only when the correction fails too are the previous commands kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zpm.correction.bounded import BoundedCorrector, BoundedPlan
+from zpm.correction.estimate import ModelError
+from zpm.correction.laws import CorrectionError
+from zpm.nominal import ConvergenceError, Solution, solve
+
+FloatArray = NDArray[np.float64]
+
+#: IPOPT iteration cap of a real-time re-optimisation.  Measured (``zpm timing``
+#: states, 5 cases × every 1000 s, warm from the correction): the solves that
+#: converge take 4–6 iterations on 12A.1 (26 of 30) and 4–9 on 13A.1 (33 of
+#: 60); the others end infeasible or refused after 8–500 iterations and up
+#: to 38 s.  Twelve iterations lose none that converge.
+DEFAULT_MAX_ITER = 12
+#: IPOPT wall-time budget of a real-time re-optimisation (s); campaigns leave
+#: it out (``None``) so that a flight does not depend on the machine's load,
+#: and rely on the iteration cap alone
+DEFAULT_TIME_BUDGET_S = 0.25
+
+
+@dataclass(frozen=True)
+class ReoptOutcome:
+    """One re-optimisation update: the plan to fly and how it was obtained.
+
+    ``plan`` is the re-optimised :class:`Solution` (``fallback`` false) or
+    the correction's plan (``fallback`` true); ``None`` when both failed.
+    ``reason`` says why the re-optimisation was not flown (empty when it was).
+    ``reopt_time_s`` and ``correction_time_s`` are the two wall times;
+    their sum is the update's latency.
+    """
+
+    plan: Solution | BoundedPlan | None
+    fallback: bool
+    reason: str
+    reopt_time_s: float
+    correction_time_s: float
+    correction_message: str = ""
+
+    @property
+    def compute_time_s(self) -> float:
+        return self.reopt_time_s + self.correction_time_s
+
+    @property
+    def planned_peak(self) -> float | None:
+        if isinstance(self.plan, Solution):
+            return float(self.plan.peak_momentum)
+        if isinstance(self.plan, BoundedPlan):
+            return float(self.plan.planned_peak)
+        return None
+
+
+@dataclass
+class Reoptimiser:
+    """Real-time re-optimisation of formulation S with the bound-aware correction as fallback.
+
+    ``max_iter`` and ``time_budget_s`` cap each IPOPT solve (``None``: no
+    cap, the benchmark's unlimited re-optimisation).  ``latest`` is the
+    latest optimal plan (initially the nominal), whose multipliers seed
+    the next solve.
+    """
+
+    scenario: Any
+    nominal: Solution
+    correction: BoundedCorrector
+    max_iter: int | None = DEFAULT_MAX_ITER
+    time_budget_s: float | None = DEFAULT_TIME_BUDGET_S
+    latest: Solution | None = None
+    _latest_correction: BoundedCorrector | None = dataclasses.field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.nominal.formulation != "slack":
+            raise CorrectionError("re-optimisation needs a formulation-S nominal ('slack')")
+        if self.max_iter is not None and not (isinstance(self.max_iter, int) and self.max_iter > 0):
+            raise CorrectionError(f"max_iter must be a positive integer, got {self.max_iter!r}")
+        if self.time_budget_s is not None and not (
+            np.isfinite(self.time_budget_s) and self.time_budget_s > 0.0
+        ):
+            raise CorrectionError(
+                f"time_budget_s must be a positive number of seconds, got {self.time_budget_s}"
+            )
+        if self.latest is None:
+            self.latest = self.nominal
+
+    @classmethod
+    def for_scenario(cls, scenario: Any, nominal: Solution, **kwargs: Any) -> Reoptimiser:
+        return cls(scenario, nominal, BoundedCorrector(nominal, scenario), **kwargs)
+
+    def update(
+        self,
+        t_c: float,
+        x: FloatArray,
+        reference: FloatArray | None = None,
+        estimate: ModelError | None = None,
+    ) -> ReoptOutcome:
+        """Plan from the measured ``[ω, h, q]`` at ``t_c``; see the module docstring."""
+        started = time.perf_counter()
+        corr: BoundedPlan | None = None
+        corr_msg = ""
+        try:
+            law = self.fallback_correction()
+            ref = reference if law is self.correction else None
+            corr = law.correct(t_c, x, reference=ref, error=estimate)
+        except CorrectionError as err:
+            corr_msg = _first_line(err)
+        corr_time = time.perf_counter() - started
+        started = time.perf_counter()
+        try:
+            sol = self.solve(t_c, x, corr)
+        except (ConvergenceError, ValueError) as err:
+            reason = _first_line(err)
+            return ReoptOutcome(
+                corr, True, reason, time.perf_counter() - started, corr_time, corr_msg
+            )
+        self.latest = sol
+        return ReoptOutcome(sol, False, "", time.perf_counter() - started, corr_time, corr_msg)
+
+    def fallback_correction(self) -> BoundedCorrector:
+        """The bound-aware correction about the plan being flown (built once per plan)."""
+        if self.latest is self.nominal:
+            return self.correction
+        law = self._latest_correction
+        if law is None or law.nominal is not self.latest:
+            assert self.latest is not None
+            c = self.correction
+            law = BoundedCorrector(
+                self.latest,
+                self.scenario,
+                terminal_weight=np.inf if c.hard_terminal else c.terminal,
+                q=c.q,
+                r=c.r,
+                h_bound=c.h_bound,
+                attitude_limit=c.attitude_limit,
+                excess_weight=c.excess_weight,
+                order=c.order,
+                segments=c.segments,
+            )
+            self._latest_correction = law
+        return law
+
+    def solve(self, t_c: float, x: FloatArray, guess: BoundedPlan | None = None) -> Solution:
+        """The capped re-optimisation alone (raises :class:`ConvergenceError` or ``ValueError``)."""
+        from zpm.scenario import BoundaryState
+
+        h = float(np.linalg.norm(x[3:6]))
+        h_max = float(self.scenario.h_max)
+        if not h < h_max:
+            raise ConvergenceError(
+                "not solved",
+                0,
+                message=(
+                    f"not re-optimised: measured |h| = {h:.6g} is not below h_max = {h_max:g}, "
+                    "where formulation S has no start"
+                ),
+            )
+        start = BoundaryState(omega=x[0:3], momentum=x[3:6], quaternion=x[6:10])
+        tail = dataclasses.replace(self.scenario, t0=float(t_c), initial=start)
+        return solve(
+            tail,
+            "slack",
+            warm_start=self.latest,
+            guess=None if guess is None else guess.correction,
+            max_iter=self.max_iter,
+            time_budget_s=self.time_budget_s,
+        )
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err)
+    return text.splitlines()[0] if text else type(err).__name__
