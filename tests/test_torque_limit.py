@@ -137,3 +137,27 @@ def test_bad_torque_limits_are_refused_with_one_line(
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and "maneuver.torque_max" in lines[0]
+
+
+def test_campaign_plant_saturates_the_torque_like_the_single_run(
+    limits: dict[str, tuple[scenario.Scenario, Solution, Solution]],
+) -> None:
+    """The batched campaign plant applies ``torque_max`` as the single run does."""
+    from zpm.campaign.evaluate import evaluate
+    from zpm.campaign.runner import build_context
+    from zpm.simulate import perturbed_state
+
+    sc, _, sol = limits["zpm"]
+    assert sc.torque_max is not None
+    ctx = build_context(sc, sol, "attitude", 0)
+    assert ctx.torque_max == sc.torque_max
+    cols = evaluate(ctx, [0, 1])
+    free = evaluate(dataclasses.replace(ctx, torque_max=None), [0, 1])
+    assert not np.allclose(cols["peak_momentum"], free["peak_momentum"], rtol=1e-6, atol=0)
+    for row in range(2):
+        att = np.radians([cols[f"d_{a}_deg"][row] for a in ("roll", "pitch", "yaw")])
+        single = fly(sc, sol, x0=perturbed_state(sc.initial.vector(), att, np.zeros(3)))
+        assert cols["peak_momentum"][row] == pytest.approx(single.peak_momentum, rel=1e-3)
+        assert cols["attitude_error_deg"][row] == pytest.approx(
+            single.attitude_error_deg, rel=2e-2, abs=2e-3
+        )

@@ -146,6 +146,14 @@ def _loop_parameters(
     )
 
 
+def _checked_torque_max(torque_max: float | None) -> float | None:
+    if torque_max is None:
+        return None
+    if not (np.isfinite(torque_max) and torque_max > 0.0):
+        raise ValueError(f"torque_max must be positive and finite, got {torque_max}")
+    return float(torque_max)
+
+
 def _scalar_select(cond: Any, a: Any, b: Any) -> Any:
     return a if cond else b
 
@@ -603,6 +611,7 @@ def simulate_batch(
     target: Target,
     max_step: float = DEFAULT_BATCH_STEP_S,
     updates: Sequence[BatchUpdate] = (),
+    torque_max: float | None = None,
 ) -> BatchResult:
     """Fly ``S`` initial states ``x0`` (S, 10) at once with fixed-step RK4.
 
@@ -617,7 +626,9 @@ def simulate_batch(
 
     ``updates`` are guidance updates (docs/method.md §7.4) at command times: each
     maps the batch's states at its time to per-sample commands for that and
-    every later command time, which replace the ones in force.
+    every later command time, which replace the ones in force.  ``torque_max``
+    is the CMG torque limit at which the commanded torque saturates
+    (docs/method.md §10.4), as :class:`~zpm.dynamics.PlantModel`'s.
     """
     xs = np.asarray(x0, dtype=float)
     if xs.ndim != 2 or xs.shape[1] != 10:
@@ -636,6 +647,7 @@ def simulate_batch(
         orbit_rate,
         h_sat,
         np.asarray(bias_torque, dtype=float),
+        _checked_torque_max(torque_max),
     )
     qn = np.sqrt(np.sum(xs[:, 6:10] ** 2, axis=1))
     x = tuple(np.ascontiguousarray(xs[:, i]) for i in range(6)) + tuple(

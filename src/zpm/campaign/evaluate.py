@@ -74,6 +74,8 @@ class CampaignContext:
     #: for "reopt": the scenario and formulation-S nominal to re-optimise from, the
     #: fallback correction (grids prepared) and the expected flight at the update times
     reopt_problem: tuple[Any, ...] | None = None
+    #: CMG torque limit of the plant (``[maneuver] torque_max``), ``None`` for none
+    torque_max: float | None = None
 
 
 def _fly_reoptimised(
@@ -100,6 +102,7 @@ def _fly_reoptimised(
             h_sat=ctx.h_sat,
             inertia_error=j - ctx.inertia,
             bias_torque=b,
+            torque_max=ctx.torque_max,
         )
         law = reopt.Reoptimiser(
             scenario, nominal, fallback, max_iter=reopt.DEFAULT_MAX_ITER, time_budget_s=None
@@ -152,7 +155,7 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
         res = simulate_batch(
             ctx.commands, x0, ctx.t0, ctx.tf, j_plant, p.bias_torque, ctx.orbit_rate,
             ctx.h_sat, ctx.inertia, ctx.kp, ctx.kd, ctx.target, max_step=ctx.step_s,
-            updates=ctx.updates,
+            updates=ctx.updates, torque_max=ctx.torque_max,
         )  # fmt: skip
     att_mag = np.degrees(attitude.error_angle(ctx.x0[None, 6:10], x0[:, 6:10]))
     rel = np.abs(p.inertia_error) / np.where(ctx.inertia != 0.0, np.abs(ctx.inertia), 1.0)

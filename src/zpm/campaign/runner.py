@@ -207,6 +207,7 @@ def build_context(
         guidance=guidance,
         update_interval_s=None if guidance == "open" else update_interval,
         updates=updates,
+        torque_max=scenario.torque_max,
         reopt_problem=reopt,
     )
 

@@ -206,7 +206,10 @@ def fly_guided(
         raise CorrectionError("guided flight needs a formulation-S nominal (formulation 'slack')")
     interval = float(scenario.command_interval if command_interval is None else command_interval)
     plant_ = plant or PlantModel(
-        inertia=np.asarray(scenario.inertia), orbit_rate=scenario.orbit_rate, h_sat=scenario.h_sat
+        inertia=np.asarray(scenario.inertia),
+        orbit_rate=scenario.orbit_rate,
+        h_sat=scenario.h_sat,
+        torque_max=scenario.torque_max,
     )
     target = Target(
         omega=np.asarray(scenario.final.omega),

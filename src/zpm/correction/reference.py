@@ -52,7 +52,10 @@ def expected_flight(
         quaternion=np.asarray(scenario.final.quaternion),
     )
     j = np.asarray(scenario.inertia, dtype=float)
-    plant = PlantModel(inertia=j, orbit_rate=scenario.orbit_rate, h_sat=scenario.h_sat)
+    plant = PlantModel(
+        inertia=j, orbit_rate=scenario.orbit_rate, h_sat=scenario.h_sat,
+        torque_max=scenario.torque_max,
+    )  # fmt: skip
     t_now = float(scenario.t0)
     for i, t_k in enumerate(t):
         if t_k > t_now + 1e-9:
@@ -64,6 +67,7 @@ def expected_flight(
                 x = simulate_batch(
                     commands, x[None], t_now, float(t_k), j, np.zeros(3), scenario.orbit_rate,
                     scenario.h_sat, j, scenario.kp, scenario.kd, target, max_step=batch_step_s,
+                    torque_max=scenario.torque_max,
                 ).final_states[0]  # fmt: skip
             t_now = float(t_k)
         out[i] = x
