@@ -131,6 +131,10 @@ def test_split_and_default_chunk_size() -> None:
     assert default_chunk_size(250, 2) == 250  # floor
     assert default_chunk_size(2000, 2) == 500  # 2 chunks per worker
     assert default_chunk_size(100_000, 8) == 5000  # ceiling
+    # re-optimisation flies sample by sample: ~10 chunks per worker, at least one sample
+    assert default_chunk_size(250, 2, "reopt") == 13
+    assert default_chunk_size(5, 2, "reopt") == 1
+    assert default_chunk_size(100_000, 8, "reopt") == 250
     for n in (1, 7, 99, 1234):
         chunks = split([(0, n)], default_chunk_size(n, 3))
         assert [i for a, b in chunks for i in range(a, b)] == list(range(n))

@@ -83,6 +83,7 @@ EXECUTORS = ("local", "dask")
 #: large chunks win: measured 250 samples in 0.41 s as one chunk against
 #: 1.3 s as four.  5000 samples are about 3 MB of results.
 CHUNKS_PER_WORKER = 2
+REOPT_CHUNKS_PER_WORKER = 10
 MIN_CHUNK = 250
 MAX_CHUNK = 5000
 #: Rows formatted at a time when samples.csv is written (bounds the text buffers).
@@ -334,8 +335,16 @@ def _check_arguments(
             )
 
 
-def default_chunk_size(samples: int, workers: int) -> int:
-    """About :data:`CHUNKS_PER_WORKER` chunks per worker, clipped to [MIN_CHUNK, MAX_CHUNK]."""
+def default_chunk_size(samples: int, workers: int, guidance: str = "open") -> int:
+    """About :data:`CHUNKS_PER_WORKER` chunks per worker, clipped to [MIN_CHUNK, MAX_CHUNK].
+
+    Re-optimisation flies sample by sample (seconds each, no batching to
+    gain): about :data:`REOPT_CHUNKS_PER_WORKER` chunks per worker, so every
+    worker has work and a resume loses little.
+    """
+    if guidance == "reopt":
+        size = math.ceil(samples / (REOPT_CHUNKS_PER_WORKER * max(workers, 1)))
+        return int(min(max(size, 1), MIN_CHUNK))
     size = math.ceil(samples / (CHUNKS_PER_WORKER * max(workers, 1)))
     return int(min(max(size, MIN_CHUNK), MAX_CHUNK, max(samples, 1)))
 
@@ -758,7 +767,7 @@ def _run_locked(
         size = (
             int(chunk_size)
             if chunk_size is not None
-            else default_chunk_size(max(remaining, 1), n_workers)
+            else default_chunk_size(max(remaining, 1), n_workers, ctx.guidance)
         )
         chunks = split(gaps, size)
         in_process = executor == "local" and (n_workers == 1 or len(chunks) <= 1)
