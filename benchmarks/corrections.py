@@ -11,7 +11,9 @@ times (every 1000 s):
   product of the same size for scale (no target: it measures the machine);
 * the bound-aware convex correction (solve and commands; its per-update grid
   set-up is timed apart) — target ≤ 10 ms median and ≤ 30 ms p99;
-* warm-started re-optimisation — target ≤ 0.2 s;
+* real-time re-optimisation (capped, falling back on the bound-aware
+  correction; the whole update timed) — target ≤ 0.2 s median and ≤ 0.3 s
+  p99, no update without a plan, on both scenarios;
 * their ratios, with σ/mean and p99 of each;
 * a 250-sample NOC-corrected campaign with updates every 1000 s — target
   ≤ 5 s wall, and its open-loop twin for the ratio.
@@ -42,7 +44,7 @@ TARGETS_S = {
     "noc": 5e-3, "mpc": 5e-3, "noc_gain": 50e-6, "mpc_gain": 50e-6, "bounded": 10e-3,
     "reopt": 0.2,
 }  # fmt: skip
-P99_TARGETS_S = {"bounded": 30e-3}
+P99_TARGETS_S = {"bounded": 30e-3, "reopt": 0.3}
 
 
 def campaign_times(sc: Any, nominal: Any, repeat: int) -> dict[str, Any]:
@@ -122,6 +124,25 @@ def main(argv: list[str] | None = None) -> int:
         f"after 10 ms idle: NOC gain update (600 commands) {idle['gain_update_median_s'] * 1e6:.0f}"
         f" us median; a bare (10 x 4200) product {idle['bare_product_median_s'] * 1e6:.0f} us"
     )
+    info = study["reopt"]
+    print(
+        f"reopt: {info['fallbacks']} of {study['methods']['reopt']['count']} updates fell back "
+        f"({info['fallback_reasons']}); updates without a plan: {study['failures']['reopt']} "
+        f"({'ok' if study['failures']['reopt'] == 0 else 'MISSED'})"
+    )
+    sc13 = scenario.load("iss-13a1-recovery")
+    study13 = timing_study(
+        sc13, solve(sc13, "slack"), cases=3 if args.quick else 5, repeats=1,
+        methods=("bounded", "reopt"),
+    )  # fmt: skip
+    st13, info13 = study13["methods"]["reopt"], study13["reopt"]
+    print(
+        f"13A.1 reopt: median {st13['median_s'] * 1e3:.0f} ms, p99 {st13['p99_s'] * 1e3:.0f} ms "
+        f"(<= 300 ms {'ok' if st13['p99_s'] <= 0.3 else 'MISSED'}), "
+        f"{info13['fallbacks']} of {st13['count']} fell back ({info13['fallback_reasons']}); "
+        f"without a plan: {study13['failures']['reopt']}; bound-aware median "
+        f"{study13['methods']['bounded']['median_s'] * 1e3:.1f} ms"
+    )
     camp = campaign_times(sc, nominal, 2 if args.quick else 5)
     print(
         f"250-sample attitude campaign: open {camp['open']['median_s']:.2f} s, "
@@ -137,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
             {
                 "meta": meta,
                 "timing": study,
+                "timing_13a1": study13,
                 "idle": idle,
                 "campaign": camp,
                 "targets_s": TARGETS_S,
