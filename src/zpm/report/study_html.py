@@ -541,6 +541,7 @@ def _campaign_table(study: Mapping[str, Any]) -> str:
             f'<td class="num">{_num(s.get("planned_peak_momentum_median"))}</td>'
             f'<td class="num">{_num(s.get("peak_momentum_median"))}</td>'
             f'<td class="num">{_e(s.get("updates_refused", "–"))}</td>'
+            f'<td class="num">{_e(s.get("updates_fallback", "–"))}</td>'
             f'<td class="num">{_num(s.get("wall_time_s"))}</td></tr>'
         )
     return (
@@ -548,6 +549,7 @@ def _campaign_table(study: Mapping[str, Any]) -> str:
         "<th>samples</th><th>failures</th><th>failed</th><th>tolerance limit / window</th>"
         "<th>max peak |h| (% of h_sat)</th><th>median planned peak |h|</th>"
         "<th>median flown peak |h|</th><th>plans refused or failed</th>"
+        "<th>re-optimisations fallen back on the correction</th>"
         "<th>wall time (s)</th></tr></thead>"
         f"<tbody>{''.join(rows)}</tbody></table>"
     )
