@@ -33,7 +33,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import clarabel
 import numpy as np
@@ -56,6 +56,9 @@ from zpm.correction.linearize import Linearizer, attitude_map
 from zpm.lgl import interpolation_matrix, lgl, radau
 from zpm.nominal.problem import initial_slack, scales_for
 from zpm.nominal.solution import Solution
+
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -147,7 +150,7 @@ class BoundedCorrector:
     def __init__(
         self,
         nominal: Solution,
-        scenario: Any,
+        scenario: Scenario,
         terminal_weight: ArrayLike = DEFAULT_TERMINAL_WEIGHT,
         q: ArrayLike | None = None,
         r: ArrayLike | None = None,

@@ -17,7 +17,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,6 +31,9 @@ from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearizer, attitude
 from zpm.lgl import lgl
 from zpm.nominal.problem import initial_slack, scales_for
 from zpm.nominal.solution import Solution
+
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -106,7 +109,7 @@ class Correction:
         )
 
 
-def error_units(scenario: Any) -> FloatArray:
+def error_units(scenario: Scenario) -> FloatArray:
     """Units of the reduced variation ``[δω, δh, δθ, δa]`` (physical = scaled · unit)."""
     sc = scales_for(scenario)
     return np.concatenate([np.full(3, sc.rate), np.full(3, sc.momentum), np.ones(3), [sc.momentum]])
@@ -171,7 +174,7 @@ def _measured_state(x_meas: ArrayLike) -> FloatArray:
 
 def measured_error(
     nominal: Solution,
-    scenario: Any,
+    scenario: Scenario,
     t_c: float,
     x_meas: ArrayLike,
     units: FloatArray | None = None,
@@ -204,7 +207,7 @@ class Corrector:
     def __init__(
         self,
         nominal: Solution,
-        scenario: Any,
+        scenario: Scenario,
         law: str = "noc",
         q: ArrayLike | None = None,
         r: ArrayLike | None = None,

@@ -34,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -56,6 +56,9 @@ from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.nominal import ConvergenceError, Solution
 from zpm.simulate import SimulationResult, Target, final_errors, simulate
+
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -169,7 +172,7 @@ def update_schedule(t0: float, tf: float, interval: float | None) -> FloatArray:
 
 
 def fly_guided(
-    scenario: Any,
+    scenario: Scenario,
     nominal: Solution,
     guidance: str = "noc",
     update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
@@ -294,7 +297,7 @@ def _update(
     law: Corrector | BoundedCorrector | Reoptimiser | None,
     gains: dict[float, Any] | None,
     nominal: Solution,
-    scenario: Any,
+    scenario: Scenario,
     t_c: float,
     x: FloatArray,
     grid: FloatArray,
@@ -352,7 +355,7 @@ def _update(
 
 def _reoptimised(
     law: Reoptimiser,
-    scenario: Any,
+    scenario: Scenario,
     t_c: float,
     x: FloatArray,
     times: FloatArray,
@@ -379,14 +382,14 @@ def _reoptimised(
     )
 
 
-def _refused(peak: float, scenario: Any) -> str:
+def _refused(peak: float, scenario: Scenario) -> str:
     return (
         f"plan refused: planned peak |h| {peak:.6g} beyond the plan limit above h_max "
         f"{float(scenario.h_max):.6g}; previous commands kept"
     )
 
 
-def _commands_from(times: FloatArray, x: FloatArray, u: FloatArray, scenario: Any) -> Commands:
+def _commands_from(times: FloatArray, x: FloatArray, u: FloatArray, scenario: Scenario) -> Commands:
     from zpm.control import feedforward_commands
 
     return feedforward_commands(

@@ -19,7 +19,7 @@ flight, however often it updates.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,11 +28,14 @@ from zpm.control import Commands
 from zpm.dynamics import PlantModel
 from zpm.simulate import Target, simulate, simulate_batch
 
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
+
 FloatArray = NDArray[np.float64]
 
 
 def expected_flight(
-    scenario: Any,
+    scenario: Scenario,
     commands: Commands,
     times: ArrayLike,
     batch_step_s: float | None = None,

@@ -34,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,6 +43,9 @@ from zpm.correction.bounded import BoundedCorrector, BoundedPlan
 from zpm.correction.estimate import ModelError
 from zpm.correction.laws import CorrectionError
 from zpm.nominal import ConvergenceError, Solution, solve
+
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -99,7 +102,7 @@ class Reoptimiser:
     the next solve.
     """
 
-    scenario: Any
+    scenario: Scenario
     nominal: Solution
     correction: BoundedCorrector
     max_iter: int | None = DEFAULT_MAX_ITER
@@ -122,7 +125,7 @@ class Reoptimiser:
             self.latest = self.nominal
 
     @classmethod
-    def for_scenario(cls, scenario: Any, nominal: Solution, **kwargs: Any) -> Reoptimiser:
+    def for_scenario(cls, scenario: Scenario, nominal: Solution, **kwargs: Any) -> Reoptimiser:
         return cls(scenario, nominal, BoundedCorrector(nominal, scenario), **kwargs)
 
     def update(

@@ -24,7 +24,7 @@ them as ratios measured in the same run.
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -36,11 +36,14 @@ from zpm.correction.laws import CorrectionError
 from zpm.correction.reopt import DEFAULT_MAX_ITER, DEFAULT_TIME_BUDGET_S, Reoptimiser
 from zpm.nominal import Solution
 
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
+
 METHODS = ("noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt")
 
 
 def measured_states(
-    scenario: Any,
+    scenario: Scenario,
     nominal: Solution,
     times: np.ndarray,
     cases: int,
@@ -63,7 +66,7 @@ def measured_states(
 
 
 def timing_study(
-    scenario: Any,
+    scenario: Scenario,
     nominal: Solution,
     cases: int = 5,
     seed: int = 0,
