@@ -198,10 +198,11 @@ def fly_guided(
     (iteration cap, time budget; a fresh one, warm-started from ``nominal``,
     otherwise); ``reference`` the expected flight at the update times
     (:func:`~zpm.correction.reference.expected_flight` of the nominal
-    commands; computed when ``None``).  A correction that fails (inconsistent linear
-    problem, convex solve not converged, non-convergent re-optimisation,
-    measured momentum outside what the scenario admits) is recorded in the
-    update list and not flown: the previous commands stay.
+    commands; computed when ``None``).  A correction that fails
+    (inconsistent linear problem, convex solve not converged, plan refused)
+    is recorded in the update list and not flown: the previous commands
+    stay.  A re-optimisation that does not converge flies its bound-aware
+    correction instead, recorded as a fallback.
     """
     if guidance not in GUIDANCE:
         raise CorrectionError(f"guidance must be one of {', '.join(GUIDANCE)}, got {guidance!r}")
