@@ -1,0 +1,199 @@
+"""The ``zpm`` command's help, outputs and exit codes against recorded snapshots.
+
+``tests/data/cli/`` holds what the command printed before the CLI became a package
+(``zpm --help``, every ``zpm COMMAND --help``, ``zpm scenarios``, and the exit status
+and first stderr line of bad-input invocations that fail before any work).  The
+refactored command must print the same, except for the documented renames, applied
+here as explicit substitutions (CHANGELOG.md):
+
+* ``--nodes`` is now ``--order`` (``--nodes`` still works, with a deprecation warning);
+* formulation Z is now named ``inequality`` (``zpm`` is still accepted as an alias).
+
+Re-record (only for an intended change, documented in CHANGELOG.md) with
+``python tests/test_cli_snapshots.py --record``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+DATA = Path(__file__).parent / "data" / "cli"
+ISS12 = "iss-12a1-yaw90"
+COMMANDS = ("scenarios", "solve", "simulate", "campaign", "timing", "study", "demo")
+
+# old text -> new text: the documented renames (and nothing else)
+RENAMES: tuple[tuple[str, str], ...] = ()
+
+
+def _prepare(root: Path) -> None:
+    """Files some invocations need: an empty nominal directory, existing results."""
+    (root / "empty").mkdir()
+    (root / "solved").mkdir()
+    (root / "solved" / "nominal.json").write_text("{}")
+    (root / "camp" / "store").mkdir(parents=True)
+    (root / "study").mkdir()
+    (root / "study" / "study.json").write_text("{}")
+    (root / "demo").mkdir()
+    (root / "demo" / "report.md").write_text("# old")
+
+
+# Bad input that fails before any solve: name -> argv (split on spaces); "{root}" is the
+# working directory, "{iss}" the 12A.1 scenario.
+INVOCATIONS: dict[str, str] = {
+    "no-args": "",
+    "unknown-command": "frobnicate",
+    "unknown-scenario": "solve no-such-scenario",
+    "nodes-too-small": "solve {iss} --nodes 3",
+    "nodes-not-integer": "solve {iss} --nodes ten",
+    "formulation-unknown": "solve {iss} --formulation qp",
+    "solve-existing-out": "solve {iss} --out {root}/solved",
+    "simulate-nominal-and-nodes": "simulate {iss} --nominal {root}/solved --nodes 10",
+    "simulate-empty-nominal-dir": "simulate {iss} --nominal {root}/empty",
+    "simulate-update-interval-zero": "simulate {iss} --guidance noc --update-interval 0",
+    "simulate-update-interval-text": "simulate {iss} --update-interval often",
+    "simulate-guidance-zpm": "simulate {iss} --guidance noc --formulation zpm",
+    "simulate-mpc-q-without-mpc": "simulate {iss} --mpc-q 1",
+    "simulate-mpc-q-count": "simulate {iss} --guidance mpc --mpc-q 1,2",
+    "simulate-solver-open": "simulate {iss} --solver reference",
+    "simulate-attitude-two": "simulate {iss} --perturb-attitude 1,2",
+    "campaign-samples-zero": "{camp} --samples 0",
+    "campaign-range-twice": "{camp} --range attitude_deg=1 --range attitude_deg=2",
+    "campaign-range-key": "{camp} --range rate_mdeg_s=1",
+    "campaign-scheduler-local": "{camp} --scheduler tcp://h:1",
+    "campaign-scheduler-workers": "{camp} --executor dask --scheduler tcp://h:1 --workers 2",
+    "campaign-resume-force": "{camp} --resume --force",
+    "campaign-budget": "{camp} --samples 10000000 --guidance reopt",
+    "campaign-existing-store": "{camp} --out {root}/camp",
+    "campaign-connect-timeout": "{camp} --connect-timeout 100000",
+    "timing-update-interval": "timing {iss} --update-interval -1",
+    "study-modes": "study {iss} --modes noc,open",
+    "study-samples": "study {iss} --samples 100000000",
+    "study-existing": "study {iss} --out {root}/study",
+    "demo-existing": "demo --out {root}/demo",
+}
+CAMPAIGN = "campaign {iss} --factor attitude"
+
+
+def _invoke(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    from zpm import cli
+
+    code = cli.run(argv)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def _argv(template: str, root: Path) -> list[str]:
+    text = template.replace("{camp}", CAMPAIGN).replace("{iss}", ISS12)
+    return [a.replace("{root}", str(root)) for a in text.split()]
+
+
+def _help_cases() -> list[tuple[str, list[str]]]:
+    return [("zpm", ["--help"])] + [(cmd, [cmd, "--help"]) for cmd in COMMANDS]
+
+
+def _renamed(text: str) -> str:
+    for old, new in RENAMES:
+        text = text.replace(old, new)
+    return text
+
+
+def _first_line(err: str, root: Path) -> str:
+    lines = err.strip().splitlines()
+    # a deprecation warning comes first; the snapshot is of the error line
+    lines = [line for line in lines if not line.startswith("zpm: warning: ")] or [""]
+    return lines[0].replace(str(root), "{root}")
+
+
+@pytest.fixture(autouse=True)
+def _fixed_width(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Help text is wrapped at the terminal width: fix it, as the snapshots were taken."""
+    monkeypatch.setenv("COLUMNS", "80")
+
+
+@pytest.mark.parametrize(("name", "argv"), _help_cases(), ids=[n for n, _ in _help_cases()])
+def test_help_is_unchanged_but_for_the_renames(
+    name: str, argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, err = _invoke(argv, capsys)
+    assert (code, err) == (0, "")
+    assert out == _renamed((DATA / f"help-{name}.txt").read_text())
+
+
+def test_scenarios_output_is_unchanged(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = _invoke(["scenarios"], capsys)
+    assert (code, err) == (0, "")
+    assert out == (DATA / "scenarios.txt").read_text()
+
+
+def test_bad_input_exit_codes_and_errors_are_unchanged_but_for_the_renames(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    expected = json.loads((DATA / "errors.json").read_text())
+    assert list(INVOCATIONS) == list(expected)
+    _prepare(tmp_path)
+    monkeypatch.chdir(tmp_path)  # default output directories land here (none is made)
+    for name, template in INVOCATIONS.items():
+        args = [_renamed_arg(a) for a in _argv(template, tmp_path)]
+        code, _, err = _invoke(args, capsys)
+        want = expected[name]
+        assert (name, code, _first_line(err, tmp_path)) == (
+            name,
+            want["exit"],
+            _renamed(want["stderr"]),
+        )
+    assert not (tmp_path / "zpm-out").exists()  # failed before any work
+
+
+def _renamed_arg(arg: str) -> str:
+    return dict(RENAMES).get(arg, arg) if arg.startswith("--") else arg
+
+
+def _record() -> None:  # pragma: no cover - run by hand, see the module docstring
+    import tempfile
+
+    class _Capture:
+        def readouterr(self) -> Any:
+            out, err = sys.stdout.getvalue(), sys.stderr.getvalue()  # type: ignore[attr-defined]
+            sys.stdout.seek(0), sys.stdout.truncate(0)
+            sys.stderr.seek(0), sys.stderr.truncate(0)
+            return type("C", (), {"out": out, "err": err})
+
+    import io
+
+    os.environ["COLUMNS"] = "80"
+    DATA.mkdir(parents=True, exist_ok=True)
+    real_out, real_err = sys.stdout, sys.stderr
+    capture = _Capture()
+    results: dict[str, dict[str, object]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        _prepare(root)
+        os.chdir(root)
+        sys.stdout, sys.stderr = io.StringIO(), io.StringIO()
+        try:
+            for name, argv in _help_cases():
+                code, out, err = _invoke(argv, capture)  # type: ignore[arg-type]
+                assert (code, err) == (0, ""), (name, code, err)
+                (DATA / f"help-{name}.txt").write_text(out)
+            code, out, err = _invoke(["scenarios"], capture)  # type: ignore[arg-type]
+            (DATA / "scenarios.txt").write_text(out)
+            for name, template in INVOCATIONS.items():
+                code, _, err = _invoke(_argv(template, root), capture)  # type: ignore[arg-type]
+                results[name] = {"argv": template, "exit": code, "stderr": _first_line(err, root)}
+        finally:
+            sys.stdout, sys.stderr = real_out, real_err
+    (DATA / "errors.json").write_text(json.dumps(results, indent=1, ensure_ascii=False) + "\n")
+    print(f"recorded {len(results)} invocations and {len(_help_cases())} help texts in {DATA}")
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--record"]:
+        _record()
+    else:
+        sys.exit(f"usage: python {sys.argv[0]} --record")
