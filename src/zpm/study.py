@@ -20,7 +20,9 @@ and the software versions.
 from __future__ import annotations
 
 import json
+import os
 import platform
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -54,6 +56,11 @@ class CampaignSpec:
     guidance: str
     ranges: dict[str, float] | None = None
     label: str = ""
+
+
+#: The study's summary and its self-contained HTML report, in the study directory.
+STUDY_JSON = "study.json"
+STUDY_REPORT = "report.html"
 
 
 def study_plan(scenario: Any, modes: tuple[str, ...] = GUIDANCE_MODES) -> list[CampaignSpec]:
@@ -313,7 +320,7 @@ def _run_study(
         result.columns[spec.key] = res.columns
     result.wall_time_s = time.perf_counter() - started
     text = json.dumps(result.to_json(), indent=1, default=_jsonable)
-    atomic_write(out / "study.json", lambda f: f.write(text), text=True)
+    atomic_write(out / STUDY_JSON, lambda f: f.write(text), text=True)
     return result
 
 
@@ -323,3 +330,28 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def study_outputs(scenario: Any, out_dir: Path) -> list[Path]:
+    """What replacing a study in ``out_dir`` may remove: the campaign directories of every
+    mode's plan, ``study.json`` and ``report.html``."""
+    return [out_dir / spec.key for spec in study_plan(scenario, GUIDANCE_MODES)] + [
+        out_dir / STUDY_JSON,
+        out_dir / STUDY_REPORT,
+    ]
+
+
+def clear_study(scenario: Any, out_dir: Path) -> None:
+    """Remove the study outputs of ``out_dir`` (:func:`study_outputs`), nothing else; a
+    campaign directory whose store is not a campaign store's is refused first
+    (:func:`zpm.campaign.store.check_store_is_ours`)."""
+    from zpm.campaign.store import check_store_is_ours
+
+    for p in study_outputs(scenario, out_dir):
+        if p.is_symlink() or p.is_file():
+            p.unlink()
+        elif p.is_dir():
+            store = p / "store"
+            if os.path.lexists(store):
+                check_store_is_ours(store)
+            shutil.rmtree(p)

@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from zpm.errors import ReasonedError
+
 FloatArray = NDArray[np.float64]
 
 FACTORS = ("attitude", "rate", "momentum", "window", "inertia", "bias")
@@ -68,8 +70,11 @@ RANGE_UNITS: dict[str, str] = {
 }
 
 
-class CampaignError(ValueError):
-    """Bad campaign arguments; the message is one line naming the field and the fix."""
+class CampaignError(ReasonedError, ValueError):
+    """Bad campaign arguments; the message is one line naming the field and the fix.
+
+    ``reason`` (:mod:`zpm.errors`) names the command line's own fix, where it has one.
+    """
 
 
 @dataclass(frozen=True)

@@ -53,11 +53,17 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from zpm import control
+from zpm import control, errors
 from zpm.campaign import analysis
 from zpm.campaign.evaluate import COLUMNS, MAGNITUDE, CampaignContext, evaluate
 from zpm.campaign.perturbations import FACTORS, RANGE_UNITS, CampaignError, validate_ranges
-from zpm.campaign.store import MAX_SAMPLES, ChunkStore, atomic_write, missing_ranges
+from zpm.campaign.store import (
+    ChunkStore,
+    atomic_write,
+    check_sample_count,
+    missing_ranges,
+)
+from zpm.errors import ReasonedError
 from zpm.locking import OutputLockedError, output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.simulate import DEFAULT_BATCH_STEP_S, Target
@@ -299,10 +305,19 @@ def _check_arguments(
         raise CampaignError(
             f"context: expected a CampaignContext (from build_context), got {type(ctx).__name__}"
         )
-    if not _is_int(samples) or not 1 <= int(samples) <= MAX_SAMPLES:  # type: ignore[call-overload]
-        raise CampaignError(
-            f"samples: must be an integer from 1 to {MAX_SAMPLES:,}, got {samples!r}"
-        )
+    check_executor_options(samples, executor, workers, scheduler, chunk_size)
+
+
+def check_executor_options(
+    samples: object,
+    executor: object = "local",
+    workers: object = None,
+    scheduler: object = None,
+    chunk_size: object = None,
+) -> None:
+    """The arguments of :func:`run_campaign` that need no context: the sample count and
+    how the campaign is run (executor, workers, scheduler, chunk size); CampaignError."""
+    check_sample_count(samples)
     if executor not in EXECUTORS:
         raise CampaignError(
             f"executor: unknown executor {executor!r}; use one of {', '.join(EXECUTORS)}"
@@ -314,8 +329,8 @@ def _check_arguments(
     if scheduler is not None:
         if executor != "dask":
             raise CampaignError(
-                "scheduler: only the dask executor uses a scheduler; pass --executor dask "
-                "or omit --scheduler"
+                "scheduler: only the dask executor uses a scheduler",
+                reason=errors.SCHEDULER_NEEDS_DASK,
             )
         if not isinstance(scheduler, str) or not scheduler.strip():
             raise CampaignError(
@@ -323,9 +338,19 @@ def _check_arguments(
             )
         if workers is not None:
             raise CampaignError(
-                "workers: a scheduler's workers are started with `dask worker`; "
-                "omit --workers with --scheduler"
+                "workers: a scheduler's workers are started with `dask worker`",
+                reason=errors.WORKERS_WITH_SCHEDULER,
             )
+
+
+def check_connect_timeout(seconds: object) -> None:
+    """A Dask connect timeout must be a number of seconds in (0, MAX_CONNECT_TIMEOUT_S]."""
+    if not _is_real(seconds) or not 0.0 < seconds <= MAX_CONNECT_TIMEOUT_S:  # type: ignore[operator]
+        shown = f"{seconds:g}" if _is_real(seconds) else repr(seconds)
+        raise CampaignError(
+            f"connect_timeout: must be a number of seconds in (0, {MAX_CONNECT_TIMEOUT_S:g}], "
+            f"got {shown}"
+        )
 
 
 def default_chunk_size(samples: int, workers: int) -> int:
@@ -443,7 +468,8 @@ def _dask_client(
             except (OSError, TimeoutError, ValueError) as exc:
                 raise CampaignError(
                     f"scheduler: cannot reach {scheduler} ({type(exc).__name__}); start one with "
-                    "`dask scheduler` or omit --scheduler for a local cluster"
+                    "`dask scheduler`",
+                    reason=errors.LOCAL_CLUSTER,
                 ) from None
         try:
             try:
@@ -452,7 +478,8 @@ def _dask_client(
                 if scheduler is None:
                     raise CampaignError(
                         f"executor: the local Dask cluster started no worker within "
-                        f"{timeout_s:g} s ({type(exc).__name__}); use --executor local"
+                        f"{timeout_s:g} s ({type(exc).__name__})",
+                        reason=errors.EXECUTOR_LOCAL,
                     ) from None
                 raise CampaignError(
                     f"scheduler: no workers joined {scheduler} within {timeout_s:g} s "
@@ -517,7 +544,8 @@ def _probe_scheduler(scheduler: str, timeout_s: float) -> None:
     except (OSError, TimeoutError) as exc:
         raise CampaignError(
             f"scheduler: cannot reach {scheduler} within {timeout_s:g} s ({type(exc).__name__}); "
-            "start one with `dask scheduler` or omit --scheduler for a local cluster"
+            "start one with `dask scheduler`",
+            reason=errors.LOCAL_CLUSTER,
         ) from None
     except ValueError as exc:  # a malformed address
         raise CampaignError(f"scheduler: {exc}; give an address such as tcp://HOST:8786") from None
@@ -552,7 +580,7 @@ def _check_worker_versions(client: Any, scheduler: str) -> None:
             )
 
 
-class ExecutorError(RuntimeError):
+class ExecutorError(ReasonedError, RuntimeError):
     """The executor was lost under a running campaign (one line; the CLI exits 1).
 
     The chunks finished before are in the store: rerun with ``resume=True``.
@@ -563,7 +591,8 @@ def _lost_scheduler(client: Any, exc: BaseException) -> ExecutorError:
     where = getattr(getattr(client, "scheduler", None), "address", None) or "the Dask scheduler"
     return ExecutorError(
         f"executor: lost the connection to {where} ({type(exc).__name__}); the finished "
-        "chunks are stored: rerun with --resume once the cluster is back"
+        "chunks are stored",
+        reason=errors.CLUSTER_BACK,
     )
 
 
@@ -687,21 +716,17 @@ def run_campaign(
     """
     t_start = time.perf_counter()
     _check_arguments(ctx, samples, executor, workers, scheduler, chunk_size)
-    if not _is_real(connect_timeout_s) or not 0.0 < connect_timeout_s <= MAX_CONNECT_TIMEOUT_S:
-        raise CampaignError(
-            f"connect_timeout: must be a number of seconds in (0, {MAX_CONNECT_TIMEOUT_S:g}], "
-            f"got {connect_timeout_s!r}"
-        )
+    check_connect_timeout(connect_timeout_s)
     n = int(samples)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise CampaignError(f"out: {out} exists and is not a directory; choose another --out")
+        raise CampaignError(f"out: {out} exists and is not a directory", reason=errors.ANOTHER_OUT)
     created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CampaignError(
-            f"out: cannot create {out} ({exc.strerror or exc}); choose another --out"
+            f"out: cannot create {out} ({exc.strerror or exc})", reason=errors.ANOTHER_OUT
         ) from None
     try:
         # One writer per directory, from the store check to the last write (zpm.locking).
@@ -842,6 +867,8 @@ __all__ = [
     "CampaignResult",
     "ExecutorError",
     "build_context",
+    "check_connect_timeout",
+    "check_executor_options",
     "default_chunk_size",
     "run_campaign",
     "split",

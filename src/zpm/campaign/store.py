@@ -42,6 +42,7 @@ manifest (:attr:`ChunkStore.identity`): a chunk written by another campaign
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -50,14 +51,16 @@ import os
 import pickle
 import re
 import secrets
-from collections.abc import Iterator
+import shutil
+import tempfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from zpm import __version__
+from zpm import __version__, errors
 from zpm.campaign.evaluate import COLUMNS, CampaignContext
 from zpm.campaign.perturbations import CampaignError
 from zpm.control import Commands
@@ -380,15 +383,15 @@ class ChunkStore:
             return fresh
         if not resume:
             raise CampaignError(
-                f"out: {path} already holds a campaign store; pass --resume to continue it "
-                "or choose another --out"
+                f"out: {path} already holds a campaign store", reason=errors.STORE_EXISTS
             )
         stored = cls._read_manifest(path)
         if stored is None:
             # Killed before the manifest landed: nothing was computed yet.
             if any(_CHUNK_RE.match(p.name) for p in path.iterdir()):
                 raise CampaignError(
-                    f"resume: {path} has chunk files but no {MANIFEST_NAME}; choose another --out"
+                    f"resume: {path} has chunk files but no {MANIFEST_NAME}",
+                    reason=errors.ANOTHER_OUT,
                 )
             return fresh
         for key in IDENTITY_KEYS:
@@ -396,7 +399,8 @@ class ChunkStore:
                 raise CampaignError(
                     f"resume: {key} differs from the stored campaign (store has "
                     f"{stored.get(key)!r}, this run {manifest[key]!r}); rerun with the stored "
-                    "settings or choose another --out"
+                    "settings",
+                    reason=errors.SETTINGS_DIFFER,
                 )
         stored_arrays = cls._read_context(path, stored)
         for name, value in arrays.items():
@@ -406,7 +410,8 @@ class ChunkStore:
                 hint = "; another nominal solution?" if name.startswith(("commands", "x0")) else ""
                 raise CampaignError(
                     f"resume: {name} differs from the stored campaign (max relative difference "
-                    f"{rel:.2g}{hint}); rerun with the stored settings or choose another --out"
+                    f"{rel:.2g}{hint}); rerun with the stored settings",
+                    reason=errors.SETTINGS_DIFFER,
                 )
         stored_bytes, stored_updates = cls._read_updates(path, stored, bool(ctx.updates))
         found = compare_updates(stored_updates, tuple(ctx.updates))
@@ -414,7 +419,8 @@ class ChunkStore:
             name, rel = found
             raise CampaignError(
                 f"resume: {name} differs from the stored campaign (max relative difference "
-                f"{rel:.2g}); rerun with the stored settings or choose another --out"
+                f"{rel:.2g}); rerun with the stored settings",
+                reason=errors.SETTINGS_DIFFER,
             )
         return cls(path, stored, stored_arrays, stored_updates, stored_bytes)
 
@@ -427,10 +433,12 @@ class ChunkStore:
             return None
         except (OSError, ValueError) as exc:
             raise CampaignError(
-                f"resume: cannot read {file} ({exc}); choose another --out"
+                f"resume: cannot read {file} ({exc})", reason=errors.ANOTHER_OUT
             ) from None
         if not isinstance(stored, dict):
-            raise CampaignError(f"resume: {file} is not a campaign manifest; choose another --out")
+            raise CampaignError(
+                f"resume: {file} is not a campaign manifest", reason=errors.ANOTHER_OUT
+            )
         return stored
 
     @staticmethod
@@ -441,11 +449,12 @@ class ChunkStore:
                 arrays = {name: np.asarray(data[name], dtype=np.float64) for name in data.files}
         except Exception as exc:  # noqa: BLE001 - any unreadable file is refused the same way
             raise CampaignError(
-                f"resume: cannot read {file} ({type(exc).__name__}); choose another --out"
+                f"resume: cannot read {file} ({type(exc).__name__})", reason=errors.ANOTHER_OUT
             ) from None
         if _sha256(arrays) != manifest.get("context_sha256"):
             raise CampaignError(
-                f"resume: {file} does not match {MANIFEST_NAME} (corrupt?); choose another --out"
+                f"resume: {file} does not match {MANIFEST_NAME} (corrupt?)",
+                reason=errors.ANOTHER_OUT,
             )
         return arrays
 
@@ -460,24 +469,28 @@ class ChunkStore:
             if wanted:
                 raise CampaignError(
                     f"resume: {path} holds no guidance updates ({UPDATES_NAME}; a store of an "
-                    "older zpm?); choose another --out"
+                    "older zpm?)",
+                    reason=errors.ANOTHER_OUT,
                 )
             return None, ()
         try:
             data = file.read_bytes()
         except OSError as exc:
             raise CampaignError(
-                f"resume: cannot read {file} ({type(exc).__name__}); choose another --out"
+                f"resume: cannot read {file} ({type(exc).__name__})", reason=errors.ANOTHER_OUT
             ) from None
         if hashlib.sha256(data).hexdigest() != digest:
             raise CampaignError(
-                f"resume: {file} does not match {MANIFEST_NAME} (corrupt?); choose another --out"
+                f"resume: {file} does not match {MANIFEST_NAME} (corrupt?)",
+                reason=errors.ANOTHER_OUT,
             )
         # The store is this campaign's own output, written by zpm and checked against
         # its manifest above; it is trusted as the code that reads it.
         updates = pickle.loads(data)  # noqa: S301
         if not isinstance(updates, tuple):
-            raise CampaignError(f"resume: {file} holds no guidance updates; choose another --out")
+            raise CampaignError(
+                f"resume: {file} holds no guidance updates", reason=errors.ANOTHER_OUT
+            )
         return data, updates
 
     def context(self, ctx: CampaignContext) -> CampaignContext:
@@ -569,7 +582,8 @@ class ChunkStore:
             if good and start < good[-1][1]:
                 raise CampaignError(
                     f"store: {chunk_name(*good[-1])} and {chunk_name(start, stop)} overlap "
-                    f"in {self.root} (two runs wrote it at once?); choose another --out"
+                    f"in {self.root} (two runs wrote it at once?)",
+                    reason=errors.ANOTHER_OUT,
                 )
             good.append((start, stop))
         return good, discarded
@@ -582,19 +596,20 @@ class ChunkStore:
                 what = "missing" if start > expected else "duplicated"
                 lo, hi = sorted((start, expected))
                 raise CampaignError(
-                    f"store: samples {lo}..{hi - 1} are {what} in {self.root}; rerun with --resume"
+                    f"store: samples {lo}..{hi - 1} are {what} in {self.root}",
+                    reason=errors.RESUME,
                 )
             cols = self.read_chunk(start, stop)
             if cols is None:
                 raise CampaignError(
-                    f"store: {chunk_name(start, stop)} is unreadable; rerun with --resume"
+                    f"store: {chunk_name(start, stop)} is unreadable", reason=errors.RESUME
                 )
             yield start, stop, cols
             expected = stop
         if expected != self.samples:
             raise CampaignError(
-                f"store: samples {expected}..{self.samples - 1} are missing in {self.root}; "
-                "rerun with --resume"
+                f"store: samples {expected}..{self.samples - 1} are missing in {self.root}",
+                reason=errors.RESUME,
             )
 
     def assemble(self) -> dict[str, FloatArray]:
@@ -617,3 +632,100 @@ def missing_ranges(finished: list[tuple[int, int]], samples: int) -> list[tuple[
     if cursor < samples:
         gaps.append((cursor, samples))
     return gaps
+
+
+def check_sample_count(samples: object, name: str = "samples") -> None:
+    """A sample count must be an integer from 1 to :data:`MAX_SAMPLES` (CampaignError
+    naming ``name``)."""
+    is_int = isinstance(samples, int | np.integer) and not isinstance(samples, bool | np.bool_)
+    if not is_int or not 1 <= int(samples) <= MAX_SAMPLES:  # type: ignore[call-overload]
+        raise CampaignError(
+            f"{name}: must be an integer from 1 to {MAX_SAMPLES:,}, got {samples!r}"
+        )
+
+
+# ---------------------------------------------------------------------------
+# ownership: what a replacing run may delete, and how it keeps the old results until then
+
+#: Prefix of the directory a replacing run moves the previous outputs into (see :func:`replacing`).
+REPLACED_PREFIX = ".zpm-replaced-"
+
+
+def is_store_entry(name: str) -> bool:
+    """Whether ``name`` is a file a campaign store writes (chunks, manifest, scratch files)."""
+    return (
+        name in (MANIFEST_NAME, CONTEXT_NAME, UPDATES_NAME)
+        or _CHUNK_RE.match(name) is not None
+        or (name.startswith(".") and name.endswith(".tmp"))
+    )
+
+
+def check_store_is_ours(store: str | os.PathLike[str]) -> None:
+    """Refuse (:class:`CampaignError`) to delete ``store`` unless it is a campaign store
+    directory with nothing else inside (reason ``errors.FOREIGN_STORE`` for foreign files)."""
+    store = Path(store)
+    if store.is_symlink() or not store.is_dir():
+        raise CampaignError(f"{store} is not a campaign store directory; remove it yourself")
+    foreign = sorted(p.name for p in store.iterdir() if not is_store_entry(p.name))
+    if foreign:
+        raise CampaignError(
+            f"{store} holds files that are not a campaign store's (e.g. {foreign[0]!r})",
+            reason=errors.FOREIGN_STORE,
+        )
+
+
+def recover_replaced(out_dir: str | os.PathLike[str]) -> None:
+    """Finish what a killed replacing run left: its ``.zpm-replaced-*`` directory.
+
+    As :func:`replacing` does on failure: the previous outputs are put back when that run
+    wrote no store of its own, and the directory is removed.  Call it under the output
+    lock (:func:`zpm.locking.output_lock`).
+    """
+    out = Path(out_dir)
+    if not out.is_dir():
+        return
+    for aside in sorted(out.glob(f"{REPLACED_PREFIX}*")):
+        if aside.is_symlink() or not aside.is_dir():
+            continue
+        if not os.path.lexists(out / "store"):
+            for p in aside.iterdir():
+                if not os.path.lexists(out / p.name):
+                    os.replace(p, out / p.name)
+        shutil.rmtree(aside, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def replacing(
+    out_dir: str | os.PathLike[str], outputs: Sequence[Path], replace: bool
+) -> Iterator[None]:
+    """With ``replace``, move the previous campaign ``outputs`` of ``out_dir`` aside for a run.
+
+    ``outputs`` are the campaign's result paths in ``out_dir`` (its ``store`` among them;
+    :func:`zpm.report.campaign_paths`).  They are deleted once the new campaign has
+    written its store, and put back if the run fails before that (e.g. an unreachable
+    scheduler): a replacing run never loses the old results to a run that computed
+    nothing.  A ``store`` that is not a campaign store (:func:`check_store_is_ours`) is
+    refused before anything moves.
+    """
+    out = Path(out_dir)
+    recover_replaced(out)
+    old = [p for p in outputs if os.path.lexists(p)] if replace else []
+    if not old:
+        yield
+        return
+    store = out / "store"
+    if store in old:
+        check_store_is_ours(store)
+    aside = Path(tempfile.mkdtemp(prefix=REPLACED_PREFIX, dir=out))
+    for p in old:
+        os.replace(p, aside / p.name)
+    try:
+        yield
+    except BaseException:
+        if not os.path.lexists(store):  # the new run wrote nothing to keep: restore
+            for p in old:
+                if not os.path.lexists(p):
+                    os.replace(aside / p.name, p)
+        shutil.rmtree(aside, ignore_errors=True)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)

@@ -16,6 +16,7 @@ The MPC weights act on the *scaled*, reduced variables (docs/method.md §5.4, §
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +31,41 @@ LAWS = ("mpc", "noc")
 
 class CorrectionError(ValueError):
     """A correction that cannot be computed or must not be flown; one-line message."""
+
+
+class WeightCountError(CorrectionError):
+    """MPC weights given as numbers, but neither one number nor one per diagonal element.
+
+    ``name`` is ``"q"`` or ``"r"``, ``size`` the matrix dimension, ``count`` the numbers given.
+    """
+
+    def __init__(self, name: str, size: int, count: int) -> None:
+        super().__init__(
+            f"mpc {name.upper()}: expected one number or {size} diagonal weights, got {count}"
+        )
+        self.name, self.size, self.count = name, size, count
+
+
+def weight_matrices(
+    q: Sequence[float] | None, r: Sequence[float] | None
+) -> tuple[FloatArray | None, FloatArray | None]:
+    """MPC weights given as numbers (one number: that times I; else the diagonal) as
+    matrices, checked by :func:`check_weights`; ``None`` stays ``None`` (the law's default:
+    ``Q = 0``, ``R = I``).  Raises :class:`WeightCountError` or :class:`CorrectionError`."""
+
+    def matrix(values: Sequence[float] | None, n: int, name: str) -> FloatArray | None:
+        if values is None:
+            return None
+        if len(values) == 1:
+            return float(values[0]) * np.eye(n)
+        if len(values) == n:
+            return np.diag(np.asarray(values, dtype=float))
+        raise WeightCountError(name, n, len(values))
+
+    qm = matrix(q, N_REDUCED, "q")
+    rm = matrix(r, N_CONTROLS, "r")
+    check_weights(qm, rm)
+    return qm, rm
 
 
 def check_weights(q: ArrayLike | None, r: ArrayLike | None) -> tuple[FloatArray, FloatArray]:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from zpm import attitude
+from zpm import attitude, errors
 from zpm.lgl import Mesh
 from zpm.lgl import mesh as make_mesh
 from zpm.nominal.transcription import NLPResult
@@ -27,6 +27,11 @@ FloatArray = NDArray[np.float64]
 STATE_NAMES = ("omega_x", "omega_y", "omega_z", "h_x", "h_y", "h_z", "q0", "q1", "q2", "q3", "a")
 CONTROL_NAMES = ("u_x", "u_y", "u_z", "u_a")
 FORMAT_VERSION = 1
+NOMINAL_JSON = "nominal.json"
+
+
+class NominalError(errors.ReasonedError, ValueError):
+    """A nominal file or solution that cannot be used (one line; ``reason``: zpm.errors)."""
 
 
 @dataclass(frozen=True)
@@ -236,14 +241,15 @@ class Solution:
     @classmethod
     def from_json_dict(cls, d: dict[str, Any]) -> Solution:
         if d.get("format_version") != FORMAT_VERSION:
-            raise ValueError(
+            raise NominalError(
                 f"nominal.json format_version must be {FORMAT_VERSION}, "
-                f"got {d.get('format_version')!r}: re-run 'zpm solve'"
+                f"got {d.get('format_version')!r}",
+                reason=errors.STALE,
             )
         if d.get("status") != "Solve_Succeeded" and not str(d.get("status", "")).startswith(
             "Solved"
         ):
-            raise ValueError(f"nominal.json holds a failed solve (status {d.get('status')!r})")
+            raise NominalError(f"nominal.json holds a failed solve (status {d.get('status')!r})")
         arr = lambda k: np.asarray(d[k], dtype=float)  # noqa: E731
         return cls(
             scenario_name=str(d["scenario"]),
@@ -285,8 +291,8 @@ def _mesh_from_json(d: dict[str, Any]) -> Mesh | None:
     orders = [int(n) for n in d["segments"]]
     m = make_mesh(orders, d.get("breakpoints", []))
     if m.order != int(d["order"]):
-        raise ValueError(
-            f"nominal.json segments {orders} do not add up to its order {d['order']}: "
-            "re-run 'zpm solve'"
+        raise NominalError(
+            f"nominal.json segments {orders} do not add up to its order {d['order']}",
+            reason=errors.STALE,
         )
     return None if m.segments == 1 else m

@@ -25,7 +25,7 @@ import numpy as np
 
 from zpm import __version__
 from zpm.modes import LABELS
-from zpm.nominal.solution import STATE_NAMES
+from zpm.nominal.solution import NOMINAL_JSON, STATE_NAMES
 from zpm.report import figures
 from zpm.report import guidance as guidance_figures
 from zpm.report.files import atomic_write_json
@@ -51,7 +51,7 @@ __all__ = [
     "write_nominal",
 ]
 
-NOMINAL_JSON = "nominal.json"
+
 FLIGHT_JSON = "simulation.json"
 SIMULATION_FORMAT_VERSION = 1
 _PEAK_SAMPLES_PER_ORDER = 20

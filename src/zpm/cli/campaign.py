@@ -1,0 +1,260 @@
+"""``zpm campaign``: a Monte Carlo robustness campaign of a scenario's nominal."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import click
+
+from zpm.campaign.perturbations import FACTORS, CampaignError
+from zpm.cli.common import (
+    InputError,
+    check_intervals,
+    check_step,
+    guided_formulation,
+    input_errors,
+    load_scenario,
+    output_dir,
+    progress,
+    refuse_existing,
+    solve,
+)
+from zpm.cli.options import (
+    COMMAND_INTERVAL_OPTION,
+    DEFAULT_OUT_ROOT,
+    GUIDANCE_HELP,
+    POSITIVE_SECONDS,
+    RANGE_ITEM,
+    SCENARIO_ARGUMENT,
+    executor_option,
+    force_option,
+    formulation_option,
+    guidance_option,
+    nodes_option,
+    out_option,
+    resume_option,
+    samples_option,
+    seed_option,
+    update_interval_option,
+    workers_option,
+)
+
+
+def campaign_ranges(factor: str, items: Sequence[tuple[str, float]]) -> dict[str, float]:
+    """``--range`` items as a dict (each key once), checked against ``factor`` by the
+    library (zpm.campaign.perturbations.validate_ranges); exit 2 on a bad one."""
+    from zpm.campaign.perturbations import validate_ranges
+
+    ranges: dict[str, float] = {}
+    for key, value in items:
+        if key in ranges:
+            raise InputError(f"range: {key} given twice; pass each --range key once")
+        ranges[key] = value
+    with input_errors(CampaignError):
+        validate_ranges(factor, ranges)
+    return ranges
+
+
+def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
+    """Without --resume or --force, a directory holding campaign outputs is refused."""
+    from zpm.campaign.store import check_store_is_ours
+    from zpm.report import campaign_paths
+
+    store = out_dir / "store"
+    if force and os.path.lexists(store):
+        check_store_is_ours(store)  # before any work: --force would refuse it later
+    if resume or force:
+        return
+    if os.path.lexists(store):
+        raise InputError(
+            f"{store} already holds a campaign store; pass --resume to continue it, --force "
+            "to replace it, or choose another --out"
+        )
+    refuse_existing(campaign_paths(out_dir), force=False)
+
+
+@click.command("campaign")
+@SCENARIO_ARGUMENT
+@click.option(
+    "--factor",
+    type=click.Choice(FACTORS),
+    required=True,
+    help="What to perturb: attitude (initial Euler angles), rate (initial body rate), "
+    "momentum (initial CMG momentum), window (attitude and rate together: uncertainty "
+    "window), inertia (plant inertia error), bias (constant disturbance torque).",
+)
+@samples_option("Number of samples (indices 0 .. N-1).", value_type=int)
+@seed_option(
+    "Seed; sample i is drawn from (scenario, factor, seed, i) alone, so every run is reproducible."
+)
+@click.option(
+    "--range",
+    "range_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Range of the draws (repeatable): a half-width per axis, or for the window factor "
+    "the largest error magnitude. Keys: attitude_deg (deg; factors attitude, window), "
+    "rate_mdeg_s (mdeg/s; rate, window), momentum (scenario momentum unit, ISS ft*lbf*s; "
+    "momentum), inertia_frac (fraction of each inertia element; inertia), bias_torque "
+    "(scenario torque unit, ISS ft*lbf; bias). Default: the scenario's [campaign] ranges "
+    "(docs/method.md §8 references: attitude_deg=4, rate_mdeg_s=7, momentum=3000).",
+)
+@formulation_option(
+    "Formulation of the nominal flown (solved by this run, not saved). Default: zpm "
+    "open loop, slack with --guidance other than open."
+)
+@guidance_option(
+    GUIDANCE_HELP + " NOC and MPC fly every sample batched through precomputed gains; "
+    "reopt re-optimises sample by sample (slow)."
+)
+@update_interval_option()
+@nodes_option()
+@COMMAND_INTERVAL_OPTION
+@click.option(
+    "--step",
+    "step_s",
+    type=POSITIVE_SECONDS,
+    help="Longest RK4 step of the batched plant simulation, s (> 0). Default: 10.",
+)
+@executor_option(
+    "local: a process pool on this machine (in this process for one chunk); dask: a "
+    "Dask cluster (--scheduler), or a local Dask cluster without one."
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDR",
+    help="Address of a running Dask scheduler, e.g. tcp://HOST:8786 (with --executor dask).",
+)
+@workers_option(
+    "Worker processes: local default the CPU count, local Dask cluster default 2; not "
+    "with --scheduler."
+)
+@click.option(
+    "--chunk-size",
+    type=click.IntRange(min=1),
+    metavar="N",
+    help="Samples per chunk (the unit of work, storage and resume). Default: about two "
+    "chunks per worker, 250 to 5000 samples each.",
+)
+@click.option(
+    "--connect-timeout",
+    "connect_timeout_s",
+    type=POSITIVE_SECONDS,
+    default=10.0,
+    show_default=True,
+    help="How long to wait for the Dask scheduler and its first worker, s.",
+)
+@out_option("Output directory. Default: zpm-out/<scenario>-campaign-<factor>.")
+@resume_option(
+    "Continue the campaign stored in DIR/store (same settings), computing only the "
+    "missing samples; on a finished campaign nothing is recomputed."
+)
+@force_option(
+    "Replace a previous campaign in DIR (its store/, campaign.json, samples.csv, "
+    "figures; nothing else); also run a campaign whose estimated size or run time is "
+    "beyond the limits (docs/campaigns.md)."
+)
+@click.option(
+    "--progress/--no-progress",
+    "bar",
+    default=None,
+    help="Progress bar on stderr. Default: only when stderr is a terminal.",
+)
+def campaign_cmd(
+    scenario_ref: str,
+    factor: str,
+    samples: int,
+    seed: int,
+    range_items: tuple[tuple[str, float], ...],
+    formulation: str | None,
+    guidance: str,
+    update_interval: float | None,
+    order: int | None,
+    command_interval: float | None,
+    step_s: float | None,
+    executor: str,
+    scheduler: str | None,
+    workers: int | None,
+    chunk_size: int | None,
+    connect_timeout_s: float,
+    out: Path | None,
+    resume: bool,
+    force: bool,
+    bar: bool | None,
+) -> None:
+    """Monte Carlo robustness campaign of SCENARIO's nominal (method.md §8), open loop or guided.
+
+    Solves the nominal, then flies N samples, each with a seeded uniform
+    perturbation of one factor, on the nominal commands in the nonlinear
+    plant (PD controller, CMG saturation: a sample fails when |h| reaches
+    h_sat). Prints a one-paragraph summary and the path of campaign.json.
+
+    \b
+    Outputs in DIR:
+      campaign.json      samples, failures, failure_fraction, tolerance_limit
+                         (smallest failing perturbation magnitude, with its unit:
+                         attitude principal angle in deg, rate norm in mdeg/s,
+                         momentum norm, ...), window (window factor), wall_time_s,
+                         settings and units
+      samples.csv        one row per sample (perturbation, peak |h|, errors at t_f)
+      store/             the finished chunks (what --resume continues)
+      peak-momentum.png  peak |h| (% of h_sat) against the perturbation magnitude
+      window.png         window factor: success/failure map and window box
+
+    Cluster: start `dask scheduler` and `dask worker tcp://HOST:8786
+    --nworkers K --nthreads 1` (same zpm installed), then pass --executor dask
+    --scheduler tcp://HOST:8786. See docs/campaigns.md.
+    """
+    from zpm.campaign.budget import check_campaign_budget
+    from zpm.campaign.runner import check_connect_timeout, check_executor_options
+    from zpm.campaign.store import recover_replaced
+    from zpm.report import describe_campaign
+    from zpm.workflow import run_one_campaign
+
+    if resume and force:
+        raise click.UsageError(
+            "--resume continues the stored campaign, --force replaces it; pass only one"
+        )
+    s = load_scenario(scenario_ref)
+    form = guided_formulation(guidance, formulation) or "zpm"
+    ranges = campaign_ranges(factor, range_items)
+    check_intervals(s, command_interval, update_interval, guided=guidance != "open")
+    check_step(s, step_s)
+    with input_errors(CampaignError):
+        check_executor_options(samples, executor, workers, scheduler, chunk_size)
+        check_connect_timeout(connect_timeout_s)
+        check_campaign_budget(
+            s, samples, guidance, update_interval, executor, scheduler, workers, chunk_size, force
+        )
+    out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-campaign-{factor}"
+    with output_dir(out_dir, (), force=True), input_errors(CampaignError):
+        recover_replaced(out_dir)
+        _refuse_existing_campaign(out_dir, resume, force)
+        sol = solve(s, form, order)
+        _, files = run_one_campaign(
+            s,
+            sol,
+            factor=factor,
+            samples=samples,
+            seed=seed,
+            ranges=ranges,
+            out_dir=out_dir,
+            command_interval=command_interval,
+            step_s=step_s,
+            executor=executor,
+            scheduler=scheduler,
+            workers=workers,
+            chunk_size=chunk_size,
+            resume=resume,
+            replace=force,
+            bar=bar,
+            progress=progress,
+            connect_timeout_s=connect_timeout_s,
+            guidance=guidance,
+            update_interval=update_interval,
+        )
+    click.echo(describe_campaign(files.summary))
+    click.echo(f"Campaign: {files.json}")

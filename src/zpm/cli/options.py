@@ -1,0 +1,281 @@
+"""The options several ``zpm`` commands share: value types, help texts, declarations.
+
+An option that several commands take is declared once here (name, type, default,
+metavar); a factory's arguments are what differs between the commands: the help text
+and, where given, the default or the type.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
+from zpm.nominal.model import FORMULATIONS
+from zpm.scenario import NODES_RANGE
+
+DEFAULT_OUT_ROOT = Path("zpm-out")
+CAMPAIGN_EXECUTORS = ("local", "dask")
+DEFAULT_CAMPAIGN_SAMPLES = 250
+
+
+# ---------------------------------------------------------------------------
+# option types
+
+
+class Vector3(click.ParamType):
+    """Three comma-separated finite numbers, e.g. ``2.23,-2.48,-2.98``."""
+
+    name = "X,Y,Z"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> tuple[float, float, float]:
+        if isinstance(value, tuple):
+            return value
+        parts = str(value).split(",")
+        if len(parts) != 3:
+            self.fail(
+                f"expected three comma-separated numbers like 1.5,-2,0, got {value!r}", param, ctx
+            )
+        try:
+            numbers = tuple(float(p) for p in parts)
+        except ValueError:
+            self.fail(f"expected three comma-separated numbers, got {value!r}", param, ctx)
+        if not all(math.isfinite(x) for x in numbers):
+            self.fail(f"numbers must be finite, got {value!r}", param, ctx)
+        return numbers  # type: ignore[return-value]
+
+
+class PositiveSeconds(click.ParamType):
+    """A finite number > 0."""
+
+    name = "SECONDS"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"expected a number of seconds, got {value!r}", param, ctx)
+        if not math.isfinite(number) or number <= 0.0:
+            self.fail(f"must be a finite number > 0, got {value!r}", param, ctx)
+        return number
+
+
+class RangeItem(click.ParamType):
+    """``KEY=VALUE``: a campaign range half-width, e.g. ``attitude_deg=4``."""
+
+    name = "KEY=VALUE"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> tuple[str, float]:
+        if isinstance(value, tuple):
+            return value
+        key, sep, number = str(value).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            self.fail(f"expected KEY=VALUE such as attitude_deg=4, got {value!r}", param, ctx)
+        try:
+            half_width = float(number)
+        except ValueError:
+            self.fail(f"expected a number after {key}=, got {number.strip()!r}", param, ctx)
+        return key, half_width
+
+
+class UpdateInterval(click.ParamType):
+    """Seconds between guidance updates (a finite number > 0), or ``initial`` (t_0 only)."""
+
+    name = "SECONDS|initial"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float | None:
+        if value is None or isinstance(value, float):
+            return value
+        text = str(value).strip()
+        if text.lower() == "initial":
+            return None
+        try:
+            number = float(text)
+        except ValueError:
+            self.fail(
+                f"expected a number of seconds > 0 or 'initial' (update at t0 only), got {value!r}",
+                param,
+                ctx,
+            )
+        if not math.isfinite(number) or number <= 0.0:
+            self.fail(
+                f"must be a finite number of seconds > 0 or 'initial', got {value!r}", param, ctx
+            )
+        return number
+
+
+class Weights(click.ParamType):
+    """A number or a comma-separated list of finite numbers (MPC diagonal weights)."""
+
+    name = "V[,V...]"
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> tuple[float, ...]:
+        if isinstance(value, tuple):
+            return value
+        try:
+            numbers = tuple(float(p) for p in str(value).split(","))
+        except ValueError:
+            self.fail(f"expected a number or comma-separated numbers, got {value!r}", param, ctx)
+        if not all(math.isfinite(x) for x in numbers):
+            self.fail(f"weights must be finite, got {value!r}", param, ctx)
+        return numbers
+
+
+VECTOR3 = Vector3()
+POSITIVE_SECONDS = PositiveSeconds()
+RANGE_ITEM = RangeItem()
+UPDATE_INTERVAL = UpdateInterval()
+WEIGHTS = Weights()
+
+
+GUIDANCE_MODES = GUIDANCE
+GUIDANCE_HELP = (
+    "Closed-loop guidance (docs/corrections.md): open (nominal commands only), noc "
+    "(neighboring optimal control corrections), mpc (linear MPC corrections), bounded "
+    "(bound-aware convex correction with model-error estimation, the recommended mode), "
+    "reopt (warm-started re-optimisation, the benchmark), noc-thesis / mpc-thesis (the "
+    "thesis's exact laws, reference variants). Anything but open needs a formulation-slack "
+    "nominal (the default then)."
+)
+UPDATE_HELP = (
+    "Seconds between guidance updates from t0 (> 0), or 'initial' for one update at t0 only. "
+    "Ignored with --guidance open."
+)
+
+ORDER_HELP = (
+    f"LGL order N of the transcription: the NLP has N+1 nodes. Same meaning as "
+    f"solver.nodes in a scenario file; {NODES_RANGE[0]} <= N <= {NODES_RANGE[1]}. "
+    "Default: the scenario's solver.nodes."
+)
+
+
+# ---------------------------------------------------------------------------
+# shared options
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+FORCE_HELP = "Overwrite existing results in DIR."
+
+SCENARIO_ARGUMENT = click.argument("scenario_ref", metavar="SCENARIO")
+
+COMMAND_INTERVAL_OPTION = click.option(
+    "--command-interval",
+    type=POSITIVE_SECONDS,
+    help="Zero-order-hold interval of the attitude/rate commands, s (> 0). "
+    "Default: the scenario's controller.command_interval.",
+)
+
+
+def out_option(help_text: str, default: Path | None = None) -> Callable[[_F], _F]:
+    """``--out DIR``; only with a ``default`` is one set (and shown)."""
+    shown: dict[str, Any] = {} if default is None else {"default": default, "show_default": True}
+    return click.option(
+        "--out",
+        type=click.Path(file_okay=False, path_type=Path),
+        metavar="DIR",
+        help=help_text,
+        **shown,
+    )
+
+
+def force_option(help_text: str = FORCE_HELP) -> Callable[[_F], _F]:
+    return click.option("--force", is_flag=True, help=help_text)
+
+
+def resume_option(help_text: str) -> Callable[[_F], _F]:
+    return click.option("--resume", is_flag=True, help=help_text)
+
+
+def formulation_option(help_text: str, default: str | None = None) -> Callable[[_F], _F]:
+    """``--formulation``; a ``default`` other than None is shown in the help."""
+    return click.option(
+        "--formulation",
+        type=click.Choice(FORMULATIONS),
+        default=default,
+        show_default=True if default is not None else None,
+        help=help_text,
+    )
+
+
+def nodes_option(help_text: str = ORDER_HELP) -> Callable[[_F], _F]:
+    return click.option(
+        "--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=help_text
+    )
+
+
+def guidance_option(help_text: str = GUIDANCE_HELP) -> Callable[[_F], _F]:
+    return click.option(
+        "--guidance",
+        type=click.Choice(GUIDANCE_MODES),
+        default="open",
+        show_default=True,
+        help=help_text,
+    )
+
+
+def update_interval_option(help_text: str = UPDATE_HELP) -> Callable[[_F], _F]:
+    return click.option(
+        "--update-interval",
+        type=UPDATE_INTERVAL,
+        default=str(DEFAULT_UPDATE_INTERVAL_S),
+        show_default=True,
+        help=help_text,
+    )
+
+
+def seed_option(help_text: str = "Seed.") -> Callable[[_F], _F]:
+    return click.option(
+        "--seed",
+        type=click.IntRange(min=0),
+        default=0,
+        show_default=True,
+        metavar="S",
+        help=help_text,
+    )
+
+
+def samples_option(help_text: str, value_type: click.ParamType | type[int]) -> Callable[[_F], _F]:
+    """``--samples N``; ``value_type`` differs on purpose: 'campaign' takes a plain int and
+    checks the range itself (its own message, with the store's upper limit)."""
+    return click.option(
+        "--samples",
+        type=value_type,
+        default=DEFAULT_CAMPAIGN_SAMPLES,
+        show_default=True,
+        metavar="N",
+        help=help_text,
+    )
+
+
+def executor_option(help_text: str) -> Callable[[_F], _F]:
+    return click.option(
+        "--executor",
+        type=click.Choice(CAMPAIGN_EXECUTORS),
+        default="local",
+        show_default=True,
+        help=help_text,
+    )
+
+
+def workers_option(help_text: str) -> Callable[[_F], _F]:
+    return click.option("--workers", type=click.IntRange(min=1), metavar="K", help=help_text)
+
+
+def mpc_weight_option(name: str, help_text: str) -> Callable[[_F], _F]:
+    """``--mpc-q`` / ``--mpc-r``: MPC diagonal weights (:class:`Weights`)."""
+    return click.option(name, type=WEIGHTS, metavar="V[,V...]", help=help_text)

@@ -1,0 +1,202 @@
+"""``zpm simulate``: fly a nominal in the nonlinear plant, open loop or guided."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import click
+
+from zpm.cli.common import (
+    check_guided_nominal,
+    check_intervals,
+    check_perturbation,
+    default_dir,
+    fly,
+    fly_guided,
+    guided_formulation,
+    load_nominal,
+    load_scenario,
+    mpc_weights,
+    output_dir,
+    progress,
+    solve,
+)
+from zpm.cli.options import (
+    COMMAND_INTERVAL_OPTION,
+    ORDER_HELP,
+    SCENARIO_ARGUMENT,
+    VECTOR3,
+    force_option,
+    formulation_option,
+    guidance_option,
+    mpc_weight_option,
+    nodes_option,
+    out_option,
+    update_interval_option,
+)
+
+if TYPE_CHECKING:
+    from zpm.nominal import Solution
+
+
+@click.command("simulate")
+@SCENARIO_ARGUMENT
+@click.option(
+    "--nominal",
+    "nominal_path",
+    type=click.Path(path_type=Path),
+    metavar="DIR",
+    help="Fly the nominal in DIR/nominal.json (or this .json file) written by 'zpm solve' "
+    "for the same scenario. Default: solve the nominal first (not saved).",
+)
+@formulation_option(
+    "Formulation of the nominal to solve (default zpm; slack with --guidance other than "
+    "open); with --nominal it must match."
+)
+@nodes_option(ORDER_HELP + " Only when solving (not with --nominal).")
+@click.option(
+    "--perturb-attitude",
+    type=VECTOR3,
+    metavar="R,P,Y",
+    help="Initial attitude perturbation (roll, pitch, yaw) in deg, added to the initial "
+    "Euler angles (YPR).",
+)
+@click.option(
+    "--perturb-rate",
+    type=VECTOR3,
+    metavar="X,Y,Z",
+    help="Initial body-rate perturbation per body axis, in mdeg/s.",
+)
+@click.option(
+    "--perturb-momentum",
+    type=VECTOR3,
+    metavar="X,Y,Z",
+    help="Initial CMG momentum perturbation per body axis, in the scenario's momentum "
+    "unit (ISS: ft*lbf*s).",
+)
+@COMMAND_INTERVAL_OPTION
+@guidance_option()
+@update_interval_option()
+@mpc_weight_option(
+    "--mpc-q",
+    "MPC state weight Q on the scaled reduced variables: one number (times I) or 10 "
+    "diagonal weights [dω, dh, dθ, da], >= 0. Default 0. Only with --guidance mpc.",
+)
+@mpc_weight_option(
+    "--mpc-r",
+    "MPC control weight R on the scaled reduced controls: one number (times I) or 4 "
+    "diagonal weights, > 0. Default I. Only with --guidance mpc.",
+)
+@click.option(
+    "--solver",
+    type=click.Choice(("fast", "reference")),
+    default="fast",
+    show_default=True,
+    help="TPBVP solver of the NOC/MPC corrections: fast (segmented LGL, real time) or "
+    "reference (one LGL segment, least squares).",
+)
+@out_option(
+    "Output directory (may be the nominal's). Default: "
+    "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>)."
+)
+@force_option()
+def simulate_cmd(
+    scenario_ref: str,
+    nominal_path: Path | None,
+    formulation: str | None,
+    order: int | None,
+    perturb_attitude: tuple[float, float, float] | None,
+    perturb_rate: tuple[float, float, float] | None,
+    perturb_momentum: tuple[float, float, float] | None,
+    command_interval: float | None,
+    guidance: str,
+    update_interval: float | None,
+    mpc_q: tuple[float, ...] | None,
+    mpc_r: tuple[float, ...] | None,
+    solver: str,
+    out: Path | None,
+    force: bool,
+) -> None:
+    """Fly the nominal maneuver of SCENARIO open loop in the nonlinear plant.
+
+    PD controller on zero-order-held nominal commands, CMG saturation at
+    h_sat. Writes DIR/simulation.json (peak_momentum, peak_momentum_pct,
+    saturated, saturation_time_s, attitude_error_deg, rate_error_mdeg_s,
+    momentum_error, units, the perturbation, command interval, scenario,
+    and the flown history) and the figures DIR/flight-euler.png,
+    DIR/flight-rates.png, DIR/flight-momentum.png (flown vs optimised).
+    A saturated flight is a result, not an error: exit status 0.
+
+    \b
+    With --guidance noc|mpc|reopt the flight is closed loop (docs/method.md §7.4): at
+    every update the remaining commands are replaced by those of a correction
+    computed from the measured state. simulation.json then also holds
+    guidance, update_interval_s, update_times_s, updates_failed and
+    correction_compute_time (mean_s, std_s, p99_s, median_s, count), and
+    the figures DIR/guidance-variations.png (δθ, δω, δh about the nominal)
+    and DIR/guidance-momentum.png (|h| guided vs the open-loop flight from
+    the same start, with h_max and h_sat) are written too.
+    """
+    from zpm.report import Perturbation, flight_paths, write_flight
+
+    s = load_scenario(scenario_ref)
+    weights = mpc_weights(guidance, mpc_q, mpc_r)
+    if solver != "fast" and guidance not in ("noc", "mpc", "noc-thesis", "mpc-thesis"):
+        raise click.UsageError("--solver applies only with the linear laws (noc, mpc)")
+    solve_form = guided_formulation(guidance, formulation)  # exit 2: zpm with guidance
+    sol: Solution | None = None
+    source = ""
+    if nominal_path is not None:
+        if order is not None:
+            raise click.UsageError("--nodes applies only when solving; drop it with --nominal")
+        sol, file = load_nominal(nominal_path, s, formulation)
+        check_guided_nominal(guidance, sol, file)
+        source = str(file)
+    form = sol.formulation if sol is not None else (solve_form or "zpm")
+    perturbation = Perturbation(
+        attitude_deg=perturb_attitude or (0.0, 0.0, 0.0),
+        rate_mdeg_s=perturb_rate or (0.0, 0.0, 0.0),
+        momentum=perturb_momentum or (0.0, 0.0, 0.0),
+    )
+    check_intervals(s, command_interval, update_interval, guided=guidance != "open")
+    check_perturbation(s, perturbation)
+    guided = guidance != "open"
+    suffix = f"-flight-{guidance}" if guided else "-flight"
+    out_dir = out if out is not None else default_dir(s, form, suffix)
+    with output_dir(out_dir, flight_paths(out_dir, guided=guided), force):
+        if sol is None:
+            sol = solve(s, form, order)
+            source = f"solved by this run (formulation {form}, N = {sol.order}; not saved)"
+        else:
+            progress(f"nominal: {source} ({sol.formulation}, N = {sol.order})")
+        open_loop, x0 = fly(
+            s, sol, perturbation, command_interval, step="open loop: " if guided else ""
+        )
+        flight = None
+        result = open_loop
+        if guided:
+            flight = fly_guided(
+                s,
+                sol,
+                x0,
+                guidance=guidance,
+                update_interval=update_interval,
+                command_interval=command_interval,
+                q=weights[0],
+                r=weights[1],
+                solver=solver,
+            )
+            result = flight.flight
+        files = write_flight(
+            out_dir,
+            s,
+            sol,
+            result,
+            perturbation=perturbation,
+            nominal_source=source,
+            initial_state=x0,
+            guided=flight,
+            open_loop=open_loop if guided else None,
+        )
+    click.echo(f"Simulation: {files.json}")

@@ -1,0 +1,372 @@
+"""The steps the ``zpm`` commands and the demo share, each reporting one-line progress.
+
+Solve a nominal, fly it open loop or with guidance updates, run a campaign into a
+directory, time the corrections, run a study with its report.  Every step takes a
+``progress`` callable that receives one line of text per event (default: none); the
+command line prints them on stderr as ``zpm: ...`` lines, a notebook can log them.
+Errors are the library's own: :class:`SolveFailure` (a ``RuntimeError``) for a nominal
+that did not converge, :class:`~zpm.correction.laws.CorrectionError` and
+:class:`~zpm.campaign.perturbations.CampaignError` (``ValueError``) for bad input.
+
+The numerical stack is imported inside the steps, so that importing this module is cheap.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
+
+if TYPE_CHECKING:
+    from zpm.campaign.runner import CampaignResult
+    from zpm.nominal import Solution
+    from zpm.report import CampaignFiles, Perturbation
+    from zpm.scenario import Scenario
+    from zpm.simulate import SimulationResult
+
+__all__ = [
+    "Progress",
+    "SolveFailure",
+    "describe_updates",
+    "fly_nominal",
+    "fly_with_guidance",
+    "run_one_campaign",
+    "run_study_report",
+    "run_timing",
+    "solve_nominal",
+    "timing_text",
+]
+
+#: Receives one line of progress text.
+Progress = Callable[[str], None]
+
+
+def _quiet(message: str) -> None:
+    """The default progress: nothing."""
+
+
+class SolveFailure(RuntimeError):
+    """A nominal solve that did not converge: which scenario, formulation, order, and why."""
+
+
+def describe_updates(update_interval: float | None) -> str:
+    """``"every 1000 s"``, or ``"at t0 only"`` for ``None``."""
+    if update_interval is None:
+        return "at t0 only"
+    return f"every {update_interval:g} s"
+
+
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{1e3 * float(value):.3g} ms"
+
+
+def solve_nominal(
+    s: Scenario,
+    formulation: str,
+    order: int | None = None,
+    *,
+    progress: Progress = _quiet,
+    step: str = "",
+) -> Solution:
+    """:func:`zpm.nominal.solve` with a line before (the grid) and after (status, peak |h|)."""
+    from zpm.nominal import ConvergenceError, solve
+    from zpm.report import peak_momentum_interpolated, peak_momentum_node
+
+    n = s.nodes if order is None else order
+    grid = f"LGL order N = {n} ({n + 1} nodes)"
+    if order is None and s.segments is not None:  # the scenario's multi-segment mesh
+        n = sum(s.segments)
+        grid = f"{len(s.segments)} LGL segments of orders {list(s.segments)} ({n + 1} nodes)"
+    progress(f"{step}solving {s.name}: formulation {formulation}, {grid}")
+    try:
+        sol = solve(s, formulation, order=order)
+    except ConvergenceError as err:
+        raise SolveFailure(
+            f"{s.name}: nominal solve (formulation {formulation}, N = {n}) did not converge: "
+            f"IPOPT status {err.status} after {err.iterations} iterations"
+            + (f", but the result violates {err.condition}" if err.condition else "")
+        ) from err
+    unit = s.units.momentum
+    progress(
+        f"  {sol.status} in {sol.iterations} iterations, {sol.solve_time_s:.2f} s; "
+        f"cost {sol.cost:.6g}; peak |h| {peak_momentum_node(sol):,.0f} at nodes, "
+        f"{peak_momentum_interpolated(sol):,.0f} interpolated (h_max {s.h_max:,.0f} {unit})"
+    )
+    return sol
+
+
+def _saturation(s: Scenario, res: SimulationResult) -> str:
+    if res.saturated:
+        return f"SATURATED at t = {res.saturation_time_s:.0f} {s.units.time}"
+    return "not saturated"
+
+
+def _final_errors(s: Scenario, res: SimulationResult) -> str:
+    return (
+        f"attitude {res.attitude_error_deg:.3g} deg, rate {res.rate_error_mdeg_s:.3g} mdeg/s, "
+        f"momentum {res.momentum_error:,.0f} {s.units.momentum}"
+    )
+
+
+def fly_nominal(
+    s: Scenario,
+    sol: Solution,
+    perturbation: Perturbation,
+    command_interval: float | None = None,
+    *,
+    progress: Progress = _quiet,
+    step: str = "",
+) -> tuple[SimulationResult, Any]:
+    """Fly ``sol`` open loop from the perturbed initial state; ``(result, x0)``."""
+    from zpm.simulate import fly
+
+    interval = s.command_interval if command_interval is None else command_interval
+    progress(
+        f"{step}flying {s.name} ({sol.formulation} nominal): {interval:g}-{s.units.time} commands, "
+        f"perturbation: {perturbation.describe(s.units.momentum)}"
+    )
+    x0 = perturbation.initial_state(s.initial.vector())
+    result = fly(s, sol, x0=None if perturbation.is_zero else x0, command_interval=interval)
+    progress(
+        f"  peak |h| {result.peak_momentum:,.0f} {s.units.momentum} "
+        f"({result.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, result)}; final errors: "
+        + _final_errors(s, result)
+    )
+    return result, x0
+
+
+def fly_with_guidance(
+    s: Scenario,
+    sol: Solution,
+    x0: Any,
+    *,
+    guidance: str,
+    update_interval: float | None,
+    command_interval: float | None = None,
+    q: Any = None,
+    r: Any = None,
+    solver: str = "fast",
+    progress: Progress = _quiet,
+    step: str = "",
+) -> Any:
+    """Fly ``sol`` with guidance updates (:func:`zpm.correction.guidance.fly_guided`)."""
+    from zpm.correction.guidance import fly_guided
+
+    progress(
+        f"{step}flying {s.name} ({sol.formulation} nominal) with {guidance} guidance, "
+        f"updates {describe_updates(update_interval)}"
+    )
+    g = fly_guided(
+        s,
+        sol,
+        guidance=guidance,
+        update_interval=update_interval,
+        x0=x0,
+        command_interval=command_interval,
+        q=q,
+        r=r,
+        solver=solver,
+    )
+    res = g.flight
+    t = g.timing_summary()
+    failed = sum(1 for u in g.updates if not u.ok)
+    progress(
+        f"  {len(g.updates)} updates ({failed} failed), correction time median "
+        f"{_ms(t['median_s'])}, p99 {_ms(t['p99_s'])}; peak |h| {res.peak_momentum:,.0f} "
+        f"{s.units.momentum} ({res.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, res)}; "
+        "final errors: " + _final_errors(s, res)
+    )
+    return g
+
+
+def run_one_campaign(
+    s: Scenario,
+    sol: Solution,
+    *,
+    factor: str,
+    samples: int,
+    seed: int,
+    ranges: dict[str, float],
+    out_dir: Path,
+    command_interval: float | None = None,
+    step_s: float | None = None,
+    executor: str = "local",
+    scheduler: str | None = None,
+    workers: int | None = None,
+    chunk_size: int | None = None,
+    resume: bool = False,
+    replace: bool = False,
+    bar: bool | None = None,
+    connect_timeout_s: float | None = None,
+    guidance: str = "open",
+    update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
+    progress: Progress = _quiet,
+    step: str = "",
+) -> tuple[CampaignResult, CampaignFiles]:
+    """Build the context, run the campaign into ``out_dir``, write its figure and JSON.
+
+    With ``replace`` the previous campaign outputs of ``out_dir`` are moved aside and
+    deleted only once the new store is written (:func:`zpm.campaign.store.replacing`).
+    ``bar`` is the progress bar of :func:`zpm.campaign.runner.run_campaign`.
+    """
+    from zpm.campaign.runner import SCHEDULER_TIMEOUT_S, build_context, run_campaign
+    from zpm.campaign.store import replacing
+    from zpm.report import campaign_paths, write_campaign
+    from zpm.simulate import DEFAULT_BATCH_STEP_S
+
+    ctx = build_context(
+        s,
+        sol,
+        factor,
+        seed,
+        ranges=ranges,
+        command_interval=command_interval,
+        step_s=DEFAULT_BATCH_STEP_S if step_s is None else step_s,
+        guidance=guidance,
+        update_interval=update_interval,
+    )
+    if scheduler:
+        where = f"the Dask scheduler {scheduler}"
+    elif executor == "dask":
+        where = "a local Dask cluster"
+    else:
+        where = "this machine (local executor)"
+    interval = s.command_interval if command_interval is None else command_interval
+    mode = (
+        "open loop"
+        if guidance == "open"
+        else f"{guidance} guidance, updates {describe_updates(update_interval)}"
+    )
+    progress(
+        f"{step}campaign {s.name}: factor {factor}, {samples:,} samples, seed {seed}, "
+        f"{interval:g}-{s.units.time} commands, {sol.formulation} nominal, {mode}; on {where}"
+        + (" (resuming)" if resume else "")
+    )
+    with replacing(out_dir, campaign_paths(out_dir), replace):
+        result = run_campaign(
+            ctx,
+            samples,
+            out_dir,
+            executor=executor,
+            workers=workers,
+            scheduler=scheduler,
+            chunk_size=chunk_size,
+            resume=resume,
+            progress=bar,
+            connect_timeout_s=SCHEDULER_TIMEOUT_S
+            if connect_timeout_s is None
+            else connect_timeout_s,
+        )
+        files = write_campaign(out_dir, s, sol, result, guidance=ctx.guidance)
+    summary = files.summary
+    pct = 100.0 * float(summary["failure_fraction"])
+    progress(
+        f"  {summary['failures']:,} of {samples:,} failed ({pct:.1f} %); "
+        f"chunks: {result.chunks_computed} computed, {result.chunks_reused} reused; "
+        f"{result.wall_time_s:.2f} s"
+    )
+    return result, files
+
+
+def timing_text(timing: dict[str, Any]) -> str:
+    """The correction-timing table (:func:`zpm.report.timing_table`) as aligned plain text."""
+    from zpm.report import timing_table
+
+    header, rows = timing_table(timing)
+    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(header)]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True)).rstrip()]
+    for r in rows:
+        lines.append(
+            "  ".join(
+                (c.ljust(w) if k == 0 else c.rjust(w))
+                for k, (c, w) in enumerate(zip(r, widths, strict=True))
+            ).rstrip()
+        )
+    return "\n".join(lines)
+
+
+def run_timing(
+    s: Scenario,
+    sol: Solution,
+    *,
+    cases: int,
+    seed: int,
+    update_interval: float | None,
+    repeats: int,
+    progress: Progress = _quiet,
+    step: str = "",
+) -> dict[str, Any]:
+    """:func:`zpm.correction.timing.timing_study` with a line before and one on failures."""
+    from zpm.correction.timing import timing_study
+
+    progress(
+        f"{step}timing corrections on {s.name}: {cases} cases, seed {seed}, updates "
+        f"{describe_updates(update_interval)}, {repeats} repeats (reopt once)"
+    )
+    timing = timing_study(
+        s,
+        sol,
+        cases=cases,
+        seed=seed,
+        update_interval=update_interval,  # type: ignore[arg-type]
+        repeats=repeats,
+    )
+    failed = sum(int(v) for v in timing.get("failures", {}).values())
+    if failed:
+        progress(f"  {failed} timed re-optimisations failed (not counted)")
+    return timing
+
+
+def run_study_report(
+    s: Scenario,
+    sol: Solution,
+    out_dir: Path,
+    *,
+    samples: int,
+    window_samples: int | None,
+    seed: int,
+    update_interval: float | None,
+    modes: Sequence[str],
+    executor: str = "local",
+    workers: int | None = None,
+    resume: bool = False,
+    reopt_samples: int | None = None,
+    progress: Progress = _quiet,
+    step: str = "",
+) -> tuple[Path, str]:
+    """:func:`zpm.study.run_study` and its HTML report; ``(report path, headline)``.
+
+    One progress line per campaign.
+    """
+    from zpm.report.study_html import headline, write_study_report
+    from zpm.study import STUDY_REPORT, run_study
+
+    def on_campaign(i: int, n: int, spec: Any) -> None:
+        progress(f"{step}[{i + 1}/{n}] {spec.key}")
+
+    progress(
+        f"{step}study {s.name}: {samples} samples per campaign"
+        + (f", {window_samples} per window campaign" if window_samples else "")
+        + f", seed {seed}, {'/'.join(modes)}, updates {describe_updates(update_interval)}"
+    )
+    result = run_study(
+        s,
+        out_dir,
+        samples=samples,
+        window_samples=window_samples,
+        seed=seed,
+        update_interval=update_interval,
+        executor=executor,
+        workers=workers,
+        resume=resume,
+        on_campaign=on_campaign,
+        nominal=sol,
+        modes=tuple(modes),
+        reopt_samples=reopt_samples,
+    )
+    study = result.to_json()
+    report = write_study_report(study, result.columns, out_dir / STUDY_REPORT)
+    progress(f"  {headline(study)} ({result.wall_time_s:.1f} s)")
+    return Path(report), headline(study)

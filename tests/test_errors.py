@@ -1,0 +1,108 @@
+"""Library errors say what is wrong; only the command line names its flags.
+
+Every message a module below :mod:`zpm.cli` raises is checked, as source: no string
+in a ``raise`` names a command-line flag (``--force``, ``--out``, ...) or a ``zpm``
+command.  Each reason the library gives (zpm.errors) has the command line's advice.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+import zpm
+from zpm import errors
+from zpm.campaign.perturbations import CampaignError
+from zpm.cli.common import ADVICE, advised
+from zpm.outputs import OutputError, output_dir, refuse_existing
+
+SRC = Path(zpm.__file__).parent
+FLAG = re.compile(r"(?<![\w-])--[a-z][a-z-]*|'zpm [a-z]+|`zpm [a-z]+")
+
+
+def _is_error_call(node: ast.AST) -> bool:
+    """A call of an exception class by its name: ``FooError(...)``, ``SolveFailure(...)``."""
+    if not isinstance(node, ast.Call):
+        return False
+    func = node.func
+    name = func.id if isinstance(func, ast.Name) else getattr(func, "attr", "")
+    return name.endswith(("Error", "Failure", "Exception"))
+
+
+def _raised_strings(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, text) of every string literal (f-string parts included) inside a raise or an
+    exception's construction."""
+    found = []
+    for node in ast.walk(tree):
+        exc = node.exc if isinstance(node, ast.Raise) else node if _is_error_call(node) else None
+        if exc is not None:
+            for inner in ast.walk(exc):
+                if isinstance(inner, ast.Constant) and isinstance(inner.value, str):
+                    found.append((inner.lineno, inner.value))
+    return found
+
+
+def _library_files() -> list[Path]:
+    return sorted(p for p in SRC.rglob("*.py") if "cli" not in p.relative_to(SRC).parts)
+
+
+def test_the_scan_finds_a_flag_in_a_raise() -> None:
+    for source in (
+        'raise ValueError(f"x = {x}; pass --force to overwrite")',
+        "raise ValueError(\"no nominal; run 'zpm solve' first\")",
+        'err = ExecutorError("lost it; rerun with --resume")',
+    ):
+        assert any(FLAG.search(t) for _, t in _raised_strings(ast.parse(source))), source
+    assert not any(FLAG.search(t) for _, t in _raised_strings(ast.parse('raise E("a-b --")')))
+
+
+def test_no_library_error_names_a_command_line_flag() -> None:
+    files = _library_files()
+    assert len(files) > 40 and SRC / "campaign" / "store.py" in files
+    offenders = [
+        f"{path.relative_to(SRC)}:{line}: {text!r}"
+        for path in files
+        for line, text in _raised_strings(ast.parse(path.read_text(encoding="utf-8")))
+        if FLAG.search(text)
+    ]
+    assert offenders == []
+
+
+def test_every_reason_has_the_command_lines_advice() -> None:
+    reasons = {getattr(errors, name) for name in errors.__all__ if name.isupper()}
+    assert reasons == set(ADVICE)
+
+
+def test_advised_appends_the_flag_advice_of_the_reason() -> None:
+    err = CampaignError("out: x already holds a campaign store", reason=errors.STORE_EXISTS)
+    assert advised(err) == (
+        "out: x already holds a campaign store; pass --resume to continue it or choose "
+        "another --out"
+    )
+    assert advised(CampaignError("samples: bad")) == "samples: bad"
+    assert advised(ValueError("plain")) == "plain"
+
+
+def test_output_dir_refuses_existing_results_with_a_reason(tmp_path: Path) -> None:
+    (tmp_path / "a.json").write_text("{}")
+    (tmp_path / "b.png").write_text("")
+    planned = [tmp_path / "a.json", tmp_path / "b.png", tmp_path / "c.csv"]
+    with pytest.raises(OutputError, match=r"a\.json already exists \(and 1 more") as err:
+        refuse_existing(planned, replace=False)
+    assert err.value.reason == errors.EXISTS
+    refuse_existing(planned, replace=True)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with (
+        pytest.raises(OutputError, match="is not a directory") as err,
+        output_dir(blocker, [], False),
+    ):
+        pass
+    assert err.value.reason == errors.ANOTHER_OUT
+    fresh = tmp_path / "fresh"
+    with pytest.raises(OutputError), output_dir(fresh, [tmp_path / "a.json"], False):
+        pass
+    assert not fresh.exists()  # created by the refused run, and removed again
