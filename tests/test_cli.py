@@ -198,7 +198,7 @@ def test_solve_writes_summary_node_data_and_figures(
 
 
 def test_solve_default_out_dir_and_nodes_option(tmp_path: Path) -> None:
-    proc = zpm("solve", ISS12, "--formulation", "slack", "--nodes", "12", cwd=tmp_path)
+    proc = zpm("solve", ISS12, "--formulation", "slack", "--order", "12", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "zpm-out" / f"{ISS12}-slack"
     assert proc.stdout.strip() == f"Nominal: {Path('zpm-out') / f'{ISS12}-slack' / 'nominal.json'}"
@@ -215,8 +215,9 @@ def test_solve_default_out_dir_and_nodes_option(tmp_path: Path) -> None:
 def test_solve_accepts_a_scenario_file(tmp_path: Path) -> None:
     path = tmp_path / "mine.toml"
     path.write_text(scenario.to_toml(dataclasses.replace(scenario.load(ISS12), name="mine")))
-    proc = zpm("solve", path, "--nodes", "10", cwd=tmp_path)
+    proc = zpm("solve", path, "--nodes", "10", cwd=tmp_path)  # the deprecated alias of --order
     assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.startswith("zpm: warning: --nodes is deprecated; use --order")
     data = json.loads((tmp_path / "zpm-out" / "mine-zpm" / "nominal.json").read_text())
     assert data["scenario"] == "mine" and data["status"] == "Solve_Succeeded"
 
@@ -232,9 +233,9 @@ def test_solve_refuses_to_overwrite_without_force(solved12: Path, tmp_path: Path
 
 def test_solve_force_overwrites(tmp_path: Path) -> None:
     out = tmp_path / "n"
-    assert zpm("solve", ISS12, "--nodes", "8", "--out", out, cwd=tmp_path).returncode == 0
+    assert zpm("solve", ISS12, "--order", "8", "--out", out, cwd=tmp_path).returncode == 0
     first = json.loads((out / "nominal.json").read_text())
-    proc = zpm("solve", ISS12, "--nodes", "10", "--out", out, "--force", cwd=tmp_path)
+    proc = zpm("solve", ISS12, "--order", "10", "--out", out, "--force", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     second = json.loads((out / "nominal.json").read_text())
     assert (first["order"], second["order"]) == (8, 10)
@@ -377,7 +378,7 @@ def test_simulate_with_perturbations(solved12: Path, tmp_path: Path) -> None:
 
 
 def test_simulate_solves_first_without_nominal(tmp_path: Path) -> None:
-    proc = zpm("simulate", ISS12, "--formulation", "slack", "--nodes", "10", cwd=tmp_path)
+    proc = zpm("simulate", ISS12, "--formulation", "slack", "--order", "10", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "zpm-out" / f"{ISS12}-slack-flight"
     data = json.loads((out / "simulation.json").read_text())
@@ -402,9 +403,10 @@ def test_simulate_refuses_to_overwrite(solved12: Path, tmp_path: Path) -> None:
 
 BAD_OPTIONS = [
     pytest.param(["solve", "no-such-scenario"], "unknown scenario", id="unknown-scenario"),
-    pytest.param(["solve", ISS12, "--nodes", "3"], "--nodes", id="nodes-too-small"),
-    pytest.param(["solve", ISS12, "--nodes", "201"], "--nodes", id="nodes-too-large"),
-    pytest.param(["solve", ISS12, "--nodes", "ten"], "--nodes", id="nodes-not-integer"),
+    pytest.param(["solve", ISS12, "--order", "3"], "--order", id="order-too-small"),
+    pytest.param(["solve", ISS12, "--order", "201"], "--order", id="order-too-large"),
+    pytest.param(["solve", ISS12, "--order", "ten"], "--order", id="order-not-integer"),
+    pytest.param(["solve", ISS12, "--nodes", "3"], "--nodes", id="deprecated-nodes-checked"),
     pytest.param(["solve", ISS12, "--formulation", "qp"], "--formulation", id="formulation"),
     pytest.param(["solve"], "SCENARIO", id="missing-scenario"),
     pytest.param(["frobnicate"], "frobnicate", id="unknown-command"),
@@ -502,9 +504,9 @@ def test_nominal_options_conflicts_exit_2(solved12: Path, tmp_path: Path) -> Non
     )
     assert "formulation" in line
     line = assert_one_line_error(
-        zpm("simulate", ISS12, "--nominal", solved12, "--nodes", "10", cwd=tmp_path), 2
+        zpm("simulate", ISS12, "--nominal", solved12, "--order", "10", cwd=tmp_path), 2
     )
-    assert "--nodes" in line
+    assert "--order" in line
 
 
 def test_unwritable_out_exits_2_before_solving(tmp_path: Path) -> None:

@@ -3,8 +3,10 @@
 ``tests/data/cli/`` holds what the command printed before the CLI became a package
 (``zpm --help``, every ``zpm COMMAND --help``, ``zpm scenarios``, and the exit status
 and first stderr line of bad-input invocations that fail before any work).  The
-refactored command must print the same, except for the documented renames (none
-yet), applied here as explicit substitutions (CHANGELOG.md).
+refactored command must print the same, except for the documented renames, applied
+here as explicit substitutions (CHANGELOG.md):
+
+* ``--nodes`` is now ``--order`` (``--nodes`` still works, with a deprecation warning).
 
 Re-record (only for an intended change, documented in CHANGELOG.md) with
 ``python tests/test_cli_snapshots.py --record``.
@@ -26,7 +28,10 @@ COMMANDS = ("scenarios", "solve", "simulate", "campaign", "timing", "study", "de
 
 # old text -> new text: the documented renames (and nothing else); help texts are
 # compared without whitespace, as a longer name rewraps a paragraph
-RENAMES: tuple[tuple[str, str], ...] = ()
+RENAMES: tuple[tuple[str, str], ...] = (
+    # --order is the LGL order option; --nodes its deprecated (hidden) alias
+    ("--nodes", "--order"),
+)
 
 
 def _prepare(root: Path) -> None:

@@ -32,7 +32,7 @@ from zpm.cli.options import (
     force_option,
     formulation_option,
     guidance_option,
-    nodes_option,
+    order_option,
     out_option,
     resume_option,
     samples_option,
@@ -111,7 +111,7 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     "reopt re-optimises sample by sample (slow)."
 )
 @update_interval_option()
-@nodes_option()
+@order_option()
 @COMMAND_INTERVAL_OPTION
 @click.option(
     "--step",

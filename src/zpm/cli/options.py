@@ -7,6 +7,7 @@ and, where given, the default or the type.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from pathlib import Path
@@ -212,10 +213,31 @@ def formulation_option(help_text: str, default: str | None = None) -> Callable[[
     )
 
 
-def nodes_option(help_text: str = ORDER_HELP) -> Callable[[_F], _F]:
-    return click.option(
-        "--nodes", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=help_text
-    )
+def order_option(help_text: str = ORDER_HELP) -> Callable[[_F], _F]:
+    """``--order N`` (the LGL order), and ``--nodes N``, its deprecated alias (hidden; a
+    one-line warning on stderr); the command receives ``order``."""
+
+    def decorate(f: _F) -> _F:
+        @functools.wraps(f)
+        def merged(*args: Any, nodes: int | None, **kwargs: Any) -> Any:
+            if nodes is not None:
+                if kwargs.get("order") is not None:
+                    raise click.UsageError("--nodes is the deprecated alias of --order; pass one")
+                click.echo(
+                    "zpm: warning: --nodes is deprecated; use --order (the same LGL order N)",
+                    err=True,
+                )
+                kwargs["order"] = nodes
+            return f(*args, **kwargs)
+
+        merged = click.option(
+            "--nodes", "nodes", type=click.IntRange(*NODES_RANGE), metavar="N", hidden=True
+        )(merged)
+        return click.option(  # type: ignore[return-value]
+            "--order", "order", type=click.IntRange(*NODES_RANGE), metavar="N", help=help_text
+        )(merged)
+
+    return decorate
 
 
 def guidance_option(help_text: str = GUIDANCE_HELP) -> Callable[[_F], _F]:

@@ -31,7 +31,7 @@ from zpm.cli.options import (
     formulation_option,
     guidance_option,
     mpc_weight_option,
-    nodes_option,
+    order_option,
     out_option,
     update_interval_option,
 )
@@ -54,7 +54,7 @@ if TYPE_CHECKING:
     "Formulation of the nominal to solve (default zpm; slack with --guidance other than "
     "open); with --nominal it must match."
 )
-@nodes_option(ORDER_HELP + " Only when solving (not with --nominal).")
+@order_option(ORDER_HELP + " Only when solving (not with --nominal).")
 @click.option(
     "--perturb-attitude",
     type=VECTOR3,
@@ -149,7 +149,7 @@ def simulate_cmd(
     source = ""
     if nominal_path is not None:
         if order is not None:
-            raise click.UsageError("--nodes applies only when solving; drop it with --nominal")
+            raise click.UsageError("--order applies only when solving; drop it with --nominal")
         sol, file = load_nominal(nominal_path, s, formulation)
         check_guided_nominal(guidance, sol, file)
         source = str(file)

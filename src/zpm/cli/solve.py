@@ -11,7 +11,7 @@ from zpm.cli.options import (
     SCENARIO_ARGUMENT,
     force_option,
     formulation_option,
-    nodes_option,
+    order_option,
     out_option,
 )
 
@@ -22,7 +22,7 @@ from zpm.cli.options import (
     "zpm: formulation Z, |h| <= h_max at the nodes; slack: formulation S (slack state).",
     default="zpm",
 )
-@nodes_option()
+@order_option()
 @out_option("Output directory. Default: zpm-out/<scenario>-<formulation>.")
 @force_option()
 def solve_cmd(
