@@ -58,7 +58,7 @@ def _median(fn: Any, repeat: int) -> float:
 def side_by_side(name: str, repeat: int) -> list[dict[str, Any]]:
     sc = scenario.load(name)
     rows: list[dict[str, Any]] = []
-    for formulation in ("zpm", "slack"):
+    for formulation in ("inequality", "slack"):
         grids = [mesh(sc.nodes), *CANDIDATES[name]]
         base_time = base_cost = float("nan")
         for grid in grids:
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     checks = []
     for name in names:
         sc = scenario.load(name)
-        for formulation in ("zpm", "slack"):
+        for formulation in ("inequality", "slack"):
             c = mesh_convergence(sc, formulation)
             checks.append(c)
             ch, rf = c["chosen"], c["refined"]

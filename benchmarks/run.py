@@ -83,7 +83,7 @@ def bench_scenario(name: str, repeat: int, fine_repeat: int) -> list[dict[str, A
     dq = attitude.from_euler(*(sc.initial.euler + np.radians([0.5, -0.4, 0.6])))
     perturbed = dataclasses.replace(sc, initial=dataclasses.replace(sc.initial, quaternion=dq))
     rows: list[dict[str, Any]] = []
-    for formulation in ("zpm", "slack"):
+    for formulation in ("inequality", "slack"):
         for order, reps in ((sc.nodes, repeat), (2 * sc.nodes, fine_repeat)):
             nominal = solve(sc, formulation, order=order)
 
@@ -122,13 +122,13 @@ def bench_scenario(name: str, repeat: int, fine_repeat: int) -> list[dict[str, A
                         **extra,
                     }
                 )
-        if formulation == "zpm":
-            base = solve(sc, "zpm")
+        if formulation == "inequality":
+            base = solve(sc, "inequality")
             sim, _ = _median_time(functools.partial(fly, sc, base), repeat)
             rows.append(
                 {
                     "scenario": name,
-                    "formulation": "zpm",
+                    "formulation": "inequality",
                     "order": sc.nodes,
                     "benchmark": "simulate",
                     "median_s": sim,
@@ -240,7 +240,7 @@ def bench_campaigns(quick: bool) -> list[dict[str, Any]]:
     from zpm.campaign.runner import build_context
 
     sc = scenario.load(CAMPAIGN_SCENARIO)
-    nominal = solve(sc, "zpm")
+    nominal = solve(sc, "inequality")
     ctx = build_context(sc, nominal, CAMPAIGN_FACTOR, seed=0)
     repeat = 3 if quick else 7
     rows: list[dict[str, Any]] = []
@@ -398,7 +398,9 @@ def main(argv: list[str] | None = None) -> int:
                 r["ratio_to_default_order"] = r["median_s"] / base["median_s"]
                 ratio = f"{r['ratio_to_default_order']:.1f} x order N"
         elif r["benchmark"] == "simulate":
-            solve_t = by_key[(r["scenario"], "zpm", r["order"], "cold build+solve")]["median_s"]
+            solve_t = by_key[(r["scenario"], "inequality", r["order"], "cold build+solve")][
+                "median_s"
+            ]
             r["ratio_to_cold_build_solve"] = r["median_s"] / solve_t
             ratio = f"{r['ratio_to_cold_build_solve']:.2f} x cold build+solve"
         target = (

@@ -17,7 +17,7 @@ import zpm
 def main() -> dict[str, Any]:
     """Solve and fly 12A.1; return the key numbers of the nominal and of the flight."""
     s = zpm.load_scenario("iss-12a1-yaw90")
-    sol = zpm.solve(s, formulation="zpm")  # order: the scenario's LGL order (24)
+    sol = zpm.solve(s, formulation="inequality")  # order: the scenario's LGL order (24)
     flight = zpm.fly(s, sol)  # the scenario's start, gains and 10-s command interval
     return {
         "scenario": s.name,

@@ -20,7 +20,7 @@ def iss13() -> scenario.Scenario:
 
 @pytest.fixture(scope="session")
 def nominal12_z(iss12: scenario.Scenario) -> Solution:
-    return solve(iss12, "zpm")
+    return solve(iss12, "inequality")
 
 
 @pytest.fixture(scope="session")
@@ -30,7 +30,7 @@ def nominal12_s(iss12: scenario.Scenario) -> Solution:
 
 @pytest.fixture(scope="session")
 def nominal13_z(iss13: scenario.Scenario) -> Solution:
-    return solve(iss13, "zpm")
+    return solve(iss13, "inequality")
 
 
 @pytest.fixture(scope="session")

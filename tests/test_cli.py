@@ -167,7 +167,7 @@ def test_solve_writes_summary_node_data_and_figures(
     data = nominal12_data
     assert SUMMARY_KEYS <= data.keys()
     assert data["status"] == "Solve_Succeeded"
-    assert data["formulation"] == "zpm"
+    assert data["formulation"] == "inequality"
     iss12 = scenario.load(ISS12)
     assert data["order"] == iss12.nodes
     assert data["nodes"] == iss12.nodes + 1
@@ -218,7 +218,7 @@ def test_solve_accepts_a_scenario_file(tmp_path: Path) -> None:
     proc = zpm("solve", path, "--nodes", "10", cwd=tmp_path)  # the deprecated alias of --order
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.startswith("zpm: warning: --nodes is deprecated; use --order")
-    data = json.loads((tmp_path / "zpm-out" / "mine-zpm" / "nominal.json").read_text())
+    data = json.loads((tmp_path / "zpm-out" / "mine-inequality" / "nominal.json").read_text())
     assert data["scenario"] == "mine" and data["status"] == "Solve_Succeeded"
 
 
@@ -532,7 +532,7 @@ def test_demo_writes_report_with_tables_figures_and_flights(tmp_path: Path) -> N
     assert "[1/" in proc.stderr and "writing" in proc.stderr
     # summary tables: every scenario x formulation, every flight
     for name in ("iss-12a1-yaw90", "iss-13a1-recovery"):
-        for form in ("zpm", "slack"):
+        for form in ("inequality", "slack"):
             assert f"| {name} | {form} |" in text
             data = json.loads((out / f"{name}-{form}" / "nominal.json").read_text())
             assert data["status"] == "Solve_Succeeded"
@@ -542,10 +542,12 @@ def test_demo_writes_report_with_tables_figures_and_flights(tmp_path: Path) -> N
                 assert_png(out / f"{name}-{form}" / fig)
             for fig in FLIGHT_FIGURES:
                 assert_png(out / f"{name}-{form}-flight" / fig)
-    slow = json.loads((out / "iss-12a1-yaw90-zpm-flight-90s" / "simulation.json").read_text())
+    slow = json.loads(
+        (out / "iss-12a1-yaw90-inequality-flight-90s" / "simulation.json").read_text()
+    )
     assert slow["command_interval_s"] == 90.0
     realtime = json.loads(
-        (out / "iss-12a1-yaw90-zpm-flight-realtime" / "simulation.json").read_text()
+        (out / "iss-12a1-yaw90-inequality-flight-realtime" / "simulation.json").read_text()
     )
     np.testing.assert_allclose(realtime["perturbation"]["attitude_deg"], [2.23, -2.48, -2.98])
     assert "peak |h| interpolated" in text.replace("\\|", "|")
@@ -563,7 +565,7 @@ def test_demo_writes_report_with_tables_figures_and_flights(tmp_path: Path) -> N
         data = json.loads((d / "campaign.json").read_text())
         assert (data["samples"], data["seed"]) == (samples, 0)
         assert data["ranges"] == ranges or set(data["ranges"]) == {"attitude_deg", "rate_mdeg_s"}
-        assert data["guidance"] == "open" and data["nominal"]["formulation"] == "zpm"
+        assert data["guidance"] == "open" and data["nominal"]["formulation"] == "inequality"
         assert data["executor"] == "local"
         assert_png(d / ("window.png" if factor == "window" else "peak-momentum.png"))
         row = next(line for line in lines if line.startswith(f"| {factor} | iss-12a1-yaw90 |"))

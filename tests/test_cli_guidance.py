@@ -145,7 +145,7 @@ def test_simulate_guidance_refuses_zpm_nominal(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     line = one_line_error(proc, 2)
-    assert "formulation-slack" in line and "'zpm'" in line
+    assert "formulation-slack" in line and "'inequality'" in line
 
 
 def test_timing_writes_json_and_table(tmp_path: Path) -> None:

@@ -6,7 +6,8 @@ and first stderr line of bad-input invocations that fail before any work).  The
 refactored command must print the same, except for the documented renames, applied
 here as explicit substitutions (CHANGELOG.md):
 
-* ``--nodes`` is now ``--order`` (``--nodes`` still works, with a deprecation warning).
+* ``--nodes`` is now ``--order`` (``--nodes`` still works, with a deprecation warning);
+* formulation Z is now named ``inequality`` (``zpm`` is still accepted as an alias).
 
 Re-record (only for an intended change, documented in CHANGELOG.md) with
 ``python tests/test_cli_snapshots.py --record``.
@@ -31,6 +32,16 @@ COMMANDS = ("scenarios", "solve", "simulate", "campaign", "timing", "study", "de
 RENAMES: tuple[tuple[str, str], ...] = (
     # --order is the LGL order option; --nodes its deprecated (hidden) alias
     ("--nodes", "--order"),
+    # formulation Z is named "inequality"; "zpm" is still accepted (not listed)
+    ("[zpm|slack]", "[inequality|slack]"),
+    ("'zpm', 'slack'", "'inequality', 'slack'"),
+    ("zpm: formulation Z,", "inequality: formulation Z,"),
+    ("[default: zpm]", "[default: inequality]"),
+    ("(default zpm;", "(default inequality;"),
+    ("Default: zpm open loop", "Default: inequality open loop"),
+    ("formulations zpm and slack", "formulations inequality and slack"),
+    ("iss-12a1-yaw90-zpm-flight", "iss-12a1-yaw90-inequality-flight"),
+    ("12A.1 zpm nominal", "12A.1 inequality nominal"),
 )
 
 
@@ -207,3 +218,22 @@ if __name__ == "__main__":
         _record()
     else:
         sys.exit(f"usage: python {sys.argv[0]} --record")
+
+
+def test_the_old_names_still_work(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--formulation zpm`` is formulation Z (written as ``inequality``); ``--nodes`` is
+    ``--order``, with one deprecation line."""
+    from zpm import cli
+
+    out = tmp_path / "z"
+    argv = ["solve", ISS12, "--formulation", "zpm", "--nodes", "8", "--out", str(out)]
+    assert cli.run(argv) == 0
+    err = capsys.readouterr().err
+    assert err.splitlines()[0] == (
+        "zpm: warning: --nodes is deprecated; use --order (the same LGL order N)"
+    )
+    assert "formulation inequality, LGL order N = 8" in err
+    data = json.loads((out / "nominal.json").read_text())
+    assert (data["formulation"], data["order"]) == ("inequality", 8)
+    assert cli.run(["solve", ISS12, "--order", "8", "--nodes", "8", "--out", str(out)]) == 2
+    assert "--nodes is the deprecated alias of --order" in capsys.readouterr().err

@@ -32,14 +32,14 @@ def test_the_plan_names_every_output_directory(tmp_path: Path) -> None:
     scenarios = [scenario.load(n) for n in ("iss-12a1-yaw90", "iss-13a1-recovery")]
     plan = demo_plan(tmp_path, scenarios)
     assert [d.name for _, _, d in plan.nominals] == [
-        "iss-12a1-yaw90-zpm",
+        "iss-12a1-yaw90-inequality",
         "iss-12a1-yaw90-slack",
-        "iss-13a1-recovery-zpm",
+        "iss-13a1-recovery-inequality",
         "iss-13a1-recovery-slack",
     ]
     flights = {f.out_dir.name: f for f in plan.flights}
-    assert flights["iss-12a1-yaw90-zpm-flight-90s"].command_interval == 90.0
-    assert flights["iss-12a1-yaw90-zpm-flight-realtime"].perturbation.attitude_deg == (
+    assert flights["iss-12a1-yaw90-inequality-flight-90s"].command_interval == 90.0
+    assert flights["iss-12a1-yaw90-inequality-flight-realtime"].perturbation.attitude_deg == (
         2.23,
         -2.48,
         -2.98,
@@ -76,13 +76,13 @@ def test_a_tiny_demo_runs_every_step_and_reports_progress(tmp_path: Path) -> Non
     # one numbered line per step: 2 nominals, 4 flights, 1 campaign, 2 real-time flights,
     # the timing, 1 study, the report
     total = 2 + 4 + 1 + 2 + 1 + 1 + 1
-    assert lines[0].startswith(f"[1/{total}] solving {ISS12}: formulation zpm")
+    assert lines[0].startswith(f"[1/{total}] solving {ISS12}: formulation inequality")
     assert lines[-1] == f"[{total}/{total}] writing {out / 'report.md'}"
     numbered = {line.split("]")[0] for line in lines if line.startswith("[")}
     assert numbered == {f"[{k}/{total}" for k in range(1, total + 1)}
     assert all("\n" not in line for line in lines)
     campaign = json.loads((out / f"{ISS12}-campaign-attitude" / "campaign.json").read_text())
-    assert campaign["samples"] == 4 and campaign["nominal"]["formulation"] == "zpm"
+    assert campaign["samples"] == 4 and campaign["nominal"]["formulation"] == "inequality"
     realtime = json.loads((out / f"{ISS12}-realtime" / "realtime.json").read_text())
     assert set(realtime["flights"]) == {"open", "noc-initial"}
     assert "## Robustness campaigns" in result.report.read_text()

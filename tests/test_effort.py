@@ -44,7 +44,7 @@ def test_effort_in_nominal_json_is_the_quadrature_of_its_node_data(
     data = json.loads(files.json.read_text())
     assert data["effort"] == pytest.approx(_quadrature_of_node_data(data), rel=1e-12)
     assert Solution.load(files.json).effort == pytest.approx(data["effort"], rel=1e-14)
-    if sol.formulation == "zpm":
+    if sol.formulation == "inequality":
         assert data["effort"] == pytest.approx(data["cost"], rel=1e-12)  # Z's objective is it
     else:
         # S's own cost halves the integral and adds u_a²: the effort is not the cost

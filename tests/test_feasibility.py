@@ -29,7 +29,7 @@ def _squeezed(tf: float) -> scenario.Scenario:
 
 
 @pytest.mark.parametrize("tf", [1500.0, 3000.0])
-@pytest.mark.parametrize("formulation", ["zpm", "slack"])
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
 def test_infeasible_horizon_is_never_reported_as_solved(tf: float, formulation: str) -> None:
     with pytest.raises(ConvergenceError) as err:
         solve(_squeezed(tf), formulation)
@@ -99,7 +99,7 @@ def test_shortest_arc_guess_starts_on_q0_as_given() -> None:
         assert total == pytest.approx(2.0 * np.arccos(abs(np.dot(q0, qf))), rel=1e-9)
 
 
-@pytest.mark.parametrize("formulation", ["zpm", "slack"])
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
 @pytest.mark.parametrize("end", ["initial", "final"])
 def test_negated_boundary_quaternion_gives_the_same_design(
     iss12: scenario.Scenario, end: str, formulation: str, request: pytest.FixtureRequest

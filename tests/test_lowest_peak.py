@@ -21,7 +21,7 @@ WEIGHTS = (3e-3, 1e-2, 3e-2)  # (ft·lbf)²·s per (ft·lbf·s)²: where the bou
 
 @pytest.fixture(scope="module")
 def sweep(iss12: scenario.Scenario) -> list[Solution]:
-    return [solve(dataclasses.replace(iss12, peak_weight=w), "zpm") for w in WEIGHTS]
+    return [solve(dataclasses.replace(iss12, peak_weight=w), "inequality") for w in WEIGHTS]
 
 
 def test_larger_weight_gives_lower_peak_and_higher_effort(
@@ -45,7 +45,7 @@ def test_lowest_peak_effort_equals_the_fixed_bound_design(
 ) -> None:
     lowest = sweep[-1]
     assert lowest.gamma is not None
-    fixed = solve(dataclasses.replace(iss12, h_max=float(np.sqrt(lowest.gamma))), "zpm")
+    fixed = solve(dataclasses.replace(iss12, h_max=float(np.sqrt(lowest.gamma))), "inequality")
     assert fixed.effort == pytest.approx(lowest.effort, rel=1e-8)
     np.testing.assert_allclose(fixed.momentum, lowest.momentum, atol=1e-6 * iss12.h_max)
 
@@ -65,7 +65,7 @@ def test_design_passes_its_check_and_round_trips(
 
 
 def test_peak_weight_needs_formulation_z_and_a_positive_value(iss12: scenario.Scenario) -> None:
-    with pytest.raises(ValueError, match="formulation zpm"):
+    with pytest.raises(ValueError, match="formulation inequality"):
         solve(dataclasses.replace(iss12, peak_weight=1e-2), "slack")
     for bad in (0.0, -1.0, float("inf")):
         with pytest.raises(scenario.ScenarioError, match="maneuver.peak_weight"):
@@ -80,7 +80,7 @@ def test_peak_weight_works_with_the_torque_limit(
     free = sweep[0]
     tau = 0.9 * float(np.linalg.norm(free.controls, axis=1).max())
     sc = dataclasses.replace(iss12, peak_weight=WEIGHTS[0], torque_max=tau)
-    sol = solve(sc, "zpm")
+    sol = solve(sc, "inequality")
     assert float(np.linalg.norm(sol.controls, axis=1).max()) <= tau * (1 + 1e-6)
     assert sol.cost > free.cost
     assert verify.violations(sc, sol) == []

@@ -129,7 +129,7 @@ def iss12_mesh(iss12: scenario.Scenario) -> scenario.Scenario:
     return dataclasses.replace(iss12, segments=MESH12.orders, breakpoints=MESH12.breaks[1:-1])
 
 
-@pytest.fixture(scope="module", params=["zpm", "slack"])
+@pytest.fixture(scope="module", params=["inequality", "slack"])
 def meshed(request: pytest.FixtureRequest, iss12_mesh: scenario.Scenario) -> Solution:
     return solve(iss12_mesh, request.param)
 
@@ -147,7 +147,7 @@ def test_stationarity_at_every_node_and_junction(
     lam_w, lam_h = meshed.costates[:, 0:3], meshed.costates[:, 3:6]
     jinv = np.linalg.inv(np.asarray(iss12.inertia))
     u = meshed.controls[:, 0:3]
-    if meshed.formulation == "zpm":
+    if meshed.formulation == "inequality":
         hu = 2 * u - lam_w @ jinv + lam_h
     else:
         mu = meshed.path_multipliers[:, None]
@@ -245,7 +245,7 @@ def test_solution_interface_works_on_the_piecewise_mesh(meshed: Solution, tmp_pa
     np.testing.assert_allclose(meshed.state_at(meshed.times), meshed.states, atol=1e-9 * 1e4)
     np.testing.assert_allclose(meshed.control_at(t), p_mat @ meshed.controls, rtol=1e-14)
     # the composite quadrature of the torque is the effort; Z's cost is that integral
-    if meshed.formulation == "zpm":
+    if meshed.formulation == "inequality":
         assert meshed.effort == pytest.approx(meshed.cost, rel=1e-10)
     path = tmp_path / "nominal.json"
     meshed.save(path)
@@ -267,7 +267,7 @@ def test_warm_start_from_a_mesh_onto_another_mesh(
 
 def test_order_and_mesh_are_exclusive(iss12: scenario.Scenario) -> None:
     with pytest.raises(ValueError, match="either order or mesh"):
-        solve(iss12, "zpm", order=10, mesh=MESH12)
+        solve(iss12, "inequality", order=10, mesh=MESH12)
 
 
 def test_mesh_type() -> None:

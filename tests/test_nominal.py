@@ -67,7 +67,7 @@ def _physical_hu(sol: Solution, inertia: np.ndarray) -> np.ndarray:
     lam_w, lam_h = sol.costates[:, 0:3], sol.costates[:, 3:6]
     jinv_t = np.linalg.inv(inertia).T
     u = sol.controls[:, 0:3]
-    if sol.formulation == "zpm":
+    if sol.formulation == "inequality":
         return 2 * u - lam_w @ jinv_t.T + lam_h
     mu = sol.path_multipliers[:, None]
     hu = u - lam_w @ jinv_t.T + lam_h + 2 * mu * sol.momentum
@@ -179,7 +179,7 @@ def test_unit_agnostic_si_equals_imperial(iss12: scenario.Scenario, nominal12_s:
     )
 
 
-@pytest.mark.parametrize("formulation", ["zpm", "slack"])
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
 def test_default_order_is_converged_12a1(iss12: scenario.Scenario, formulation: str) -> None:
     base = solve(iss12, formulation)
     fine = solve(iss12, formulation, order=2 * iss12.nodes)
@@ -188,7 +188,7 @@ def test_default_order_is_converged_12a1(iss12: scenario.Scenario, formulation: 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("formulation", ["zpm", "slack"])
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
 def test_default_order_is_converged_13a1(iss13: scenario.Scenario, formulation: str) -> None:
     base = solve(iss13, formulation)
     fine = solve(iss13, formulation, order=2 * iss13.nodes)
@@ -196,7 +196,7 @@ def test_default_order_is_converged_13a1(iss13: scenario.Scenario, formulation: 
     assert abs(fine.peak_momentum / base.peak_momentum - 1) < 1e-3
 
 
-@pytest.mark.parametrize("formulation", ["zpm", "slack"])
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
 def test_warm_start_from_perturbed_initial_state(
     iss12: scenario.Scenario, formulation: str, request: pytest.FixtureRequest
 ) -> None:

@@ -1,4 +1,4 @@
-"""A loaded nominal against its scenario (zpm.nominal.check)."""
+"""A loaded nominal against its scenario (zpm.nominal.check), and the formulation names."""
 
 from __future__ import annotations
 
@@ -12,19 +12,37 @@ import pytest
 from zpm import errors, scenario
 from zpm.nominal import Solution, solve
 from zpm.nominal.check import check_nominal, load_nominal, nominal_file
+from zpm.nominal.model import FORMULATIONS, canonical_formulation
 from zpm.nominal.solution import NominalError
 
 
 @pytest.fixture(scope="module")
 def small12(iss12: scenario.Scenario) -> Solution:
     """A fast, coarse 12A.1 nominal: the checks do not depend on the order."""
-    return solve(iss12, "zpm", order=12)
+    return solve(iss12, "inequality", order=12)
 
 
 @pytest.fixture
 def saved(small12: Solution, tmp_path: Path) -> Path:
     small12.save(tmp_path / "nominal.json")
     return tmp_path
+
+
+def test_formulation_names_and_the_old_alias() -> None:
+    assert FORMULATIONS == ("inequality", "slack")
+    assert canonical_formulation("inequality") == "inequality"
+    assert canonical_formulation("zpm") == "inequality"  # the name before the rename
+    assert canonical_formulation("slack") == "slack"
+    with pytest.raises(ValueError, match="'inequality', 'slack', 'zpm'"):
+        canonical_formulation("qp")
+
+
+def test_solve_accepts_the_old_name_and_answers_with_the_canonical_one(
+    iss12: scenario.Scenario, small12: Solution
+) -> None:
+    old = solve(iss12, "zpm", order=12)
+    assert old.formulation == small12.formulation == "inequality"
+    np.testing.assert_allclose(old.states, small12.states, rtol=0, atol=1e-9 * small12.h_max)
 
 
 def test_nominal_file_is_the_file_or_the_directory_entry(saved: Path, tmp_path: Path) -> None:
@@ -45,8 +63,19 @@ def test_load_nominal_round_trips_a_matching_nominal(
 ) -> None:
     sol, file = load_nominal(saved, iss12)
     assert file == saved / "nominal.json"
-    assert (sol.formulation, sol.order) == ("zpm", 12)
+    assert (sol.formulation, sol.order) == ("inequality", 12)
     np.testing.assert_array_equal(sol.states, small12.states)
+
+
+def test_an_old_nominal_json_named_zpm_loads_as_inequality(
+    saved: Path, iss12: scenario.Scenario
+) -> None:
+    data = json.loads((saved / "nominal.json").read_text())
+    assert data["formulation"] == "inequality"
+    data["formulation"] = "zpm"  # as written before the rename
+    (saved / "nominal.json").write_text(json.dumps(data))
+    sol, _ = load_nominal(saved, iss12)
+    assert sol.formulation == "inequality"
 
 
 @pytest.mark.parametrize(

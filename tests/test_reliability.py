@@ -248,7 +248,7 @@ def test_two_campaigns_into_one_out(tmp_path: Path, executor: str) -> None:
 def test_two_solves_into_one_out(tmp_path: Path) -> None:
     out = tmp_path / "out"
     winner = _race(
-        ["solve", ISS12, "--formulation", "zpm", "--out", out],
+        ["solve", ISS12, "--formulation", "inequality", "--out", out],
         ["solve", ISS12, "--formulation", "slack", "--out", out],
         tmp_path,
         reset=out,

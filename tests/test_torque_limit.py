@@ -30,14 +30,14 @@ def _peak_torque(sol: Solution) -> float:
 @pytest.fixture(scope="module")
 def limits(iss12: scenario.Scenario) -> dict[str, tuple[scenario.Scenario, Solution, Solution]]:
     out = {}
-    for formulation in ("zpm", "slack"):
+    for formulation in ("inequality", "slack"):
         free = solve(iss12, formulation)
         tight = dataclasses.replace(iss12, torque_max=0.8 * _peak_torque(free))
         out[formulation] = (tight, free, solve(tight, formulation))
     return out
 
 
-@pytest.mark.parametrize("formulation", ["zpm", "slack"])
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
 def test_every_node_respects_the_limit_and_the_design_pays_for_it(
     formulation: str, limits: dict[str, tuple[scenario.Scenario, Solution, Solution]]
 ) -> None:
@@ -47,7 +47,7 @@ def test_every_node_respects_the_limit_and_the_design_pays_for_it(
     assert _peak_torque(sol) <= sc.torque_max * (1 + 1e-6)
     assert verify.violations(sc, sol) == []
     assert sol.cost > free.cost  # a tighter feasible set never lowers the optimum
-    if formulation == "zpm":
+    if formulation == "inequality":
         assert sol.effort > free.effort  # Z's objective is the effort
     nu = sol.torque_multipliers
     assert nu is not None and sol.torque_max == sc.torque_max
@@ -60,7 +60,7 @@ def test_stationarity_includes_the_torque_multiplier(
     limits: dict[str, tuple[scenario.Scenario, Solution, Solution]],
 ) -> None:
     # Z: H = uᵀu + λᵀf + μ(hᵀh − h_max²) + ν(uᵀu − τ²)  →  H_u = 2u − J⁻ᵀλ_ω + λ_h + 2νu
-    sc, _, sol = limits["zpm"]
+    sc, _, sol = limits["inequality"]
     assert sol.torque_multipliers is not None
     jinv = np.linalg.inv(np.asarray(sc.inertia))
     u = sol.controls
@@ -80,7 +80,7 @@ def test_check_flags_a_plan_above_the_limit(
 def test_the_flight_stays_within_the_limit(
     limits: dict[str, tuple[scenario.Scenario, Solution, Solution]],
 ) -> None:
-    sc, free, sol = limits["zpm"]
+    sc, free, sol = limits["inequality"]
     assert sc.torque_max is not None
     flight = fly(sc, sol)
     assert np.linalg.norm(flight.torques, axis=1).max() <= sc.torque_max * (1 + 1e-12)

@@ -13,7 +13,7 @@ The public API is this module's ``__all__``::
     import zpm
 
     s = zpm.load_scenario("iss-12a1-yaw90")
-    sol = zpm.solve(s)                    # formulation Z ("zpm") at the scenario's order
+    sol = zpm.solve(s)                    # formulation Z ("inequality") at the scenario's order
     print(zpm.fly(s, sol).peak_momentum)  # open-loop flight, ft·lbf·s
 
 Every name is imported on first use (PEP 562), so ``import zpm`` stays fast

@@ -103,7 +103,7 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     "(docs/method.md §8 references: attitude_deg=4, rate_mdeg_s=7, momentum=3000).",
 )
 @formulation_option(
-    "Formulation of the nominal flown (solved by this run, not saved). Default: zpm "
+    "Formulation of the nominal flown (solved by this run, not saved). Default: inequality "
     "open loop, slack with --guidance other than open."
 )
 @guidance_option(
@@ -219,7 +219,7 @@ def campaign_cmd(
             "--resume continues the stored campaign, --force replaces it; pass only one"
         )
     s = load_scenario(scenario_ref)
-    form = guided_formulation(guidance, formulation) or "zpm"
+    form = guided_formulation(guidance, formulation) or "inequality"
     ranges = campaign_ranges(factor, range_items)
     check_intervals(s, command_interval, update_interval, guided=guidance != "open")
     check_step(s, step_s)

@@ -19,13 +19,13 @@ from zpm.cli.options import DEFAULT_OUT_ROOT, force_option, out_option
 def demo_cmd(out: Path, force: bool) -> None:
     """Solve and fly both ISS scenarios and write a Markdown report.
 
-    For each of iss-12a1-yaw90 and iss-13a1-recovery, formulations zpm and
+    For each of iss-12a1-yaw90 and iss-13a1-recovery, formulations inequality and
     slack: DIR/<scenario>-<formulation>/ (as 'zpm solve') and
     DIR/<scenario>-<formulation>-flight/ (as 'zpm simulate'). For 12A.1
-    also DIR/iss-12a1-yaw90-zpm-flight-90s/ (90-s commands) and
-    DIR/iss-12a1-yaw90-zpm-flight-realtime/ (real-time test-case
+    also DIR/iss-12a1-yaw90-inequality-flight-90s/ (90-s commands) and
+    DIR/iss-12a1-yaw90-inequality-flight-realtime/ (real-time test-case
     perturbation, open loop), and the docs/method.md §8 reference campaigns of the
-    12A.1 zpm nominal, open loop, seed 0 (as 'zpm campaign'):
+    12A.1 inequality nominal, open loop, seed 0 (as 'zpm campaign'):
     DIR/iss-12a1-yaw90-campaign-attitude/ (±4 deg per axis),
     -campaign-rate/ (±7 mdeg/s), -campaign-momentum/ (±3000 ft*lbf*s), 250
     samples each, and -campaign-window/ (500 samples over the scenario's

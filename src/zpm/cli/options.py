@@ -16,7 +16,7 @@ from typing import Any, TypeVar
 import click
 
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
-from zpm.nominal.model import FORMULATIONS
+from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS
 from zpm.scenario import NODES_RANGE
 
 DEFAULT_OUT_ROOT = Path("zpm-out")
@@ -144,6 +144,21 @@ UPDATE_INTERVAL = UpdateInterval()
 WEIGHTS = Weights()
 
 
+class Formulation(click.Choice):
+    """A formulation name (zpm.nominal.model.FORMULATIONS); an old alias such as ``zpm``
+    is accepted and read as its canonical name (not listed in the help)."""
+
+    def __init__(self) -> None:
+        super().__init__(FORMULATIONS)
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        if isinstance(value, str):
+            value = FORMULATION_ALIASES.get(value, value)
+        return super().convert(value, param, ctx)
+
+
+FORMULATION = Formulation()
+
 GUIDANCE_MODES = GUIDANCE
 GUIDANCE_HELP = (
     "Closed-loop guidance (docs/corrections.md): open (nominal commands only), noc "
@@ -206,7 +221,7 @@ def formulation_option(help_text: str, default: str | None = None) -> Callable[[
     """``--formulation``; a ``default`` other than None is shown in the help."""
     return click.option(
         "--formulation",
-        type=click.Choice(FORMULATIONS),
+        type=FORMULATION,
         default=default,
         show_default=True if default is not None else None,
         help=help_text,

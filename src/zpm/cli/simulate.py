@@ -51,7 +51,7 @@ if TYPE_CHECKING:
     "for the same scenario. Default: solve the nominal first (not saved).",
 )
 @formulation_option(
-    "Formulation of the nominal to solve (default zpm; slack with --guidance other than "
+    "Formulation of the nominal to solve (default inequality; slack with --guidance other than "
     "open); with --nominal it must match."
 )
 @order_option(ORDER_HELP + " Only when solving (not with --nominal).")
@@ -153,7 +153,7 @@ def simulate_cmd(
         sol, file = load_nominal(nominal_path, s, formulation)
         check_guided_nominal(guidance, sol, file)
         source = str(file)
-    form = sol.formulation if sol is not None else (solve_form or "zpm")
+    form = sol.formulation if sol is not None else (solve_form or "inequality")
     perturbation = Perturbation(
         attitude_deg=perturb_attitude or (0.0, 0.0, 0.0),
         rate_mdeg_s=perturb_rate or (0.0, 0.0, 0.0),

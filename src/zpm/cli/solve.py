@@ -19,8 +19,8 @@ from zpm.cli.options import (
 @click.command("solve")
 @SCENARIO_ARGUMENT
 @formulation_option(
-    "zpm: formulation Z, |h| <= h_max at the nodes; slack: formulation S (slack state).",
-    default="zpm",
+    "inequality: formulation Z, |h| <= h_max at the nodes; slack: formulation S (slack state).",
+    default="inequality",
 )
 @order_option()
 @out_option("Output directory. Default: zpm-out/<scenario>-<formulation>.")

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from zpm import attitude, errors
-from zpm.nominal.model import FORMULATIONS
+from zpm.nominal.model import FORMULATIONS, canonical_formulation
 from zpm.nominal.solution import NOMINAL_JSON, NominalError, Solution
 from zpm.scenario import NODES_RANGE, Scenario
 
@@ -54,7 +54,7 @@ def check_nominal(sol: Solution, s: Scenario, where: str | os.PathLike[str]) -> 
             reason=errors.OTHER_SCENARIO,
         )
     k = sol.order + 1
-    slack = sol.formulation == "slack"
+    slack = sol.formulation in FORMULATIONS and canonical_formulation(sol.formulation) == "slack"
     shapes_ok = (
         sol.formulation in FORMULATIONS
         and NODES_RANGE[0] <= sol.order <= NODES_RANGE[1]

@@ -23,7 +23,24 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-FORMULATIONS = ("zpm", "slack")
+#: The formulations, by their canonical names: ``"inequality"`` (formulation Z, the
+#: momentum bound ``|h| <= h_max`` as an inequality path constraint at every node) and
+#: ``"slack"`` (formulation S, slack state ``a`` with the path equality ``|h|² + a² = h_max²``).
+FORMULATIONS = ("inequality", "slack")
+#: Older names still accepted everywhere a formulation is named: ``"zpm"`` is formulation Z.
+FORMULATION_ALIASES = {"zpm": "inequality"}
+
+
+def canonical_formulation(name: str) -> str:
+    """The canonical name of formulation ``name`` (an alias such as ``"zpm"`` accepted).
+
+    Raises ``ValueError`` for a name that is neither a formulation nor an alias.
+    """
+    canonical = FORMULATION_ALIASES.get(name, name)
+    if canonical not in FORMULATIONS:
+        names = ", ".join(repr(f) for f in (*FORMULATIONS, *FORMULATION_ALIASES))
+        raise ValueError(f"formulation must be one of {names}, got {name!r}")
+    return canonical
 
 
 @dataclass(frozen=True)
@@ -151,7 +168,8 @@ class ModelFunctions:
 def model_functions(
     formulation: str, torque_limit: bool = False, peak: bool = False
 ) -> ModelFunctions:
-    """CasADi functions of formulation ``"zpm"`` (Z, docs/method.md §5.1) or ``"slack"`` (S, §5.2).
+    """CasADi functions of formulation ``"inequality"`` (Z, docs/method.md §5.1) or ``"slack"``
+    (S, §5.2); the alias ``"zpm"`` is formulation Z.
 
     With ``torque_limit`` the parameter vector has one more entry, ``τ̂_max²``
     (last), and the path function a second row ``ûᵀû − τ̂_max² ≤ 0`` on the
@@ -160,12 +178,11 @@ def model_functions(
     follow, the weight ``ŵ`` and the free bound ``γ̂``, and the momentum row
     becomes ``ĥᵀĥ − γ̂ ≤ 0`` (docs/method.md §10.4).
     """
-    if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {FORMULATIONS}, got {formulation!r}")
+    formulation = canonical_formulation(formulation)
     n, m = n_states(formulation), n_controls(formulation)
     x = ca.SX.sym("x", n)
     u = ca.SX.sym("u", m)
-    if peak and formulation != "zpm":
+    if peak and formulation != "inequality":
         raise ValueError("the lowest-peak design (peak_weight) is a formulation Z problem")
     n_p = n_params(formulation)
     p = ca.SX.sym("p", n_p + (1 if torque_limit else 0) + (2 if peak else 0))

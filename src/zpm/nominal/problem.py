@@ -99,7 +99,7 @@ def _boundary_vectors(
     if formulation == "slack":
         x0 = np.append(x0, initial_slack(x0[3:6], scenario.h_max))
     unit0 = sc.state(formulation)
-    return x0 / unit0, xf / sc.state("zpm")
+    return x0 / unit0, xf / sc.state("inequality")
 
 
 def scaled_parameters(scenario: Scenario, formulation: str) -> FloatArray:
@@ -191,7 +191,7 @@ def _warm_guess(
     controls = (p_mat @ warm.controls) / cu
     lam = (p_mat @ warm.costates) / sc.costate(formulation)
     mu = (p_mat @ warm.path_multipliers) / sc.path_multiplier(formulation)
-    if formulation == "zpm":
+    if formulation == "inequality":
         mu = np.maximum(mu, 0.0)
     if tr.ocp.n_path == 2:  # torque-limited: the limit's multipliers, zero if warm had none
         nu_tau = np.zeros(t.size)
@@ -199,7 +199,7 @@ def _warm_guess(
             nu_tau = np.maximum(p_mat @ warm.torque_multipliers, 0.0)
         mu = np.column_stack([mu, nu_tau / sc.torque_multiplier(formulation)])
     nu0 = warm.nu_initial * su / cost_unit
-    nun = warm.nu_terminal * np.concatenate([sc.state("zpm")[:6], np.ones(3)]) / cost_unit
+    nun = warm.nu_terminal * np.concatenate([sc.state("inequality")[:6], np.ones(3)]) / cost_unit
     multipliers = tr.dual_vector(lam, mu, nu0, nun, duration)
     dual = NLPResult(
         mesh=grid,
@@ -224,7 +224,7 @@ def _warm_guess(
 
 def solve(
     scenario: Scenario,
-    formulation: str = "zpm",
+    formulation: str = "inequality",
     order: int | None = None,
     warm_start: Solution | None = None,
     mesh: Mesh | None = None,
@@ -235,8 +235,9 @@ def solve(
     ----------
     scenario : boundary states, inertia, orbit rate, bound ``h_max``, horizon
         ``[t0, tf]`` (any consistent units)
-    formulation : ``"zpm"`` — formulation Z, ``|h| ≤ h_max`` at every node;
-        ``"slack"`` — formulation S with slack state ``a`` and path equality (S1)
+    formulation : ``"inequality"`` — formulation Z, ``|h| ≤ h_max`` at every node (the
+        old name ``"zpm"`` is accepted); ``"slack"`` — formulation S with slack state
+        ``a`` and path equality (S1)
     order : LGL order ``N`` of one segment (``N + 1`` nodes); default the
         scenario's mesh (:func:`scenario_mesh`: ``[solver] segments`` when
         set, else one segment of ``solver.nodes``)
@@ -252,8 +253,7 @@ def solve(
         the momentum bound at the nodes, the slack invariant of S); no
         solution is returned then.
     """
-    if formulation not in model.FORMULATIONS:
-        raise ValueError(f"formulation must be one of {model.FORMULATIONS}, got {formulation!r}")
+    formulation = model.canonical_formulation(formulation)
     if order is not None and mesh is not None:
         raise ValueError("give either order or mesh, not both")
     if mesh is not None:
@@ -265,9 +265,9 @@ def solve(
     t_start = time.perf_counter()
     limited = scenario.torque_max is not None
     peak = scenario.peak_weight is not None
-    if peak and formulation != "zpm":
+    if peak and formulation != "inequality":
         raise ValueError(
-            "maneuver.peak_weight (lowest-peak design) needs formulation zpm: "
+            "maneuver.peak_weight (lowest-peak design) needs formulation inequality: "
             "|h|^2 <= gamma is formulation Z's bound"
         )
     key = grid.orders[0] if grid.segments == 1 else grid
@@ -334,7 +334,9 @@ def _to_solution(
         costates=r.costates * sc.costate(formulation),
         path_multipliers=r.path_multipliers[:, 0] * sc.path_multiplier(formulation),
         nu_initial=r.nu_initial * cost_unit / su,
-        nu_terminal=r.nu_terminal * cost_unit / np.concatenate([sc.state("zpm")[:6], np.ones(3)]),
+        nu_terminal=r.nu_terminal
+        * cost_unit
+        / np.concatenate([sc.state("inequality")[:6], np.ones(3)]),
         hamiltonian=ham * cost_unit / sc.time,
         cost=r.cost * cost_unit,
         h_max=float(scenario.h_max),

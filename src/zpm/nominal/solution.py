@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from zpm import attitude, errors
 from zpm.lgl import Mesh
 from zpm.lgl import mesh as make_mesh
+from zpm.nominal.model import FORMULATION_ALIASES
 from zpm.nominal.transcription import NLPResult
 
 FloatArray = NDArray[np.float64]
@@ -41,7 +42,7 @@ class Solution:
     Attributes (``K = N + 1`` nodes; ``n = 10`` for formulation Z, 11 for S)
     ----------
     scenario_name : scenario it solves
-    formulation : ``"zpm"`` (Z) or ``"slack"`` (S)
+    formulation : ``"inequality"`` (Z) or ``"slack"`` (S)
     order : LGL order ``N``; on a multi-segment mesh the total order ``Σ N_s``
         (``K = order + 1`` distinct nodes, junctions counted once)
     t0, tf : horizon (s)
@@ -253,7 +254,8 @@ class Solution:
         arr = lambda k: np.asarray(d[k], dtype=float)  # noqa: E731
         return cls(
             scenario_name=str(d["scenario"]),
-            formulation=str(d["formulation"]),
+            # files written before the rename name formulation Z "zpm"
+            formulation=FORMULATION_ALIASES.get(str(d["formulation"]), str(d["formulation"])),
             order=int(d["order"]),
             t0=float(d["t0"]),
             tf=float(d["tf"]),
