@@ -179,6 +179,33 @@ class DemoResult:
     studies_index: Path | None = None
 
 
+def _flight(
+    root: Path,
+    scenario_name: str,
+    form: str,
+    what: str,
+    suffix: str = "",
+    *,
+    interval: float | None = None,
+    start: Perturbation | None = None,
+    note: str = "",
+) -> Flight:
+    """The ``form`` nominal of a scenario flown from ``start`` with commands ``interval``
+    apart, into ``root/<scenario>-<form>-flight<suffix>``."""
+    from zpm.report import Perturbation
+
+    base = f"{scenario_name}-{form}"
+    return Flight(
+        label=f"{base} {what}",
+        scenario=scenario_name,
+        formulation=form,
+        out_dir=root / f"{base}-flight{suffix}",
+        command_interval=interval,
+        perturbation=Perturbation() if start is None else start,
+        note=note,
+    )
+
+
 def demo_plan(
     root: Path, scenarios: Sequence[Scenario], settings: DemoSettings = DemoSettings()
 ) -> DemoPlan:
@@ -189,45 +216,25 @@ def demo_plan(
     flights: list[Flight] = []
     for s in scenarios:
         for form in FORMULATIONS:
-            base = f"{s.name}-{form}"
-            nominals.append((s, form, root / base))
-            flights.append(
-                Flight(
-                    label=f"{base} nominal",
-                    scenario=s.name,
-                    formulation=form,
-                    out_dir=root / f"{base}-flight",
-                    command_interval=None,
-                    perturbation=Perturbation(),
-                )
-            )
-        base = f"{s.name}-{OPEN_FORMULATION}"
+            nominals.append((s, form, root / f"{s.name}-{form}"))
+            flights.append(_flight(root, s.name, form, "nominal"))
         interval = FLIGHT_COMMAND_INTERVAL.get(s.name)
         if interval is not None:
+            what, suffix = f"{interval:g}-s commands", f"-{interval:g}s"
+            note = f"commands {interval:g} s apart, as flown on the ISS (method.md §3)."
             flights.append(
-                Flight(
-                    label=f"{base} {interval:g}-s commands",
-                    scenario=s.name,
-                    formulation=OPEN_FORMULATION,
-                    out_dir=root / f"{base}-flight-{interval:g}s",
-                    command_interval=interval,
-                    perturbation=Perturbation(),
-                    note=f"commands {interval:g} s apart, as flown on the ISS (method.md §3).",
-                )
+                _flight(root, s.name, OPEN_FORMULATION, what, suffix, interval=interval, note=note)
             )
         if s.realtime_perturbation is not None:
             r, p, y = (float(round(x, 9)) for x in np.degrees(s.realtime_perturbation))
+            note = (
+                "the scenario's real-time test-case attitude perturbation flown open loop "
+                "(nominal commands, no corrections), for information."
+            )
+            start = Perturbation(attitude_deg=(r, p, y))
+            what, suffix = "real-time test case", "-realtime"
             flights.append(
-                Flight(
-                    label=f"{base} real-time test case",
-                    scenario=s.name,
-                    formulation=OPEN_FORMULATION,
-                    out_dir=root / f"{base}-flight-realtime",
-                    command_interval=None,
-                    perturbation=Perturbation(attitude_deg=(r, p, y)),
-                    note="the scenario's real-time test-case attitude perturbation flown "
-                    "open loop (nominal commands, no corrections), for information.",
-                )
+                _flight(root, s.name, OPEN_FORMULATION, what, suffix, start=start, note=note)
             )
     campaigns = tuple(
         (factor, n, ranges, root / f"{CAMPAIGN_SCENARIO}-campaign-{factor}")

@@ -28,6 +28,7 @@ from zpm.cli.options import (
     POSITIVE_SECONDS,
     RANGE_ITEM,
     SCENARIO_ARGUMENT,
+    count_option,
     executor_option,
     force_option,
     formulation_option,
@@ -132,11 +133,9 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     "Worker processes: local default the CPU count, local Dask cluster default 2; not "
     "with --scheduler."
 )
-@click.option(
+@count_option(
     "--chunk-size",
-    type=click.IntRange(min=1),
-    metavar="N",
-    help="Samples per chunk (the unit of work, storage and resume). Default: about two "
+    "Samples per chunk (the unit of work, storage and resume). Default: about two "
     "chunks per worker, 250 to 5000 samples each.",
 )
 @click.option(

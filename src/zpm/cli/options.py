@@ -309,8 +309,17 @@ def executor_option(help_text: str) -> Callable[[_F], _F]:
     )
 
 
+def count_option(
+    name: str, help_text: str, default: int | None = None, metavar: str = "N"
+) -> Callable[[_F], _F]:
+    """An integer option >= 1 (``--cases``, ``--repeats``, ``--chunk-size``, ...); a
+    ``default`` other than None is shown in the help."""
+    shown: dict[str, Any] = {} if default is None else {"default": default, "show_default": True}
+    return click.option(name, type=click.IntRange(min=1), metavar=metavar, help=help_text, **shown)
+
+
 def workers_option(help_text: str) -> Callable[[_F], _F]:
-    return click.option("--workers", type=click.IntRange(min=1), metavar="K", help=help_text)
+    return count_option("--workers", help_text, metavar="K")
 
 
 def mpc_weight_option(name: str, help_text: str) -> Callable[[_F], _F]:

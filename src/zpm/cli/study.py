@@ -21,6 +21,7 @@ from zpm.cli.options import (
     DEFAULT_OUT_ROOT,
     GUIDANCE_MODES,
     SCENARIO_ARGUMENT,
+    count_option,
     executor_option,
     force_option,
     out_option,
@@ -37,12 +38,7 @@ from zpm.modes import GUIDANCE
 @SCENARIO_ARGUMENT
 @out_option("Output directory. Default: zpm-out/<scenario>-study.")
 @samples_option("Samples per campaign.", value_type=click.IntRange(min=1))
-@click.option(
-    "--window-samples",
-    type=click.IntRange(min=1),
-    metavar="N",
-    help="Samples per window campaign. Default: --samples.",
-)
+@count_option("--window-samples", "Samples per window campaign. Default: --samples.")
 @seed_option("Seed shared by every campaign (each factor draws its own stream).")
 @update_interval_option("Seconds between NOC/MPC updates from t0 (> 0), or 'initial' (t0 only).")
 @executor_option("local: a process pool; dask: a local Dask cluster.")
@@ -56,13 +52,10 @@ from zpm.modes import GUIDANCE
     + ", ".join(GUIDANCE_MODES)
     + ". study.json names the recommended one.",
 )
-@click.option(
+@count_option(
     "--reopt-samples",
-    type=click.IntRange(min=1),
+    "Samples per re-optimisation campaign (one NLP solve per sample and update).",
     default=10,
-    show_default=True,
-    metavar="N",
-    help="Samples per re-optimisation campaign (one NLP solve per sample and update).",
 )
 @resume_option("Continue the study stored in DIR (same settings).")
 @force_option(

@@ -10,6 +10,7 @@ from zpm.cli.common import check_intervals, load_scenario, output_dir, progress,
 from zpm.cli.options import (
     DEFAULT_OUT_ROOT,
     SCENARIO_ARGUMENT,
+    count_option,
     force_option,
     out_option,
     seed_option,
@@ -20,25 +21,16 @@ from zpm.cli.options import (
 @click.command("timing")
 @SCENARIO_ARGUMENT
 @out_option("Output directory. Default: zpm-out/<scenario>-timing.")
-@click.option(
-    "--cases",
-    type=click.IntRange(min=1),
-    default=5,
-    show_default=True,
-    metavar="N",
-    help="Perturbed measured states per update time.",
-)
+@count_option("--cases", "Perturbed measured states per update time.", default=5)
 @seed_option()
 @update_interval_option(
     "Seconds between the timed update times from t0 (> 0), or 'initial' (t0 only)."
 )
-@click.option(
+@count_option(
     "--repeats",
-    type=click.IntRange(min=1),
+    "Timings of each fast method per case (re-optimisation: once).",
     default=3,
-    show_default=True,
     metavar="K",
-    help="Timings of each fast method per case (re-optimisation: once).",
 )
 @force_option("Overwrite an existing DIR/timing.json.")
 def timing_cmd(
