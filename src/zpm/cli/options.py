@@ -255,58 +255,37 @@ def order_option(help_text: str = ORDER_HELP) -> Callable[[_F], _F]:
     return decorate
 
 
-def guidance_option(help_text: str = GUIDANCE_HELP) -> Callable[[_F], _F]:
+def _with_default(
+    name: str, value_type: Any, default: Any, help_text: str, **extra: Any
+) -> Callable[[_F], _F]:
+    """An option with a default, shown in the help."""
     return click.option(
-        "--guidance",
-        type=click.Choice(GUIDANCE_MODES),
-        default="open",
-        show_default=True,
-        help=help_text,
+        name, type=value_type, default=default, show_default=True, help=help_text, **extra
     )
+
+
+def guidance_option(help_text: str = GUIDANCE_HELP) -> Callable[[_F], _F]:
+    return _with_default("--guidance", click.Choice(GUIDANCE_MODES), "open", help_text)
 
 
 def update_interval_option(help_text: str = UPDATE_HELP) -> Callable[[_F], _F]:
-    return click.option(
-        "--update-interval",
-        type=UPDATE_INTERVAL,
-        default=str(DEFAULT_UPDATE_INTERVAL_S),
-        show_default=True,
-        help=help_text,
-    )
+    default = str(DEFAULT_UPDATE_INTERVAL_S)
+    return _with_default("--update-interval", UPDATE_INTERVAL, default, help_text)
 
 
 def seed_option(help_text: str = "Seed.") -> Callable[[_F], _F]:
-    return click.option(
-        "--seed",
-        type=click.IntRange(min=0),
-        default=0,
-        show_default=True,
-        metavar="S",
-        help=help_text,
-    )
+    return _with_default("--seed", click.IntRange(min=0), 0, help_text, metavar="S")
 
 
 def samples_option(help_text: str, value_type: click.ParamType | type[int]) -> Callable[[_F], _F]:
     """``--samples N``; ``value_type`` differs on purpose: 'campaign' takes a plain int and
     checks the range itself (its own message, with the store's upper limit)."""
-    return click.option(
-        "--samples",
-        type=value_type,
-        default=DEFAULT_CAMPAIGN_SAMPLES,
-        show_default=True,
-        metavar="N",
-        help=help_text,
-    )
+    default = DEFAULT_CAMPAIGN_SAMPLES
+    return _with_default("--samples", value_type, default, help_text, metavar="N")
 
 
 def executor_option(help_text: str) -> Callable[[_F], _F]:
-    return click.option(
-        "--executor",
-        type=click.Choice(CAMPAIGN_EXECUTORS),
-        default="local",
-        show_default=True,
-        help=help_text,
-    )
+    return _with_default("--executor", click.Choice(CAMPAIGN_EXECUTORS), "local", help_text)
 
 
 def count_option(
