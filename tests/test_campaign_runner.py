@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from zpm import errors
 from zpm.campaign import runner
 from zpm.campaign.evaluate import COLUMNS, CampaignContext, evaluate
 from zpm.campaign.perturbations import CampaignError
@@ -191,8 +192,9 @@ def test_resume_after_kill_computes_only_the_missing_samples(
     done = sorted(tuple(int(x) for x in name[6:-4].split("-")) for name in before)
     assert len(done) >= 3
 
-    with pytest.raises(CampaignError, match=r"^out: .*--resume.*--out"):
+    with pytest.raises(CampaignError, match=r"^out: .* already holds a campaign store$") as err:
         run_campaign(ctx, samples, out, workers=1, progress=False)
+    assert err.value.reason == errors.STORE_EXISTS  # the CLI: pass --resume, or another --out
 
     computed: list[int] = []
 
@@ -272,8 +274,9 @@ def test_existing_store_is_never_overwritten(reference_run: Any, ctx: CampaignCo
     store = reference_run.out_dir / "store"
     before = _chunk_files(store)
     manifest = (store / MANIFEST_NAME).read_text()
-    with pytest.raises(CampaignError, match=r"^out: .* pass --resume .* choose another --out$"):
+    with pytest.raises(CampaignError, match=r"^out: .* already holds a campaign store$") as err:
         run_campaign(ctx, SAMPLES, reference_run.out_dir, workers=1, progress=False)
+    assert err.value.reason == errors.STORE_EXISTS
     assert _chunk_files(store) == before
     assert (store / MANIFEST_NAME).read_text() == manifest
 
@@ -313,7 +316,8 @@ def test_resume_refuses_a_different_campaign(
         run_campaign(other, samples, reference_run.out_dir, resume=True, workers=1, progress=False)
     msg = str(err.value)
     assert msg.startswith(f"resume: {field} differs") and "\n" not in msg
-    assert "choose another --out" in msg
+    assert msg.endswith("rerun with the stored settings") and "--" not in msg
+    assert err.value.reason == errors.SETTINGS_DIFFER  # the CLI: or choose another --out
     assert _chunk_files(reference_run.out_dir / "store") == before
 
 
@@ -497,7 +501,8 @@ def test_unreachable_scheduler(ctx: CampaignContext, tmp_path: Path) -> None:
         )  # fmt: skip
     msg = str(err.value)
     assert msg.startswith("scheduler: cannot reach tcp://127.0.0.1:1") and "\n" not in msg
-    assert "`dask scheduler`" in msg and "omit --scheduler" in msg
+    assert msg.endswith("start one with `dask scheduler`")
+    assert err.value.reason == errors.LOCAL_CLUSTER  # the CLI: or omit --scheduler
     assert time.monotonic() - t < 15.0
     assert not (tmp_path / "c" / "store").exists()  # a retry needs no --resume
 
