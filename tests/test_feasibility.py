@@ -104,7 +104,7 @@ def test_shortest_arc_guess_starts_on_q0_as_given() -> None:
 def test_negated_boundary_quaternion_gives_the_same_design(
     iss12: scenario.Scenario, end: str, formulation: str, request: pytest.FixtureRequest
 ) -> None:
-    base: Solution = request.getfixturevalue(f"nominal12_{formulation[0]}")
+    base: Solution = request.getfixturevalue(f"nominal12_{'s' if formulation == 'slack' else 'z'}")
     b = getattr(iss12, end)
     flipped = dataclasses.replace(
         iss12, **{end: dataclasses.replace(b, quaternion=-np.asarray(b.quaternion))}

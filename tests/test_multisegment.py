@@ -225,7 +225,9 @@ def test_junction_adjoint_identity_holds(meshed: Solution, iss12_mesh: scenario.
 def test_mesh_solution_converges_to_the_single_segment_design(
     meshed: Solution, request: pytest.FixtureRequest
 ) -> None:
-    single: Solution = request.getfixturevalue(f"nominal12_{meshed.formulation[0]}")
+    single: Solution = request.getfixturevalue(
+        f"nominal12_{'s' if meshed.formulation == 'slack' else 'z'}"
+    )
     assert meshed.cost == pytest.approx(single.cost, rel=2e-3)
     assert meshed.peak_momentum == pytest.approx(single.peak_momentum, rel=2e-3)
 

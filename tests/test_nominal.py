@@ -200,7 +200,9 @@ def test_default_order_is_converged_13a1(iss13: scenario.Scenario, formulation: 
 def test_warm_start_from_perturbed_initial_state(
     iss12: scenario.Scenario, formulation: str, request: pytest.FixtureRequest
 ) -> None:
-    nominal: Solution = request.getfixturevalue(f"nominal12_{formulation[0]}")
+    nominal: Solution = request.getfixturevalue(
+        f"nominal12_{'s' if formulation == 'slack' else 'z'}"
+    )
     q0 = attitude.from_euler(*(iss12.initial.euler + np.radians([0.5, -0.4, 0.6])))
     perturbed = dataclasses.replace(
         iss12, initial=dataclasses.replace(iss12.initial, quaternion=q0)
