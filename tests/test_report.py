@@ -316,7 +316,7 @@ def test_report_has_tables_and_links_that_resolve(
         "peak \\|h\\| at nodes" in nominal_header and "peak \\|h\\| interpolated" in nominal_header
     )
     assert "iterations" in nominal_header and "solve time (s)" in nominal_header
-    row = next(line for line in lines if line.startswith("| iss-12a1-yaw90 | zpm |"))
+    row = next(line for line in lines if line.startswith("| iss-12a1-yaw90 | inequality |"))
     assert f"| {nominal12_z.iterations} |" in row
     assert f"{report.peak_momentum_node(nominal12_z):,.0f}" in row
     flight_header = next(line for line in lines if line.startswith("| flight |"))
