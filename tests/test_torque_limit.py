@@ -147,7 +147,7 @@ def test_campaign_plant_saturates_the_torque_like_the_single_run(
     from zpm.campaign.runner import build_context
     from zpm.simulate import perturbed_state
 
-    sc, _, sol = limits["zpm"]
+    sc, _, sol = limits["inequality"]
     assert sc.torque_max is not None
     ctx = build_context(sc, sol, "attitude", 0)
     assert ctx.torque_max == sc.torque_max
