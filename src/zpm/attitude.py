@@ -17,10 +17,10 @@ accept a single quaternion ``(4,)`` or a stack ``(..., 4)``.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation, Slerp
 
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 
 def _as_quat(q: ArrayLike) -> FloatArray:

@@ -22,11 +22,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm import attitude
-
-FloatArray = NDArray[np.float64]
+from zpm.state import OMEGA, QUATERNION
+from zpm.types import FloatArray
 
 #: Gains published for the ISS zero-propellant maneuvers (docs/method.md §3).
 DEFAULT_KP = 1.28e-4  # s⁻²
@@ -154,4 +154,4 @@ def nominal_commands(solution: object, inertia: ArrayLike, kd: float, interval: 
     t = command_times(solution.t0, solution.tf, interval)  # type: ignore[attr-defined]
     x = solution.state_at(t)  # type: ignore[attr-defined]
     u = solution.control_at(t)[:, 0:3]  # type: ignore[attr-defined]
-    return feedforward_commands(t, x[:, 6:10], x[:, 0:3], u, inertia, kd)
+    return feedforward_commands(t, x[:, QUATERNION], x[:, OMEGA], u, inertia, kd)

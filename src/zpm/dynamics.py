@@ -18,11 +18,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm import attitude
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 Disturbance = Callable[[float, FloatArray], FloatArray]
 
 
@@ -139,7 +140,7 @@ def state_derivative(
     xa = np.asarray(x, dtype=float)
     ua = np.asarray(u, dtype=float)
     j = np.asarray(inertia, dtype=float)
-    omega, h, q = xa[..., 0:3], xa[..., 3:6], xa[..., 6:10]
+    omega, h, q = xa[..., OMEGA], xa[..., MOMENTUM], xa[..., QUATERNION]
     torque = -np.cross(omega, omega @ j.T + h) - ua + gravity_gradient(q, j, orbit_rate)
     if disturbance is not None:
         torque = torque + np.asarray(disturbance, dtype=float)
@@ -159,6 +160,6 @@ def angular_momentum_lvlh(x: ArrayLike, inertia: ArrayLike) -> FloatArray:
     conserved: a test invariant of (D1)–(D2), (A4).
     """
     xa = np.asarray(x, dtype=float)
-    omega, h, q = xa[..., 0:3], xa[..., 3:6], xa[..., 6:10]
+    omega, h, q = xa[..., OMEGA], xa[..., MOMENTUM], xa[..., QUATERNION]
     body = omega @ np.asarray(inertia, dtype=float).T + h
     return np.einsum("...ji,...j->...i", attitude.dcm(q), body)

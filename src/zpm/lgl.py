@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import BarycentricInterpolator
 from scipy.special import eval_legendre, roots_jacobi
 
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 MIN_ORDER = 2
 MAX_ORDER = 400

@@ -26,8 +26,8 @@ from scipy.integrate import solve_ivp
 from zpm import attitude
 from zpm.control import Commands, pd_torque
 from zpm.dynamics import PlantModel, limit_torque, saturate_torque
-
-FloatArray = NDArray[np.float64]
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
 
 
 @dataclass(frozen=True)
@@ -260,7 +260,7 @@ def _closed_loop_rhs(
         dx, _ = _loop_derivative(tuple(x.tolist()), tuple(q_c.tolist()), tuple(w_c.tolist()), prm)
         out = np.array(dx)
         if dist is not None:
-            out[0:3] += jinv @ np.asarray(dist(t, x[6:10]), dtype=float)
+            out[OMEGA] += jinv @ np.asarray(dist(t, x[QUATERNION]), dtype=float)
         return out
 
     return rhs
@@ -268,9 +268,9 @@ def _closed_loop_rhs(
 
 def final_errors(x: FloatArray, target: Target) -> tuple[float, float, float]:
     """(attitude error deg, rate error rad/s, momentum error) of state ``x`` vs ``target``."""
-    att = float(np.degrees(attitude.error_angle(target.quaternion, x[6:10])))
-    rate = float(np.linalg.norm(x[0:3] - target.omega))
-    mom = float(np.linalg.norm(x[3:6] - target.momentum))
+    att = float(np.degrees(attitude.error_angle(target.quaternion, x[QUATERNION])))
+    rate = float(np.linalg.norm(x[OMEGA] - target.omega))
+    mom = float(np.linalg.norm(x[MOMENTUM] - target.momentum))
     return att, rate, mom
 
 
@@ -304,7 +304,7 @@ def simulate(
     x_init = np.asarray(x0, dtype=float).copy()
     if x_init.shape != (10,) or not np.all(np.isfinite(x_init)):
         raise ValueError(f"initial state must be 10 finite numbers [ω, h, q], got {x_init!r}")
-    x_init[6:10] = attitude.normalize(x_init[6:10])
+    x_init[QUATERNION] = attitude.normalize(x_init[QUATERNION])
     if not tf > t0:
         raise ValueError(f"simulation needs tf > t0, got [{t0}, {tf}]")
     j_plant = plant.plant_inertia
@@ -312,7 +312,7 @@ def simulate(
     h_sat = float(plant.h_sat)
     w_orb = float(plant.orbit_rate)
     if atol is None:
-        rate_scale = max(w_orb, float(np.abs(x_init[0:3]).max()))
+        rate_scale = max(w_orb, float(np.abs(x_init[OMEGA]).max()))
         atol_vec = np.concatenate(
             [np.full(3, 1e-10 * rate_scale), np.full(3, 1e-10 * h_sat), np.full(4, 1e-11)]
         )
@@ -329,7 +329,7 @@ def simulate(
     def peak_event(t: float, x: FloatArray, q_c: FloatArray, w_c: FloatArray) -> float:
         # d|h|²/dt = 2 hᵀu changes sign from + to − at a local peak of |h|;
         # located exactly so that the peak is not missed between output steps
-        u = rhs(t, x, q_c, w_c)[3:6]
+        u = rhs(t, x, q_c, w_c)[MOMENTUM]
         return float(x[3] * u[0] + x[4] * u[1] + x[5] * u[2])
 
     peak_event.direction = -1.0  # type: ignore[attr-defined]
@@ -337,7 +337,7 @@ def simulate(
     bounds = np.concatenate([commands.times[(commands.times > t0) & (commands.times < tf)], [tf]])
     t_list, x_list = [np.array([t0])], [x_init[None, :]]
     k_list = [np.array([commands.index_at(t0)])]
-    peak_norm = float(np.linalg.norm(x_init[3:6]))
+    peak_norm = float(np.linalg.norm(x_init[MOMENTUM]))
     # a run that starts at capacity has saturated at t0 (the event sees upward crossings only)
     sat_time: float | None = float(t0) if peak_norm >= h_sat else None
     x = x_init
@@ -361,16 +361,17 @@ def simulate(
             if sol.t_events[1].size:
                 sat_time = float(sol.t_events[1][0])
             for y_peak in sol.y_events[0]:
-                peak_norm = max(peak_norm, float(np.linalg.norm(y_peak[3:6])))
+                peak_norm = max(peak_norm, float(np.linalg.norm(y_peak[MOMENTUM])))
         x = sol.y[:, -1].copy()
-        x[6:10] /= np.linalg.norm(x[6:10])  # remove integration drift of |q| at each restart
+        # remove integration drift of |q| at each restart
+        x[QUATERNION] /= np.linalg.norm(x[QUATERNION])
         t_list.append(sol.t[1:])
         x_list.append(sol.y[:, 1:].T)
         k_list.append(np.full(sol.t.size - 1, k))
         t_start = float(t_end)
     times = np.concatenate(t_list)
     states = np.concatenate(x_list)
-    h_norm = np.linalg.norm(states[:, 3:6], axis=1)
+    h_norm = np.linalg.norm(states[:, MOMENTUM], axis=1)
     peak_norm = max(peak_norm, float(h_norm.max()))
     if sat_time is None and peak_norm >= h_sat:
         sat_time = float(times[int(np.argmax(h_norm >= h_sat))])
@@ -379,8 +380,8 @@ def simulate(
     torques = saturate_torque(
         limit_torque(
             pd_torque(
-                states[:, 6:10],
-                states[:, 0:3],
+                states[:, QUATERNION],
+                states[:, OMEGA],
                 commands.quaternions[idx],
                 commands.rates[idx],
                 j_ctrl,
@@ -389,7 +390,7 @@ def simulate(
             ),
             plant.torque_max,
         ),
-        states[:, 3:6],
+        states[:, MOMENTUM],
         h_sat,
     )
     att, rate, mom = final_errors(states[-1], target)
@@ -420,10 +421,10 @@ def perturbed_state(
     Euler angles* of ``q``; rate and momentum perturbations add per axis.
     """
     x = np.asarray(x0, dtype=float).copy()
-    euler = attitude.to_euler(x[6:10]) + np.asarray(attitude_rad, dtype=float)
-    x[6:10] = attitude.from_euler(*euler)
-    x[0:3] += np.asarray(rate, dtype=float)
-    x[3:6] += np.asarray(momentum, dtype=float)
+    euler = attitude.to_euler(x[QUATERNION]) + np.asarray(attitude_rad, dtype=float)
+    x[QUATERNION] = attitude.from_euler(*euler)
+    x[OMEGA] += np.asarray(rate, dtype=float)
+    x[MOMENTUM] += np.asarray(momentum, dtype=float)
     return x
 
 
@@ -636,7 +637,7 @@ def simulate_batch(
         h_sat,
         np.asarray(bias_torque, dtype=float),
     )
-    qn = np.sqrt(np.sum(xs[:, 6:10] ** 2, axis=1))
+    qn = np.sqrt(np.sum(xs[:, QUATERNION] ** 2, axis=1))
     x = tuple(np.ascontiguousarray(xs[:, i]) for i in range(6)) + tuple(
         np.ascontiguousarray(xs[:, i] / qn) for i in range(6, 10)
     )
@@ -734,13 +735,15 @@ def simulate_batch(
                 sat_time = np.where(crossed, t_cross, sat_time)
             x, k1, hh = x_new, k1_new, hh_new
         qn = np.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
-        x = x[:6] + tuple(c / qn for c in x[6:10])
+        x = x[:6] + tuple(c / qn for c in x[QUATERNION])
         t_start = float(t_end)
         if acc is not None and t_start - acc.window_start >= DEFAULT_WINDOW_S - 1e-9:
             acc.close(t_start, np.column_stack(x))
     final = np.column_stack(x)
     saturated = ~np.isnan(sat_time)
-    att = np.degrees(attitude.error_angle(np.asarray(target.quaternion)[None, :], final[:, 6:10]))
+    att = np.degrees(
+        attitude.error_angle(np.asarray(target.quaternion)[None, :], final[:, QUATERNION])
+    )
     return BatchResult(
         h_sat=float(h_sat),
         peak_momentum=np.where(saturated, float(h_sat), np.sqrt(peak2)),
@@ -748,8 +751,8 @@ def simulate_batch(
         saturation_time_s=sat_time,
         final_states=final,
         attitude_error_deg=att,
-        rate_error=np.linalg.norm(final[:, 0:3] - np.asarray(target.omega), axis=1),
-        momentum_error=np.linalg.norm(final[:, 3:6] - np.asarray(target.momentum), axis=1),
+        rate_error=np.linalg.norm(final[:, OMEGA] - np.asarray(target.omega), axis=1),
+        momentum_error=np.linalg.norm(final[:, MOMENTUM] - np.asarray(target.momentum), axis=1),
         step_s=float(max_step),
         planned_peak=planned if updates else None,
         updates_refused=refused if updates else None,

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 FACTORS = ("attitude", "rate", "momentum", "window", "inertia", "bias")
 

@@ -55,15 +55,13 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from zpm import __version__
 from zpm.campaign.evaluate import COLUMNS, CampaignContext
 from zpm.campaign.perturbations import CampaignError
 from zpm.control import Commands
 from zpm.simulate import Target
-
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 STORE_FORMAT = "zpm-campaign-store"
 STORE_VERSION = 1

@@ -38,7 +38,7 @@ from typing import Any
 import clarabel
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm import attitude
 from zpm.correction import tpbvp
@@ -56,8 +56,8 @@ from zpm.correction.linearize import Linearizer, attitude_map
 from zpm.lgl import interpolation_matrix, lgl, radau
 from zpm.nominal.problem import initial_slack, scales_for
 from zpm.nominal.solution import Solution
-
-FloatArray = NDArray[np.float64]
+from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
+from zpm.types import FloatArray
 
 N_X = 9  # [δω, δh, δθ]
 N_U = 3  # δu
@@ -347,7 +347,7 @@ class BoundedCorrector:
             lin=lin,
             x_nom=lin.x * self._x_unit,
             u_nom=lin.u * self._u_unit,
-            h_nom=lin.x[:, 3:6].copy(),
+            h_nom=lin.x[:, MOMENTUM].copy(),
             lgl_times=lgl_times,
             x_nom_lgl=x_l * self._x_unit,
             u_nom_lgl=u_l * self._u_unit,
@@ -367,7 +367,7 @@ class BoundedCorrector:
         j_model = np.asarray(self.scenario.inertia, dtype=float)
         j_plant = j_model + error.delta_inertia[0]
         x = grid.x_nom
-        w, h, q = x[:, 0:3], x[:, 3:6], x[:, 6:10]
+        w, h, q = x[:, OMEGA], x[:, MOMENTUM], x[:, QUATERNION]
         u = grid.u_nom[:, 0:3]
         w_orb = float(self.scenario.orbit_rate)
 
@@ -493,7 +493,7 @@ class BoundedCorrector:
     ) -> tuple[Correction, FloatArray]:
         """The plan on the LGL output mesh, and its |h| at its own (Radau) nodes."""
         sc = self.scales
-        node_h = grid.x_nom[:, 3:6] + dx[:, 3:6] * sc.momentum
+        node_h = grid.x_nom[:, MOMENTUM] + dx[:, 3:6] * sc.momentum
         node_momentum = np.asarray(np.linalg.norm(node_h, axis=1), dtype=float)
         # einsum's own loops, not BLAS, here and below: a campaign sample must get the same
         # bits in any process and batch (BLAS sums in an order that depends on alignment)
@@ -501,15 +501,17 @@ class BoundedCorrector:
         du_l = np.einsum("ij,jk->ik", grid.to_lgl_u, du)
         x_nom = grid.x_nom_lgl
         states = x_nom.copy()
-        states[:, 0:3] += dx_l[:, 0:3] * sc.rate
-        states[:, 3:6] += dx_l[:, 3:6] * sc.momentum
-        q = x_nom[:, 6:10] + np.einsum("kij,kj->ki", attitude_map(x_nom[:, 6:10]), dx_l[:, 6:9])
-        states[:, 6:10] = attitude.normalize(q)
-        states[:, 10] = initial_slack(states[:, 3:6], self.h_max)
+        states[:, OMEGA] += dx_l[:, 0:3] * sc.rate
+        states[:, MOMENTUM] += dx_l[:, 3:6] * sc.momentum
+        q = x_nom[:, QUATERNION] + np.einsum(
+            "kij,kj->ki", attitude_map(x_nom[:, QUATERNION]), dx_l[:, 6:9]
+        )
+        states[:, QUATERNION] = attitude.normalize(q)
+        states[:, SLACK] = initial_slack(states[:, MOMENTUM], self.h_max)
         controls = grid.u_nom_lgl.copy()
         controls[:, 0:3] += du_l * sc.torque
         dx_full = np.concatenate(
-            [dx_l, ((states[:, 10] - x_nom[:, 10]) / sc.momentum)[:, None]], axis=1
+            [dx_l, ((states[:, SLACK] - x_nom[:, SLACK]) / sc.momentum)[:, None]], axis=1
         )
         du_full = np.concatenate([du_l, np.zeros((du_l.shape[0], 1))], axis=1)
         corr = Correction(
@@ -593,9 +595,12 @@ class BoundedBatchUpdate:
             corr = plan.correction
             x = np.einsum("mk,kj->mj", interp, corr.states)
             u = np.einsum("mk,kj->mj", interp, corr.controls[:, 0:3])
-            qi = x[:, 6:10] / np.sqrt(np.einsum("mj,mj->m", x[:, 6:10], x[:, 6:10]))[:, None]
+            qi = (
+                x[:, QUATERNION]
+                / np.sqrt(np.einsum("mj,mj->m", x[:, QUATERNION], x[:, QUATERNION]))[:, None]
+            )
             q[i] = np.where(qi[:, :1] < 0.0, -qi, qi)
-            w[i] = x[:, 0:3] - np.einsum("ij,mj->mi", kd_j_inv, u)
+            w[i] = x[:, OMEGA] - np.einsum("ij,mj->mi", kd_j_inv, u)
             accepted[i] = True
             planned[i] = plan.planned_peak
         return BatchCommands(q, w, accepted, planned)

@@ -20,7 +20,7 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 from threadpoolctl import ThreadpoolController
 
 from zpm import attitude
@@ -31,8 +31,8 @@ from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearizer, attitude
 from zpm.lgl import lgl
 from zpm.nominal.problem import initial_slack, scales_for
 from zpm.nominal.solution import Solution
-
-FloatArray = NDArray[np.float64]
+from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
+from zpm.types import FloatArray
 
 SOLVERS = ("fast", "reference")
 
@@ -52,7 +52,7 @@ def _single_thread_blas() -> Any:
 DEFAULT_SEGMENT_ORDER = 10
 DEFAULT_SEGMENTS = 6
 #: Index of δa in the reduced variation (its terminal condition is redundant, tpbvp.solve_fast).
-SLACK = 9
+REDUCED_SLACK = 9
 #: Reference solver: one LGL segment of this order.
 DEFAULT_REFERENCE_ORDER = 48
 #: A relative residual above this means the linear problem is inconsistent or
@@ -90,7 +90,7 @@ class Correction:
 
     def state_at(self, t: ArrayLike) -> FloatArray:
         x = self._interp(self.states, t)
-        x[:, 6:10] = attitude.normalize(x[:, 6:10])
+        x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
         return x
 
     def control_at(self, t: ArrayLike) -> FloatArray:
@@ -100,9 +100,9 @@ class Correction:
         """Feed-forward commands (method.md §3 rule) of the corrected trajectory at ``times``."""
         t = np.asarray(times, dtype=float)
         interp = self.mesh.interpolation_matrix(t)  # one matrix for states and torques
-        q = interp @ self.states[:, 6:10]
+        q = interp @ self.states[:, QUATERNION]
         return feedforward_commands(
-            t, q, interp @ self.states[:, 0:3], interp @ self.controls[:, 0:3], inertia, kd
+            t, q, interp @ self.states[:, OMEGA], interp @ self.controls[:, 0:3], inertia, kd
         )
 
 
@@ -117,12 +117,13 @@ def reduced_error(
 ) -> FloatArray:
     """``δx_c`` of measured ``[ω, h, q]`` (10,) or (S, 10) against nominal ``[ω, h, q, a]``."""
     x = np.asarray(x_meas, dtype=float)
-    q = x[..., 6:10] / np.linalg.norm(x[..., 6:10], axis=-1, keepdims=True)
-    qe = attitude.multiply(attitude.conjugate(x_star[6:10]), q)
+    q = x[..., QUATERNION] / np.linalg.norm(x[..., QUATERNION], axis=-1, keepdims=True)
+    qe = attitude.multiply(attitude.conjugate(x_star[QUATERNION]), q)
     qe = np.where(qe[..., :1] < 0.0, -qe, qe)
-    a_meas = initial_slack(x[..., 3:6], h_max)
+    a_meas = initial_slack(x[..., MOMENTUM], h_max)
     dx = np.concatenate(
-        [x[..., 0:6] - x_star[0:6], 2.0 * qe[..., 1:4], (a_meas - x_star[10])[..., None]], axis=-1
+        [x[..., 0:6] - x_star[0:6], 2.0 * qe[..., 1:4], (a_meas - x_star[SLACK])[..., None]],
+        axis=-1,
     )
     return np.asarray(dx / units, dtype=float)
 
@@ -135,20 +136,20 @@ def _state_error(x_star: FloatArray, x: FloatArray, h_max: float, units: FloatAr
     version's small-array calls.  Same formulas: ``δθ = 2·vec(q*⁻¹ ⊗ q)`` (A1) with a
     non-negative scalar part, ``a = √(2 max(h_max² − |h|², 0))``.
     """
-    a0, a1, a2, a3 = (float(v) for v in x_star[6:10])
-    b0, b1, b2, b3 = (float(v) for v in x[6:10])
+    a0, a1, a2, a3 = (float(v) for v in x_star[QUATERNION])
+    b0, b1, b2, b3 = (float(v) for v in x[QUATERNION])
     # conj(a) ⊗ b, the Hamilton product with a's vector part negated
     e0 = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3
     e1 = a0 * b1 - a1 * b0 - a2 * b3 + a3 * b2
     e2 = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
     e3 = a0 * b3 - a1 * b2 + a2 * b1 - a3 * b0
     scale = (2.0 if e0 >= 0.0 else -2.0) / math.sqrt(b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3)
-    h0, h1, h2 = (float(v) for v in x[3:6])
+    h0, h1, h2 = (float(v) for v in x[MOMENTUM])
     a_meas = math.sqrt(2.0 * max(h_max * h_max - (h0 * h0 + h1 * h1 + h2 * h2), 0.0))
     dx = np.empty(N_REDUCED)
     dx[0:6] = x[0:6] - x_star[0:6]
     dx[6:9] = (scale * e1, scale * e2, scale * e3)
-    dx[9] = a_meas - float(x_star[10])
+    dx[REDUCED_SLACK] = a_meas - float(x_star[SLACK])
     dx /= units
     return dx
 
@@ -158,7 +159,7 @@ def reference_state(reference: ArrayLike, h_max: float) -> FloatArray:
     ref = np.asarray(reference, dtype=float)
     if ref.shape != (10,) or not np.all(np.isfinite(ref)):
         raise CorrectionError("reference state must be 10 finite numbers [omega, h, q]")
-    return np.append(ref, initial_slack(ref[3:6], h_max))
+    return np.append(ref, initial_slack(ref[MOMENTUM], h_max))
 
 
 def _measured_state(x_meas: ArrayLike) -> FloatArray:
@@ -281,12 +282,14 @@ class Corrector:
         x_nom = lin.x * self._x_unit
         u_nom = lin.u * self._u_unit
         states = x_nom.copy()
-        states[:, 0:3] += dx[:, 0:3] * self.scales.rate
-        states[:, 3:6] += dx[:, 3:6] * self.scales.momentum
+        states[:, OMEGA] += dx[:, 0:3] * self.scales.rate
+        states[:, MOMENTUM] += dx[:, 3:6] * self.scales.momentum
         # q* ⊗ [1; δθ/2] = q* + E(q*) δθ, E = ½ T(q*)[:, 1:4] (A1)
-        q = x_nom[:, 6:10] + np.einsum("kij,kj->ki", attitude_map(x_nom[:, 6:10]), dx[:, 6:9])
-        states[:, 6:10] = attitude.normalize(q)
-        states[:, 10] += dx[:, 9] * self.scales.momentum
+        q = x_nom[:, QUATERNION] + np.einsum(
+            "kij,kj->ki", attitude_map(x_nom[:, QUATERNION]), dx[:, 6:9]
+        )
+        states[:, QUATERNION] = attitude.normalize(q)
+        states[:, SLACK] += dx[:, REDUCED_SLACK] * self.scales.momentum
         controls = u_nom + du * self._u_unit
         if not residual <= RESIDUAL_LIMIT or not np.all(np.isfinite(states)):
             raise CorrectionError(
@@ -340,7 +343,7 @@ class Corrector:
             raise CorrectionError(f"state error must be {N_REDUCED} finite numbers")
         mesh, times, mats, lin = self.matrices(t_c)
         if self.solver == "fast":
-            sol = tpbvp.solve_fast(mesh, mats.M, dx0, free=SLACK)
+            sol = tpbvp.solve_fast(mesh, mats.M, dx0, free=REDUCED_SLACK)
         else:
             sol = tpbvp.solve_reference(mesh, mats.M, dx0)
         return self._assemble(t_c, mesh, times, lin, mats, sol.dx, sol.lam, sol.residual, started)
@@ -364,7 +367,7 @@ class Corrector:
         self, t_c: float, command_times: ArrayLike | None, reference: ArrayLike | None
     ) -> PrecomputedGain:
         mesh, times, mats, lin = self.matrices(t_c)
-        gain = tpbvp.Gain.from_fast(mesh, mats.M, free=SLACK)
+        gain = tpbvp.Gain.from_fast(mesh, mats.M, free=REDUCED_SLACK)
         residual = gain.residual
         if not residual <= RESIDUAL_LIMIT:
             raise CorrectionError(
@@ -522,7 +525,7 @@ class CommandGain:
         w = self.w_nominal[None] + inc[:, 4 * m :].reshape(s, m, 3)
         if self.plan_margin is None:
             return q, w
-        h_meas = np.sqrt(np.einsum("sj,sj->s", states[:, 3:6], states[:, 3:6]))
+        h_meas = np.sqrt(np.einsum("sj,sj->s", states[:, MOMENTUM], states[:, MOMENTUM]))
         peaks = self.planned_peaks(states)
         return q, w, plan_accepted(peaks, h_meas, self.h_max, self.h_sat, self.plan_margin)
 
@@ -544,19 +547,19 @@ def _command_map(
     du_gain = np.einsum("kij,kjl->kil", mats.G[:, :N_CONTROLS, :], z_gain)  # (K, 4, n)
     x_nom = lin.x * corrector._x_unit
     u_nom = lin.u * corrector._u_unit
-    e = 0.5 * attitude.product_matrix(x_nom[:, 6:10])[:, :, 1:4]  # q* ⊗ [1; δθ/2] ≈ q* + E δθ
+    e = 0.5 * attitude.product_matrix(x_nom[:, QUATERNION])[:, :, 1:4]  # q* ⊗ [1; δθ/2] ≈ q* + E δθ
     q_gain = np.einsum("mk,kij,kjl->mil", interp, e, gain.dx_gain[:, 6:9, :])
     kd_j_inv = np.linalg.inv(corrector.scenario.kd * np.asarray(corrector.scenario.inertia))
     w_gain = sc.rate * np.einsum(
         "mk,kil->mil", interp, gain.dx_gain[:, 0:3, :]
     ) - sc.torque * np.einsum("ij,mk,kjl->mil", kd_j_inv, interp, du_gain[:, 0:3, :])
-    w_nominal = interp @ x_nom[:, 0:3] - (interp @ u_nom[:, 0:3]) @ kd_j_inv.T
+    w_nominal = interp @ x_nom[:, OMEGA] - (interp @ u_nom[:, 0:3]) @ kd_j_inv.T
     x_star_c = corrector.nominal.state_at(times[0])[0]
     h_gain = sc.momentum * gain.dx_gain[:, 3:6, :]  # (K, 3, n)
     return CommandGain(
         time_s=float(times[0]),
         times=np.array(command_times, dtype=float),  # own copy: made read-only
-        q_nominal=interp @ x_nom[:, 6:10],
+        q_nominal=interp @ x_nom[:, QUATERNION],
         w_nominal=w_nominal,
         gain=np.ascontiguousarray(
             np.concatenate([q_gain.reshape(-1, N_REDUCED), w_gain.reshape(-1, N_REDUCED)]).T
@@ -565,6 +568,6 @@ def _command_map(
         h_max=float(corrector.scenario.h_max),
         units=error_units(corrector.scenario),
         h_sat=float(corrector.scenario.h_sat),
-        h_nodes=np.ascontiguousarray(x_nom[:, 3:6]),
+        h_nodes=np.ascontiguousarray(x_nom[:, MOMENTUM]),
         h_gain=np.ascontiguousarray(h_gain.reshape(-1, N_REDUCED).T),
     )

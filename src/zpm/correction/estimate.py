@@ -28,7 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-FloatArray = NDArray[np.float64]
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
 
 #: Symmetric basis of the inertia error: xx, yy, zz, xy, xz, yz.
 BASIS = np.zeros((6, 3, 3))
@@ -61,8 +62,8 @@ def nadir(q: FloatArray) -> FloatArray:
 def integrand(x: ArrayLike, orbit_rate: float) -> FloatArray:
     """Rows ``ω × (E_i ω) − 3 ω_orb² c₃ × (E_i c₃)`` (i = 1..6) and ``ω × h``: (..., 7, 3)."""
     xs = np.asarray(x, dtype=float)
-    w, h = xs[..., 0:3], xs[..., 3:6]
-    q = xs[..., 6:10] / np.linalg.norm(xs[..., 6:10], axis=-1, keepdims=True)
+    w, h = xs[..., OMEGA], xs[..., MOMENTUM]
+    q = xs[..., QUATERNION] / np.linalg.norm(xs[..., QUATERNION], axis=-1, keepdims=True)
     c3 = nadir(q)
     ew = _basis_times(w)  # (..., 6, 3): E_i ω
     ec = _basis_times(c3)
@@ -175,8 +176,8 @@ class Accumulator:
         xb = np.asarray(x, dtype=float).reshape(self.samples, 10)
         dt = float(t) - self._t_a
         if dt > 0.0:
-            dw = xb[:, 0:3] - self._x_a[:, 0:3]
-            dh = xb[:, 3:6] - self._x_a[:, 3:6]
+            dw = xb[:, OMEGA] - self._x_a[:, OMEGA]
+            dh = xb[:, MOMENTUM] - self._x_a[:, MOMENTUM]
             ints = self._integral
             # Φ (S, 3, 9): columns E_i Δω + I_i, then −Δt I (the bias)
             # fixed-order sums over the small axes (see _basis_times): batch-independent bits

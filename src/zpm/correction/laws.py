@@ -19,11 +19,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearization
-
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 LAWS = ("mpc", "noc")
 

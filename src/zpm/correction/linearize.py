@@ -29,14 +29,14 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm import attitude
 from zpm.nominal import model
 from zpm.nominal.problem import scaled_parameters, scales_for
 from zpm.nominal.solution import Solution
-
-FloatArray = NDArray[np.float64]
+from zpm.state import QUATERNION, SLACK
+from zpm.types import FloatArray
 
 N_FULL = 11  # [ω, h, q, a]
 N_REDUCED = 10  # [δω, δh, δθ, δa]
@@ -176,11 +176,11 @@ def reduction(q: FloatArray, q_dot: FloatArray) -> tuple[FloatArray, FloatArray,
     idx = np.arange(6)
     p[:, idx, idx] = 1.0
     pp[:, idx, idx] = 1.0
-    p[:, 6:10, 6:9] = e
-    pp[:, 6:9, 6:10] = 4.0 * np.swapaxes(e, 1, 2)
-    pp_dot[:, 6:9, 6:10] = 4.0 * np.swapaxes(e_dot, 1, 2)
-    p[:, 10, 9] = 1.0
-    pp[:, 9, 10] = 1.0
+    p[:, QUATERNION, 6:9] = e
+    pp[:, 6:9, QUATERNION] = 4.0 * np.swapaxes(e, 1, 2)
+    pp_dot[:, 6:9, QUATERNION] = 4.0 * np.swapaxes(e_dot, 1, 2)
+    p[:, SLACK, 9] = 1.0
+    pp[:, 9, SLACK] = 1.0
     return p, pp, pp_dot
 
 
@@ -212,7 +212,7 @@ class Linearizer:
         x_unit, u_unit, lam_unit, mu_unit = self._units
         interp = nom.interpolation_matrix(t)
         x = interp @ nom.states
-        x[:, 6:10] = attitude.normalize(x[:, 6:10])
+        x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
         x = x / x_unit
         u = (interp @ nom.controls) / u_unit
         lam = (interp @ nom.costates) / lam_unit
@@ -231,7 +231,7 @@ class Linearizer:
             offset += rows * cols
         f = blocks[0][:, :, 0]
         a_f, b_f, gx_f, gu_f, hxx_f, hxu_f, huu_f = blocks[1:]
-        p, pp, pp_dot = reduction(x[:, 6:10], f[:, 6:10])
+        p, pp, pp_dot = reduction(x[:, QUATERNION], f[:, QUATERNION])
         pt = np.swapaxes(p, 1, 2)
         return Linearization(
             t=ta,

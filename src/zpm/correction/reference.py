@@ -22,13 +22,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm.control import Commands
 from zpm.dynamics import PlantModel
 from zpm.simulate import Target, simulate, simulate_batch
-
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 
 def expected_flight(

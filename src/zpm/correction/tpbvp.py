@@ -43,8 +43,8 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from zpm.lgl import lgl, to_tau
+from zpm.types import FloatArray
 
-FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 

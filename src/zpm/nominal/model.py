@@ -19,9 +19,9 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
+from zpm.types import FloatArray
 
 FORMULATIONS = ("zpm", "slack")
 
@@ -129,7 +129,7 @@ def pack_params(inertia: FloatArray, h_max: float, x0: FloatArray, xf: FloatArra
 
 def rigid_body_rhs(x: ca.SX, u: ca.SX, j: ca.SX, jinv: ca.SX) -> ca.SX:
     """(D1), (D2), (A4) with ``ω_orb = 1`` for ``x = [ω, h, q]``, ``u`` the CMG torque."""
-    omega, h, q = x[0:3], x[3:6], x[6:10]
+    omega, h, q = x[OMEGA], x[MOMENTUM], x[QUATERNION]
     c2, c3 = _dcm_columns(q)
     tau_gg = 3.0 * ca.cross(c3, ca.mtimes(j, c3))  # (D3)
     omega_dot = ca.mtimes(jinv, -ca.cross(omega, ca.mtimes(j, omega) + h) - u + tau_gg)  # (D1)
@@ -173,11 +173,11 @@ def model_functions(
     mu = ca.SX.sym("mu", 2 if torque_limit else 1)
     par = unpack_params(p, formulation)
     rb = rigid_body_rhs(x[0:10], u[0:3], par["J"], par["Jinv"])
-    h = x[3:6]
+    h = x[MOMENTUM]
     if formulation == "slack":
         f = ca.vertcat(rb, u[3])  # ȧ = u_a
         lagrangian = 0.5 * ca.sumsqr(u)  # (S)
-        path = 2.0 * ca.dot(h, u[0:3]) + x[10] * u[3]  # ġ of (S1)
+        path = 2.0 * ca.dot(h, u[0:3]) + x[SLACK] * u[3]  # ġ of (S1)
     else:
         f = rb
         lagrangian = ca.sumsqr(u)  # (Z)
@@ -186,7 +186,8 @@ def model_functions(
     x0 = par["x0"]
     xf = par["xf"]
     qf_conj = ca.vertcat(xf[6], -xf[7:10])
-    terminal = ca.vertcat(x[0:6] - xf[0:6], _quat_product(qf_conj, x[6:10])[1:4])  # method.md §5.3
+    # method.md §5.3
+    terminal = ca.vertcat(x[0:6] - xf[0:6], _quat_product(qf_conj, x[QUATERNION])[1:4])
     if torque_limit:
         path = ca.vertcat(path, ca.sumsqr(u[0:3]) - p[n_p])
         ham = lagrangian + ca.dot(lam, f) + ca.dot(mu, path)  # (H1)

@@ -15,14 +15,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm import attitude
 from zpm.lgl import Mesh
 from zpm.lgl import mesh as make_mesh
 from zpm.nominal.transcription import NLPResult
-
-FloatArray = NDArray[np.float64]
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
 
 STATE_NAMES = ("omega_x", "omega_y", "omega_z", "h_x", "h_y", "h_z", "q0", "q1", "q2", "q3", "a")
 CONTROL_NAMES = ("u_x", "u_y", "u_z", "u_a")
@@ -110,15 +110,15 @@ class Solution:
     # -- node quantities ---------------------------------------------------------------
     @property
     def omega(self) -> FloatArray:
-        return self.states[:, 0:3]
+        return self.states[:, OMEGA]
 
     @property
     def momentum(self) -> FloatArray:
-        return self.states[:, 3:6]
+        return self.states[:, MOMENTUM]
 
     @property
     def quaternion(self) -> FloatArray:
-        return self.states[:, 6:10]
+        return self.states[:, QUATERNION]
 
     @property
     def torque(self) -> FloatArray:
@@ -151,7 +151,7 @@ class Solution:
         cannot follow); the overshoot shrinks as the order grows.
         """
         t = np.linspace(self.t0, self.tf, 20 * self.order + 1)
-        dense = np.linalg.norm(self.state_at(t)[:, 3:6], axis=1).max()
+        dense = np.linalg.norm(self.state_at(t)[:, MOMENTUM], axis=1).max()
         return float(max(dense, self.peak_momentum))
 
     # -- evaluation between nodes ----------------------------------------------------
@@ -172,7 +172,7 @@ class Solution:
     def state_at(self, t: ArrayLike) -> FloatArray:
         """States at times ``t`` (barycentric interpolation; unit quaternion)."""
         x = self._interp(self.states, t)
-        x[:, 6:10] = attitude.normalize(x[:, 6:10])
+        x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
         return x
 
     def control_at(self, t: ArrayLike) -> FloatArray:

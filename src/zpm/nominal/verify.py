@@ -34,6 +34,7 @@ import numpy as np
 
 from zpm import attitude
 from zpm.nominal.transcription import ConvergenceError
+from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 
 if TYPE_CHECKING:
     from zpm.nominal.solution import Solution
@@ -54,19 +55,19 @@ def violations(scenario: Scenario, sol: Solution) -> list[str]:
     h_tol = BOUNDARY_RTOL * h_max
     x = sol.states
     for label, k, spec in (("initial", 0, scenario.initial), ("final", -1, scenario.final)):
-        d_omega = float(np.abs(x[k, 0:3] - np.asarray(spec.omega)).max())
+        d_omega = float(np.abs(x[k, OMEGA] - np.asarray(spec.omega)).max())
         if not d_omega <= rate_tol:
             out.append(f"the {label} rate condition (|Δω| = {d_omega:.3g} rad/s > {rate_tol:.3g})")
-        d_h = float(np.abs(x[k, 3:6] - np.asarray(spec.momentum)).max())
+        d_h = float(np.abs(x[k, MOMENTUM] - np.asarray(spec.momentum)).max())
         if not d_h <= h_tol:
             out.append(f"the {label} momentum condition (|Δh| = {d_h:.6g} > {h_tol:.3g})")
-        q = x[k, 6:10] / np.linalg.norm(x[k, 6:10])
+        q = x[k, QUATERNION] / np.linalg.norm(x[k, QUATERNION])
         angle = float(attitude.error_angle(q, spec.quaternion))
         if not angle <= ATTITUDE_TOL_RAD:
             out.append(
                 f"the {label} attitude condition (error {angle:.3g} rad > {ATTITUDE_TOL_RAD:g})"
             )
-    h_norm = np.linalg.norm(x[:, 3:6], axis=1)
+    h_norm = np.linalg.norm(x[:, MOMENTUM], axis=1)
     k_peak = int(np.argmax(h_norm))
     if not h_norm[k_peak] <= (1.0 + BOUND_RTOL) * h_max:
         out.append(
@@ -76,9 +77,9 @@ def violations(scenario: Scenario, sol: Solution) -> list[str]:
     if sol.formulation == "slack":
         h0_sq = float(np.sum(np.square(scenario.initial.momentum)))
         a0 = float(np.sqrt(2.0 * max(h_max**2 - h0_sq, 0.0)))
-        if not abs(x[0, 10] - a0) <= h_tol:
-            out.append(f"the initial slack a(t0) = {a0:.6g} (got {x[0, 10]:.6g})")
-        g = (h_norm**2 - h_max**2 + 0.5 * x[:, 10] ** 2) / h_max**2
+        if not abs(x[0, SLACK] - a0) <= h_tol:
+            out.append(f"the initial slack a(t0) = {a0:.6g} (got {x[0, SLACK]:.6g})")
+        g = (h_norm**2 - h_max**2 + 0.5 * x[:, SLACK] ** 2) / h_max**2
         k_g = int(np.argmax(np.abs(g)))
         if not abs(g[k_g]) <= SLACK_INVARIANT_TOL:
             out.append(

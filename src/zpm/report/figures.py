@@ -40,6 +40,8 @@ from numpy.typing import ArrayLike, NDArray
 from zpm import attitude
 from zpm.campaign import analysis
 from zpm.report.plotting import peak_pct_axis, plot_outcomes, save_png, single_axes
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
 
 __all__ = [
     "CAMPAIGN_FIGURES",
@@ -59,7 +61,6 @@ __all__ = [
     "plot_peak_momentum",
 ]
 
-FloatArray = NDArray[np.float64]
 
 #: figure key -> file name, for :func:`nominal_figures`
 NOMINAL_FIGURES: Mapping[str, str] = {
@@ -285,7 +286,7 @@ def plot_nominal_euler(
 ) -> Path:
     """YPR Euler angles (deg) of a nominal: interpolant and node markers, one panel per angle."""
     t = _dense_times(solution)
-    euler = _euler_deg(solution.state_at(t)[:, 6:10])
+    euler = _euler_deg(solution.state_at(t)[:, QUATERNION])
     idx = _node_indices(t, np.asarray(solution.times))
     return _nominal_panels(
         solution,
@@ -308,8 +309,8 @@ def plot_nominal_rates(
         path,
         title=_figure_title(title, "nominal", solution, "body rates"),
         ylabels=_rate_labels(time_unit),
-        dense=(t, _mdeg_s(solution.state_at(t)[:, 0:3])),
-        nodes=(solution.times, _mdeg_s(np.asarray(solution.states)[:, 0:3])),
+        dense=(t, _mdeg_s(solution.state_at(t)[:, OMEGA])),
+        nodes=(solution.times, _mdeg_s(np.asarray(solution.states)[:, OMEGA])),
         time_unit=time_unit,
     )
 
@@ -325,8 +326,8 @@ def plot_nominal_momentum(
 ) -> Path:
     """CMG momentum of a nominal: body components (top) and ``|h|`` with h_max, h_sat (bottom)."""
     t = _dense_times(solution)
-    h = solution.state_at(t)[:, 3:6]
-    h_nodes = np.asarray(solution.states)[:, 3:6]
+    h = solution.state_at(t)[:, MOMENTUM]
+    h_nodes = np.asarray(solution.states)[:, MOMENTUM]
     fig, (ax_c, ax_n) = _new_figure(2, _figure_title(title, "nominal", solution, "CMG momentum"))
     for k in range(3):
         ax_c.plot(t, h[:, k], color=_COLOURS[k], label=f"$h_{_AXES[k]}$")
@@ -381,7 +382,7 @@ def plot_flight_euler(
 ) -> Path:
     """YPR Euler angles (deg), optimised (dashed) and flown (solid)."""
     t = _dense_times(solution)
-    nominal = _euler_deg(solution.state_at(t)[:, 6:10])
+    nominal = _euler_deg(solution.state_at(t)[:, QUATERNION])
     return _flight_panels(
         solution,
         flight,
@@ -389,7 +390,7 @@ def plot_flight_euler(
         title=_figure_title(title, "flight vs nominal", solution, "Euler angles (YPR)"),
         ylabels=_EULER_LABELS,
         optimised=(t, nominal),
-        flown=_align_deg(_euler_deg(np.asarray(flight.states)[:, 6:10]), nominal[0]),
+        flown=_align_deg(_euler_deg(np.asarray(flight.states)[:, QUATERNION]), nominal[0]),
         time_unit=time_unit,
     )
 
@@ -405,8 +406,8 @@ def plot_flight_rates(
         path,
         title=_figure_title(title, "flight vs nominal", solution, "body rates"),
         ylabels=_rate_labels(time_unit),
-        optimised=(t, _mdeg_s(solution.state_at(t)[:, 0:3])),
-        flown=_mdeg_s(np.asarray(flight.states)[:, 0:3]),
+        optimised=(t, _mdeg_s(solution.state_at(t)[:, OMEGA])),
+        flown=_mdeg_s(np.asarray(flight.states)[:, OMEGA]),
         time_unit=time_unit,
     )
 
@@ -423,8 +424,8 @@ def plot_flight_momentum(
 ) -> Path:
     """CMG momentum, optimised vs flown: components (top), ``|h|`` with h_max, h_sat (bottom)."""
     t = _dense_times(solution)
-    h_nom = solution.state_at(t)[:, 3:6]
-    h_fly = np.asarray(flight.states)[:, 3:6]
+    h_nom = solution.state_at(t)[:, MOMENTUM]
+    h_fly = np.asarray(flight.states)[:, MOMENTUM]
     fig, (ax_c, ax_n) = _new_figure(
         2, _figure_title(title, "flight vs nominal", solution, "CMG momentum")
     )

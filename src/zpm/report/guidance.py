@@ -27,10 +27,11 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
-from numpy.typing import NDArray
 
 from zpm import attitude
 from zpm.report.plotting import save_png, single_axes
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
 
 __all__ = [
     "GUIDANCE_FIGURES",
@@ -43,7 +44,6 @@ __all__ = [
     "variations",
 ]
 
-FloatArray = NDArray[np.float64]
 #: ``(legend label, SimulationResult)``
 LabelledFlight = tuple[str, Any]
 
@@ -71,12 +71,12 @@ def variations(nominal: Any, flight: Any) -> tuple[FloatArray, FloatArray, Float
     t = np.asarray(flight.times, dtype=float)
     x = np.asarray(flight.states, dtype=float)
     ref = np.asarray(nominal.state_at(np.clip(t, nominal.t0, nominal.tf)), dtype=float)
-    q_nom = attitude.normalize(ref[:, 6:10])
-    dq = attitude.multiply(attitude.conjugate(q_nom), attitude.normalize(x[:, 6:10]))
+    q_nom = attitude.normalize(ref[:, QUATERNION])
+    dq = attitude.multiply(attitude.conjugate(q_nom), attitude.normalize(x[:, QUATERNION]))
     dq = np.where(dq[:, :1] < 0.0, -dq, dq)  # the short way round
     dtheta = np.degrees(2.0 * dq[:, 1:4])
-    dh = x[:, 3:6] - ref[:, 3:6]
-    domega = np.degrees(x[:, 0:3] - ref[:, 0:3]) * 1e3
+    dh = x[:, MOMENTUM] - ref[:, MOMENTUM]
+    domega = np.degrees(x[:, OMEGA] - ref[:, OMEGA]) * 1e3
     return t, dtheta, dh, domega
 
 
@@ -166,7 +166,7 @@ def plot_momentum_comparison(
     top = float(h_sat)
     for k, (label, flight) in enumerate(flights):
         colour, ls = _style(label, k)
-        norm = np.linalg.norm(np.asarray(flight.states)[:, 3:6], axis=1)
+        norm = np.linalg.norm(np.asarray(flight.states)[:, MOMENTUM], axis=1)
         top = max(top, float(norm.max()))
         ax.plot(flight.times, norm, ls, color=colour, linewidth=1.3, label=label)
         if flight.saturation_time_s is not None:

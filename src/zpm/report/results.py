@@ -31,6 +31,7 @@ from zpm.report import guidance as guidance_figures
 from zpm.report.files import atomic_write_json
 from zpm.report.plotting import save_png
 from zpm.simulate import perturbed_state
+from zpm.state import MOMENTUM
 
 __all__ = [
     "FLIGHT_JSON",
@@ -85,7 +86,7 @@ def peak_momentum_interpolated(solution: Any) -> float:
     if own is not None:
         return float(own)
     t = np.linspace(solution.t0, solution.tf, _PEAK_SAMPLES_PER_ORDER * solution.order + 1)
-    dense = float(np.linalg.norm(solution.state_at(t)[:, 3:6], axis=1).max())
+    dense = float(np.linalg.norm(solution.state_at(t)[:, MOMENTUM], axis=1).max())
     return max(dense, peak_momentum_node(solution))
 
 

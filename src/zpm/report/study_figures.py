@@ -33,12 +33,13 @@ from matplotlib.axes import Axes
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm.campaign.evaluate import MAGNITUDE
 from zpm.modes import LABELS
 from zpm.report import plotting
 from zpm.report.files import atomic_write_bytes
+from zpm.types import FloatArray
 
 __all__ = [
     "FAILURE_SUMMARY",
@@ -61,7 +62,6 @@ __all__ = [
     "study_modes",
 ]
 
-FloatArray = NDArray[np.float64]
 Columns = Mapping[str, Mapping[str, ArrayLike]]
 
 #: guidance mode -> its name in figures and text
