@@ -173,15 +173,11 @@ FRACTIONS = Kind("list of numbers", lambda v, f, src, ex: v, _toml_vector)
 # the table
 
 
-@dataclass(frozen=True)
-class Section:
-    """One TOML table (``""`` is the top level)."""
+class _Dotted:
+    """A dotted TOML path ``"maneuver.initial.omega"``: ``key`` ``"omega"``, ``parent``
+    ``"maneuver.initial"`` (``""``: the top level)."""
 
     path: str
-    required: bool
-    example: str  # what a missing required section's fix adds, e.g. "a [vehicle] section"
-    comment: str = ""  # the comment to_toml writes after the header
-    documented_with: str | None = None  # another section whose table documents this one
 
     @property
     def key(self) -> str:
@@ -193,7 +189,18 @@ class Section:
 
 
 @dataclass(frozen=True)
-class Field:
+class Section(_Dotted):
+    """One TOML table (``""`` is the top level)."""
+
+    path: str
+    required: bool
+    example: str  # what a missing required section's fix adds, e.g. "a [vehicle] section"
+    comment: str = ""  # the comment to_toml writes after the header
+    documented_with: str | None = None  # another section whose table documents this one
+
+
+@dataclass(frozen=True)
+class Field(_Dotted):
     """One key of a scenario file.
 
     ``attr`` is the attribute the value fills (of :class:`~zpm.scenario.Scenario`, or of
@@ -220,12 +227,9 @@ class Field:
     dump: Callable[[Any], Any] | None = None
 
     @property
-    def key(self) -> str:
-        return self.path.rpartition(".")[2]
-
-    @property
     def section(self) -> str:
-        return self.path.rpartition(".")[0]
+        """The path of the section that holds the key."""
+        return self.parent
 
     @property
     def name(self) -> str:
