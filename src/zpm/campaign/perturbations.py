@@ -36,8 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zpm.errors import ReasonedError
-
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 FACTORS = ("attitude", "rate", "momentum", "window", "inertia", "bias")
 

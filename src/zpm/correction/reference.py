@@ -22,16 +22,15 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm.control import Commands
 from zpm.dynamics import PlantModel
 from zpm.simulate import Target, simulate, simulate_batch
+from zpm.types import FloatArray
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
-
-FloatArray = NDArray[np.float64]
 
 
 def expected_flight(
