@@ -110,6 +110,9 @@ def test_bad_caps_are_refused(iss12: scenario.Scenario, nominal12_s: Solution) -
             Reoptimiser(iss12, nominal12_s, BoundedCorrector(nominal12_s, iss12), **kwargs)
         with pytest.raises(ValueError, match=field):
             solve(iss12, "slack", **kwargs)
+    # the update's budget must leave IPOPT some time after the reserve
+    with pytest.raises(CorrectionError, match="reserve"):
+        Reoptimiser.for_scenario(iss12, nominal12_s, time_budget_s=reopt_module.IPOPT_RESERVE_S)
 
 
 def test_timing_counts_fallbacks_not_failures(

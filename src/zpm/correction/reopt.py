@@ -19,8 +19,9 @@ must always return something within a known time, so each update:
    guess is the correction's trajectory (it starts at the measured state),
    the multipliers are those of the latest optimal plan (the previous
    re-optimisation when it converged, else the nominal);
-3. caps IPOPT at :attr:`Reoptimiser.max_iter` iterations and
-   :attr:`Reoptimiser.time_budget_s` seconds of wall time;
+3. caps IPOPT at :attr:`Reoptimiser.max_iter` iterations and the update at
+   :attr:`Reoptimiser.time_budget_s` seconds of wall time (IPOPT's clock gets
+   that less :data:`IPOPT_RESERVE_S`);
 4. flies the re-optimised plan when IPOPT converged and the plan passed
    :mod:`zpm.nominal.verify`, else the correction's plan, and reports the
    fallback with the reason (IPOPT's status, the violated condition, or a
@@ -55,10 +56,15 @@ FloatArray = NDArray[np.float64]
 #: 60); the others end infeasible or refused after 8–500 iterations and up
 #: to 38 s.  Twelve iterations lose none that converge.
 DEFAULT_MAX_ITER = 12
-#: IPOPT wall-time budget of a real-time re-optimisation (s); campaigns leave
-#: it out (``None``) so that a flight does not depend on the machine's load,
-#: and rely on the iteration cap alone
-DEFAULT_TIME_BUDGET_S = 0.25
+#: Wall-time budget of a whole real-time update (s): the correction, the capped
+#: re-optimisation and its checks.  Campaigns leave it out (``None``) so that a
+#: flight does not depend on the machine's load, and rely on the iteration cap.
+DEFAULT_TIME_BUDGET_S = 0.3
+#: Part of the budget IPOPT's own clock (``max_wall_time``) does not get (s): the
+#: correction before it (p99 ≤ 30 ms) and the iteration IPOPT finishes after its
+#: clock runs out (IPOPT checks it between iterations; measured on the loaded
+#: machine, an IPOPT budget of 0.25 s gave 13A.1 updates a p99 of 364 ms)
+IPOPT_RESERVE_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -96,8 +102,8 @@ class ReoptOutcome:
 class Reoptimiser:
     """Real-time re-optimisation of formulation S with the bound-aware correction as fallback.
 
-    ``max_iter`` and ``time_budget_s`` cap each IPOPT solve (``None``: no
-    cap, the benchmark's unlimited re-optimisation).  ``latest`` is the
+    ``max_iter`` caps each IPOPT solve, ``time_budget_s`` the whole update
+    (``None``: no cap, the benchmark's unlimited re-optimisation).  ``latest`` is the
     latest optimal plan (initially the nominal), whose multipliers seed
     the next solve.
     """
@@ -116,10 +122,11 @@ class Reoptimiser:
         if self.max_iter is not None and not (isinstance(self.max_iter, int) and self.max_iter > 0):
             raise CorrectionError(f"max_iter must be a positive integer, got {self.max_iter!r}")
         if self.time_budget_s is not None and not (
-            np.isfinite(self.time_budget_s) and self.time_budget_s > 0.0
+            np.isfinite(self.time_budget_s) and self.time_budget_s > IPOPT_RESERVE_S
         ):
             raise CorrectionError(
-                f"time_budget_s must be a positive number of seconds, got {self.time_budget_s}"
+                f"time_budget_s must be a number of seconds above the {IPOPT_RESERVE_S:g}-s "
+                f"reserve for the correction, got {self.time_budget_s}"
             )
         if self.latest is None:
             self.latest = self.nominal
@@ -203,7 +210,9 @@ class Reoptimiser:
             warm_start=self.latest,
             guess=None if guess is None else guess.correction,
             max_iter=self.max_iter,
-            time_budget_s=self.time_budget_s,
+            time_budget_s=None
+            if self.time_budget_s is None
+            else self.time_budget_s - IPOPT_RESERVE_S,
         )
 
 
