@@ -17,8 +17,8 @@ from zpm import attitude
 from zpm.campaign.perturbations import CampaignError, sample
 from zpm.control import Commands
 from zpm.simulate import DEFAULT_BATCH_STEP_S, BatchResult, Target, simulate_batch
-
-FloatArray = NDArray[np.float64]
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
 
 #: Columns of the per-sample table, in order (units: docs/campaigns.md).
 COLUMNS = (
@@ -140,10 +140,10 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
     n = len(p)
     x0 = np.tile(ctx.x0, (n, 1))
     if p.attitude_rad.any():
-        euler = attitude.to_euler(ctx.x0[6:10])[None, :] + p.attitude_rad
-        x0[:, 6:10] = attitude.from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
-    x0[:, 0:3] += p.rate
-    x0[:, 3:6] += p.momentum
+        euler = attitude.to_euler(ctx.x0[QUATERNION])[None, :] + p.attitude_rad
+        x0[:, QUATERNION] = attitude.from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
+    x0[:, OMEGA] += p.rate
+    x0[:, MOMENTUM] += p.momentum
     j_plant = ctx.inertia[None, :, :] + p.inertia_error
     if np.linalg.eigvalsh(j_plant).min() <= 0.0:
         raise CampaignError(
@@ -157,7 +157,7 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
             ctx.h_sat, ctx.inertia, ctx.kp, ctx.kd, ctx.target, max_step=ctx.step_s,
             updates=ctx.updates, torque_max=ctx.torque_max,
         )  # fmt: skip
-    att_mag = np.degrees(attitude.error_angle(ctx.x0[None, 6:10], x0[:, 6:10]))
+    att_mag = np.degrees(attitude.error_angle(ctx.x0[None, QUATERNION], x0[:, QUATERNION]))
     rel = np.abs(p.inertia_error) / np.where(ctx.inertia != 0.0, np.abs(ctx.inertia), 1.0)
     dj = p.inertia_error
     cols: dict[str, FloatArray] = {

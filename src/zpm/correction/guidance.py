@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm.control import Commands, command_times, nominal_commands
 from zpm.correction.bounded import BoundedCorrector
@@ -56,11 +56,12 @@ from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.nominal import ConvergenceError, Solution
 from zpm.simulate import SimulationResult, Target, final_errors, simulate
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 
 @dataclass(frozen=True)
@@ -325,7 +326,7 @@ def _update(
             )
         assert law is not None
         margin = None if guidance in THESIS_MODES else PLAN_MARGIN[LINEAR_LAWS[guidance]]
-        h_meas = float(np.linalg.norm(x[3:6]))
+        h_meas = float(np.linalg.norm(x[MOMENTUM]))
         if gains is not None and t_c in gains:
             cmap = gains[t_c].command_map  # flight-software mode: one matrix–vector product
             if reference is not None:  # measured against the expected flight, as below
@@ -341,7 +342,7 @@ def _update(
             return Update(t_c, elapsed, True, "ok", None, peak), new
         corr = law.correct(t_c, x, reference=reference)
         new = corr.commands(times, scenario.inertia, scenario.kd)
-        peak = float(np.linalg.norm(corr.states[:, 3:6], axis=1).max())
+        peak = float(np.linalg.norm(corr.states[:, MOMENTUM], axis=1).max())
         if margin is not None and not plan_accepted(
             peak, h_meas, scenario.h_max, scenario.h_sat, margin
         ):
@@ -394,7 +395,7 @@ def _commands_from(times: FloatArray, x: FloatArray, u: FloatArray, scenario: Sc
     from zpm.control import feedforward_commands
 
     return feedforward_commands(
-        times, x[:, 6:10], x[:, 0:3], u[:, 0:3], scenario.inertia, scenario.kd
+        times, x[:, QUATERNION], x[:, OMEGA], u[:, 0:3], scenario.inertia, scenario.kd
     )
 
 

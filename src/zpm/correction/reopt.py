@@ -38,17 +38,17 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from zpm.correction.bounded import BoundedCorrector, BoundedPlan
 from zpm.correction.estimate import ModelError
 from zpm.correction.laws import CorrectionError
 from zpm.nominal import ConvergenceError, Solution, solve
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 #: IPOPT iteration cap of a real-time re-optimisation.  Measured (``zpm timing``
 #: states, 5 cases × every 1000 s, warm from the correction): the solves that
@@ -191,7 +191,7 @@ class Reoptimiser:
         """The capped re-optimisation alone (raises :class:`ConvergenceError` or ``ValueError``)."""
         from zpm.scenario import BoundaryState
 
-        h = float(np.linalg.norm(x[3:6]))
+        h = float(np.linalg.norm(x[MOMENTUM]))
         h_max = float(self.scenario.h_max)
         if not h < h_max:
             raise ConvergenceError(
@@ -202,7 +202,7 @@ class Reoptimiser:
                     "where formulation S has no start"
                 ),
             )
-        start = BoundaryState(omega=x[0:3], momentum=x[3:6], quaternion=x[6:10])
+        start = BoundaryState(omega=x[OMEGA], momentum=x[MOMENTUM], quaternion=x[QUATERNION])
         tail = dataclasses.replace(self.scenario, t0=float(t_c), initial=start)
         return solve(
             tail,

@@ -35,6 +35,7 @@ from zpm.correction.guidance import DEFAULT_UPDATE_INTERVAL_S, timing_stats, upd
 from zpm.correction.laws import CorrectionError
 from zpm.correction.reopt import DEFAULT_MAX_ITER, DEFAULT_TIME_BUDGET_S, Reoptimiser
 from zpm.nominal import Solution
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
@@ -58,10 +59,12 @@ def measured_states(
     out = np.empty((cases, times.size, 10))
     for c in range(cases):
         for k, x in enumerate(x_nom):
-            euler = attitude.to_euler(x[6:10]) + np.radians(rng.uniform(-1, 1, 3) * attitude_deg)
-            out[c, k, 6:10] = attitude.from_euler(*euler)
-            out[c, k, 0:3] = x[0:3] + np.radians(rng.uniform(-1, 1, 3) * rate_mdeg_s * 1e-3)
-            out[c, k, 3:6] = x[3:6] + rng.uniform(-1, 1, 3) * momentum
+            euler = attitude.to_euler(x[QUATERNION]) + np.radians(
+                rng.uniform(-1, 1, 3) * attitude_deg
+            )
+            out[c, k, QUATERNION] = attitude.from_euler(*euler)
+            out[c, k, OMEGA] = x[OMEGA] + np.radians(rng.uniform(-1, 1, 3) * rate_mdeg_s * 1e-3)
+            out[c, k, MOMENTUM] = x[MOMENTUM] + rng.uniform(-1, 1, 3) * momentum
     return out
 
 

@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING, Protocol
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
 
 from zpm import attitude
 from zpm.lgl import Mesh, lgl
@@ -24,11 +23,12 @@ from zpm.nominal import model, verify
 from zpm.nominal.model import Scales
 from zpm.nominal.solution import Solution
 from zpm.nominal.transcription import OCP, NLPResult, Transcription, require_success
+from zpm.state import MOMENTUM, QUATERNION
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 
 @lru_cache(maxsize=16)
@@ -97,7 +97,7 @@ def _boundary_vectors(
     x0 = scenario.initial.vector()
     xf = scenario.final.vector()
     if formulation == "slack":
-        x0 = np.append(x0, initial_slack(x0[3:6], scenario.h_max))
+        x0 = np.append(x0, initial_slack(x0[MOMENTUM], scenario.h_max))
     unit0 = sc.state(formulation)
     return x0 / unit0, xf / sc.state("inequality")
 
@@ -159,9 +159,9 @@ def default_guess(
     lin = (1.0 - s)[:, None] * x0[None, :6] + s[:, None] * xf[None, :6]
     q = shortest_arc_slerp(x0[6:], xf[6:], s)
     states = np.hstack([lin, q])
-    u = np.tile((xf[3:6] - x0[3:6]) / (scenario.tf - scenario.t0), (t.size, 1))
+    u = np.tile((xf[MOMENTUM] - x0[MOMENTUM]) / (scenario.tf - scenario.t0), (t.size, 1))
     if formulation == "slack":
-        a = initial_slack(states[:, 3:6], scenario.h_max)
+        a = initial_slack(states[:, MOMENTUM], scenario.h_max)
         ua = _derivative(grid, a, scenario.t0, scenario.tf)
         states = np.hstack([states, a[:, None]])
         u = np.hstack([u, ua[:, None]])
@@ -183,9 +183,9 @@ def _primal_guess(
     t = grid.times(scenario.t0, scenario.tf)
     x = np.array(guess.state_at(t), dtype=float)[:, :10]
     u = np.array(guess.control_at(t), dtype=float)[:, :3]
-    x[:, 6:10] = attitude.normalize(x[:, 6:10])
+    x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
     if formulation == "slack":
-        a = initial_slack(x[:, 3:6], scenario.h_max)
+        a = initial_slack(x[:, MOMENTUM], scenario.h_max)
         ua = _derivative(grid, a, scenario.t0, scenario.tf)
         x = np.hstack([x, a[:, None]])
         u = np.hstack([u, ua[:, None]])
@@ -211,7 +211,7 @@ def _warm_guess(
     su, cu = sc.state(formulation), sc.control(formulation)
     cost_unit = sc.cost(formulation)
     states = (p_mat @ warm.states) / su
-    states[:, 6:10] = attitude.normalize(states[:, 6:10])
+    states[:, QUATERNION] = attitude.normalize(states[:, QUATERNION])
     controls = (p_mat @ warm.controls) / cu
     lam = (p_mat @ warm.costates) / sc.costate(formulation)
     mu = (p_mat @ warm.path_multipliers) / sc.path_multiplier(formulation)

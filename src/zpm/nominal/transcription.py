@@ -34,11 +34,9 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
 
 from zpm.lgl import Mesh, lgl, mesh
-
-FloatArray = NDArray[np.float64]
+from zpm.types import FloatArray
 
 _IPOPT_COMMON: dict[str, Any] = {
     "print_level": 0,
