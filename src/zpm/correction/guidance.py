@@ -238,6 +238,7 @@ def fly_guided(
         if law is None:
             corrector = bounded if bounded is not None else BoundedCorrector(nominal, scenario)
             law = Reoptimiser(scenario, nominal, corrector)
+        law.prepare()  # set-up, not an update: the capped IPOPT instance
     schedule = update_schedule(t0, tf, update_interval) if guidance != "open" else np.array([])
     if guidance not in ("noc", "mpc", "bounded", "reopt") or not schedule.size:
         reference = None

@@ -43,6 +43,7 @@ from zpm.correction.bounded import BoundedCorrector, BoundedPlan
 from zpm.correction.estimate import ModelError
 from zpm.correction.laws import CorrectionError
 from zpm.nominal import ConvergenceError, Solution, solve
+from zpm.nominal.problem import prepare_solver
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 if TYPE_CHECKING:
@@ -210,10 +211,17 @@ class Reoptimiser:
             warm_start=self.latest,
             guess=None if guess is None else guess.correction,
             max_iter=self.max_iter,
-            time_budget_s=None
-            if self.time_budget_s is None
-            else self.time_budget_s - IPOPT_RESERVE_S,
+            time_budget_s=self.ipopt_budget_s,
         )
+
+    @property
+    def ipopt_budget_s(self) -> float | None:
+        """IPOPT's own wall-time budget: the update's less :data:`IPOPT_RESERVE_S`."""
+        return None if self.time_budget_s is None else self.time_budget_s - IPOPT_RESERVE_S
+
+    def prepare(self) -> None:
+        """Build the capped IPOPT instance now (flight-software set-up, up to ~1 s)."""
+        prepare_solver(self.scenario, "slack", self.max_iter, self.ipopt_budget_s)
 
 
 def _first_line(err: BaseException) -> str:

@@ -98,7 +98,7 @@ def timing_study(
     reopt = Reoptimiser(scenario, nominal, bounded, max_iter=max_iter, time_budget_s=time_budget_s)
     fallbacks: list[dict[str, Any]] = []
     if "reopt" in methods:  # build the capped IPOPT instance before timing
-        reopt.update(float(times[0]), states[0, 0])
+        reopt.prepare()
     command_times = np.arange(float(times[0]), nominal.tf, float(scenario.command_interval))
     for k, t_c in enumerate(times):
         if "bounded" in methods:

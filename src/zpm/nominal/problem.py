@@ -246,6 +246,28 @@ def _warm_guess(
     return states, controls, dual
 
 
+def prepare_solver(
+    scenario: Scenario,
+    formulation: str,
+    max_iter: int | None = None,
+    time_budget_s: float | None = None,
+) -> None:
+    """Build now the IPOPT instance a warm :func:`solve` of ``scenario`` with these caps uses.
+
+    Building it costs up to about a second (the SX expansion of the NLP); a
+    real-time loop calls this at set-up so that its first update does not pay it.
+    """
+    grid = scenario_mesh(scenario)
+    key = grid.orders[0] if grid.segments == 1 else grid
+    tr = transcription(
+        model.canonical_formulation(formulation),
+        key,
+        scenario.torque_max is not None,
+        scenario.peak_weight is not None,
+    )
+    tr.solver_for(True, max_iter, time_budget_s)
+
+
 def solve(
     scenario: Scenario,
     formulation: str = "inequality",

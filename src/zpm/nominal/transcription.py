@@ -288,6 +288,12 @@ class Transcription:
             self._solvers[key] = ca.nlpsol("lgl_nlp", "ipopt", self._nlp, opts)
         return self._solvers[key]
 
+    def solver_for(
+        self, warm: bool, max_iter: int | None = None, max_wall_time_s: float | None = None
+    ) -> None:
+        """Build (and cache) the IPOPT instance of these options now."""
+        self._solver(warm, max_iter, max_wall_time_s)
+
     @property
     def n_decision(self) -> int:
         n, m, k = self._shape
