@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,6 +28,10 @@ from zpm.control import Commands, pd_torque
 from zpm.dynamics import PlantModel, limit_torque, saturate_torque
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
+
+if TYPE_CHECKING:
+    from zpm.nominal.solution import Solution
+    from zpm.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -437,8 +441,8 @@ def perturbed_state(
 
 
 def fly(
-    scenario: Any,
-    solution: Any,
+    scenario: Scenario,
+    solution: Solution,
     x0: ArrayLike | None = None,
     command_interval: float | None = None,
     plant: PlantModel | None = None,

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from zpm import __version__
 from zpm.campaign.runner import CampaignResult, build_context, run_campaign
@@ -37,6 +37,10 @@ from zpm.campaign.store import atomic_write
 from zpm.locking import output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
 from zpm.nominal import Solution, solve
+
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
+
 
 #: The study's modes: every guidance mode, open loop first (the reference every mode
 #: is judged against); re-optimisation campaigns fly ``reopt_samples`` samples.
@@ -64,7 +68,7 @@ STUDY_JSON = "study.json"
 STUDY_REPORT = "report.html"
 
 
-def study_plan(scenario: Any, modes: tuple[str, ...] = GUIDANCE_MODES) -> list[CampaignSpec]:
+def study_plan(scenario: Scenario, modes: tuple[str, ...] = GUIDANCE_MODES) -> list[CampaignSpec]:
     """The campaigns of the study, in the order they run."""
     plan: list[CampaignSpec] = []
     c = scenario.campaign
@@ -199,7 +203,7 @@ def software_versions() -> dict[str, str]:
 
 
 def run_study(
-    scenario: Any,
+    scenario: Scenario,
     out_dir: str | Path,
     samples: int = REFERENCE_SAMPLES,
     window_samples: int | None = None,
@@ -234,7 +238,7 @@ def run_study(
 
 
 def _run_study(
-    scenario: Any,
+    scenario: Scenario,
     out: Path,
     samples: int,
     window_samples: int | None,
@@ -333,7 +337,7 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def study_outputs(scenario: Any, out_dir: Path) -> list[Path]:
+def study_outputs(scenario: Scenario, out_dir: Path) -> list[Path]:
     """What replacing a study in ``out_dir`` may remove: the campaign directories of every
     mode's plan, ``study.json`` and ``report.html``."""
     return [out_dir / spec.key for spec in study_plan(scenario, GUIDANCE_MODES)] + [
@@ -342,7 +346,7 @@ def study_outputs(scenario: Any, out_dir: Path) -> list[Path]:
     ]
 
 
-def clear_study(scenario: Any, out_dir: Path) -> None:
+def clear_study(scenario: Scenario, out_dir: Path) -> None:
     """Remove the study outputs of ``out_dir`` (:func:`study_outputs`), nothing else; a
     campaign directory whose store is not a campaign store's is refused first
     (:func:`zpm.campaign.store.check_store_is_ours`)."""

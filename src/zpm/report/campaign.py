@@ -30,7 +30,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from zpm import __version__
 from zpm.campaign.evaluate import MAGNITUDE
@@ -38,6 +38,11 @@ from zpm.campaign.runner import CSV_NAME, STORE_DIR, SUMMARY_NAME
 from zpm.modes import LABELS
 from zpm.report import figures
 from zpm.report.files import atomic_write_text
+
+if TYPE_CHECKING:
+    from zpm.nominal.solution import Solution
+    from zpm.scenario import Scenario
+
 
 __all__ = [
     "CAMPAIGN_JSON",
@@ -91,11 +96,11 @@ def magnitude_label(column: str) -> str:
     return _MAGNITUDE_LABELS.get(column, column)
 
 
-def _scenario_units(scenario: Any) -> tuple[str, str]:
+def _scenario_units(scenario: Scenario) -> tuple[str, str]:
     return str(scenario.units.momentum), str(scenario.units.torque)
 
 
-def magnitude_unit(column: str, scenario: Any) -> str:
+def magnitude_unit(column: str, scenario: Scenario) -> str:
     """Unit of a magnitude column or range key for ``scenario`` (``deg``, ``ft*lbf*s``, ...)."""
     momentum, torque = _scenario_units(scenario)
     return {
@@ -115,8 +120,8 @@ def magnitude_unit(column: str, scenario: Any) -> str:
 
 def campaign_json(
     summary: Mapping[str, Any],
-    scenario: Any,
-    solution: Any,
+    scenario: Scenario,
+    solution: Solution,
     *,
     figure_files: Mapping[str, str | os.PathLike[str]] | None = None,
     guidance: str | None = None,
@@ -181,7 +186,7 @@ def campaign_json(
     return data
 
 
-def _range_unit(key: str, scenario: Any) -> str:
+def _range_unit(key: str, scenario: Scenario) -> str:
     if key == "inertia_frac":
         return "fraction of each inertia element"
     return magnitude_unit(key, scenario)
@@ -356,8 +361,8 @@ def campaign_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
 
 def write_campaign(
     out_dir: str | os.PathLike[str],
-    scenario: Any,
-    solution: Any,
+    scenario: Scenario,
+    solution: Solution,
     result: Any,
     *,
     guidance: str | None = None,

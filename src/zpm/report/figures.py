@@ -28,7 +28,7 @@ import warnings
 from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -42,6 +42,10 @@ from zpm.campaign import analysis
 from zpm.report.plotting import peak_pct_axis, plot_outcomes, save_png, single_axes
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
+
+if TYPE_CHECKING:
+    from zpm.nominal.solution import Solution
+
 
 __all__ = [
     "CAMPAIGN_FIGURES",
@@ -98,7 +102,7 @@ _MIN_SAMPLES = 400
 # helpers
 
 
-def _dense_times(solution: Any) -> FloatArray:
+def _dense_times(solution: Solution) -> FloatArray:
     """Sampling times for the interpolant, including the nodes themselves."""
     count = max(_MIN_SAMPLES, _SAMPLES_PER_ORDER * int(solution.order) + 1)
     dense = np.linspace(float(solution.t0), float(solution.tf), count)
@@ -162,13 +166,13 @@ def _mark_saturation(axes: list[Axes], saturation_time: float | None, time_unit:
         )
 
 
-def _figure_title(title: str, what: str, solution: Any, quantity: str) -> str:
+def _figure_title(title: str, what: str, solution: Solution, quantity: str) -> str:
     """``title``, then e.g. ``nominal (zpm, N = 12): body rates`` on a second line."""
     return f"{title}\n{what} ({solution.formulation}, N = {solution.order}): {quantity}"
 
 
 def _legend_finish_save(
-    fig: Figure, axes: list[Axes], solution: Any, path: str | os.PathLike[str], time_unit: str
+    fig: Figure, axes: list[Axes], solution: Solution, path: str | os.PathLike[str], time_unit: str
 ) -> Path:
     """Legend on the top panel, grid and time axis on every panel, and the PNG file."""
     axes[0].legend(loc="best", fontsize="small")
@@ -177,7 +181,7 @@ def _legend_finish_save(
 
 
 def _nominal_panels(
-    solution: Any,
+    solution: Solution,
     path: str | os.PathLike[str],
     *,
     title: str,
@@ -197,7 +201,7 @@ def _nominal_panels(
 
 
 def _flight_panels(
-    solution: Any,
+    solution: Solution,
     flight: Any,
     path: str | os.PathLike[str],
     *,
@@ -282,7 +286,7 @@ def _write_figures(
 
 
 def plot_nominal_euler(
-    solution: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+    solution: Solution, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
 ) -> Path:
     """YPR Euler angles (deg) of a nominal: interpolant and node markers, one panel per angle."""
     t = _dense_times(solution)
@@ -300,7 +304,7 @@ def plot_nominal_euler(
 
 
 def plot_nominal_rates(
-    solution: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+    solution: Solution, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
 ) -> Path:
     """Body inertial rates ω (mdeg/s) of a nominal, one panel per body axis."""
     t = _dense_times(solution)
@@ -316,7 +320,7 @@ def plot_nominal_rates(
 
 
 def plot_nominal_momentum(
-    solution: Any,
+    solution: Solution,
     path: str | os.PathLike[str],
     *,
     title: str,
@@ -352,7 +356,7 @@ def plot_nominal_momentum(
 
 
 def nominal_figures(
-    solution: Any,
+    solution: Solution,
     out_dir: str | os.PathLike[str],
     *,
     title: str,
@@ -378,7 +382,12 @@ def nominal_figures(
 
 
 def plot_flight_euler(
-    solution: Any, flight: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+    solution: Solution,
+    flight: Any,
+    path: str | os.PathLike[str],
+    *,
+    title: str,
+    time_unit: str = "s",
 ) -> Path:
     """YPR Euler angles (deg), optimised (dashed) and flown (solid)."""
     t = _dense_times(solution)
@@ -396,7 +405,12 @@ def plot_flight_euler(
 
 
 def plot_flight_rates(
-    solution: Any, flight: Any, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
+    solution: Solution,
+    flight: Any,
+    path: str | os.PathLike[str],
+    *,
+    title: str,
+    time_unit: str = "s",
 ) -> Path:
     """Body inertial rates (mdeg/s), optimised (dashed) and flown (solid)."""
     t = _dense_times(solution)
@@ -413,7 +427,7 @@ def plot_flight_rates(
 
 
 def plot_flight_momentum(
-    solution: Any,
+    solution: Solution,
     flight: Any,
     path: str | os.PathLike[str],
     *,
@@ -455,7 +469,7 @@ def plot_flight_momentum(
 
 
 def flight_figures(
-    solution: Any,
+    solution: Solution,
     flight: Any,
     out_dir: str | os.PathLike[str],
     *,

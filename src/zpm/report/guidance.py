@@ -23,7 +23,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -32,6 +32,10 @@ from zpm import attitude
 from zpm.report.plotting import save_png, single_axes
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
+
+if TYPE_CHECKING:
+    from zpm.nominal.solution import Solution
+
 
 __all__ = [
     "GUIDANCE_FIGURES",
@@ -66,7 +70,9 @@ _PALETTE = ("tab:blue", "tab:green", "tab:red", "tab:purple", "tab:orange", "tab
 _DPI = 120
 
 
-def variations(nominal: Any, flight: Any) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+def variations(
+    nominal: Solution, flight: Any
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """``(t, δθ deg (K, 3), δh (K, 3), δω mdeg/s (K, 3))`` of ``flight`` about ``nominal``."""
     t = np.asarray(flight.times, dtype=float)
     x = np.asarray(flight.states, dtype=float)
@@ -89,7 +95,7 @@ def _style(label: str, k: int) -> tuple[str, str]:
 
 
 def plot_variations(
-    nominal: Any,
+    nominal: Solution,
     flights: Sequence[LabelledFlight],
     *,
     title: str,
@@ -230,7 +236,7 @@ def plot_update_peaks(
 
 
 def guidance_figures(
-    nominal: Any,
+    nominal: Solution,
     flights: Sequence[LabelledFlight],
     out_dir: str | os.PathLike[str],
     *,

@@ -13,12 +13,17 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from zpm import __version__
 from zpm.report.campaign import format_ranges, format_tolerance, format_window, guidance_label
 from zpm.report.files import atomic_write_text
 from zpm.report.results import Perturbation, peak_momentum_interpolated, peak_momentum_node
+
+if TYPE_CHECKING:
+    from zpm.nominal.solution import Solution
+    from zpm.scenario import Scenario
+
 
 __all__ = [
     "CampaignRow",
@@ -115,7 +120,7 @@ class CampaignRow:
 
 
 def nominal_row(
-    solution: Any, scenario: Any, *, json_path: Path, figures: Mapping[str, Path]
+    solution: Solution, scenario: Scenario, *, json_path: Path, figures: Mapping[str, Path]
 ) -> NominalRow:
     """The report row of a nominal ``solution`` of ``scenario`` written to ``json_path``."""
     return NominalRow(
@@ -141,8 +146,8 @@ def nominal_row(
 
 def flight_row(
     result: Any,
-    scenario: Any,
-    solution: Any,
+    scenario: Scenario,
+    solution: Solution,
     *,
     label: str,
     perturbation: Perturbation,

@@ -19,7 +19,7 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypedDict
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
@@ -32,6 +32,11 @@ from zpm.report.files import atomic_write_json
 from zpm.report.plotting import save_png
 from zpm.simulate import perturbed_state
 from zpm.state import MOMENTUM
+
+if TYPE_CHECKING:
+    from zpm.nominal.solution import Solution
+    from zpm.scenario import Scenario
+
 
 __all__ = [
     "FLIGHT_JSON",
@@ -58,7 +63,7 @@ SIMULATION_FORMAT_VERSION = 1
 _PEAK_SAMPLES_PER_ORDER = 20
 
 
-def units_of(scenario: Any) -> dict[str, str]:
+def units_of(scenario: Scenario) -> dict[str, str]:
     """Unit labels of the numbers in the result files of ``scenario``."""
     u = scenario.units
     return {
@@ -71,12 +76,12 @@ def units_of(scenario: Any) -> dict[str, str]:
     }
 
 
-def peak_momentum_node(solution: Any) -> float:
+def peak_momentum_node(solution: Solution) -> float:
     """Max ``|h|`` over the LGL nodes: what the NLP constrains (momentum unit)."""
     return float(np.max(solution.momentum_norm))
 
 
-def peak_momentum_interpolated(solution: Any) -> float:
+def peak_momentum_interpolated(solution: Solution) -> float:
     """Max ``|h|`` of the barycentric interpolant between the nodes (momentum unit).
 
     Uses the solution's own ``peak_momentum_interpolated`` when it has one,
@@ -159,7 +164,7 @@ class Perturbation:
 # JSON content
 
 
-def nominal_json(solution: Any, scenario: Any) -> dict[str, Any]:
+def nominal_json(solution: Solution, scenario: Scenario) -> dict[str, Any]:
     """Content of ``nominal.json``: the solution's own dict (``Solution.to_json_dict``,
     which :meth:`zpm.nominal.Solution.load` reads back) plus both peak-momentum
     measures, ``h_sat`` and provenance."""
@@ -178,8 +183,8 @@ def nominal_json(solution: Any, scenario: Any) -> dict[str, Any]:
 
 def simulation_json(
     result: Any,
-    scenario: Any,
-    solution: Any,
+    scenario: Scenario,
+    solution: Solution,
     *,
     perturbation: Perturbation,
     nominal_source: str,
@@ -275,7 +280,7 @@ def flight_paths(out_dir: str | os.PathLike[str], guided: bool = False) -> list[
     return [out / FLIGHT_JSON, *(out / name for name in names)]
 
 
-def _title(scenario: Any) -> str:
+def _title(scenario: Scenario) -> str:
     return f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
 
 
@@ -287,7 +292,7 @@ class _FigureUnits(TypedDict):
     time_unit: str
 
 
-def _figure_units(scenario: Any) -> _FigureUnits:
+def _figure_units(scenario: Scenario) -> _FigureUnits:
     return {
         "h_sat": float(scenario.h_sat),
         "momentum_unit": scenario.units.momentum,
@@ -295,7 +300,9 @@ def _figure_units(scenario: Any) -> _FigureUnits:
     }
 
 
-def write_nominal(out_dir: str | os.PathLike[str], scenario: Any, solution: Any) -> NominalFiles:
+def write_nominal(
+    out_dir: str | os.PathLike[str], scenario: Scenario, solution: Solution
+) -> NominalFiles:
     """Write ``nominal.json`` and the nominal figures into ``out_dir`` (overwriting)."""
     out = Path(out_dir)
     data = nominal_json(solution, scenario)
@@ -326,8 +333,8 @@ def _all_or_nothing(paths: Sequence[Path]) -> Iterator[None]:
 
 def write_flight(
     out_dir: str | os.PathLike[str],
-    scenario: Any,
-    solution: Any,
+    scenario: Scenario,
+    solution: Solution,
     result: Any,
     *,
     perturbation: Perturbation,
@@ -364,8 +371,8 @@ def write_flight(
 
 def _write_flight_files(
     out: Path,
-    scenario: Any,
-    solution: Any,
+    scenario: Scenario,
+    solution: Solution,
     result: Any,
     data: Any,
     title: str,
