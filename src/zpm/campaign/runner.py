@@ -26,7 +26,7 @@ from the chunk files in index order and ``campaign.json`` (summary) and
 ``samples.csv`` (one row per sample) are written next to ``store/``.
 
 Memory: a campaign holds its final columns, ``samples × len(COLUMNS)``
-float64 (31 columns: 100,000 samples ≈ 25 MB), plus one in-flight chunk per
+float64 (36 columns: 100,000 samples ≈ 29 MB), plus one in-flight chunk per
 worker (≤ 1000 samples each); no histories are kept anywhere.
 """
 
