@@ -518,9 +518,12 @@ def test_unwritable_out_exits_2_before_solving(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------------------
-# demo: the whole study, once
+# demo: the whole study, once.  It takes 4-7 min on this machine, a third of the suite:
+# it runs with the benchmarks (make bench); tests/test_demo.py flies every step of the
+# demo with a few samples in the suite.
 
 
+@pytest.mark.slow
 def test_demo_writes_report_with_tables_figures_and_flights(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     proc = zpm("demo", "--out", out, cwd=tmp_path, timeout=900)
