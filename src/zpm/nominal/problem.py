@@ -257,15 +257,17 @@ def prepare_solver(
     Building it costs up to about a second (the SX expansion of the NLP); a
     real-time loop calls this at set-up so that its first update does not pay it.
     """
-    grid = scenario_mesh(scenario)
-    key = grid.orders[0] if grid.segments == 1 else grid
-    tr = transcription(
-        model.canonical_formulation(formulation),
-        key,
-        scenario.torque_max is not None,
-        scenario.peak_weight is not None,
-    )
+    formulation = model.canonical_formulation(formulation)
+    tr = _transcription_for(scenario, formulation, scenario_mesh(scenario))
     tr.solver_for(True, max_iter, time_budget_s)
+
+
+def _transcription_for(scenario: Scenario, formulation: str, grid: Mesh) -> Transcription:
+    """The cached NLP :func:`solve` uses for ``scenario`` on ``grid`` (one segment: its order)."""
+    key = grid.orders[0] if grid.segments == 1 else grid
+    return transcription(
+        formulation, key, scenario.torque_max is not None, scenario.peak_weight is not None
+    )
 
 
 def solve(
@@ -322,15 +324,13 @@ def solve(
     else:
         grid = scenario_mesh(scenario)
     t_start = time.perf_counter()
-    limited = scenario.torque_max is not None
     peak = scenario.peak_weight is not None
     if peak and formulation != "inequality":
         raise ValueError(
             "maneuver.peak_weight (lowest-peak design) needs formulation inequality: "
             "|h|^2 <= gamma is formulation Z's bound"
         )
-    key = grid.orders[0] if grid.segments == 1 else grid
-    tr = transcription(formulation, key, limited, peak)
+    tr = _transcription_for(scenario, formulation, grid)
     sc = scales_for(scenario)
     duration = (scenario.tf - scenario.t0) / sc.time
     params = scaled_parameters(scenario, formulation)
