@@ -55,6 +55,7 @@ def test_iteration_cap_falls_back_to_the_correction(
     out = law.update(t_c, x)
     assert out.fallback and isinstance(out.plan, BoundedPlan)
     assert "Maximum_Iterations_Exceeded" in out.reason
+    assert out.cause == "Maximum_Iterations_Exceeded"
     assert law.latest is nominal12_s  # a failed solve does not become the plan on hand
     assert out.planned_peak == pytest.approx(out.plan.planned_peak)
     assert out.compute_time_s == pytest.approx(out.reopt_time_s + out.correction_time_s)
@@ -71,6 +72,7 @@ def test_no_start_above_h_max_falls_back(iss13: scenario.Scenario, nominal13_s: 
     out = law.update(t_c, x)
     assert out.fallback and isinstance(out.plan, BoundedPlan)
     assert "is not below h_max" in out.reason
+    assert out.cause == reopt_module.NO_START
 
 
 def test_guided_flight_reports_fallbacks_and_flies_the_correction(

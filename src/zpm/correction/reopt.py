@@ -61,6 +61,8 @@ DEFAULT_MAX_ITER = 12
 #: re-optimisation and its checks.  Campaigns leave it out (``None``) so that a
 #: flight does not depend on the machine's load, and rely on the iteration cap.
 DEFAULT_TIME_BUDGET_S = 0.3
+#: The status of an update not re-optimised because formulation S has no start
+NO_START = "no start: |h| >= h_max"
 #: Part of the budget IPOPT's own clock (``max_wall_time``) does not get (s): the
 #: correction before it (p99 ≤ 30 ms) and the iteration IPOPT finishes after its
 #: clock runs out (IPOPT checks it between iterations; measured on the loaded
@@ -74,7 +76,9 @@ class ReoptOutcome:
 
     ``plan`` is the re-optimised :class:`Solution` (``fallback`` false) or
     the correction's plan (``fallback`` true); ``None`` when both failed.
-    ``reason`` says why the re-optimisation was not flown (empty when it was).
+    ``reason`` says why the re-optimisation was not flown (empty when it was),
+    ``cause`` the same in a word: IPOPT's status, ``"refused by the checks"``
+    or ``"no start: |h| >= h_max"``.
     ``reopt_time_s`` and ``correction_time_s`` are the two wall times;
     their sum is the update's latency.
     """
@@ -85,6 +89,7 @@ class ReoptOutcome:
     reopt_time_s: float
     correction_time_s: float
     correction_message: str = ""
+    cause: str = ""
 
     @property
     def compute_time_s(self) -> float:
@@ -158,10 +163,10 @@ class Reoptimiser:
         try:
             sol = self.solve(t_c, x, corr)
         except (ConvergenceError, ValueError) as err:
-            reason = _first_line(err)
             return ReoptOutcome(
-                corr, True, reason, time.perf_counter() - started, corr_time, corr_msg
-            )
+                corr, True, _first_line(err), time.perf_counter() - started, corr_time,
+                corr_msg, _cause(err),
+            )  # fmt: skip
         self.latest = sol
         return ReoptOutcome(sol, False, "", time.perf_counter() - started, corr_time, corr_msg)
 
@@ -196,7 +201,7 @@ class Reoptimiser:
         h_max = float(self.scenario.h_max)
         if not h < h_max:
             raise ConvergenceError(
-                "not solved",
+                NO_START,
                 0,
                 message=(
                     f"not re-optimised: measured |h| = {h:.6g} is not below h_max = {h_max:g}, "
@@ -222,6 +227,12 @@ class Reoptimiser:
     def prepare(self) -> None:
         """Build the capped IPOPT instance now (flight-software set-up, up to ~1 s)."""
         prepare_solver(self.scenario, "slack", self.max_iter, self.ipopt_budget_s)
+
+
+def _cause(err: BaseException) -> str:
+    if isinstance(err, ConvergenceError):
+        return "refused by the checks" if err.condition else err.status
+    return type(err).__name__
 
 
 def _first_line(err: BaseException) -> str:

@@ -24,6 +24,7 @@ them as ratios measured in the same run.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -96,7 +97,7 @@ def timing_study(
         corr.correct(float(times[0]), states[0, 0])  # warm caches before timing
     bounded = BoundedCorrector(nominal, scenario)
     reopt = Reoptimiser(scenario, nominal, bounded, max_iter=max_iter, time_budget_s=time_budget_s)
-    fallbacks: list[dict[str, Any]] = []
+    fallbacks: list[str] = []
     if "reopt" in methods:  # build the capped IPOPT instance before timing
         reopt.prepare()
     command_times = np.arange(float(times[0]), nominal.tf, float(scenario.command_interval))
@@ -146,7 +147,7 @@ def timing_study(
                     failures["reopt"] += 1
                     continue
                 if out.fallback:
-                    fallbacks.append({"time_s": float(t_c), "case": c, "reason": out.reason})
+                    fallbacks.append(out.cause)
                 samples["reopt"].append(out.compute_time_s)
     stats = {m: timing_stats(samples[m]) for m in methods}
     ratios = {}
@@ -170,21 +171,6 @@ def timing_study(
             "max_iter": max_iter,
             "time_budget_s": time_budget_s,
             "fallbacks": len(fallbacks),
-            "fallback_reasons": _reasons(fallbacks),
+            "fallback_reasons": dict(Counter(fallbacks)),  # by ReoptOutcome.cause
         },
     }
-
-
-def _reasons(fallbacks: list[dict[str, Any]]) -> dict[str, int]:
-    """Fallback counts by cause: IPOPT's status, a refused result, or no start."""
-    out: dict[str, int] = {}
-    for f in fallbacks:
-        text = f["reason"]
-        if "not re-optimised" in text:
-            key = "measured |h| >= h_max"
-        elif "violates" in text:
-            key = "result refused by the checks"
-        else:
-            key = text.split(":")[-1].split(" after ")[0].strip() or text
-        out[key] = out.get(key, 0) + 1
-    return out
