@@ -145,6 +145,20 @@ def test_batch_sample_independent_of_batch(
     part = simulate_batch(cmd, spread["x0"][3:5], *args)
     np.testing.assert_array_equal(part.final_states, whole.final_states[3:5])
     np.testing.assert_array_equal(part.peak_momentum, whole.peak_momentum[3:5])
+    # a batch of one flies on Python floats: the same bits, per-sample plant and
+    # bias, torque limit and saturation included
+    j = np.asarray(sc.inertia)[None] + spread["dj"]
+    for torque_max in (None, 1.5):
+        full = simulate_batch(cmd, spread["x0"], sc.t0, sc.tf, j, spread["bias"], *args[4:],
+                              torque_max=torque_max)  # fmt: skip
+        assert torque_max is not None or full.saturated.any()
+        for k in range(len(spread["x0"])):
+            one = simulate_batch(cmd, spread["x0"][k : k + 1], sc.t0, sc.tf, j[k : k + 1],
+                                 spread["bias"][k : k + 1], *args[4:],
+                                 torque_max=torque_max)  # fmt: skip
+            np.testing.assert_array_equal(one.final_states, full.final_states[k : k + 1])
+            np.testing.assert_array_equal(one.peak_momentum, full.peak_momentum[k : k + 1])
+            np.testing.assert_array_equal(one.saturation_time_s, full.saturation_time_s[k : k + 1])
 
 
 def test_batch_rejects_bad_input(iss12: scenario.Scenario, nominal12_z: Solution) -> None:

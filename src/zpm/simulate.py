@@ -15,6 +15,7 @@ torque, so that the histories show what happens next.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
@@ -512,6 +513,10 @@ class BatchCommands:
     rates: FloatArray  # (S, M, 3)
     accepted: NDArray[np.bool_] | None = None  # (S,)
     planned_peak: FloatArray | None = None  # (S,) NaN where nothing was planned
+    #: a refused sample takes its plan anyway when the guidance's model predicts that
+    #: keeping its commands to the end saturates the CMGs (:func:`keep_peak`,
+    #: :func:`plan_rescued`); needs ``planned_peak``
+    keep_check: bool = False
 
 
 def _batch_commands(result: Any) -> BatchCommands:
@@ -617,6 +622,7 @@ def simulate_batch(
     max_step: float = DEFAULT_BATCH_STEP_S,
     updates: Sequence[BatchUpdate] = (),
     torque_max: float | None = None,
+    per_sample: tuple[FloatArray, FloatArray] | None = None,
 ) -> BatchResult:
     """Fly ``S`` initial states ``x0`` (S, 10) at once with fixed-step RK4.
 
@@ -634,6 +640,8 @@ def simulate_batch(
     every later command time, which replace the ones in force.  ``torque_max``
     is the CMG torque limit at which the commanded torque saturates
     (docs/method.md §10.4), as :class:`~zpm.dynamics.PlantModel`'s.
+    ``per_sample`` optionally gives each sample its own commands from the
+    start, quaternions (S, M, 4) and rates (S, M, 3) at ``commands.times``.
     """
     xs = np.asarray(x0, dtype=float)
     if xs.ndim != 2 or xs.shape[1] != 10:
@@ -644,25 +652,36 @@ def simulate_batch(
         raise ValueError(f"simulation needs tf > t0, got [{t0}, {tf}]")
     if not max_step > 0.0:
         raise ValueError(f"max_step must be positive, got {max_step}")
+    # one sample flies on Python floats, as the single run does: NumPy's per-call
+    # overhead on (1,) arrays would dominate (measured 5 µs against 240 µs per
+    # derivative), and with only + − × ÷ and √ the numbers are the same bits
+    scalar = xs.shape[0] == 1
+    j_plant_ = np.asarray(plant_inertia, dtype=float)
+    bias_ = np.asarray(bias_torque, dtype=float)
+    if scalar:
+        j_plant_ = j_plant_.reshape(-1, 3, 3)[0]
+        bias_ = bias_.reshape(-1, 3)[0]
     prm = _loop_parameters(
-        np.asarray(plant_inertia, dtype=float),
+        j_plant_,
         np.asarray(controller_inertia, dtype=float),
         kp,
         kd,
         orbit_rate,
         h_sat,
-        np.asarray(bias_torque, dtype=float),
+        bias_,
         _checked_torque_max(torque_max),
     )
     qn = np.sqrt(np.sum(xs[:, QUATERNION] ** 2, axis=1))
-    x = tuple(np.ascontiguousarray(xs[:, i]) for i in range(6)) + tuple(
+    x: tuple[Any, ...] = tuple(np.ascontiguousarray(xs[:, i]) for i in range(6)) + tuple(
         np.ascontiguousarray(xs[:, i] / qn) for i in range(6, 10)
     )
+    if scalar:
+        x = tuple(float(c[0]) for c in x)
     hs2 = float(h_sat) ** 2
     hh = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
-    peak2 = hh.copy()
+    peak2 = hh
     sat_time = np.where(hh >= hs2, t0, np.nan)
-    where, both = np.where, np.logical_and
+    where, both = (_scalar_select, _scalar_and) if scalar else (np.where, np.logical_and)
 
     def f(state: tuple[Any, ...], qc: tuple[Any, ...], wc: tuple[Any, ...]) -> tuple[Any, ...]:
         return _loop_derivative(state, qc, wc, prm, where, both)[0]
@@ -676,9 +695,17 @@ def simulate_batch(
         k_u = commands.index_at(u.time_s)
         if not (np.isclose(commands.times[k_u], u.time_s) and t0 <= u.time_s < tf):
             raise ValueError(f"guidance update at {u.time_s} s is not a command time in [t0, tf)")
+    n_samples = xs.shape[0]
     per_q: FloatArray | None = None  # per-sample commands once an update has happened
     per_w: FloatArray | None = None
-    n_samples = xs.shape[0]
+    if per_sample is not None:
+        per_q, per_w = (np.array(a, dtype=float) for a in per_sample)  # own copies
+        m = commands.times.size
+        if per_q.shape != (n_samples, m, 4) or per_w.shape != (n_samples, m, 3):
+            raise ValueError(
+                f"per-sample commands must be ({n_samples}, {m}, 4) and ({n_samples}, {m}, 3), "
+                f"got {per_q.shape} and {per_w.shape}"
+            )
     planned = np.full(n_samples, np.nan)
     refused = np.zeros(n_samples)
     acc = None
@@ -701,6 +728,18 @@ def simulate_batch(
                 out = _batch_commands(upd.commands(np.column_stack(x), estimate))
             else:
                 out = _batch_commands(upd.commands(np.column_stack(x)))
+            if out.keep_check and out.accepted is not None and out.planned_peak is not None:
+                refused_now = np.flatnonzero(~out.accepted)
+                if refused_now.size and per_q is not None and per_w is not None:
+                    kept = keep_peak(
+                        commands, per_q[refused_now], per_w[refused_now],
+                        np.column_stack(x)[refused_now], t_start, tf, controller_inertia,
+                        orbit_rate, h_sat, kp, kd, target, max_step, torque_max,
+                    )  # fmt: skip
+                    worse = plan_rescued(out.planned_peak[refused_now], kept, h_sat)
+                    accepted = out.accepted.copy()
+                    accepted[refused_now[worse]] = True
+                    out = dataclasses.replace(out, accepted=accepted)
             if out.accepted is None:
                 per_q[:, k_cmd:] = out.quaternions
                 per_w[:, k_cmd:] = out.rates
@@ -715,6 +754,9 @@ def simulate_batch(
         if per_q is None or per_w is None:
             qc = tuple(float(v) for v in commands.quaternions[k_cmd])
             wc = tuple(float(v) for v in commands.rates[k_cmd])
+        elif scalar:
+            qc = tuple(float(v) for v in per_q[0, k_cmd])
+            wc = tuple(float(v) for v in per_w[0, k_cmd])
         else:
             qc = tuple(np.ascontiguousarray(per_q[:, k_cmd, i]) for i in range(4))
             wc = tuple(np.ascontiguousarray(per_w[:, k_cmd, i]) for i in range(3))
@@ -757,6 +799,8 @@ def simulate_batch(
         if acc is not None and t_start - acc.window_start >= DEFAULT_WINDOW_S - 1e-9:
             acc.close(t_start, np.column_stack(x))
     final = np.column_stack(x)
+    sat_time = np.atleast_1d(np.asarray(sat_time, dtype=float))
+    peak2 = np.atleast_1d(np.asarray(peak2, dtype=float))
     saturated = ~np.isnan(sat_time)
     att = np.degrees(
         attitude.error_angle(np.asarray(target.quaternion)[None, :], final[:, QUATERNION])
@@ -776,3 +820,54 @@ def simulate_batch(
         estimate_delta_inertia=None if estimate is None else estimate.delta_inertia,
         estimate_bias_torque=None if estimate is None else estimate.bias_torque,
     )
+
+
+def keep_peak(
+    commands: Commands,
+    quaternions: FloatArray,
+    rates: FloatArray,
+    states: FloatArray,
+    t_c: float,
+    t_stop: float,
+    inertia: ArrayLike,
+    orbit_rate: float,
+    h_sat: float,
+    kp: float,
+    kd: float,
+    target: Target,
+    max_step: float = DEFAULT_BATCH_STEP_S,
+    torque_max: float | None = None,
+) -> FloatArray:
+    """Peak ``|h|`` predicted for keeping the commands in force, per sample (S,).
+
+    The guidance's own model (``inertia`` known exactly, no disturbance) flies
+    each sample's commands (``quaternions`` (S, M, 4), ``rates`` (S, M, 3) at
+    ``commands.times``) from ``states`` (S, 10) over ``[t_c, t_stop]``; ``h_sat``
+    where that flight saturates (:func:`plan_rescued` decides what it means for
+    a refused plan).  The guidance predicts to the end of the maneuver: keeping
+    the commands with no correction after this one, whatever the update
+    schedule, so that more updates cannot make the decision worse.  One sample
+    costs about 15 ms per 1,000 s of flight (one core).
+    """
+    pred = simulate_batch(
+        commands, states, t_c, t_stop, inertia, np.zeros(3), orbit_rate, h_sat, inertia,
+        kp, kd, target, max_step, torque_max=torque_max, per_sample=(quaternions, rates),
+    )  # fmt: skip
+    return pred.peak_momentum
+
+
+def plan_rescued(planned_peak: ArrayLike, kept_peak: ArrayLike, h_sat: float) -> NDArray[np.bool_]:
+    """Whether a plan the plan check refused is flown all the same (docs/corrections.md).
+
+    Only when keeping the commands in force to the end of the maneuver is
+    predicted to saturate the CMGs (``kept_peak`` from :func:`keep_peak` reaches
+    ``h_sat``) while the plan itself stays below ``h_sat``: keeping them is then
+    a failure in the guidance's own model, and the plan is the only chance.  A
+    kept flight that merely peaks higher than the plan does not count, because
+    a refused plan's peak is the linear model's and far from the nominal it is
+    not to be trusted (measured: comparing the peaks failed 18 of 250 13A.1
+    rate samples with NOC, 3 without).
+    """
+    kept = np.asarray(kept_peak, dtype=float)
+    planned = np.asarray(planned_peak, dtype=float)
+    return np.asarray((kept >= float(h_sat)) & (planned < float(h_sat)), dtype=bool)

@@ -36,6 +36,7 @@ from zpm.types import FloatArray
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
+    from zpm.simulate import BatchCommands
 
 
 SOLVERS = ("fast", "reference")
@@ -511,13 +512,13 @@ class CommandGain:
         h = h.reshape(states.shape[0], -1, 3)
         return np.asarray(np.sqrt(np.einsum("skj,skj->sk", h, h)).max(axis=1), dtype=float)
 
-    def commands(
-        self, states: FloatArray
-    ) -> tuple[FloatArray, FloatArray] | tuple[FloatArray, FloatArray, FloatArray]:
+    def commands(self, states: FloatArray) -> tuple[FloatArray, FloatArray] | BatchCommands:
         """Per-sample commands (S, M, 4) and (S, M, 3) for states (S, 10) (a batch update).
 
-        With :attr:`plan_margin`, a third array says which samples' plans are flown
-        (the others keep the commands they had).
+        With :attr:`plan_margin`, a :class:`~zpm.simulate.BatchCommands` that also
+        says which samples' plans pass the plan check (the others keep the commands
+        they had, unless keeping them is predicted worse: ``keep_check``) and their
+        planned peaks.
         """
         dx0 = reduced_error(self.x_star_c, states, self.h_max, self.units)  # (S, 10)
         # einsum's own loops (no BLAS): each sample's commands are bit-for-bit the same
@@ -529,9 +530,12 @@ class CommandGain:
         w = self.w_nominal[None] + inc[:, 4 * m :].reshape(s, m, 3)
         if self.plan_margin is None:
             return q, w
+        from zpm.simulate import BatchCommands
+
         h_meas = np.sqrt(np.einsum("sj,sj->s", states[:, MOMENTUM], states[:, MOMENTUM]))
         peaks = self.planned_peaks(states)
-        return q, w, plan_accepted(peaks, h_meas, self.h_max, self.h_sat, self.plan_margin)
+        accepted = plan_accepted(peaks, h_meas, self.h_max, self.h_sat, self.plan_margin)
+        return BatchCommands(q, w, np.asarray(accepted, dtype=bool), peaks, keep_check=True)
 
 
 def _command_map(

@@ -55,7 +55,7 @@ from zpm.correction.reopt import Reoptimiser
 from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.nominal import ConvergenceError, Solution
-from zpm.simulate import SimulationResult, Target, final_errors, simulate
+from zpm.simulate import SimulationResult, Target, final_errors, keep_peak, plan_rescued, simulate
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 if TYPE_CHECKING:
@@ -68,9 +68,11 @@ from zpm.types import FloatArray
 class Update:
     """One guidance update: when, what it cost, what it produced.
 
-    ``planned_peak`` is the largest ``|h|`` of the plan at its nodes (momentum
-    unit; ``None`` when nothing was planned or precomputed gains gave the
-    commands), ``flown_peak`` the largest ``|h|`` flown from this update to
+    ``compute_time_s`` is the update's wall time: the correction, its commands
+    and, for a linear plan the plan check refuses, the prediction of keeping the
+    commands (:func:`zpm.simulate.keep_peak`).  ``planned_peak`` is the largest
+    ``|h|`` of the plan at its nodes (momentum unit; ``None`` when nothing was
+    planned), ``flown_peak`` the largest ``|h|`` flown from this update to
     the next; ``estimate`` the model error the plan used (``bounded``,
     ``reopt``'s correction); ``fallback`` is true when a re-optimisation
     did not converge in its budget and the correction's plan flew instead.
@@ -265,8 +267,9 @@ def fly_guided(
                     history.times, history.states, scenario.inertia, scenario.orbit_rate,
                     DEFAULT_WINDOW_S,
                 )  # fmt: skip
+            keep = _KeepPrediction(commands, x, t_now, tf, scenario, target)
             pending, new = _update(
-                guidance, law, gains, nominal, scenario, t_now, x, grid, ref, estimate
+                guidance, law, gains, nominal, scenario, t_now, x, grid, ref, estimate, keep
             )
             if new is not None:
                 commands = commands.replaced_from(new, t_now)
@@ -306,6 +309,7 @@ def _update(
     grid: FloatArray,
     reference: FloatArray | None,
     estimate: ModelError | None,
+    keep: _KeepPrediction | None = None,
 ) -> tuple[Update, Commands | None]:
     started = time.perf_counter()
     times = np.concatenate([[t_c], grid[grid > t_c + 1e-9]])
@@ -335,22 +339,25 @@ def _update(
                 cmap = dataclasses.replace(cmap, x_star_c=x_ref)
             new = cmap.for_state(x)
             peak = float(cmap.planned_peaks(x[None])[0])
-            elapsed = time.perf_counter() - started
-            if margin is not None and not plan_accepted(
-                peak, h_meas, scenario.h_max, scenario.h_sat, margin
-            ):
-                return Update(t_c, elapsed, False, _refused(peak, scenario), None, peak), None
-            return Update(t_c, elapsed, True, "ok", None, peak), new
-        corr = law.correct(t_c, x, reference=reference)
-        new = corr.commands(times, scenario.inertia, scenario.kd)
-        peak = float(np.linalg.norm(corr.states[:, MOMENTUM], axis=1).max())
+            linear: Correction | None = None
+        else:
+            linear = law.correct(t_c, x, reference=reference)
+            new = linear.commands(times, scenario.inertia, scenario.kd)
+            peak = float(np.linalg.norm(linear.states[:, MOMENTUM], axis=1).max())
+        msg = "ok"
         if margin is not None and not plan_accepted(
             peak, h_meas, scenario.h_max, scenario.h_sat, margin
         ):
-            return Update(
-                t_c, corr.compute_time_s, False, _refused(peak, scenario), corr, peak
-            ), None
-        return Update(t_c, corr.compute_time_s, True, "ok", corr, peak), new
+            kept = keep.peak() if keep is not None else None
+            if kept is None or not plan_rescued(peak, kept, float(scenario.h_sat)):
+                elapsed = time.perf_counter() - started
+                refused = _refused(peak, scenario, kept)
+                return Update(t_c, elapsed, False, refused, linear, peak), None
+            msg = (
+                f"ok, plan above the plan limit flown: planned peak |h| {peak:.6g}; keeping "
+                "the commands is predicted to saturate the CMGs"
+            )
+        return Update(t_c, time.perf_counter() - started, True, msg, linear, peak), new
     except (CorrectionError, ConvergenceError, ValueError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         return Update(t_c, time.perf_counter() - started, False, msg, None), None
@@ -385,11 +392,35 @@ def _reoptimised(
     )
 
 
-def _refused(peak: float, scenario: Scenario) -> str:
+def _refused(peak: float, scenario: Scenario, kept: float | None = None) -> str:
+    keep = "" if kept is None else f" (predicted {kept:.6g} with them)"
     return (
         f"plan refused: planned peak |h| {peak:.6g} beyond the plan limit above h_max "
-        f"{float(scenario.h_max):.6g}; previous commands kept"
+        f"{float(scenario.h_max):.6g}; previous commands kept{keep}"
     )
+
+
+@dataclass(frozen=True)
+class _KeepPrediction:
+    """What keeping the commands in force to ``t_stop`` would fly (the guidance's model)."""
+
+    commands: Commands
+    x: FloatArray
+    t_c: float
+    t_stop: float
+    scenario: Scenario
+    target: Target
+
+    def peak(self) -> float:
+        """Predicted peak ``|h|`` (:func:`zpm.simulate.keep_peak`, as campaigns do)."""
+        s, c = self.scenario, self.commands
+        return float(
+            keep_peak(
+                c, c.quaternions[None], c.rates[None], self.x[None], self.t_c, self.t_stop,
+                s.inertia, s.orbit_rate, s.h_sat, s.kp, s.kd, self.target,
+                torque_max=s.torque_max,
+            )[0]
+        )  # fmt: skip
 
 
 def _commands_from(times: FloatArray, x: FloatArray, u: FloatArray, scenario: Scenario) -> Commands:
