@@ -86,3 +86,19 @@ def test_reoptimisation_campaign_runs_per_sample(
     ctx = build_context(iss12, nominal12_s, "attitude", 0, guidance="reopt", update_interval=None)
     cols = evaluate(ctx, [0, 1])
     assert cols["peak_momentum"].shape == (2,) and np.all(np.isfinite(cols["peak_momentum"]))
+
+
+def test_prepared_guidance_is_shared_by_factors_and_changes_nothing(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    prepared: dict = {}  # type: ignore[type-arg]
+    a = build_context(iss12, nominal12_s, "attitude", 0, guidance="noc", prepared=prepared)
+    b = build_context(iss12, nominal12_s, "rate", 0, guidance="noc", prepared=prepared)
+    assert b.updates is a.updates and len(prepared) == 1
+    build_context(iss12, nominal12_s, "rate", 0, guidance="noc", update_interval=None,
+                  prepared=prepared)  # fmt: skip
+    assert len(prepared) == 2  # another schedule is another set-up
+    fresh = build_context(iss12, nominal12_s, "rate", 0, guidance="noc")
+    shared, own = evaluate(b, range(6)), evaluate(fresh, range(6))
+    for name, col in own.items():
+        np.testing.assert_array_equal(shared[name], col, err_msg=name)

@@ -225,7 +225,7 @@ def test_study_flies_every_mode_by_default_and_names_the_recommended_one(
 ) -> None:
     out = tmp_path / "study"
     proc = zpm(
-        "study", ISS12, "--samples", "6", "--window-samples", "6", "--reopt-samples", "2",
+        "study", ISS12, "--samples", "6", "--window-samples", "6", "--reopt-samples", "1",
         "--out", out, cwd=tmp_path,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
@@ -233,7 +233,7 @@ def test_study_flies_every_mode_by_default_and_names_the_recommended_one(
     assert len(study["campaigns"]) == 49
     modes = {s["guidance"] for s in study["campaigns"].values()}
     assert modes == {"open", "noc", "mpc", "bounded", "reopt", "noc-thesis", "mpc-thesis"}
-    assert all(s["samples"] == 2 for s in study["campaigns"].values() if s["guidance"] == "reopt")
+    assert all(s["samples"] == 1 for s in study["campaigns"].values() if s["guidance"] == "reopt")
     rec = study["recommended_mode"]
     assert rec["mode"] not in ("open", "reopt")  # reopt flew fewer samples: not comparable
     by_key = study["campaigns"]
@@ -243,5 +243,5 @@ def test_study_flies_every_mode_by_default_and_names_the_recommended_one(
     ]  # fmt: skip
     assert rec["never_worse_than_open_loop"] == (not worse)
     html = (out / "report.html").read_text()
-    assert "Recommended guidance mode" in html and "Re-optimisation campaigns fly 2" in html
-    assert "--modes open,noc,mpc,bounded,reopt,noc-thesis,mpc-thesis --reopt-samples 2" in html
+    assert "Recommended guidance mode" in html and "Re-optimisation campaigns fly 1" in html
+    assert "--modes open,noc,mpc,bounded,reopt,noc-thesis,mpc-thesis --reopt-samples 1" in html

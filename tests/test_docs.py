@@ -123,14 +123,16 @@ LISTINGS = {
 
 #: Commands that are run by another test because they take minutes here.
 COVERED_ELSEWHERE = {
-    "zpm demo": "about 100 s: tests/test_cli.py::"
-    "test_demo_writes_report_with_tables_figures_and_flights runs it",
+    "zpm demo": "4-7 min: tests/test_cli.py::"
+    "test_demo_writes_report_with_tables_figures_and_flights runs it with the benchmarks "
+    "(make bench); tests/test_demo.py runs every demo step with a few samples",
 }
 
 #: Documented substitutions: (pattern in a command, replacement, why).
 SUBSTITUTIONS = [
-    (r"^(zpm study \S+)$", r"\1 --samples 4 --window-samples 4",
-     "the study's 21 campaigns of 250 samples take minutes; 4 samples each run every one"),
+    (r"^(zpm study \S+)$", r"\1 --samples 4 --window-samples 4 --reopt-samples 1",
+     "the study's 49 campaigns of 250 samples take minutes; 4 samples each (1 for the "
+     "re-optimisation, ~2 s per sample) run every one"),
     (r"^(zpm timing \S+)$", r"\1 --cases 1 --repeats 1",
      "5 cases × 3 repeats take ~20 s; one of each times every method"),
     (r"--samples 100000", "--samples 40", "a 100,000-sample cluster campaign is a benchmark"),

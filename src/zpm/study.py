@@ -294,6 +294,7 @@ def _run_study(
         },
         software=software_versions(),
     )
+    prepared: dict[tuple[Any, ...], Any] = {}  # each mode's set-up, shared by its factors
     for i, spec in enumerate(plan):
         if on_campaign is not None:
             on_campaign(i, len(plan), spec)
@@ -305,6 +306,7 @@ def _run_study(
             ranges=spec.ranges,
             guidance=spec.guidance,
             update_interval=update_interval,
+            prepared=prepared,
         )
         n = (window_samples or samples) if spec.factor == "window" else samples
         if spec.guidance == "reopt" and reopt_samples is not None:

@@ -143,6 +143,7 @@ def build_context(
     step_s: float = DEFAULT_BATCH_STEP_S,
     guidance: str = "open",
     update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
+    prepared: dict[tuple[Any, ...], Any] | None = None,
 ) -> CampaignContext:
     """The :class:`CampaignContext` of a campaign on ``scenario`` flown with ``nominal``.
 
@@ -158,6 +159,11 @@ def build_context(
     every sample at once through gains precomputed here) or ``reopt``
     (warm-started re-optimisation, sample by sample); the corrected modes
     need a formulation-S ``nominal``.
+
+    ``prepared`` optionally memoises the guidance's set-up (gains, the bound-aware
+    grids, the expected flight), which does not depend on the factor: a dict kept
+    by the caller for one scenario and nominal, as :func:`zpm.study.run_study`
+    does for its campaigns.
     """
     defaults = scenario.campaign.for_factor(factor) if factor in FACTORS else {}
     checked = validate_ranges(factor, {**defaults, **(ranges or {})})
@@ -186,9 +192,15 @@ def build_context(
     except ValidationError as err:
         raise CampaignError(str(err)) from None
     commands = control.nominal_commands(nominal, scenario.inertia, scenario.kd, float(interval))
-    updates, reopt = _guidance(
-        scenario, nominal, guidance, update_interval, float(interval), float(step_s)
-    )
+    key = (guidance, update_interval, float(interval), float(step_s))
+    if prepared is not None and key in prepared:
+        updates, reopt = prepared[key]
+    else:
+        updates, reopt = _guidance(
+            scenario, nominal, guidance, update_interval, float(interval), float(step_s)
+        )
+        if prepared is not None:
+            prepared[key] = (updates, reopt)
     final = scenario.final
     return CampaignContext(
         scenario_name=scenario.name,

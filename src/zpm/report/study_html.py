@@ -424,9 +424,12 @@ def _recommended_html(study: Mapping[str, Any]) -> str:
             "area.</p>"
         )
     settings = study.get("settings", {})
-    if "reopt" in settings.get("modes", []) and settings.get("reopt_samples") is not None:
+    n_reopt = settings.get("reopt_samples")
+    fewer = n_reopt is not None and int(n_reopt) < int(settings.get("samples", n_reopt + 1))
+    if "reopt" in settings.get("modes", []) and fewer:
         parts.append(
-            f"<p>Re-optimisation campaigns fly {int(settings['reopt_samples'])} samples each "
+            f"<p>Re-optimisation campaigns fly {int(n_reopt)} sample"
+            f"{'' if int(n_reopt) == 1 else 's'} each "
             "(one full NLP solve per sample and update), not the full count: they are not "
             "comparable failure counts and are not candidates for the recommendation.</p>"
         )
