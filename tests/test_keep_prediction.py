@@ -2,8 +2,8 @@
 
 The plan check (``corrector.plan_accepted``) refuses NOC and MPC plans above their
 limit; ``simulate.keep_peak`` predicts, in the guidance's own model, what keeping the
-commands in force flies until the next update, and ``simulate.plan_rescued`` flies the
-refused plan when that prediction saturates.  The single flight and the batched
+commands in force flies to the end of the maneuver, and ``simulate.plan_rescued`` flies
+the refused plan when that prediction saturates.  The single flight and the batched
 campaign decide alike.
 """
 

@@ -865,8 +865,9 @@ def plan_rescued(planned_peak: ArrayLike, kept_peak: ArrayLike, h_sat: float) ->
     a failure in the guidance's own model, and the plan is the only chance.  A
     kept flight that merely peaks higher than the plan does not count, because
     a refused plan's peak is the linear model's and far from the nominal it is
-    not to be trusted (measured: comparing the peaks failed 18 of 250 13A.1
-    rate samples with NOC, 3 without).
+    not to be trusted (measured: flying the plan whenever the kept peak was the
+    higher failed 18 of 250 13A.1 rate samples with NOC, against 3 with no
+    exception at all and 0 with this one).
     """
     kept = np.asarray(kept_peak, dtype=float)
     planned = np.asarray(planned_peak, dtype=float)

@@ -393,7 +393,7 @@ def _reoptimised(
 
 
 def _refused(peak: float, scenario: Scenario, kept: float | None = None) -> str:
-    keep = "" if kept is None else f" (predicted {kept:.6g} with them)"
+    keep = "" if kept is None else f" (keeping them predicted to peak at {kept:.6g})"
     return (
         f"plan refused: planned peak |h| {peak:.6g} beyond the plan limit above h_max "
         f"{float(scenario.h_max):.6g}; previous commands kept{keep}"
