@@ -22,8 +22,10 @@ browser:
 	  apt-get update -qq && apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
 
 # Studies marked slow (e.g. the 13A.1 order-doubling check) run with the benchmarks.
+# Two pytest-xdist workers, each test file in one of them (its session fixtures solved
+# once per worker): 12 min 31 s in one process, 6 min 58 s in two on this 2-core machine.
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow"
 
 bench: $(STAMP) browser
 	$(BIN)/python benchmarks/run.py
