@@ -182,3 +182,17 @@ def test_batch_rejects_bad_input(iss12: scenario.Scenario, nominal12_z: Solution
     bad[1, 0] = np.nan
     with pytest.raises(ValueError, match="finite"):
         simulate_batch(cmd, bad, *args)
+
+
+def test_plant_inverse_is_exact_per_sample(iss12: scenario.Scenario, spread: dict) -> None:  # type: ignore[type-arg]
+    # the batch's J⁻¹ is element-wise: each matrix of a stack gets the bits it gets alone
+    # (LAPACK's need not, on every CPU), and it is J's inverse to rounding
+    from zpm.simulate import _inverse3
+
+    j = np.asarray(iss12.inertia)[None] + spread["dj"]
+    stack = _inverse3(j)
+    for k in range(len(j)):
+        np.testing.assert_array_equal(_inverse3(j[k]), stack[k])
+        np.testing.assert_allclose(stack[k] @ j[k], np.eye(3), rtol=0, atol=1e-14)
+    with pytest.raises(ValueError, match="singular"):
+        _inverse3(np.zeros((3, 3)))

@@ -16,6 +16,7 @@ torque, so that the histories show what happens next.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
@@ -129,7 +130,7 @@ def _loop_parameters(
     """``j_plant`` (3, 3) or (S, 3, 3) and ``bias`` (3,) or (S, 3) give scalars or arrays."""
     jp = np.asarray(j_plant, dtype=float)
     b = np.asarray(bias, dtype=float)
-    jinv = np.linalg.inv(jp)
+    jinv = _inverse3(jp)
 
     def unpack(m: FloatArray) -> tuple[Any, ...]:
         if m.ndim == 2:
@@ -149,6 +150,36 @@ def _loop_parameters(
         else tuple(np.ascontiguousarray(b[:, i]) for i in range(3)),
         torque_max=None if torque_max is None else float(torque_max),
     )
+
+
+def _inverse3(m: FloatArray) -> FloatArray:
+    """Inverse of (3, 3) or (S, 3, 3) matrices by cofactors, with only ``+ − × ÷``.
+
+    LAPACK's result depends on the kernels OpenBLAS picks for the CPU, so a
+    stack's inverse need not carry the bits of each matrix inverted alone; on
+    the CI machine a batch of one flew 1e-13 (relative) away from the same
+    sample in a batch of 13, and the inverse was the one step of that path
+    that was not element-wise.  Element-wise IEEE arithmetic gives the same
+    bits in NumPy and in Python floats on any CPU.  An inertia matrix is
+    symmetric positive definite and well conditioned, so the cofactor formula
+    loses nothing against LU.
+    """
+    a, b, c = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    d, e, f = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    g, h, i = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    c11, c12, c13 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * c11 + b * c12 + c * c13
+    if not np.all(np.isfinite(det)) or np.any(det == 0.0):
+        raise ValueError("inertia matrix is singular; give a positive-definite inertia")
+    adj = np.stack(
+        [
+            np.stack([c11, c * h - b * i, b * f - c * e], axis=-1),
+            np.stack([c12, a * i - c * g, c * d - a * f], axis=-1),
+            np.stack([c13, b * g - a * h, a * e - b * d], axis=-1),
+        ],
+        axis=-2,
+    )
+    return np.asarray(adj / np.asarray(det)[..., None, None], dtype=float)
 
 
 def _checked_torque_max(torque_max: float | None) -> float | None:
@@ -174,6 +205,7 @@ def _loop_derivative(
     p: _LoopParameters,
     select: Any = _scalar_select,
     both: Any = _scalar_and,
+    sqrt: Any = math.sqrt,
 ) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
     """Plant + PD law + saturation: ``(ẋ, u)`` component by component.
 
@@ -183,9 +215,10 @@ def _loop_derivative(
     components so that one implementation serves both the single run
     (Python floats: NumPy's per-call overhead on 3-vectors would dominate)
     and the batch (``(S,)`` arrays, ``select = np.where``, ``both =
-    np.logical_and``).  Only ``+ − × ÷`` (and, with a torque limit, a square
-    root) appear: each sample's result is
-    bit-for-bit independent of the other samples in its batch.
+    np.logical_and``, ``sqrt = np.sqrt``).  Only ``+ − × ÷`` (and, with a
+    torque limit, a correctly rounded square root) appear: each sample's
+    result is bit-for-bit independent of the other samples in its batch, and
+    a batch of one (Python floats) gives the bits of the same sample in any batch.
     """
     wx, wy, wz, hx, hy, hz, q0, q1, q2, q3 = x
     c0, cx, cy, cz = qc
@@ -209,7 +242,7 @@ def _loop_derivative(
     if p.torque_max is not None:  # docs/method.md §10.4: the commanded torque saturates at τ_max
         uu = ux * ux + uy * uy + uz * uz
         f = select(
-            uu > p.torque_max * p.torque_max, p.torque_max / select(uu > 0.0, uu, 1.0) ** 0.5, 1.0
+            uu > p.torque_max * p.torque_max, p.torque_max / sqrt(select(uu > 0.0, uu, 1.0)), 1.0
         )
         ux, uy, uz = f * ux, f * uy, f * uz
     # docs/method.md §2 saturation: no torque that grows |h| while |h| ≥ h_sat
@@ -671,7 +704,10 @@ def simulate_batch(
         bias_,
         _checked_torque_max(torque_max),
     )
-    qn = np.sqrt(np.sum(xs[:, QUATERNION] ** 2, axis=1))
+    q_ = xs[:, QUATERNION]
+    qn = np.sqrt(
+        q_[:, 0] * q_[:, 0] + q_[:, 1] * q_[:, 1] + q_[:, 2] * q_[:, 2] + q_[:, 3] * q_[:, 3]
+    )
     x: tuple[Any, ...] = tuple(np.ascontiguousarray(xs[:, i]) for i in range(6)) + tuple(
         np.ascontiguousarray(xs[:, i] / qn) for i in range(6, 10)
     )
@@ -681,10 +717,12 @@ def simulate_batch(
     hh = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     peak2 = hh
     sat_time = np.where(hh >= hs2, t0, np.nan)
-    where, both = (_scalar_select, _scalar_and) if scalar else (np.where, np.logical_and)
+    where, both, root = (
+        (_scalar_select, _scalar_and, math.sqrt) if scalar else (np.where, np.logical_and, np.sqrt)
+    )
 
     def f(state: tuple[Any, ...], qc: tuple[Any, ...], wc: tuple[Any, ...]) -> tuple[Any, ...]:
-        return _loop_derivative(state, qc, wc, prm, where, both)[0]
+        return _loop_derivative(state, qc, wc, prm, where, both, root)[0]
 
     def hh_rate(state: tuple[Any, ...], d: tuple[Any, ...]) -> Any:
         return 2.0 * (state[3] * d[3] + state[4] * d[4] + state[5] * d[5])  # d|h|²/dt
@@ -793,7 +831,7 @@ def simulate_batch(
                 t_cross = t_start + h * (i + np.clip(frac, 0.0, 1.0))
                 sat_time = np.where(crossed, t_cross, sat_time)
             x, k1, hh = x_new, k1_new, hh_new
-        qn = np.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+        qn = root(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
         x = x[:6] + tuple(c / qn for c in x[QUATERNION])
         t_start = float(t_end)
         if acc is not None and t_start - acc.window_start >= DEFAULT_WINDOW_S - 1e-9:
