@@ -155,14 +155,16 @@ def _loop_parameters(
 def _inverse3(m: FloatArray) -> FloatArray:
     """Inverse of (3, 3) or (S, 3, 3) matrices by cofactors, with only ``+ − × ÷``.
 
-    LAPACK's result depends on the kernels OpenBLAS picks for the CPU, so a
-    stack's inverse need not carry the bits of each matrix inverted alone; on
-    the CI machine a batch of one flew 1e-13 (relative) away from the same
-    sample in a batch of 13, and the inverse was the one step of that path
-    that was not element-wise.  Element-wise IEEE arithmetic gives the same
-    bits in NumPy and in Python floats on any CPU.  An inertia matrix is
-    symmetric positive definite and well conditioned, so the cofactor formula
-    loses nothing against LU.
+    On the CI machine a batch of one flew 1e-13 (relative) away from the same
+    sample in a batch of 13, which this machine never showed.  Three steps of
+    that path were not element-wise and may round differently by shape and CPU:
+    LAPACK's inverse of one matrix against a stack (OpenBLAS picks its kernels
+    by CPU), NumPy's sum for the initial quaternion norm (its reduction order
+    depends on shape and SIMD width) and ``** 0.5`` on Python floats (libm's
+    ``pow``, not a correctly rounded root).  All three are now element-wise or
+    correctly rounded, which gives the same bits in NumPy and in Python floats
+    on any CPU.  An inertia matrix is symmetric positive definite and well
+    conditioned, so the cofactor formula loses nothing against LU.
     """
     a, b, c = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
     d, e, f = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
