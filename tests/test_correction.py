@@ -15,6 +15,7 @@ from zpm.correction.corrector import RESIDUAL_LIMIT, Corrector, measured_error
 from zpm.correction.guidance import fly_guided, timing_stats, update_schedule
 from zpm.correction.laws import CorrectionError, check_weights
 from zpm.correction.linearize import linearize
+from zpm.correction.reopt import Reoptimiser
 from zpm.lgl import lgl
 from zpm.nominal import Solution, model, solve
 from zpm.nominal.problem import scaled_parameters, scales_for
@@ -317,7 +318,11 @@ def test_precomputed_gains_fly_like_full_corrections(
 
 def test_reoptimisation_mode(iss12: scenario.Scenario, nominal12_s: Solution) -> None:
     x0 = perturbed_state(iss12.initial.vector(), iss12.realtime_perturbation)
-    f = fly_guided(iss12, nominal12_s, "reopt", None, x0=x0)
+    # the iteration cap only, as campaigns fly it: with the 0.3-s clock a loaded machine
+    # (CI) ran out of time, fell back to the bound-aware plan and flew a peak above h_max
+    law = Reoptimiser.for_scenario(iss12, nominal12_s, time_budget_s=None)
+    f = fly_guided(iss12, nominal12_s, "reopt", None, x0=x0, reoptimiser=law)
+    assert not f.updates[0].fallback, f.updates[0].message
     assert not f.flight.saturated and f.flight.peak_momentum < iss12.h_max
     assert isinstance(f.updates[0].correction, Solution)
 
