@@ -318,8 +318,8 @@ def test_precomputed_gains_fly_like_full_corrections(
 
 def test_reoptimisation_mode(iss12: scenario.Scenario, nominal12_s: Solution) -> None:
     x0 = perturbed_state(iss12.initial.vector(), iss12.realtime_perturbation)
-    # the iteration cap only, as campaigns fly it: with the 0.3-s clock a loaded machine
-    # (CI) ran out of time, fell back to the bound-aware plan and flew a peak above h_max
+    # the iteration cap only, as campaigns fly it: with the 0.3-s clock, a fresh-clone run
+    # on the loaded machine fell back to the bound-aware plan and flew a peak above h_max
     law = Reoptimiser.for_scenario(iss12, nominal12_s, time_budget_s=None)
     f = fly_guided(iss12, nominal12_s, "reopt", None, x0=x0, reoptimiser=law)
     assert not f.updates[0].fallback, f.updates[0].message
