@@ -7,6 +7,7 @@ the plant saturates the commanded torque at the same limit.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import subprocess
 import sys
@@ -18,6 +19,7 @@ import pytest
 from zpm import scenario
 from zpm.dynamics import limit_torque
 from zpm.nominal import Solution, solve, verify
+from zpm.scenario.checks import MAX_TORQUE_SWEEP
 from zpm.simulate import fly
 
 ISS12 = "iss-12a1-yaw90"
@@ -114,16 +116,101 @@ def test_scenario_key_round_trips(iss12: scenario.Scenario) -> None:
     assert scenario.loads(scenario.to_toml(iss12)).torque_max is None
 
 
-@pytest.mark.parametrize("value", ["0.0", "-5.0", "inf", "nan", '"200"'])
+LOOSE = 1e6  # ft*lbf: 4.8e4 times 12A.1's unlimited peak torque, 8.6e4 times 13A.1's
+
+
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
+def test_a_loose_limit_changes_nothing_12a1(
+    formulation: str,
+    iss12: scenario.Scenario,
+    nominal12_z: Solution,
+    nominal12_s: Solution,
+) -> None:
+    """Issue 17 item 4: Z ran into Maximum_Iterations_Exceeded (500) with this limit."""
+    free = nominal12_z if formulation == "inequality" else nominal12_s
+    sc = dataclasses.replace(iss12, torque_max=LOOSE)
+    sol = solve(sc, formulation)  # raises unless IPOPT converged and the result checks
+    assert sol.cost == pytest.approx(free.cost, rel=1e-6)
+    assert sol.iterations <= free.iterations + 3  # measured: Z 10 (free 9), S 7 (7)
+    np.testing.assert_allclose(sol.controls, free.controls, rtol=0, atol=1e-5 * _peak_torque(free))
+    np.testing.assert_allclose(
+        sol.costates, free.costates, rtol=1e-4, atol=1e-6 * np.abs(free.costates).max()
+    )
+    # complementarity: a slack of ~τ² leaves the multiplier no weight in the Hamiltonian
+    nu = sol.torque_multipliers
+    assert nu is not None and nu.min() >= -1e-12 * free.cost / sc.duration / LOOSE**2
+    assert nu.max() * LOOSE**2 < 1e-6 * free.cost / sc.duration
+
+
+@pytest.mark.parametrize("formulation", ["inequality", "slack"])
+def test_a_loose_limit_changes_nothing_13a1(
+    formulation: str,
+    iss13: scenario.Scenario,
+    nominal13_z: Solution,
+    nominal13_s: Solution,
+) -> None:
+    free = nominal13_z if formulation == "inequality" else nominal13_s
+    sol = solve(dataclasses.replace(iss13, torque_max=LOOSE), formulation)
+    assert sol.cost == pytest.approx(free.cost, rel=1e-6)
+    assert sol.iterations <= free.iterations + 10  # measured: Z 52 (free 48), S 39 (39)
+
+
+def test_torque_multipliers_do_not_depend_on_the_row_scale(
+    limits: dict[str, tuple[scenario.Scenario, Solution, Solution]],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """ν of ``uᵀu − τ² ≤ 0`` is the same whatever σ scales the NLP's row σ(ûᵀû − τ̂²) ≤ 0.
+
+    12A.1's binding limit is below the torque unit (σ = 1); force σ = 1/τ̂² (≈ 5.4)
+    so that the map ν̂ = σ μ̂ of :func:`zpm.nominal.model.torque_multiplier_factor`
+    carries a factor, and compare with the σ = 1 solve.
+    """
+    from zpm.nominal import model
+
+    monkeypatch.setattr(model, "torque_row", lambda sc, tau: ((sc.torque / tau) ** 2, 1.0))
+    for formulation in ("inequality", "slack"):
+        sc, _, ref = limits[formulation]
+        assert sc.torque_max is not None
+        sol = solve(sc, formulation)
+        assert ref.torque_multipliers is not None and sol.torque_multipliers is not None
+        scale = float(ref.torque_multipliers.max())
+        np.testing.assert_allclose(
+            sol.torque_multipliers, ref.torque_multipliers, rtol=0, atol=1e-5 * scale
+        )
+        error = np.abs(sol.costates - ref.costates).max(axis=0)
+        assert np.all(error <= 1e-6 * np.abs(ref.costates).max(axis=0))  # per component
+        assert sol.cost == pytest.approx(ref.cost, rel=1e-8)
+
+
+def test_the_row_scale_keeps_a_limit_below_the_torque_unit_and_divides_a_larger_one(
+    iss12: scenario.Scenario,
+) -> None:
+    from zpm.nominal import model, problem
+
+    units = problem.scales_for(iss12)
+    assert model.torque_row(units, 0.5 * units.torque) == (1.0, 0.25)
+    sigma, offset = model.torque_row(units, 1e4 * units.torque)
+    assert sigma == pytest.approx(1e-8, rel=1e-12) and offset == pytest.approx(1.0, rel=1e-12)
+    # continuous at the torque unit; finite for any finite limit (1e300, refused at load,
+    # would give the row 0·ûᵀû − 1 ≤ 0 instead of an OverflowError)
+    assert model.torque_row(units, units.torque) == (1.0, 1.0)
+    assert model.torque_row(units, 1e300) == (0.0, 1.0)
+
+
+@pytest.mark.parametrize(
+    "value", ["0.0", "-5.0", "-1.0", "inf", "nan", '"200"', "1e300", "1e8", "0.5"]
+)
 def test_bad_torque_limits_are_refused_with_one_line(
     iss12: scenario.Scenario, value: str, tmp_path: Path
 ) -> None:
+    """1e300 was an OverflowError (exit 1); above 1e7·h_sat/(tf − t0) = 2.4e7 a limit
+    limits nothing; below |h_f − h_0|/(tf − t0) = 0.864 no design meets it."""
     text = scenario.to_toml(iss12).replace("[maneuver]\n", f"[maneuver]\ntorque_max = {value}\n")
     with pytest.raises(scenario.ScenarioError) as err:
         scenario.loads(text)
     assert err.value.field == "maneuver.torque_max"
     assert "\n" not in str(err.value) and "fix:" in str(err.value)
-    if value == "0.0":  # and through the CLI: one line, exit 2
+    if value in ("0.0", "1e300", "inf"):  # and through the CLI: one line, exit 2
         path = tmp_path / "bad.toml"
         path.write_text(text)
         proc = subprocess.run(
@@ -161,3 +248,21 @@ def test_campaign_plant_saturates_the_torque_like_the_single_run(
         assert cols["attitude_error_deg"][row] == pytest.approx(
             single.attitude_error_deg, rel=2e-2, abs=2e-3
         )
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, math.inf, math.nan, 1e300, 2.5e7, 0.8])
+def test_the_library_refuses_what_the_file_does(iss12: scenario.Scenario, value: float) -> None:
+    with pytest.raises(scenario.ScenarioError) as err:
+        dataclasses.replace(iss12, torque_max=value)
+    assert err.value.field == "maneuver.torque_max" and "\n" not in str(err.value)
+
+
+def test_the_bounds_of_the_limit_are_accepted(iss12: scenario.Scenario) -> None:
+    top = MAX_TORQUE_SWEEP * iss12.h_sat / iss12.duration
+    dh = float(np.linalg.norm(iss12.final.momentum - iss12.initial.momentum))
+    assert dataclasses.replace(iss12, torque_max=top).torque_max == top
+    assert dataclasses.replace(iss12, torque_max=dh / iss12.duration).torque_max is not None
+    with pytest.raises(scenario.ScenarioError, match="limits nothing"):
+        dataclasses.replace(iss12, torque_max=top * (1 + 1e-12))
+    with pytest.raises(scenario.ScenarioError, match="no torque history"):
+        dataclasses.replace(iss12, torque_max=0.999 * dh / iss12.duration)

@@ -98,6 +98,39 @@ class Scales:
         return self.momentum**2
 
 
+def torque_row(scales: Scales, torque_max: float) -> tuple[float, float]:
+    """``(σ, σ τ̂_max²)`` with ``σ = 1/max(1, τ̂_max²)``: the parameters of the torque row
+    ``σ ûᵀû − σ τ̂_max² ≤ 0``, the limit ``|u| ≤ τ_max`` of docs/method.md §10.4 in scaled units.
+
+    Written as ``ûᵀû − τ̂_max² ≤ 0`` the row has the value ``≈ −τ̂_max²`` when the
+    limit is loose (``τ_max`` = 10⁶ ft·lbf on the ISS: ``τ̂_max² ≈ 7·10⁸``).  IPOPT's
+    slack of the row then starts near ``τ̂_max²`` with multiplier 1, that
+    complementarity dominates the adaptive barrier update, the barrier parameter
+    jumps to 10⁶ at the first iterations and the solve never recovers
+    (``Maximum_Iterations_Exceeded``).  Divided by ``τ̂_max²`` the row lies in
+    ``[−1, 0]`` wherever it holds, whatever ``τ_max``.  A limit below the torque unit
+    (``τ̂_max ≤ 1``, every binding ISS limit) already gives a row of order one; it is
+    left as it is (``σ = 1``), like IPOPT's own gradient scaling that scales rows
+    down and never up: dividing it by ``τ̂_max² < 1`` would start its multiplier
+    ``ν̂`` at ``1/τ̂_max²`` and took 13A.1 (Z) with a limit of 0.8 and 0.9 of its
+    unlimited peak from 50 to 79 and 101 iterations.  ``σ`` is
+    continuous in ``τ_max`` and computed as ``(J_ref ω_orb² / τ_max)²``, so even an
+    absurd ``τ_max`` gives no overflow.
+    """
+    inv2 = (scales.torque / float(torque_max)) ** 2  # 1/τ̂_max²
+    return (inv2, 1.0) if inv2 < 1.0 else (1.0, 1.0 / inv2)
+
+
+def torque_multiplier_factor(scales: Scales, formulation: str, torque_max: float) -> float:
+    """``ν / μ̂_σ``: the multiplier ``ν`` of ``uᵀu − τ_max² ≤ 0`` (physical units) per
+    unit of the NLP's multiplier ``μ̂_σ`` of the scaled row of :func:`torque_row`.
+
+    ``μ̂_σ (σ ûᵀû − σ τ̂_max²) = (σ μ̂_σ)(ûᵀû − τ̂_max²)``, so ``ν̂ = σ μ̂_σ`` and
+    ``ν = ν̂ ·`` :meth:`Scales.torque_multiplier`.
+    """
+    return torque_row(scales, torque_max)[0] * scales.torque_multiplier(formulation)
+
+
 def n_states(formulation: str) -> int:
     return 11 if formulation == "slack" else 10
 
@@ -171,9 +204,12 @@ def model_functions(
     """CasADi functions of formulation ``"inequality"`` (Z, docs/method.md §5.1) or ``"slack"``
     (S, §5.2); the alias ``"zpm"`` is formulation Z.
 
-    With ``torque_limit`` the parameter vector has one more entry, ``τ̂_max²``
-    (last), and the path function a second row ``ûᵀû − τ̂_max² ≤ 0`` on the
-    CMG torque (docs/method.md §10.4); ``μ`` in the Hamiltonian then has two entries.
+    With ``torque_limit`` the parameter vector has two more entries, ``σ`` and
+    ``σ τ̂_max²`` (:func:`torque_row`), and the path function a second row
+    ``σ ûᵀû − σ τ̂_max² ≤ 0``, the CMG torque limit ``|u| ≤ τ_max`` of
+    docs/method.md §10.4 scaled to order one (see :func:`torque_row` for why); ``μ`` in
+    the Hamiltonian then has two entries, the second the multiplier of this row
+    (:func:`torque_multiplier_factor` maps it to the multiplier of ``uᵀu − τ_max² ≤ 0``).
     With ``peak`` (lowest-peak design, formulation Z only) two more entries
     follow, the weight ``ŵ`` and the free bound ``γ̂``, and the momentum row
     becomes ``ĥᵀĥ − γ̂ ≤ 0`` (docs/method.md §10.4).
@@ -185,7 +221,7 @@ def model_functions(
     if peak and formulation != "inequality":
         raise ValueError("the lowest-peak design (peak_weight) is a formulation Z problem")
     n_p = n_params(formulation)
-    p = ca.SX.sym("p", n_p + (1 if torque_limit else 0) + (2 if peak else 0))
+    p = ca.SX.sym("p", n_p + (2 if torque_limit else 0) + (2 if peak else 0))
     lam = ca.SX.sym("lam", n)
     mu = ca.SX.sym("mu", 2 if torque_limit else 1)
     par = unpack_params(p, formulation)
@@ -206,7 +242,7 @@ def model_functions(
     # method.md §5.3
     terminal = ca.vertcat(x[0:6] - xf[0:6], _quat_product(qf_conj, x[QUATERNION])[1:4])
     if torque_limit:
-        path = ca.vertcat(path, ca.sumsqr(u[0:3]) - p[n_p])
+        path = ca.vertcat(path, p[n_p] * ca.sumsqr(u[0:3]) - p[n_p + 1])  # σ(ûᵀû − τ̂²) ≤ 0
         ham = lagrangian + ca.dot(lam, f) + ca.dot(mu, path)  # (H1)
     else:
         ham = lagrangian + ca.dot(lam, f) + mu * path  # (H1)

@@ -38,8 +38,9 @@ def transcription(
     """The cached parametric NLP of ``formulation`` at LGL order ``order`` or on a mesh.
 
     :func:`solve` passes a one-segment mesh as its order (one cache entry).
-    With ``torque_limit`` the NLP also bounds ``|u| ≤ τ_max`` at every node, with
-    ``τ̂_max²`` appended to the parameters (:func:`model.model_functions`).
+    With ``torque_limit`` the NLP also bounds ``|u| ≤ τ_max`` at every node, as the
+    row ``σ ûᵀû − σ τ̂_max² ≤ 0`` (scaled to order one) and its two parameters
+    appended (:func:`model.model_functions`, :func:`model.torque_row`).
     With ``peak`` (lowest-peak design, docs/method.md §10.4) the weight ``ŵ`` is the last
     parameter and ``γ̂`` a free decision variable, ``0 ≤ γ̂ ≤ ĥ_max²``, whose
     objective term is ``ŵ γ̂``.
@@ -50,7 +51,7 @@ def transcription(
     upper: tuple[float, ...] = (0.0,)
     if torque_limit:
         lower, upper = (*lower, -np.inf), (*upper, 0.0)
-    n_p = model.n_params(formulation) + (1 if torque_limit else 0) + (2 if peak else 0)
+    n_p = model.n_params(formulation) + (2 if torque_limit else 0) + (2 if peak else 0)
     free: dict[str, object] = {}
     if peak:
         gamma = ca.SX.sym("gamma")
@@ -217,11 +218,12 @@ def _warm_guess(
     mu = (p_mat @ warm.path_multipliers) / sc.path_multiplier(formulation)
     if formulation == "inequality":
         mu = np.maximum(mu, 0.0)
-    if tr.ocp.n_path == 2:  # torque-limited: the limit's multipliers, zero if warm had none
+    if scenario.torque_max is not None:  # the limit's multipliers, zero if warm had none
         nu_tau = np.zeros(t.size)
         if warm.torque_multipliers is not None:
             nu_tau = np.maximum(p_mat @ warm.torque_multipliers, 0.0)
-        mu = np.column_stack([mu, nu_tau / sc.torque_multiplier(formulation)])
+        factor = model.torque_multiplier_factor(sc, formulation, scenario.torque_max)
+        mu = np.column_stack([mu, nu_tau / factor])
     nu0 = warm.nu_initial * su / cost_unit
     nun = warm.nu_terminal * np.concatenate([sc.state("inequality")[:6], np.ones(3)]) / cost_unit
     multipliers = tr.dual_vector(lam, mu, nu0, nun, duration)
@@ -335,7 +337,7 @@ def solve(
     duration = (scenario.tf - scenario.t0) / sc.time
     params = scaled_parameters(scenario, formulation)
     if scenario.torque_max is not None:
-        params = np.append(params, (scenario.torque_max / sc.torque) ** 2)
+        params = np.append(params, model.torque_row(sc, scenario.torque_max))
     free_guess = None
     if scenario.peak_weight is not None:
         # w γ is a cost: ŵ = w · momentum² / cost unit; start γ at h_max²
@@ -423,7 +425,10 @@ def _to_solution(
         mesh=None if grid.segments == 1 else grid,
         torque_max=scenario.torque_max,
         torque_multipliers=(
-            r.path_multipliers[:, 1] * sc.torque_multiplier(formulation) if limited else None
+            r.path_multipliers[:, 1]
+            * model.torque_multiplier_factor(sc, formulation, scenario.torque_max)
+            if limited and scenario.torque_max is not None
+            else None
         ),
         peak_weight=scenario.peak_weight,
         gamma=float(r.free[0]) * sc.momentum**2 if peak else None,

@@ -19,6 +19,15 @@ NODES_RANGE = (4, 200)
 QUATERNION_NORM_TOL = 0.01
 INERTIA_SYMMETRY_RTOL = 1e-9
 _TRIANGLE_RTOL = 1e-12
+#: Largest ``torque_max · (tf − t0) / h_sat`` accepted (radians).  A CMG array of capacity
+#: ``h_sat`` delivers the torque ``τ`` at a gimbal rate of about ``τ / h_sat``, so this is
+#: the gimbal angle the limit allows over the maneuver, or how many times over it could
+#: sweep the whole capacity.  The 12A.1 design's own peak torque (20.8 ft·lbf) gives 8.7;
+#: the loose limit 1e6 ft·lbf gives 4.2e5 on 12A.1 and 8.3e5 on 13A.1.  Above 1e7 the
+#: limit lets the array sweep ``h_sat`` in less than ``(tf − t0)/1e7`` (0.6 ms on
+#: 12A.1), far inside any command interval: it limits nothing, and its square (the
+#: torque row of the NLP, the plant's saturation test) overflows long before 1e300.
+MAX_TORQUE_SWEEP = 1e7
 _UNIT_NORM_SLACK = 4.0 * float(np.finfo(float).eps)
 
 
@@ -221,3 +230,55 @@ def _check_integer(value: object, field: str, source: str) -> int:
             source,
         )
     return value
+
+
+def check_torque_max(
+    value: object,
+    h_sat: float,
+    duration: float,
+    momentum_change: float,
+    field: str,
+    source: str | None,
+) -> float:
+    """``[maneuver] torque_max``: a finite CMG torque limit that can bind and can be met.
+
+    ``h_sat`` is the CMG capacity, ``duration`` ``tf − t0`` and ``momentum_change``
+    ``|h_f − h_0|`` (the scenario's units).  Refused, with a one-line
+    :class:`ScenarioError` naming ``field``: a non-number, ``inf``/``nan``, ``≤ 0``;
+    a limit with ``τ_max · duration / h_sat > MAX_TORQUE_SWEEP`` (it limits nothing,
+    see :data:`MAX_TORQUE_SWEEP`); and a limit below ``|h_f − h_0| / duration``, which
+    no design can meet: ``ḣ = u`` (docs/method.md (D2)), so
+    ``|h_f − h_0| = |∫u dt| ≤ τ_max · (tf − t0)``.
+    """
+    hint = "give the CMG torque limit (> 0, torque unit) or drop the key for no limit"
+    tau = _finite_float(value, field, source, hint)
+    if tau <= 0.0:
+        raise _fail(field, f"must be > 0, got {tau:g}", hint, source)
+    top = MAX_TORQUE_SWEEP * h_sat / duration
+    sweep = tau * duration / h_sat
+    if not sweep <= MAX_TORQUE_SWEEP:
+        raise _fail(
+            field,
+            f"{tau:g} is out of scale: torque_max * (tf - t0) / vehicle.h_sat = {sweep:.3g} "
+            f"exceeds {MAX_TORQUE_SWEEP:g} (the limit would let the CMGs sweep their whole "
+            f"capacity more than {MAX_TORQUE_SWEEP:g} times over the maneuver: it limits nothing)",
+            f"drop the key for no limit, or give a CMG torque limit <= {top:.3g}",
+            source,
+        )
+    if not math.isfinite(tau * tau):  # possible only with an absurd h_sat / (tf - t0)
+        raise _fail(
+            field,
+            f"{tau:g} is out of scale: torque_max^2 overflows a float",
+            "check the value and its unit, or drop the key for no limit",
+            source,
+        )
+    floor = momentum_change / duration
+    if tau < floor:
+        raise _fail(
+            field,
+            f"{tau:g} is below |h_f - h_0| / (tf - t0) = {floor:.6g}: no torque history "
+            "within the limit carries the CMG momentum from maneuver.initial to maneuver.final",
+            f"give a limit >= {floor:.6g}, or drop the key for no limit",
+            source,
+        )
+    return tau

@@ -30,6 +30,7 @@ from zpm.scenario.checks import (
     _readonly,
     _short,
     _unit_quaternion,
+    check_torque_max,
 )
 from zpm.scenario.schema import (
     DEFAULT_CAMPAIGN,
@@ -332,7 +333,12 @@ class Scenario:
             raise _fail(toml_path("nodes"), f"{int(nodes)} is outside [{lo}, {hi}]", hint, src)
         set_(self, "nodes", int(nodes))
         if self.torque_max is not None:
-            positive("torque_max", "give the CMG torque limit (> 0, torque unit) or drop the key")
+            dh = float(np.linalg.norm(self.final.momentum - self.initial.momentum))
+            set_(
+                self,
+                "torque_max",
+                check_torque_max(self.torque_max, h_sat, tf - t0, dh, toml_path("torque_max"), src),
+            )
         if self.peak_weight is not None:
             positive(
                 "peak_weight",

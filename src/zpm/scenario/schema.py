@@ -428,9 +428,10 @@ FIELDS: tuple[Field, ...] = (
     Field(
         "maneuver.torque_max",
         NUMBER,
-        "CMG torque limit τ_max > 0 (gimbal-rate limit): the design keeps \\|u\\| ≤ τ_max at "
-        "every node (both formulations, checked after the solve) and the plant saturates the "
-        "commanded torque at it (`zpm simulate`, open loop)",
+        "CMG torque limit τ_max (gimbal-rate limit), \\|h_f − h_0\\| / (tf − t0) ≤ τ_max ≤ "
+        "1e7 · h_sat / (tf − t0): the design keeps \\|u\\| ≤ τ_max at every node (both "
+        "formulations, checked after the solve) and the plant saturates the commanded torque "
+        "at it (`zpm simulate`, open loop)",
         "torque_max = <CMG torque limit>",
         OPTIONAL,
         "torque",
