@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zpm import attitude
-from zpm.campaign.perturbations import CampaignError, sample
+from zpm.campaign.perturbations import sample
 from zpm.control import Commands
 from zpm.simulate import DEFAULT_BATCH_STEP_S, BatchResult, Target, simulate_batch
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
@@ -144,11 +144,7 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
         x0[:, QUATERNION] = attitude.from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
     x0[:, OMEGA] += p.rate
     x0[:, MOMENTUM] += p.momentum
-    j_plant = ctx.inertia[None, :, :] + p.inertia_error
-    if np.linalg.eigvalsh(j_plant).min() <= 0.0:
-        raise CampaignError(
-            "range: inertia_frac makes a plant inertia non positive definite; reduce it"
-        )
+    j_plant = ctx.inertia[None, :, :] + p.inertia_error  # realisable: sample() checks each
     if ctx.guidance == "reopt":
         res = _fly_reoptimised(ctx, x0, j_plant, p.bias_torque)
     else:

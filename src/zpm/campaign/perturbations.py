@@ -15,6 +15,7 @@ rate       initial body rate                        ``rate_mdeg_s``
 momentum   initial CMG momentum                     ``momentum``
 window     attitude and rate together (coupled)     ``attitude_deg``, ``rate_mdeg_s``
 inertia    plant inertia, each element relative     ``inertia_frac``
+           (redrawn until realisable, see below)
 bias       constant disturbance torque, per axis    ``bias_torque``
 =========  =======================================  ===================
 
@@ -25,6 +26,21 @@ magnitude uniform in ``[0, range]`` (the range is then the radius): per-axis
 cube draws would leave the small-magnitude corner of the map, where the
 window lies, almost empty, and a window bounded by missing samples instead
 of by failures.
+
+The inertia factor draws each of the six independent elements of the plant
+inertia as ``J_ij (1 + r_ij)`` with ``r_ij`` uniform in ``±inertia_frac``, and keeps
+the draw only if the plant is a body that can exist: the scenario loader's own
+realisability test (:func:`zpm.scenario.checks.inertia_problem`: symmetric, positive
+definite, principal moments with ``I1 + I2 ≥ I3``).  Otherwise it draws again from
+the *same* per-sample generator, at most :data:`MAX_INERTIA_DRAWS` times, then
+raises :class:`CampaignError`.  Element-wise draws break the triangle inequality
+when the range is wide (seed 0, ±10 %: 12A.1 samples 100 and 129, 13A.1 samples 56,
+112 and 173 of 250; ±20 %: 14 to 16 % of the draws).  Rejection, rather than perturbing
+principal moments and axes, keeps every draw that was realisable bit for bit (at
+±5 % all 250 of both scenarios), keeps ``inertia_frac`` the largest relative element
+change (every ``|r_ij| ≤ inertia_frac``), and makes the distribution the old one
+restricted to realisable vehicles: uniform over the realisable part of the box.
+A sample's draw stays a function of ``(scenario, factor, seed, index)`` alone.
 """
 
 from __future__ import annotations
@@ -36,6 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zpm.errors import ReasonedError
+from zpm.scenario.checks import inertia_problem
 from zpm.types import FloatArray
 
 FACTORS = ("attitude", "rate", "momentum", "window", "inertia", "bias")
@@ -67,6 +84,15 @@ RANGE_UNITS: dict[str, str] = {
     "inertia_frac": "fraction of each inertia element",
     "bias_torque": "torque unit",
 }
+
+
+#: Draws of one sample's plant inertia before a campaign gives up (see the module
+#: docstring).  The realisable fraction of the ±inertia_frac box (first draws of 10,000
+#: samples, seed 0) is 0.989, 0.843 and 0.632 on 12A.1 at ±10 %, ±20 % and ±49 %
+#: (13A.1: 0.994, 0.857, 0.659), and 0.50 for a vehicle on the triangle bound (a flat
+#: plate), so a sample needs 1 to 2 draws on average; 64 all fail with probability
+#: 0.37⁶⁴ ≈ 3e−28 at ±49 % on 12A.1, 0.5⁶⁴ ≈ 5e−20 for the plate.
+MAX_INERTIA_DRAWS = 64
 
 
 class CampaignError(ReasonedError, ValueError):
@@ -133,6 +159,32 @@ def _uniform_magnitude(rng: np.random.Generator, radius: float) -> FloatArray:
     return np.asarray(direction * rng.uniform(0.0, radius), dtype=float)
 
 
+#: ``r[_SYMMETRIC]`` is the symmetric 3×3 matrix of the six numbers ``r`` drawn for the
+#: upper triangle row by row (xx, xy, xz, yy, yz, zz), as ``np.triu_indices(3)`` orders it.
+_SYMMETRIC = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+
+
+def _inertia_error(
+    rng: np.random.Generator, inertia: FloatArray, frac: float, index: int
+) -> FloatArray:
+    """A realisable plant inertia error ``J ∘ r`` (``r`` symmetric, ``|r_ij| ≤ frac``).
+
+    Draws ``r`` until ``J + J ∘ r`` passes :func:`~zpm.scenario.checks.inertia_problem`,
+    at most :data:`MAX_INERTIA_DRAWS` times; the first draw is what the factor drew
+    before it checked realisability, so a realisable first draw is unchanged.
+    """
+    for _ in range(MAX_INERTIA_DRAWS):
+        rel = (rng.uniform(-1.0, 1.0, 6) * frac)[_SYMMETRIC]
+        error = rel * inertia
+        if inertia_problem(inertia + error) is None:
+            return error
+    raise CampaignError(
+        f"range: inertia_frac = {frac:g} leaves too few physically realisable plant "
+        f"inertias: sample {index} drew none in {MAX_INERTIA_DRAWS} attempts (principal "
+        "moments must be positive with I1 + I2 >= I3); reduce inertia_frac"
+    )
+
+
 def sample(
     scenario_name: str,
     factor: str,
@@ -141,7 +193,12 @@ def sample(
     ranges: dict[str, float],
     inertia: FloatArray,
 ) -> Perturbations:
-    """Draw the perturbations of samples ``indices`` (reproducible one by one)."""
+    """Draw the perturbations of samples ``indices`` (reproducible one by one).
+
+    ``inertia`` is the scenario's (realisable) inertia; the inertia factor's plants
+    ``inertia + inertia_error`` are realisable too (module docstring), or
+    :class:`CampaignError` is raised.
+    """
     idx = np.asarray(indices, dtype=np.int64)
     n = idx.size
     att = np.zeros((n, 3))
@@ -163,11 +220,7 @@ def sample(
         if factor == "momentum":
             mom[row] = rng.uniform(-1.0, 1.0, 3) * ranges["momentum"]
         if factor == "inertia":
-            upper = rng.uniform(-1.0, 1.0, 6) * ranges["inertia_frac"]
-            rel = np.zeros((3, 3))
-            rel[np.triu_indices(3)] = upper
-            rel = rel + np.triu(rel, 1).T
-            dj[row] = rel * j
+            dj[row] = _inertia_error(rng, j, ranges["inertia_frac"], int(i))
         if factor == "bias":
             bias[row] = rng.uniform(-1.0, 1.0, 3) * ranges["bias_torque"]
     return Perturbations(idx, att, rate, mom, dj, bias)

@@ -187,37 +187,48 @@ def _check_label(value: object, field: str, source: str | None) -> str:
     return label
 
 
-def _check_inertia(value: object, field: str, source: str | None) -> FloatArray:
-    hint = "give a symmetric 3x3 list of lists [[Jxx, Jxy, Jxz], [Jxy, Jyy, Jyz], [Jxz, Jyz, Jzz]]"
-    j = _float_array(value, (3, 3), field, source, hint)
+def inertia_problem(inertia: FloatArray) -> tuple[str, str] | None:
+    """Why a finite 3×3 matrix is not a physically realisable inertia, or ``None`` if it is.
+
+    The conditions of ``vehicle.inertia`` (docs/scenario-format.md, "Validation"):
+    symmetric (``max|J − Jᵀ| ≤ 1e−9 · max|J|``), positive definite, and the principal
+    moments ``I1 ≤ I2 ≤ I3`` satisfy the triangle inequality ``I1 + I2 ≥ I3`` (to a
+    relative ``1e−12``; a body's moments are ``∫(y² + z²) dm`` etc., so no moment
+    exceeds the sum of the other two).  Returns ``(problem, fix)``, the two halves of
+    the one-line message.  The scenario loader and the inertia draws of a campaign
+    (:mod:`zpm.campaign.perturbations`) both use this one function.
+    """
+    j = np.asarray(inertia, dtype=float)
     scale = float(np.max(np.abs(j)))
     asym = float(np.max(np.abs(j - j.T)))
     if asym > INERTIA_SYMMETRY_RTOL * scale:
-        raise _fail(
-            field,
+        return (
             f"not symmetric (max |J - J^T| = {asym:.6g} > {INERTIA_SYMMETRY_RTOL:g} * max |J|)",
             "make entry (i,j) equal to entry (j,i)",
-            source,
         )
-    j = 0.5 * (j + j.T)
-    moments = np.linalg.eigvalsh(j)
+    moments = np.linalg.eigvalsh(0.5 * (j + j.T))
     if not np.all(moments > 0.0):
-        raise _fail(
-            field,
+        return (
             f"not positive definite (principal moments {_short(moments.tolist(), 90)})",
             "check signs and magnitudes: the principal moments of inertia must all be > 0",
-            source,
         )
     i1, i2, i3 = (float(x) for x in moments)
     if i1 + i2 < i3 * (1.0 - _TRIANGLE_RTOL):
-        raise _fail(
-            field,
+        return (
             f"not physically realisable: principal moments {i1:.6g}, {i2:.6g}, {i3:.6g} "
             "violate the triangle inequality I1 + I2 >= I3",
             "check the diagonal entries (no principal moment may exceed the sum of the others)",
-            source,
         )
-    return _readonly(j)
+    return None
+
+
+def _check_inertia(value: object, field: str, source: str | None) -> FloatArray:
+    hint = "give a symmetric 3x3 list of lists [[Jxx, Jxy, Jxz], [Jxy, Jyy, Jyz], [Jxz, Jyz, Jzz]]"
+    j = _float_array(value, (3, 3), field, source, hint)
+    problem = inertia_problem(j)
+    if problem is not None:
+        raise _fail(field, problem[0], problem[1], source)
+    return _readonly(0.5 * (j + j.T))
 
 
 def _check_integer(value: object, field: str, source: str) -> int:

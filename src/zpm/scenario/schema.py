@@ -347,7 +347,8 @@ def _campaign() -> tuple[Field, ...]:
         "window_rate_mdeg_s": ("mdeg/s", "magnitude, mdeg/s", "window: rate-error magnitude "
                                "uniform in [0, range], random direction"),
         "inertia_frac": ("", "each inertia element", "model error: each inertia element "
-                         "(moments and products) scaled by 1 ± up to this, < 0.5"),
+                         "(moments and products) scaled by 1 ± up to this, < 0.5; a draw "
+                         "that is not a realisable inertia is drawn again (docs/campaigns.md)"),
         "bias_torque": ("torque", "per body axis, {torque}", "model error: constant "
                         "disturbance torque, uniform per body axis"),
     }  # fmt: skip
