@@ -210,7 +210,7 @@ def test_bad_torque_limits_are_refused_with_one_line(
         scenario.loads(text)
     assert err.value.field == "maneuver.torque_max"
     assert "\n" not in str(err.value) and "fix:" in str(err.value)
-    if value in ("0.0", "1e300", "inf"):  # and through the CLI: one line, exit 2
+    if value in ("0.0", "-1.0", "inf", "nan", "1e300"):  # and through the CLI: one line, exit 2
         path = tmp_path / "bad.toml"
         path.write_text(text)
         proc = subprocess.run(
