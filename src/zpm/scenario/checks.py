@@ -19,6 +19,15 @@ NODES_RANGE = (4, 200)
 QUATERNION_NORM_TOL = 0.01
 INERTIA_SYMMETRY_RTOL = 1e-9
 _TRIANGLE_RTOL = 1e-12
+#: Largest ``torque_max · (tf − t0) / h_sat`` accepted (radians).  A CMG array of capacity
+#: ``h_sat`` delivers the torque ``τ`` at a gimbal rate of about ``τ / h_sat``, so this is
+#: the gimbal angle the limit allows over the maneuver, or how many times over it could
+#: sweep the whole capacity.  The 12A.1 design's own peak torque (20.8 ft·lbf) gives 8.7;
+#: the loose limit 1e6 ft·lbf gives 4.2e5 on 12A.1 and 8.3e5 on 13A.1.  Above 1e7 the
+#: limit lets the array sweep ``h_sat`` in less than ``(tf − t0)/1e7`` (0.6 ms on
+#: 12A.1), far inside any command interval: it limits nothing, and its square (the
+#: torque row of the NLP, the plant's saturation test) overflows long before 1e300.
+MAX_TORQUE_SWEEP = 1e7
 _UNIT_NORM_SLACK = 4.0 * float(np.finfo(float).eps)
 
 
@@ -178,37 +187,48 @@ def _check_label(value: object, field: str, source: str | None) -> str:
     return label
 
 
-def _check_inertia(value: object, field: str, source: str | None) -> FloatArray:
-    hint = "give a symmetric 3x3 list of lists [[Jxx, Jxy, Jxz], [Jxy, Jyy, Jyz], [Jxz, Jyz, Jzz]]"
-    j = _float_array(value, (3, 3), field, source, hint)
+def inertia_problem(inertia: FloatArray) -> tuple[str, str] | None:
+    """Why a finite 3×3 matrix is not a physically realisable inertia, or ``None`` if it is.
+
+    The conditions of ``vehicle.inertia`` (docs/scenario-format.md, "Validation"):
+    symmetric (``max|J − Jᵀ| ≤ 1e−9 · max|J|``), positive definite, and the principal
+    moments ``I1 ≤ I2 ≤ I3`` satisfy the triangle inequality ``I1 + I2 ≥ I3`` (to a
+    relative ``1e−12``; a body's moments are ``∫(y² + z²) dm`` etc., so no moment
+    exceeds the sum of the other two).  Returns ``(problem, fix)``, the two halves of
+    the one-line message.  The scenario loader and the inertia draws of a campaign
+    (:mod:`zpm.campaign.perturbations`) both use this one function.
+    """
+    j = np.asarray(inertia, dtype=float)
     scale = float(np.max(np.abs(j)))
     asym = float(np.max(np.abs(j - j.T)))
     if asym > INERTIA_SYMMETRY_RTOL * scale:
-        raise _fail(
-            field,
+        return (
             f"not symmetric (max |J - J^T| = {asym:.6g} > {INERTIA_SYMMETRY_RTOL:g} * max |J|)",
             "make entry (i,j) equal to entry (j,i)",
-            source,
         )
-    j = 0.5 * (j + j.T)
-    moments = np.linalg.eigvalsh(j)
+    moments = np.linalg.eigvalsh(0.5 * (j + j.T))
     if not np.all(moments > 0.0):
-        raise _fail(
-            field,
+        return (
             f"not positive definite (principal moments {_short(moments.tolist(), 90)})",
             "check signs and magnitudes: the principal moments of inertia must all be > 0",
-            source,
         )
     i1, i2, i3 = (float(x) for x in moments)
     if i1 + i2 < i3 * (1.0 - _TRIANGLE_RTOL):
-        raise _fail(
-            field,
+        return (
             f"not physically realisable: principal moments {i1:.6g}, {i2:.6g}, {i3:.6g} "
             "violate the triangle inequality I1 + I2 >= I3",
             "check the diagonal entries (no principal moment may exceed the sum of the others)",
-            source,
         )
-    return _readonly(j)
+    return None
+
+
+def _check_inertia(value: object, field: str, source: str | None) -> FloatArray:
+    hint = "give a symmetric 3x3 list of lists [[Jxx, Jxy, Jxz], [Jxy, Jyy, Jyz], [Jxz, Jyz, Jzz]]"
+    j = _float_array(value, (3, 3), field, source, hint)
+    problem = inertia_problem(j)
+    if problem is not None:
+        raise _fail(field, problem[0], problem[1], source)
+    return _readonly(0.5 * (j + j.T))
 
 
 def _check_integer(value: object, field: str, source: str) -> int:
@@ -221,3 +241,55 @@ def _check_integer(value: object, field: str, source: str) -> int:
             source,
         )
     return value
+
+
+def check_torque_max(
+    value: object,
+    h_sat: float,
+    duration: float,
+    momentum_change: float,
+    field: str,
+    source: str | None,
+) -> float:
+    """``[maneuver] torque_max``: a finite CMG torque limit that can bind and can be met.
+
+    ``h_sat`` is the CMG capacity, ``duration`` ``tf − t0`` and ``momentum_change``
+    ``|h_f − h_0|`` (the scenario's units).  Refused, with a one-line
+    :class:`ScenarioError` naming ``field``: a non-number, ``inf``/``nan``, ``≤ 0``;
+    a limit with ``τ_max · duration / h_sat > MAX_TORQUE_SWEEP`` (it limits nothing,
+    see :data:`MAX_TORQUE_SWEEP`); and a limit below ``|h_f − h_0| / duration``, which
+    no design can meet: ``ḣ = u`` (docs/method.md (D2)), so
+    ``|h_f − h_0| = |∫u dt| ≤ τ_max · (tf − t0)``.
+    """
+    hint = "give the CMG torque limit (> 0, torque unit) or drop the key for no limit"
+    tau = _finite_float(value, field, source, hint)
+    if tau <= 0.0:
+        raise _fail(field, f"must be > 0, got {tau:g}", hint, source)
+    top = MAX_TORQUE_SWEEP * h_sat / duration
+    sweep = tau * duration / h_sat
+    if not sweep <= MAX_TORQUE_SWEEP:
+        raise _fail(
+            field,
+            f"{tau:g} is out of scale: torque_max * (tf - t0) / vehicle.h_sat = {sweep:.3g} "
+            f"exceeds {MAX_TORQUE_SWEEP:g} (the limit would let the CMGs sweep their whole "
+            f"capacity more than {MAX_TORQUE_SWEEP:g} times over the maneuver: it limits nothing)",
+            f"drop the key for no limit, or give a CMG torque limit <= {top:.3g}",
+            source,
+        )
+    if not math.isfinite(tau * tau):  # possible only with an absurd h_sat / (tf - t0)
+        raise _fail(
+            field,
+            f"{tau:g} is out of scale: torque_max^2 overflows a float",
+            "check the value and its unit, or drop the key for no limit",
+            source,
+        )
+    floor = momentum_change / duration
+    if tau < floor:
+        raise _fail(
+            field,
+            f"{tau:g} is below |h_f - h_0| / (tf - t0) = {floor:.6g}: no torque history "
+            "within the limit carries the CMG momentum from maneuver.initial to maneuver.final",
+            f"give a limit >= {floor:.6g}, or drop the key for no limit",
+            source,
+        )
+    return tau

@@ -347,7 +347,8 @@ def _campaign() -> tuple[Field, ...]:
         "window_rate_mdeg_s": ("mdeg/s", "magnitude, mdeg/s", "window: rate-error magnitude "
                                "uniform in [0, range], random direction"),
         "inertia_frac": ("", "each inertia element", "model error: each inertia element "
-                         "(moments and products) scaled by 1 ± up to this, < 0.5"),
+                         "(moments and products) scaled by 1 ± up to this, < 0.5; a draw "
+                         "that is not a realisable inertia is drawn again (docs/campaigns.md)"),
         "bias_torque": ("torque", "per body axis, {torque}", "model error: constant "
                         "disturbance torque, uniform per body axis"),
     }  # fmt: skip
@@ -428,9 +429,10 @@ FIELDS: tuple[Field, ...] = (
     Field(
         "maneuver.torque_max",
         NUMBER,
-        "CMG torque limit τ_max > 0 (gimbal-rate limit): the design keeps \\|u\\| ≤ τ_max at "
-        "every node (both formulations, checked after the solve) and the plant saturates the "
-        "commanded torque at it (`zpm simulate`, open loop)",
+        "CMG torque limit τ_max (gimbal-rate limit), \\|h_f − h_0\\| / (tf − t0) ≤ τ_max ≤ "
+        "1e7 · h_sat / (tf − t0): the design keeps \\|u\\| ≤ τ_max at every node (both "
+        "formulations, checked after the solve) and the plant saturates the commanded torque "
+        "at it (`zpm simulate`, open loop)",
         "torque_max = <CMG torque limit>",
         OPTIONAL,
         "torque",
