@@ -16,6 +16,10 @@ The public API is this module's ``__all__``::
     sol = zpm.solve(s)                    # formulation Z ("inequality") at the scenario's order
     print(zpm.fly(s, sol).peak_momentum)  # open-loop flight, ft·lbf·s
 
+Every error zpm raises derives from :class:`ZpmError` (and from ``ValueError`` for
+bad input, ``RuntimeError`` for a solver or executor that failed); every public call
+checks its arguments first and refuses a bad one with a one-line message naming it.
+
 Every name is imported on first use (PEP 562), so ``import zpm`` stays fast
 and does not load CasADi or matplotlib; the command line relies on that.
 """
@@ -52,11 +56,17 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "CampaignResult": ("zpm.campaign.runner", "CampaignResult"),
     "run_study": ("zpm.study", "run_study"),
     "StudyResult": ("zpm.study", "StudyResult"),
-    # errors
+    # errors: every one derives from ZpmError (and ValueError or RuntimeError)
+    "ZpmError": ("zpm.errors", "ZpmError"),
+    "ValidationError": ("zpm.validation", "ValidationError"),
     "ScenarioError": ("zpm.scenario", "ScenarioError"),
+    "NominalError": ("zpm.nominal.solution", "NominalError"),
     "ConvergenceError": ("zpm.nominal.transcription", "ConvergenceError"),
     "CorrectionError": ("zpm.correction.laws", "CorrectionError"),
     "CampaignError": ("zpm.campaign.perturbations", "CampaignError"),
+    "ExecutorError": ("zpm.campaign.executors", "ExecutorError"),
+    "OutputError": ("zpm.outputs", "OutputError"),
+    "OutputLockedError": ("zpm.locking", "OutputLockedError"),
 }
 
 __all__ = [
@@ -80,21 +90,31 @@ __all__ = [
     "CampaignResult",
     "run_study",
     "StudyResult",
+    "ZpmError",
+    "ValidationError",
     "ScenarioError",
+    "NominalError",
     "ConvergenceError",
     "CorrectionError",
     "CampaignError",
+    "ExecutorError",
+    "OutputError",
+    "OutputLockedError",
 ]
 
 if TYPE_CHECKING:
+    from zpm.campaign.executors import ExecutorError
     from zpm.campaign.perturbations import CampaignError
     from zpm.campaign.runner import CampaignResult, build_context, run_campaign
     from zpm.correction.guidance import GuidedFlight, fly_guided
     from zpm.correction.laws import CorrectionError
     from zpm.dynamics import PlantModel
+    from zpm.errors import ZpmError
+    from zpm.locking import OutputLockedError
     from zpm.nominal.problem import solve
-    from zpm.nominal.solution import Solution
+    from zpm.nominal.solution import NominalError, Solution
     from zpm.nominal.transcription import ConvergenceError
+    from zpm.outputs import OutputError
     from zpm.report.results import Perturbation
     from zpm.scenario import BoundaryState, Scenario, ScenarioError
     from zpm.scenario import builtins as builtin_scenarios
@@ -103,6 +123,7 @@ if TYPE_CHECKING:
     from zpm.scenario import to_toml as scenario_to_toml
     from zpm.simulate import SimulationResult, fly
     from zpm.study import StudyResult, run_study
+    from zpm.validation import ValidationError
 
 
 def __getattr__(name: str) -> Any:

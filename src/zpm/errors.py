@@ -1,4 +1,9 @@
-"""What the library's errors carry besides their message: a machine-readable reason.
+"""The library's errors: one common base, and what they carry besides their message.
+
+Every error class zpm raises derives from :class:`ZpmError` and, besides it, keeps
+the builtin it always had (``ValueError`` for bad input, ``RuntimeError`` for a
+solver or executor that failed), so ``except zpm.ZpmError`` catches everything zpm
+refuses and ``except ValueError`` callers keep working.
 
 A library error says what is wrong (one line naming the field) and, where there is one,
 the fix in the library's own terms; it never names a command-line flag.  Where the
@@ -27,6 +32,7 @@ __all__ = [
     "STORE_EXISTS",
     "WORKERS_WITH_SCHEDULER",
     "ReasonedError",
+    "ZpmError",
 ]
 
 #: The output directory cannot be used as it is: write elsewhere.
@@ -63,7 +69,16 @@ SOLVE_FIRST = "solve-first"
 FOREIGN_STORE = "foreign-store"
 
 
-class ReasonedError(Exception):
+class ZpmError(Exception):
+    """The base of every error zpm raises: a one-line message naming what is wrong.
+
+    Each subclass also derives from ``ValueError`` (bad input: scenario, argument,
+    file, output directory) or ``RuntimeError`` (a solver that did not converge, an
+    executor lost under a campaign).
+    """
+
+
+class ReasonedError(ZpmError):
     """An error with a one-line message and an optional machine-readable ``reason``."""
 
     def __init__(self, message: str, *, reason: str | None = None) -> None:

@@ -27,6 +27,8 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+from zpm.errors import ZpmError
+
 __all__ = ["LOCK_NAME", "OutputLockedError", "output_lock"]
 
 LOCK_NAME = ".zpm.lock"
@@ -37,7 +39,7 @@ _guard = threading.Lock()
 _held: dict[tuple[int, str], list[int]] = {}  # (thread, realpath of the dir) -> [fd, depth]
 
 
-class OutputLockedError(ValueError):
+class OutputLockedError(ZpmError, ValueError):
     """Another process is writing this output directory (a one-line message)."""
 
 

@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from zpm.errors import ZpmError
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 
 if TYPE_CHECKING:
@@ -47,7 +48,7 @@ def _quiet(message: str) -> None:
     """The default progress: nothing."""
 
 
-class SolveFailure(RuntimeError):
+class SolveFailure(ZpmError, RuntimeError):
     """A nominal solve that did not converge: which scenario, formulation, order, and why."""
 
 

@@ -23,12 +23,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearization
+from zpm.errors import ZpmError
 from zpm.types import FloatArray
 
 LAWS = ("mpc", "noc")
 
 
-class CorrectionError(ValueError):
+class CorrectionError(ZpmError, ValueError):
     """A correction that cannot be computed or must not be flown; one-line message."""
 
 

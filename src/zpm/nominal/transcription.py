@@ -35,6 +35,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from zpm.errors import ZpmError
 from zpm.lgl import Mesh, lgl, mesh
 from zpm.types import FloatArray
 
@@ -56,7 +57,7 @@ _IPOPT_WARM: dict[str, Any] = {
 }
 
 
-class ConvergenceError(RuntimeError):
+class ConvergenceError(ZpmError, RuntimeError):
     """The NLP solver did not converge; carries its status and statistics.
 
     ``condition`` is set when the solver reported success but its result

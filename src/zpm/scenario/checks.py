@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from zpm.errors import ZpmError
 from zpm.types import FloatArray
 
 NODES_RANGE = (4, 200)
@@ -26,7 +27,7 @@ _UNIT_NORM_SLACK = 4.0 * float(np.finfo(float).eps)
 # errors
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ZpmError, ValueError):
     """Invalid or unreadable scenario.
 
     ``str(err)`` is a single line naming the source, the dotted TOML field
