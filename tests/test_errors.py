@@ -106,3 +106,65 @@ def test_output_dir_refuses_existing_results_with_a_reason(tmp_path: Path) -> No
     with pytest.raises(OutputError), output_dir(fresh, [tmp_path / "a.json"], False):
         pass
     assert not fresh.exists()  # created by the refused run, and removed again
+
+
+# ---------------------------------------------------------------------------
+# one base class
+
+
+def _error_classes() -> list[tuple[str, str]]:
+    """(module, class name) of every exception class defined below :mod:`zpm.cli`: a
+    class whose bases name an error (``...Error``, ``...Failure``, ``Exception``)."""
+    found = []
+    for path in _library_files():
+        module = ".".join(("zpm", *path.relative_to(SRC).with_suffix("").parts))
+        module = module.removesuffix(".__init__")
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ClassDef) and any(
+                (getattr(b, "id", None) or getattr(b, "attr", "")).endswith(
+                    ("Error", "Failure", "Exception")
+                )
+                for b in node.bases
+            ):
+                found.append((module, node.name))
+    return found
+
+
+def test_every_library_error_derives_from_zpm_error_and_a_builtin() -> None:
+    import importlib
+
+    classes = _error_classes()
+    names = {name for _, name in classes}
+    assert {"ValidationError", "ScenarioError", "ConvergenceError", "SolveFailure"} <= names
+    for module, name in classes:
+        cls = getattr(importlib.import_module(module), name)
+        assert issubclass(cls, zpm.ZpmError), f"{module}.{name}"
+        if cls not in (zpm.ZpmError, errors.ReasonedError):
+            # callers that catch ValueError / RuntimeError keep working
+            assert issubclass(cls, ValueError | RuntimeError), f"{module}.{name}"
+
+
+def test_every_exported_error_subclasses_zpm_error_and_is_where_it_is_defined() -> None:
+    exported = [name for name in zpm.__all__ if name.endswith("Error")]
+    assert exported[0] == "ZpmError" and zpm.ZpmError is errors.ZpmError
+    assert "ZpmError" in errors.__all__
+    raised = {name for _, name in _error_classes()} - {"ReasonedError", "SolveFailure"}
+    # every error class a public call can raise is exported (WeightCountError through
+    # its base CorrectionError; SolveFailure comes from zpm.workflow, the commands' steps)
+    assert raised - {"WeightCountError"} <= set(exported)
+    for name in exported:
+        assert issubclass(getattr(zpm, name), zpm.ZpmError), name
+    builtin = {
+        "ValidationError": ValueError,
+        "ScenarioError": ValueError,
+        "NominalError": ValueError,
+        "CorrectionError": ValueError,
+        "CampaignError": ValueError,
+        "OutputError": ValueError,
+        "OutputLockedError": ValueError,
+        "ConvergenceError": RuntimeError,
+        "ExecutorError": RuntimeError,
+    }
+    assert set(builtin) == set(exported) - {"ZpmError"}
+    for name, base in builtin.items():
+        assert issubclass(getattr(zpm, name), base), name

@@ -476,6 +476,31 @@ def perturbed_state(
     return x
 
 
+def _checked_flight(
+    scenario: object,
+    solution: object,
+    x0: object,
+    command_interval: object,
+    plant: object,
+    kp: object = None,
+    kd: object = None,
+    nominal_name: str = "solution",
+) -> tuple[float, FloatArray, float, float]:
+    """:func:`fly`'s (and :func:`~zpm.correction.guidance.fly_guided`'s) arguments checked
+    (:mod:`zpm.validation`): ``(command interval s, initial state, kp, kd)``."""
+    from zpm import validation
+
+    s = validation.check_scenario(scenario)
+    validation.check_nominal(solution, nominal_name)
+    validation.check_plant(plant)
+    interval = validation.check_command_interval(
+        s.command_interval if command_interval is None else command_interval, s.duration
+    )
+    start = s.initial.vector() if x0 is None else validation.check_state(x0, s)
+    kp_, kd_ = validation.check_gains(s, kp, kd)
+    return interval, start, kp_, kd_
+
+
 def fly(
     scenario: Scenario,
     solution: Solution,
@@ -490,12 +515,15 @@ def fly(
     Defaults: the scenario's initial state, command interval and gains, and a
     plant that is exactly the optimiser's model (no inertia error, no
     disturbance) — pass ``plant`` to fly a different vehicle.
+
+    Every argument is checked first (:mod:`zpm.validation`, the command line's
+    checks): a bad one raises :class:`~zpm.validation.ValidationError` naming it.
     """
     from zpm.control import nominal_commands
 
-    interval = float(scenario.command_interval if command_interval is None else command_interval)
-    kp_ = float(scenario.kp if kp is None else kp)
-    kd_ = float(scenario.kd if kd is None else kd)
+    interval, start, kp_, kd_ = _checked_flight(
+        scenario, solution, x0, command_interval, plant, kp, kd
+    )
     plant_ = plant or PlantModel(
         inertia=np.asarray(scenario.inertia),
         orbit_rate=scenario.orbit_rate,
@@ -503,7 +531,6 @@ def fly(
         torque_max=getattr(scenario, "torque_max", None),
     )
     commands = nominal_commands(solution, scenario.inertia, kd_, interval)
-    start = scenario.initial.vector() if x0 is None else np.asarray(x0, dtype=float)
     target = Target(
         omega=np.asarray(scenario.final.omega),
         momentum=np.asarray(scenario.final.momentum),

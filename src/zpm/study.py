@@ -31,7 +31,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from zpm import __version__
+from zpm import __version__, errors
+from zpm.campaign.perturbations import CampaignError
 from zpm.campaign.runner import CampaignResult, build_context, run_campaign
 from zpm.campaign.store import atomic_write
 from zpm.locking import output_lock
@@ -202,6 +203,63 @@ def software_versions() -> dict[str, str]:
     return out
 
 
+def check_study_arguments(
+    scenario: object,
+    samples: object = REFERENCE_SAMPLES,
+    window_samples: object = None,
+    seed: object = 0,
+    modes: object = GUIDANCE_MODES,
+    update_interval: object = DEFAULT_UPDATE_INTERVAL_S,
+    reopt_samples: object = DEFAULT_REOPT_SAMPLES,
+    executor: object = "local",
+    workers: object = None,
+    nominal: object = None,
+) -> tuple[str, ...]:
+    """:func:`run_study`'s arguments checked, as the command line checks them; the modes.
+
+    The sample counts (``samples``, ``window_samples``, ``reopt_samples``: integers
+    from 1 to :data:`zpm.campaign.store.MAX_SAMPLES`), ``seed`` (an integer >= 0),
+    ``modes`` (:func:`zpm.validation.check_modes`: distinct, known, open first),
+    ``update_interval`` (:func:`zpm.validation.check_update_interval` on the scenario's
+    command interval), ``executor`` and ``workers``, and a given ``nominal`` (a
+    formulation-S solution when any mode is guided).  Raises :class:`CampaignError`.
+    """
+    from zpm import validation
+    from zpm.campaign.runner import campaign_errors, check_executor_options
+    from zpm.campaign.store import check_sample_count
+
+    with campaign_errors():
+        s = validation.check_scenario(scenario)
+        check_executor_options(samples, executor, workers)
+        for name, n in (("window_samples", window_samples), ("reopt_samples", reopt_samples)):
+            if n is not None:
+                check_sample_count(n, name)
+        validation.check_seed(seed)
+        checked = validation.check_modes(modes)
+        validation.check_update_interval(update_interval, s.command_interval, s.duration)
+        if nominal is not None:
+            sol = validation.check_nominal(nominal)
+            guided = [m for m in checked if m != "open"]
+            if guided and sol.formulation != "slack":
+                raise CampaignError(
+                    f"nominal: modes {', '.join(guided)} correct a formulation-S nominal, "
+                    f"got formulation {sol.formulation!r}; solve it with formulation 'slack'"
+                )
+    return checked
+
+
+def _checked_out_dir(out_dir: object) -> Path:
+    """``out_dir`` as a path that is a directory or does not exist yet."""
+    if not isinstance(out_dir, str | os.PathLike) or not os.fspath(out_dir):
+        raise CampaignError(f"out_dir: expected a directory path, got {out_dir!r}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise CampaignError(
+            f"out_dir: {out} exists and is not a directory", reason=errors.ANOTHER_OUT
+        )
+    return out
+
+
 def run_study(
     scenario: Scenario,
     out_dir: str | Path,
@@ -227,8 +285,17 @@ def run_study(
     Re-optimisation campaigns fly ``reopt_samples`` samples (``None``: the
     same as the others); the report says so.  ``out_dir`` is locked for the
     whole study (:mod:`zpm.locking`).
+
+    Every argument is checked before the nominal is solved and before ``out_dir``
+    is created (:func:`check_study_arguments`): a refused study raises
+    :class:`~zpm.campaign.perturbations.CampaignError` naming the argument and
+    leaves nothing behind.
     """
-    out = Path(out_dir)
+    modes = check_study_arguments(
+        scenario, samples, window_samples, seed, modes, update_interval, reopt_samples,
+        executor, workers, nominal,
+    )  # fmt: skip
+    out = _checked_out_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with output_lock(out):
         return _run_study(

@@ -46,7 +46,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from zpm import control, errors
+from zpm import control, errors, validation
 from zpm.campaign import analysis
 from zpm.campaign.evaluate import COLUMNS, MAGNITUDE, CampaignContext, evaluate
 from zpm.campaign.executors import (
@@ -70,12 +70,6 @@ from zpm.locking import OutputLockedError, output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.simulate import DEFAULT_BATCH_STEP_S, Target
 from zpm.types import FloatArray
-from zpm.validation import (
-    ValidationError,
-    check_command_interval,
-    check_step,
-    check_update_interval,
-)
 
 if TYPE_CHECKING:
     from zpm.nominal import Solution
@@ -133,6 +127,16 @@ class CampaignResult:
 # context
 
 
+@contextlib.contextmanager
+def campaign_errors() -> Iterator[None]:
+    """A :class:`~zpm.validation.ValidationError` raised inside as a :class:`CampaignError`
+    (same message): the campaign calls raise campaign errors, whichever check refused."""
+    try:
+        yield
+    except validation.ValidationError as err:
+        raise CampaignError(str(err)) from None
+
+
 def build_context(
     scenario: Scenario,
     nominal: Solution,
@@ -165,10 +169,14 @@ def build_context(
     by the caller for one scenario and nominal, as :func:`zpm.study.run_study`
     does for its campaigns.
     """
+    with campaign_errors():
+        validation.check_scenario(scenario)
+        validation.check_nominal(nominal)
+        validation.check_seed(seed)
+        if ranges is not None and not isinstance(ranges, dict):
+            raise CampaignError(f"ranges: expected a dict of half-widths, got {ranges!r}")
     defaults = scenario.campaign.for_factor(factor) if factor in FACTORS else {}
     checked = validate_ranges(factor, {**defaults, **(ranges or {})})
-    if not _is_int(seed) or int(seed) < 0:
-        raise CampaignError(f"seed: must be a non-negative integer, got {seed!r}")
     name = getattr(nominal, "scenario_name", scenario.name)
     if name != scenario.name:
         raise CampaignError(
@@ -183,14 +191,9 @@ def build_context(
             f"[{scenario.t0:g}, {scenario.tf:g}] s; solve the nominal for this scenario"
         )
     interval = scenario.command_interval if command_interval is None else command_interval
-    try:
-        interval = check_command_interval(interval, scenario.duration)
-    except ValidationError as err:
-        raise CampaignError(str(err)) from None
-    try:
-        step_s = check_step(step_s, scenario.duration)
-    except ValidationError as err:
-        raise CampaignError(str(err)) from None
+    with campaign_errors():
+        interval = validation.check_command_interval(interval, scenario.duration)
+        step_s = validation.check_step(step_s, scenario.duration)
     commands = control.nominal_commands(nominal, scenario.inertia, scenario.kd, float(interval))
     key = (guidance, update_interval, float(interval), float(step_s))
     if prepared is not None and key in prepared:
@@ -256,10 +259,8 @@ def _guidance(
     from zpm.correction.laws import CorrectionError
     from zpm.correction.reference import expected_flight
 
-    try:
-        check_update_interval(update_interval, command_interval, scenario.duration)
-    except ValidationError as err:
-        raise CampaignError(str(err)) from None
+    with campaign_errors():
+        validation.check_update_interval(update_interval, command_interval, scenario.duration)
     try:
         schedule = update_schedule(scenario.t0, scenario.tf, update_interval)
     except CorrectionError as err:
@@ -635,6 +636,7 @@ __all__ = [
     "CampaignResult",
     "ExecutorError",
     "build_context",
+    "campaign_errors",
     "check_connect_timeout",
     "check_executor_options",
     "default_chunk_size",

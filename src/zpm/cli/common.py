@@ -232,6 +232,7 @@ def mpc_weights(
 ) -> tuple[Any, Any]:
     """--mpc-q / --mpc-r as matrices (zpm.correction.laws.weight_matrices); exit 2."""
     from zpm.correction.laws import CorrectionError, WeightCountError, weight_matrices
+    from zpm.validation import ValidationError, check_weights_apply
 
     if q is None and r is None:
         return None, None
@@ -244,6 +245,10 @@ def mpc_weights(
         ) from err
     except CorrectionError as err:
         raise InputError(str(err)) from err
-    if guidance not in ("mpc", "mpc-thesis"):
-        raise click.UsageError("--mpc-q and --mpc-r apply only with --guidance mpc or mpc-thesis")
+    try:
+        check_weights_apply(guidance, qm, rm)
+    except ValidationError as err:
+        raise click.UsageError(
+            "--mpc-q and --mpc-r apply only with --guidance mpc or mpc-thesis"
+        ) from err
     return qm, rm

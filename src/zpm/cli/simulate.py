@@ -139,11 +139,14 @@ def simulate_cmd(
     the same start, with h_max and h_sat) are written too.
     """
     from zpm.report import Perturbation, flight_paths, write_flight
+    from zpm.validation import ValidationError, check_solver
 
     s = load_scenario(scenario_ref)
     weights = mpc_weights(guidance, mpc_q, mpc_r)
-    if solver != "fast" and guidance not in ("noc", "mpc", "noc-thesis", "mpc-thesis"):
-        raise click.UsageError("--solver applies only with the linear laws (noc, mpc)")
+    try:
+        check_solver(solver, guidance)
+    except ValidationError as err:
+        raise click.UsageError("--solver applies only with the linear laws (noc, mpc)") from err
     solve_form = guided_formulation(guidance, formulation)  # exit 2: zpm with guidance
     sol: Solution | None = None
     source = ""

@@ -89,20 +89,21 @@ def study_cmd(
     """
     from zpm.campaign.budget import check_study_budget
     from zpm.campaign.store import check_sample_count
-    from zpm.study import STUDY_JSON, clear_study
+    from zpm.study import STUDY_JSON, check_study_arguments, clear_study
+    from zpm.validation import ValidationError, check_modes
     from zpm.workflow import run_study_report
 
     if resume and force:
         raise click.UsageError(
             "--resume continues the stored study, --force replaces it; pass only one"
         )
-    mode_list = tuple(m.strip() for m in modes.split(",") if m.strip())
-    unknown = [m for m in mode_list if m not in GUIDANCE_MODES]
-    if unknown or not mode_list or mode_list[0] != "open" or len(set(mode_list)) != len(mode_list):
+    try:
+        mode_list = check_modes(tuple(m.strip() for m in modes.split(",") if m.strip()))
+    except ValidationError as err:
         raise InputError(
             f"--modes: expected distinct modes from {', '.join(GUIDANCE_MODES)}, open first; "
             f"got {modes!r}"
-        )
+        ) from err
     s = load_scenario(scenario_ref)
     with input_errors(CampaignError):
         for name, n in (("samples", samples), ("window-samples", window_samples)):
@@ -110,6 +111,11 @@ def study_cmd(
                 check_sample_count(n, name)
     check_intervals(s, None, update_interval, guided=True)
     with input_errors(CampaignError):
+        # every argument of the library's study, as zpm.study.run_study checks them
+        check_study_arguments(
+            s, samples, window_samples, seed, mode_list, update_interval, reopt_samples,
+            executor, workers,
+        )  # fmt: skip
         check_study_budget(
             s, samples, window_samples, update_interval, executor, workers, force, mode_list
         )

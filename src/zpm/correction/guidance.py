@@ -174,6 +174,39 @@ def update_schedule(t0: float, tf: float, interval: float | None) -> FloatArray:
     return command_times(t0, tf, interval)
 
 
+def _checked_arguments(
+    scenario: object,
+    nominal: object,
+    guidance: object,
+    update_interval: object,
+    x0: object,
+    plant: object,
+    command_interval: object,
+    q: object,
+    r: object,
+    solver: object,
+) -> tuple[float, FloatArray]:
+    """:func:`fly_guided`'s arguments checked: ``(command interval s, initial state)``."""
+    from zpm import validation
+    from zpm.simulate import _checked_flight
+
+    if not isinstance(guidance, str) or guidance not in GUIDANCE:
+        raise CorrectionError(f"guidance: must be one of {', '.join(GUIDANCE)}, got {guidance!r}")
+    interval, x, _, _ = _checked_flight(
+        scenario, nominal, x0, command_interval, plant, nominal_name="nominal"
+    )
+    if getattr(nominal, "formulation", None) != "slack":
+        raise CorrectionError(
+            "nominal: guided flight needs a formulation-S nominal (formulation 'slack')"
+        )
+    if guidance != "open":
+        duration = validation.check_scenario(scenario).duration
+        validation.check_update_interval(update_interval, interval, duration)
+    validation.check_weights_apply(guidance, q, r)
+    validation.check_solver(solver, guidance)
+    return interval, x
+
+
 def fly_guided(
     scenario: Scenario,
     nominal: Solution,
@@ -206,12 +239,14 @@ def fly_guided(
     is recorded in the update list and not flown: the previous commands
     stay.  A re-optimisation that does not converge flies its bound-aware
     correction instead, recorded as a fallback.
+
+    Every argument is checked first (:mod:`zpm.validation`, the command line's
+    checks): a bad one raises :class:`~zpm.validation.ValidationError` or
+    :class:`CorrectionError` naming it.
     """
-    if guidance not in GUIDANCE:
-        raise CorrectionError(f"guidance must be one of {', '.join(GUIDANCE)}, got {guidance!r}")
-    if nominal.formulation != "slack":
-        raise CorrectionError("guided flight needs a formulation-S nominal (formulation 'slack')")
-    interval = float(scenario.command_interval if command_interval is None else command_interval)
+    interval, x = _checked_arguments(
+        scenario, nominal, guidance, update_interval, x0, plant, command_interval, q, r, solver
+    )
     plant_ = plant or PlantModel(
         inertia=np.asarray(scenario.inertia),
         orbit_rate=scenario.orbit_rate,
@@ -225,7 +260,6 @@ def fly_guided(
     )
     commands = nominal_commands(nominal, scenario.inertia, scenario.kd, interval)
     grid = commands.times
-    x = scenario.initial.vector() if x0 is None else np.asarray(x0, dtype=float).copy()
     t0, tf = nominal.t0, nominal.tf
     updates: list[Update] = []
     law: Corrector | BoundedCorrector | Reoptimiser | None = None

@@ -270,6 +270,39 @@ def _transcription_for(scenario: Scenario, formulation: str, grid: Mesh) -> Tran
     )
 
 
+def _checked_arguments(
+    scenario: object,
+    formulation: object,
+    order: object,
+    mesh: object,
+    max_iter: object,
+    time_budget_s: object,
+) -> tuple[str, Mesh]:
+    """:func:`solve`'s arguments checked (:mod:`zpm.validation`): ``(formulation, mesh)``."""
+    from zpm import validation
+
+    s = validation.check_scenario(scenario)
+    form = validation.check_formulation(formulation)
+    if order is not None and mesh is not None:
+        raise validation.ValidationError("order, mesh: give either order or mesh, not both")
+    if mesh is not None:
+        grid = validation.check_mesh(mesh)
+    elif order is not None:
+        grid = make_mesh(validation.check_order(order))
+    else:
+        grid = scenario_mesh(s)
+    if max_iter is not None:
+        validation.check_count(max_iter, "max_iter")
+    if time_budget_s is not None:
+        validation.check_seconds(time_budget_s, "time_budget_s")
+    if s.peak_weight is not None and form != "inequality":
+        raise validation.ValidationError(
+            "formulation: maneuver.peak_weight (lowest-peak design) needs formulation "
+            "inequality: |h|^2 <= gamma is formulation Z's bound"
+        )
+    return form, grid
+
+
 def solve(
     scenario: Scenario,
     formulation: str = "inequality",
@@ -308,28 +341,22 @@ def solve(
 
     Raises
     ------
+    zpm.validation.ValidationError
+        for a bad argument (checked before anything is built, :mod:`zpm.validation`):
+        not a scenario, an unknown formulation, an order outside the scenario
+        format's bounds, both ``order`` and ``mesh``, a non-positive ``max_iter`` or
+        ``time_budget_s``, a lowest-peak scenario with formulation S;
     zpm.nominal.transcription.ConvergenceError
         if IPOPT does not report success, or if it does but the result breaks
         a condition of the problem (:mod:`zpm.nominal.verify`: boundary states,
         the momentum bound at the nodes, the slack invariant of S); no
         solution is returned then.
     """
-    formulation = model.canonical_formulation(formulation)
-    if order is not None and mesh is not None:
-        raise ValueError("give either order or mesh, not both")
-    if mesh is not None:
-        grid = mesh
-    elif order is not None:
-        grid = make_mesh(int(order))
-    else:
-        grid = scenario_mesh(scenario)
+    formulation, grid = _checked_arguments(
+        scenario, formulation, order, mesh, max_iter, time_budget_s
+    )
     t_start = time.perf_counter()
     peak = scenario.peak_weight is not None
-    if peak and formulation != "inequality":
-        raise ValueError(
-            "maneuver.peak_weight (lowest-peak design) needs formulation inequality: "
-            "|h|^2 <= gamma is formulation Z's bound"
-        )
     tr = _transcription_for(scenario, formulation, grid)
     sc = scales_for(scenario)
     duration = (scenario.tf - scenario.t0) / sc.time
@@ -352,10 +379,6 @@ def solve(
         xs, us = _primal_guess(guess, scenario, formulation, grid, sc)
     if warm_start is not None and warm_start.gamma is not None and peak:
         free_guess = np.array([warm_start.gamma / sc.momentum**2])
-    if max_iter is not None and not (isinstance(max_iter, int) and max_iter > 0):
-        raise ValueError(f"max_iter must be a positive integer, got {max_iter!r}")
-    if time_budget_s is not None and not (np.isfinite(time_budget_s) and time_budget_s > 0.0):
-        raise ValueError(f"time_budget_s must be a positive number of seconds, got {time_budget_s}")
     result = require_success(
         tr.solve(
             params,
