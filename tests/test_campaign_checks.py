@@ -121,7 +121,8 @@ def _store(root: Path, *names: str) -> Path:
 
 
 def test_store_entries_are_the_stores_own_files() -> None:
-    for name in ("manifest.json", "context.npz", "updates.pkl", "chunk-000000000-000000250.npz"):
+    names = ("manifest.json", "context.npz", "updates.npz", "chunk-000000000-000000250.npz")
+    for name in (*names, "updates.pkl"):  # updates.pkl: an older zpm's store, still replaceable
         assert is_store_entry(name), name
     assert is_store_entry(".chunk-000000000-000000250.npz.1a2b.tmp")
     for name in ("notes.txt", "chunk-1-2.npz", "manifest.json.bak", "campaign.json"):
@@ -129,7 +130,8 @@ def test_store_entries_are_the_stores_own_files() -> None:
 
 
 def test_a_store_with_foreign_files_is_not_ours(tmp_path: Path) -> None:
-    check_store_is_ours(_store(tmp_path / "a", "manifest.json", "updates.pkl"))
+    check_store_is_ours(_store(tmp_path / "a", "manifest.json", "updates.npz"))
+    check_store_is_ours(_store(tmp_path / "old", "manifest.json", "updates.pkl"))
     store = _store(tmp_path / "b", "manifest.json", "thesis.pdf")
     with pytest.raises(CampaignError, match="'thesis.pdf'") as err:
         check_store_is_ours(store)

@@ -295,6 +295,8 @@ def _check_campaigns(ns: dict[str, Any]) -> None:
     for name in names:
         if name.startswith("chunk-") and name != first_chunk:
             continue  # "..." in the listing: how many chunks depends on the chunk size
+        if name == "updates.npz":
+            continue  # guided campaigns only (the block's is open loop)
         pattern = name.rsplit("-", 1)[0] + "-*.npz" if name == first_chunk else name
         found = list(Path("out/attitude").glob(pattern)) + list(
             Path("out/attitude/store").glob(pattern)

@@ -84,7 +84,7 @@ def csv_files(root: Path) -> dict[str, bytes]:
 # kill and resume of guided runs
 
 
-@pytest.mark.parametrize("guidance", ["noc", "bounded"])
+@pytest.mark.parametrize("guidance", ["noc", "mpc", "bounded"])
 def test_guided_campaign_killed_and_resumed_is_bit_identical(tmp_path: Path, guidance: str) -> None:
     args = ("campaign", ISS12, "--factor", "attitude", "--guidance", guidance, "--samples", "40")
     out = tmp_path / guidance
@@ -615,10 +615,11 @@ def test_an_absurd_campaign_is_refused_unless_forced(
     check_budget(999_999_999, "reopt", 6, 2, 5000, force=True)  # --force accepts it
 
 
-def test_a_store_keeps_and_restores_any_picklable_updates(
+def test_a_store_keeps_and_restores_the_numbers_of_any_plain_updates(
     iss12: Any, nominal12_z: Any, tmp_path: Path
 ) -> None:
-    """A guidance mode whose updates carry their own data: stored, compared, restored."""
+    """A guidance mode whose updates carry their own data: its numbers stored, compared and
+    flown; the objects themselves are rebuilt (never read from the store)."""
     from zpm.campaign.perturbations import CampaignError
     from zpm.campaign.runner import build_context
 
@@ -634,8 +635,9 @@ def test_a_store_keeps_and_restores_any_picklable_updates(
                             resume=True)  # fmt: skip
     flown = again.context(ctx).updates
     assert [type(u) for u in flown] == [_SolvingUpdate, _SolvingUpdate]
-    for got, want in zip(flown, first, strict=True):
+    for got, want, new in zip(flown, first, rebuilt, strict=True):
         assert got.time_s == want.time_s and np.array_equal(got.weights, want.weights)
+        assert got is not new and np.array_equal(new.weights, want.weights * (1 + 1e-12))
 
     other = (first[0], dataclasses.replace(first[1], weights=3 * w))
     with pytest.raises(CampaignError, match=r"^resume: update1\.weights differs"):

@@ -1,8 +1,9 @@
 """Append-only on-disk store of a campaign's finished chunks (docs/method.md §8).
 
-Layout, under ``out_dir/store/``::
+Layout, under ``out_dir/store/`` (store version 2)::
 
     context.npz                          the campaign's numeric inputs (see below)
+    updates.npz                          guided campaigns only: the numbers of the updates
     manifest.json                        identity of the campaign (written before any chunk)
     chunk-<start:09d>-<stop:09d>.npz     one per finished chunk: samples start..stop-1
 
@@ -15,7 +16,17 @@ at any point therefore leaves either a complete chunk or none; a file that
 still fails to load (a truncated copy, a disk error) is treated as not
 finished, deleted and recomputed.
 
-The manifest records the campaign's settings — scenario name, factor,
+**A store holds data, never code.**  Anyone who can write ``out_dir`` can rewrite
+every file here, the manifest and its SHA-256 fingerprints included, so nothing read
+back may be able to run code: there is no pickle.  Every ``.npz`` is read by
+:func:`load_arrays`, which takes exactly the expected array names and checks each
+array's dtype and shape from its header before reading its data, and refuses object
+arrays (``allow_pickle=False``); JSON is parsed as JSON.  The fingerprints in the
+manifest catch corruption, not tampering: what bounds tampering is that every number
+read is compared with the number zpm rebuilds itself (below), so a tamperer can move a
+number at most by the rebuild tolerance.
+
+The manifest records the campaign's settings — store version, scenario name, factor,
 seed, ranges, sample count, integration step, command interval, the zpm
 version — which a resume must match exactly.  ``context.npz`` records the
 numbers every sample is flown with: the nominal's commands and initial
@@ -28,12 +39,23 @@ alignment): the rebuilt numbers must agree with the stored ones to
 array — and the stored numbers are then flown, so resumed chunks are
 bit-identical to those of an uninterrupted run.
 
-Guidance updates (``CampaignContext.updates``: whatever objects the guidance
-mode flies, e.g. precomputed NOC/MPC command gains) are stored as the first
-run made them, pickled in ``updates.pkl`` (its SHA-256 is in the manifest).
-A resume rebuilds them, compares the rebuilt objects with the stored ones
-field by field (:func:`compare_updates`, numbers to :data:`UPDATE_RTOL`,
-everything else exactly) and flies the stored objects.
+Guidance updates (``CampaignContext.updates``: whatever objects the guidance mode flies,
+e.g. precomputed NOC/MPC command gains, or bound-aware updates with their corrector's
+grids) are rebuilt on resume by zpm's own code, as they were made the first time; only
+their numbers come from the store, for the same bit-identity (a rebuilt gain differs in
+its last ~1e-11, see :data:`UPDATE_RTOL`).  :func:`flatten_updates` walks the objects
+(tuples, lists, dicts, dataclass fields, other objects' pickling state) into a *layout*
+(each part's name, type, dtype and shape; flags, integers and text by value) and named
+arrays (every float and numeric array: ``update3.gain``, ...), which ``updates.npz``
+holds (the layout as a JSON text array, ``layout``).  A resume compares the stored
+layout with the rebuilt one exactly, reads the arrays the rebuilt layout names (each of
+its dtype and shape), compares the numbers (:func:`first_difference`: floats to
+:data:`UPDATE_RTOL`, integers exactly) and flies copies of the rebuilt objects holding
+the stored numbers (:func:`substitute_updates`); nothing else is read from the file.  Any
+mismatch is a one-line :class:`CampaignError` naming the file and the array, or the part
+that differs.  A version-1 store (pickled ``updates.pkl``, from zpm before this format),
+or a store holding any file that is not one of the above, is refused on resume without
+reading anything; a version-1 store can still be replaced.
 
 Every chunk file also holds ``campaign``, the SHA-256 of its campaign's
 manifest (:attr:`ChunkStore.identity`): a chunk written by another campaign
@@ -43,21 +65,23 @@ manifest (:attr:`ChunkStore.identity`): a chunk written by another campaign
 from __future__ import annotations
 
 import contextlib
+import copyreg
 import dataclasses
 import hashlib
 import json
 import math
 import os
-import pickle
 import re
 import secrets
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from numpy.lib import format as npy_format
 
 from zpm import __version__, errors
 from zpm.campaign.evaluate import COLUMNS, CampaignContext
@@ -67,7 +91,8 @@ from zpm.simulate import Target
 from zpm.types import FloatArray
 
 STORE_FORMAT = "zpm-campaign-store"
-STORE_VERSION = 1
+#: Version 2: the guidance updates are data (``updates.npz``), no longer a pickle.
+STORE_VERSION = 2
 MANIFEST_NAME = "manifest.json"
 #: Largest sample count the 9-digit chunk names can hold.
 MAX_SAMPLES = 999_999_999
@@ -94,7 +119,12 @@ CONTEXT_NAME = "context.npz"
 #: nominal reproduces its commands to a few ulps (~1e-16); another nominal
 #: differs by many orders of magnitude more.
 INPUT_RTOL = 1e-12
-UPDATES_NAME = "updates.pkl"
+UPDATES_NAME = "updates.npz"
+#: Where version 1 stores (zpm before the data-only updates) pickled their updates: never
+#: read; a store holding it is refused on resume, and may be replaced.
+LEGACY_UPDATES_NAME = "updates.pkl"
+#: Name of the updates' layout (JSON text) inside :data:`UPDATES_NAME`.
+LAYOUT_ARRAY = "layout"
 #: How closely rebuilt guidance updates must match the stored ones (same
 #: measure, per array).  A gain is the solution of the correction's linear
 #: two-point boundary-value system, whose conditioning amplifies the ulp-level
@@ -169,84 +199,361 @@ def with_context_arrays(
     )
 
 
-def pickle_updates(updates: tuple[Any, ...]) -> bytes | None:
-    """The bytes of ``updates.pkl`` (``None`` without updates: open loop, reopt)."""
-    if not updates:
-        return None
-    return pickle.dumps(tuple(updates), protocol=pickle.HIGHEST_PROTOCOL)
+# ---------------------------------------------------------------------------
+# data-only files: .npz read without unpickling, every array's name, dtype and shape
+# checked before its data is read
 
 
-def _update_fields(obj: Any) -> dict[str, Any] | None:
-    """The data of an update object: its compared dataclass fields, else its pickled state
-    (``__getstate__``: the instance dict and any slots), else ``None``."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj) if f.compare}
-    getstate = getattr(obj, "__getstate__", None)
+class StoreFileError(Exception):
+    """What is wrong with one store file, in one line (the caller names the file)."""
+
+
+#: What :func:`load_arrays` expects of one array: its dtype (or, as a one-letter
+#: string, its dtype kind: ``"U"`` for text of any length) and its shape.
+ArraySpec = tuple["np.dtype[Any] | str", tuple[int, ...]]
+#: Longest text array :func:`load_arrays` reads (characters): the updates' layout
+#: is a few hundred kB at most.
+MAX_TEXT = 1 << 24
+
+
+def _dtype_matches(found: np.dtype[Any], wanted: np.dtype[Any] | str) -> bool:
+    if isinstance(wanted, str):
+        return found.kind == wanted and (found.kind != "U" or found.itemsize <= 4 * MAX_TEXT)
+    return found == wanted
+
+
+def _read_member(zf: zipfile.ZipFile, name: str, wanted: ArraySpec) -> np.ndarray:
+    dtype, shape = wanted
+    member = f"{name}.npy"
+    with zf.open(member) as fp:  # the header only: nothing is allocated for a wrong array
+        version = npy_format.read_magic(fp)
+        if version == (1, 0):
+            found_shape, _, found = npy_format.read_array_header_1_0(fp)
+        elif version == (2, 0):
+            found_shape, _, found = npy_format.read_array_header_2_0(fp)
+        else:
+            raise StoreFileError(f"array {name!r} has an unknown format version {version}")
+    if found.hasobject:
+        raise StoreFileError(f"array {name!r} holds Python objects, not numbers")
+    if not _dtype_matches(found, dtype):
+        raise StoreFileError(f"array {name!r} is {found}, expected {dtype}")
+    if tuple(found_shape) != tuple(shape):
+        raise StoreFileError(f"array {name!r} has shape {found_shape}, expected {tuple(shape)}")
+    with zf.open(member) as fp:
+        arr = npy_format.read_array(fp, allow_pickle=False)
+    if arr.dtype != found or arr.shape != tuple(shape):  # pragma: no cover - read_array's own
+        raise StoreFileError(f"array {name!r} does not match its header")
+    return np.asarray(arr)
+
+
+def load_arrays(file: Path, expected: dict[str, ArraySpec]) -> dict[str, np.ndarray]:
+    """The arrays of the ``.npz`` ``file``: exactly the names of ``expected``, each of its dtype
+    and shape, checked from the array's header before its data is read.
+
+    Nothing is ever unpickled (object arrays are refused from their header).  Raises
+    :class:`StoreFileError` naming the first array that is missing, unexpected or wrong.
+    """
     try:
-        state = getstate() if callable(getstate) else getattr(obj, "__dict__", None)
-    except Exception:  # noqa: BLE001 - e.g. an extension type: compared with == instead
-        return None
-    if isinstance(state, tuple) and len(state) == 2:  # (instance dict or None, slots dict)
-        merged: dict[str, Any] = {}
-        for part in state:
-            if isinstance(part, dict):
-                merged.update(part)
-        return merged
-    return dict(state) if isinstance(state, dict) else None
+        with zipfile.ZipFile(file) as zf:
+            members = zf.namelist()
+            names = [m[: -len(".npy")] for m in members if m.endswith(".npy")]
+            if len(names) != len(members) or len(set(names)) != len(names):
+                odd = sorted(set(members) - {f"{n}.npy" for n in names}) or members
+                raise StoreFileError(f"holds {odd[0]!r}, which is not one NumPy array")
+            extra = [n for n in names if n not in expected]
+            if extra:
+                raise StoreFileError(f"holds an array {extra[0]!r} this campaign does not have")
+            missing = [n for n in expected if n not in set(names)]
+            if missing:
+                raise StoreFileError(f"has no array {missing[0]!r}")
+            return {name: _read_member(zf, name, spec) for name, spec in expected.items()}
+    except StoreFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a damaged zip or header: one line, no traceback
+        raise StoreFileError(f"cannot be read ({type(exc).__name__})") from None
 
 
-def compare_updates(stored: Any, rebuilt: Any, name: str = "updates") -> tuple[str, float] | None:
+# ---------------------------------------------------------------------------
+# guidance updates as data: a layout (types, structure, flags) and named arrays
+#
+# The updates are rebuilt on resume by the code that made them; only their numbers are
+# read from the store.  A walk of the update objects names every part: tuples, lists and
+# dicts, dataclasses by their compared fields (``compare=False`` fields are measurements
+# or derived: the dataclass's constructor derives them again), other objects by their
+# pickling state (instance dict and slots, as ``copy`` would take it).  Floats and numeric
+# arrays are stored; None, bools, ints and strings are compared from the layout only.
+
+
+class NotDataError(TypeError):
+    """An update holds something that is not numbers, flags, text or plain containers."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StoredUpdates:
+    """Guidance updates as data: ``layout`` (JSON-able ``[name, kind, detail]`` entries in
+    walk order) and ``arrays`` (every float and numeric array, by the same names)."""
+
+    layout: list[list[Any]]
+    arrays: dict[str, np.ndarray]
+
+    def digest(self) -> str:
+        """SHA-256 of the layout and every array's name, dtype, shape and bytes."""
+        h = hashlib.sha256(_layout_text(self.layout).encode("utf-8"))
+        for name, arr in self.arrays.items():
+            h.update(f"\0{name}\0{arr.dtype.str}\0{arr.shape}\0".encode())
+            h.update(np.ascontiguousarray(arr).tobytes())
+        return h.hexdigest()
+
+    def specs(self) -> dict[str, ArraySpec]:
+        """What each stored array must be: its dtype and shape."""
+        return {name: (arr.dtype, arr.shape) for name, arr in self.arrays.items()}
+
+
+def _layout_text(layout: list[list[Any]]) -> str:
+    # one entry per line: a diff of two layouts reads line by line
+    return "[\n" + ",\n".join(json.dumps(e, allow_nan=False) for e in layout) + "\n]\n"
+
+
+_NUMERIC_KINDS = "biuf"
+_KEY_TYPES = (type(None), bool, int, float, str)
+#: Values that are never "shared" in a layout: equal ones may or may not be one object
+#: (interning, caches), and their sharing changes no number (arrays are only read).
+_VALUES = (*_KEY_TYPES, np.generic, np.ndarray, tuple)
+
+
+def _child_name(name: str, key: object) -> str:
+    if name == "updates":  # the updates tuple: update0, update1, ...
+        return f"update{key}"
+    return f"{name}[{key!r}]"
+
+
+def _parts(obj: Any, name: str) -> tuple[str, Any, list[tuple[str, Any]]]:
+    """``(kind, detail, children)`` of one node of an update graph (see above)."""
+    if obj is None:
+        return "none", None, []
+    if isinstance(obj, bool | str):
+        return type(obj).__name__, obj, []
+    if isinstance(obj, np.generic):
+        if obj.dtype.kind not in _NUMERIC_KINDS:
+            raise NotDataError(f"{name}: a {type(obj).__name__} is not data a store holds")
+        return "scalar", obj.dtype.str, []
+    if isinstance(obj, int):
+        return "int", int(obj), []
+    if isinstance(obj, float):
+        return "float", "<f8", []
+    if isinstance(obj, np.ndarray):
+        if type(obj) is not np.ndarray or obj.dtype.kind not in _NUMERIC_KINDS:
+            raise NotDataError(f"{name}: a {type(obj).__name__} of {obj.dtype} is not numbers")
+        return "array", [obj.dtype.str, list(obj.shape)], []
+    if type(obj) in (tuple, list):
+        kids = [(_child_name(name, k), x) for k, x in enumerate(obj)]
+        return type(obj).__name__, len(obj), kids
+    if type(obj) is dict:
+        bad = [k for k in obj if not isinstance(k, _KEY_TYPES)]
+        if bad:
+            raise NotDataError(f"{name}: a dict key {bad[0]!r} is not a number or text")
+        return "dict", len(obj), [(f"{name}[{k!r}]", v) for k, v in obj.items()]
+    kind = f"{type(obj).__module__}.{type(obj).__qualname__}"
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = [f.name for f in dataclasses.fields(obj) if f.compare]
+        return "object", kind, [(f"{name}.{f}", getattr(obj, f)) for f in fields]
+    state = _pickling_state(obj, name)
+    return "object", kind, [(f"{name}.{k}", v) for k, v in _state_items(state)]
+
+
+def _pickling_state(obj: Any, name: str) -> Any:
+    """The state ``copy`` would take of a plain object (``__reduce_ex__``), else NotDataError."""
+    try:
+        rv = obj.__reduce_ex__(4)
+    except Exception as exc:  # noqa: BLE001 - e.g. an extension type
+        raise NotDataError(f"{name}: a {type(obj).__name__} has no state ({exc})") from None
+    plain = (
+        isinstance(rv, tuple)
+        and len(rv) >= 2
+        and rv[0] is copyreg.__newobj__  # type: ignore[attr-defined]
+        and rv[1] == (type(obj),)
+        and all(x is None for x in rv[3:])
+    )
+    state = rv[2] if plain and len(rv) > 2 else None
+    if not plain or not (state is None or isinstance(state, dict) or _is_slot_state(state)):
+        raise NotDataError(f"{name}: a {type(obj).__name__} is not plain data")
+    return state
+
+
+def _is_slot_state(state: Any) -> bool:
+    return (
+        isinstance(state, tuple)
+        and len(state) == 2
+        and all(part is None or type(part) is dict for part in state)
+    )
+
+
+def _state_items(state: Any) -> list[tuple[str, Any]]:
+    parts = state if _is_slot_state(state) else (state,)
+    items: list[tuple[str, Any]] = []
+    for part in parts:
+        if part:
+            bad = [k for k in part if not isinstance(k, str)]
+            if bad:
+                raise NotDataError(f"attribute name {bad[0]!r} is not text")
+            items.extend(part.items())
+    return items
+
+
+def flatten_updates(updates: Sequence[Any]) -> StoredUpdates:
+    """Guidance updates as :class:`StoredUpdates` (raises :class:`NotDataError` for parts
+    that are not data: functions, foreign objects, object arrays, ...)."""
+    layout: list[list[Any]] = []
+    arrays: dict[str, np.ndarray] = {}
+    seen: dict[int, tuple[str, Any]] = {}  # id -> (first name, the object, kept alive)
+
+    def walk(obj: Any, name: str) -> None:
+        # Sharing of objects is part of the layout (one corrector for every update): a
+        # shared object is walked (and stored) once.  Values are walked where they occur.
+        shareable = not isinstance(obj, _VALUES)
+        if shareable and id(obj) in seen:
+            layout.append([name, "same", seen[id(obj)][0]])
+            return
+        if shareable:
+            seen[id(obj)] = (name, obj)
+        kind, detail, kids = _parts(obj, name)
+        layout.append([name, kind, detail])
+        if kind in ("float", "scalar", "array"):
+            if name in arrays:
+                raise NotDataError(f"{name}: two parts of the updates have this name")
+            arrays[name] = np.array(obj, dtype=np.float64 if kind == "float" else obj.dtype)
+        for child, value in kids:
+            walk(value, child)
+
+    walk(tuple(updates), "updates")
+    names = [e[0] for e in layout]
+    if len(set(names)) != len(names):
+        raise NotDataError("two parts of the updates have the same name")
+    return StoredUpdates(layout, arrays)
+
+
+def _array_difference(stored: np.ndarray, new: np.ndarray) -> float:
+    """Max |difference| / max |stored| (floats; non-finite entries must be equal), 0 or inf
+    for integers and flags (exact)."""
+    if stored.shape != new.shape or stored.dtype != new.dtype:
+        return math.inf
+    if stored.dtype.kind != "f":
+        return 0.0 if np.array_equal(stored, new) else math.inf
+    a, b = stored.astype(np.float64), new.astype(np.float64)
+    finite = np.isfinite(a)
+    if not np.array_equal(finite, np.isfinite(b)) or not np.array_equal(
+        a[~finite], b[~finite], equal_nan=True
+    ):
+        return math.inf
+    return _relative_difference(a[finite], b[finite])
+
+
+def _layout_difference(stored: list[list[Any]], rebuilt: list[list[Any]]) -> str | None:
+    """The name of the first entry in which two layouts differ, or ``None``."""
+    for old, new in zip(stored, rebuilt, strict=False):
+        if old != new:
+            return str(new[0])
+    if len(stored) != len(rebuilt):
+        longer = stored if len(stored) > len(rebuilt) else rebuilt
+        return str(longer[min(len(stored), len(rebuilt))][0])
+    return None
+
+
+def first_difference(stored: StoredUpdates, rebuilt: StoredUpdates) -> tuple[str, float] | None:
     """The first part of ``rebuilt`` that differs from ``stored``: ``(name, difference)``.
 
-    Walks tuples, lists, dicts and the fields of update objects (dataclass
-    fields, else ``__dict__``).  Numbers and numeric arrays may differ by
-    :data:`UPDATE_RTOL` relative (max |difference| / max |stored value|);
-    anything else (types, shapes, strings, flags) must be equal.  ``None``
-    when everything matches.
+    The layouts (types, structure, flags, text, integers) must be equal; floats and float
+    arrays may differ by :data:`UPDATE_RTOL` relative (max |difference| / max |stored
+    value|, per array), integer and flag arrays not at all.  ``None`` when all match.
     """
-    if isinstance(stored, bool | str | bytes | type(None)) or isinstance(
-        rebuilt, bool | str | bytes | type(None)
-    ):
-        return None if type(stored) is type(rebuilt) and stored == rebuilt else (name, math.inf)
-    if isinstance(stored, int | float | np.number | np.ndarray):
-        if not isinstance(rebuilt, int | float | np.number | np.ndarray):
-            return name, math.inf
-        a, b = np.asarray(stored), np.asarray(rebuilt)
-        if a.dtype.kind not in "biuf" or b.dtype.kind not in "biuf":
-            return None if a.shape == b.shape and np.array_equal(a, b) else (name, math.inf)
-        rel = _relative_difference(a.astype(np.float64), b.astype(np.float64))
-        nan_same = np.array_equal(np.isnan(a.astype(float)), np.isnan(b.astype(float)))
-        if not nan_same:
-            rel = math.inf
-        return None if rel <= UPDATE_RTOL else (name, rel)
-    if type(stored) is not type(rebuilt):
-        return name, math.inf
-    if isinstance(stored, list | tuple):
-        if len(stored) != len(rebuilt):
-            return name, math.inf
-        for k, (x, y) in enumerate(zip(stored, rebuilt, strict=True)):
-            found = compare_updates(x, y, f"update{k}" if name == "updates" else f"{name}[{k}]")
-            if found is not None:
-                return found
-        return None
-    if isinstance(stored, dict):
-        if stored.keys() != rebuilt.keys():
-            return name, math.inf
-        for key in stored:
-            found = compare_updates(stored[key], rebuilt[key], f"{name}[{key!r}]")
-            if found is not None:
-                return found
-        return None
-    fields_a, fields_b = _update_fields(stored), _update_fields(rebuilt)
-    if fields_a is None or fields_b is None:
-        return None if stored == rebuilt else (name, math.inf)
-    if fields_a.keys() != fields_b.keys():
-        return name, math.inf
-    for key in fields_a:
-        found = compare_updates(fields_a[key], fields_b[key], f"{name}.{key}")
-        if found is not None:
-            return found
+    differs = _layout_difference(stored.layout, rebuilt.layout)
+    if differs is not None:
+        return differs, math.inf
+    for name, new_arr in rebuilt.arrays.items():
+        rel = _array_difference(stored.arrays[name], new_arr)
+        if not rel <= UPDATE_RTOL:
+            return name, rel
     return None
+
+
+def compare_updates(stored: Any, rebuilt: Any) -> tuple[str, float] | None:
+    """The first part of the updates ``rebuilt`` that differs from ``stored`` (see
+    :func:`first_difference`): ``(name, difference)``, or ``None``."""
+    return first_difference(flatten_updates(stored), flatten_updates(rebuilt))
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def substitute_updates(rebuilt: Sequence[Any], arrays: dict[str, np.ndarray]) -> tuple[Any, ...]:
+    """``rebuilt`` with the stored numbers ``arrays`` (named as :func:`flatten_updates` names
+    them, e.g. after :func:`first_difference` accepted them) in place of its own.
+
+    Copies: no rebuilt object is changed.  Only parts that hold a different number are
+    copied (the rest is shared with ``rebuilt``); a dataclass is copied through its
+    constructor (:func:`dataclasses.replace`), so that fields it derives (``compare=False``)
+    are derived from the stored numbers, other objects through their pickling state.
+    """
+    memo: dict[int, Any] = {}
+
+    def sub(obj: Any, name: str) -> Any:
+        shareable = not isinstance(obj, _VALUES)
+        if shareable and id(obj) in memo:
+            return memo[id(obj)]
+        kind, _, kids = _parts(obj, name)
+        if kind in ("float", "scalar", "array"):
+            stored = arrays[name]
+            new: Any = obj
+            if not _same_bits(stored, np.asarray(obj)):
+                if kind == "float":
+                    new = float(stored)
+                elif kind == "scalar":
+                    new = stored[()]
+                else:
+                    new = stored.copy()
+                    if not obj.flags.writeable:
+                        new.setflags(write=False)
+        else:
+            values = [sub(value, child) for child, value in kids]
+            changed = any(v is not value for v, (_, value) in zip(values, kids, strict=True))
+            new = _rebuilt(obj, kind, values) if changed else obj
+        if shareable:
+            memo[id(obj)] = new
+        return new
+
+    return tuple(sub(tuple(rebuilt), "updates"))
+
+
+def _rebuilt(obj: Any, kind: str, values: list[Any]) -> Any:
+    """A copy of ``obj`` with its parts (in :func:`_parts` order) replaced by ``values``."""
+    if kind in ("tuple", "list"):
+        return type(obj)(values)
+    if kind == "dict":
+        return dict(zip(obj.keys(), values, strict=True))
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = [f for f in dataclasses.fields(obj) if f.compare]
+        by_name = dict(zip((f.name for f in fields), values, strict=True))
+        new = dataclasses.replace(obj, **{f.name: by_name[f.name] for f in fields if f.init})
+        for f in fields:
+            if not f.init:  # e.g. a matrix the constructor builds: the stored one is flown
+                object.__setattr__(new, f.name, by_name[f.name])
+        return new
+    state = _pickling_state(obj, type(obj).__name__)
+    parts = list(state) if _is_slot_state(state) else [state]
+    it = iter(values)
+    parts = [None if part is None else {k: next(it) for k in part} for part in parts]
+    new_state: Any = tuple(parts) if _is_slot_state(state) else parts[0]
+    new = copyreg.__newobj__(type(obj))  # type: ignore[attr-defined]
+    if hasattr(new, "__setstate__"):
+        new.__setstate__(new_state)
+        return new
+    dict_part, slot_part = new_state if _is_slot_state(state) else (new_state, None)
+    if dict_part:
+        new.__dict__.update(dict_part)
+    for key, value in (slot_part or {}).items():
+        object.__setattr__(new, key, value)
+    return new
 
 
 def _sha256(arrays: dict[str, FloatArray]) -> str:
@@ -259,11 +566,11 @@ def _sha256(arrays: dict[str, FloatArray]) -> str:
 
 
 def manifest_for(
-    ctx: CampaignContext, samples: int, updates: bytes | None = None
+    ctx: CampaignContext, samples: int, updates: StoredUpdates | None = None
 ) -> dict[str, Any]:
     """The identity of a campaign: its settings and a fingerprint of its numeric inputs.
 
-    ``updates`` are the pickled guidance updates (:func:`pickle_updates`).
+    ``updates`` are the guidance updates as data (:func:`flatten_updates`), if any.
     """
     return {
         "format": STORE_FORMAT,
@@ -279,7 +586,7 @@ def manifest_for(
         "update_interval_s": ctx.update_interval_s,
         "zpm_version": __version__,
         "context_sha256": _sha256(context_arrays(ctx)),
-        "updates_sha256": None if updates is None else hashlib.sha256(updates).hexdigest(),
+        "updates_sha256": None if updates is None else updates.digest(),
         "columns": list(COLUMNS),
     }
 
@@ -350,13 +657,13 @@ class ChunkStore:
         manifest: dict[str, Any],
         arrays: dict[str, FloatArray],
         updates: tuple[Any, ...] = (),
-        updates_bytes: bytes | None = None,
+        stored_updates: StoredUpdates | None = None,
     ) -> None:
         self.root = Path(root)
         self.manifest = manifest
         self.arrays = arrays
         self.updates = updates
-        self._updates_bytes = updates_bytes
+        self._stored_updates = stored_updates
         self.samples = int(manifest["samples"])
         self.identity = hashlib.sha256(
             json.dumps(manifest, sort_keys=True).encode("utf-8")
@@ -373,16 +680,17 @@ class ChunkStore:
         needs ``resume`` and a matching campaign, else :class:`CampaignError`.
         """
         path = Path(root)
-        updates_bytes = pickle_updates(ctx.updates)
-        manifest = manifest_for(ctx, samples, updates_bytes)
+        flat = flatten_updates(ctx.updates) if ctx.updates else None
+        manifest = manifest_for(ctx, samples, flat)
         arrays = context_arrays(ctx)
-        fresh = cls(path, manifest, arrays, tuple(ctx.updates), updates_bytes)
+        fresh = cls(path, manifest, arrays, tuple(ctx.updates), flat)
         if not path.exists():
             return fresh
         if not resume:
             raise CampaignError(
                 f"out: {path} already holds a campaign store", reason=errors.STORE_EXISTS
             )
+        cls._check_entries(path)
         stored = cls._read_manifest(path)
         if stored is None:
             # Killed before the manifest landed: nothing was computed yet.
@@ -392,6 +700,7 @@ class ChunkStore:
                     reason=errors.ANOTHER_OUT,
                 )
             return fresh
+        cls._check_format(path, stored)
         for key in IDENTITY_KEYS:
             if stored.get(key) != manifest[key]:
                 raise CampaignError(
@@ -400,19 +709,20 @@ class ChunkStore:
                     "settings",
                     reason=errors.SETTINGS_DIFFER,
                 )
-        stored_arrays = cls._read_context(path, stored)
+        stored_arrays = cls._read_context(path, stored, arrays)
         for name, value in arrays.items():
-            old = stored_arrays.get(name)
-            rel = math.inf if old is None else _relative_difference(old, value)
-            if rel > INPUT_RTOL:
+            rel = _relative_difference(stored_arrays[name], value)
+            if not rel <= INPUT_RTOL:
                 hint = "; another nominal solution?" if name.startswith(("commands", "x0")) else ""
                 raise CampaignError(
                     f"resume: {name} differs from the stored campaign (max relative difference "
                     f"{rel:.2g}{hint}); rerun with the stored settings",
                     reason=errors.SETTINGS_DIFFER,
                 )
-        stored_bytes, stored_updates = cls._read_updates(path, stored, bool(ctx.updates))
-        found = compare_updates(stored_updates, tuple(ctx.updates))
+        stored_flat = cls._read_updates(path, stored, flat)
+        if stored_flat is None or flat is None:
+            return cls(path, stored, stored_arrays)
+        found = first_difference(stored_flat, flat)
         if found is not None:
             name, rel = found
             raise CampaignError(
@@ -420,7 +730,55 @@ class ChunkStore:
                 f"{rel:.2g}); rerun with the stored settings",
                 reason=errors.SETTINGS_DIFFER,
             )
-        return cls(path, stored, stored_arrays, stored_updates, stored_bytes)
+        try:
+            updates = substitute_updates(ctx.updates, stored_flat.arrays)
+        except Exception as exc:  # noqa: BLE001 - e.g. a constructor refusing a stored number
+            raise CampaignError(
+                f"resume: {path / UPDATES_NAME}: the updates cannot be rebuilt with the stored "
+                f"numbers ({type(exc).__name__}: {' '.join(str(exc).split())})",
+                reason=errors.ANOTHER_OUT,
+            ) from None
+        return cls(path, stored, stored_arrays, updates, stored_flat)
+
+    @staticmethod
+    def _check_entries(path: Path) -> None:
+        """A resumed store holds only this zpm's store files (an older store is refused)."""
+        if path.is_symlink() or not path.is_dir():
+            raise CampaignError(
+                f"resume: {path} is not a campaign store directory", reason=errors.ANOTHER_OUT
+            )
+        names = sorted(p.name for p in path.iterdir())
+        if LEGACY_UPDATES_NAME in names:
+            raise CampaignError(
+                f"resume: {path} is the store of an older zpm (its guidance updates are in "
+                f"{LEGACY_UPDATES_NAME}, which this zpm never reads) and cannot be resumed; "
+                "start the campaign again",
+                reason=errors.EXISTS,
+            )
+        foreign = [n for n in names if not is_store_entry(n)]
+        if foreign:
+            raise CampaignError(
+                f"resume: {path} holds {foreign[0]!r}, which is not a file of this zpm's "
+                "campaign store",
+                reason=errors.FOREIGN_STORE,
+            )
+
+    @staticmethod
+    def _check_format(path: Path, stored: dict[str, Any]) -> None:
+        if stored.get("format") != STORE_FORMAT:
+            raise CampaignError(
+                f"resume: {path / MANIFEST_NAME} is not a campaign manifest",
+                reason=errors.ANOTHER_OUT,
+            )
+        version = stored.get("version")
+        if type(version) is not int or version != STORE_VERSION:
+            age = "a newer" if type(version) is int and version > STORE_VERSION else "an older"
+            raise CampaignError(
+                f"resume: {path} is the store of {age} zpm (store version {version!r}; this "
+                f"zpm reads version {STORE_VERSION}) and cannot be resumed; start the "
+                "campaign again",
+                reason=errors.EXISTS,
+            )
 
     @staticmethod
     def _read_manifest(path: Path) -> dict[str, Any] | None:
@@ -429,9 +787,9 @@ class ChunkStore:
             stored = json.loads(file.read_text(encoding="utf-8"))
         except FileNotFoundError:
             return None
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:
             raise CampaignError(
-                f"resume: cannot read {file} ({exc})", reason=errors.ANOTHER_OUT
+                f"resume: cannot read {file} ({type(exc).__name__})", reason=errors.ANOTHER_OUT
             ) from None
         if not isinstance(stored, dict):
             raise CampaignError(
@@ -440,15 +798,22 @@ class ChunkStore:
         return stored
 
     @staticmethod
-    def _read_context(path: Path, manifest: dict[str, Any]) -> dict[str, FloatArray]:
-        file = path / CONTEXT_NAME
+    def _load(file: Path, expected: dict[str, ArraySpec]) -> dict[str, np.ndarray]:
         try:
-            with np.load(file, allow_pickle=False) as data:
-                arrays = {name: np.asarray(data[name], dtype=np.float64) for name in data.files}
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is refused the same way
-            raise CampaignError(
-                f"resume: cannot read {file} ({type(exc).__name__})", reason=errors.ANOTHER_OUT
-            ) from None
+            return load_arrays(file, expected)
+        except StoreFileError as err:
+            raise CampaignError(f"resume: {file} {err}", reason=errors.ANOTHER_OUT) from None
+
+    @classmethod
+    def _read_context(
+        cls, path: Path, manifest: dict[str, Any], rebuilt: dict[str, FloatArray]
+    ) -> dict[str, FloatArray]:
+        """The stored context: the names of ``rebuilt``, float64, of their shapes."""
+        file = path / CONTEXT_NAME
+        expected: dict[str, ArraySpec] = {
+            name: (np.dtype(np.float64), arr.shape) for name, arr in rebuilt.items()
+        }
+        arrays = cls._load(file, expected)
         if _sha256(arrays) != manifest.get("context_sha256"):
             raise CampaignError(
                 f"resume: {file} does not match {MANIFEST_NAME} (corrupt?)",
@@ -456,40 +821,73 @@ class ChunkStore:
             )
         return arrays
 
-    @staticmethod
+    @classmethod
     def _read_updates(
-        path: Path, manifest: dict[str, Any], wanted: bool
-    ) -> tuple[bytes | None, tuple[Any, ...]]:
-        """The stored guidance updates (checked against the manifest's SHA-256 before loading)."""
+        cls, path: Path, manifest: dict[str, Any], rebuilt: StoredUpdates | None
+    ) -> StoredUpdates | None:
+        """The stored guidance updates as data, or ``None`` for a campaign without.
+
+        The layout is read first and must list the rebuilt updates' own arrays; each array
+        is then read only if its name, dtype and shape are the rebuilt one's.
+        """
         digest = manifest.get("updates_sha256")
         file = path / UPDATES_NAME
-        if digest is None:
-            if wanted:
+        if digest is None or rebuilt is None:
+            if digest is not None or rebuilt is not None:  # guidance is an identity key
                 raise CampaignError(
-                    f"resume: {path} holds no guidance updates ({UPDATES_NAME}; a store of an "
-                    "older zpm?)",
+                    f"resume: {path} does not hold this campaign's guidance updates",
                     reason=errors.ANOTHER_OUT,
                 )
-            return None, ()
+            return None
+        text = cls._load_layout(file)
         try:
-            data = file.read_bytes()
-        except OSError as exc:
+            layout = json.loads(text)
+        except (ValueError, RecursionError) as exc:
             raise CampaignError(
-                f"resume: cannot read {file} ({type(exc).__name__})", reason=errors.ANOTHER_OUT
+                f"resume: {file} array {LAYOUT_ARRAY!r} is not JSON ({type(exc).__name__})",
+                reason=errors.ANOTHER_OUT,
             ) from None
-        if hashlib.sha256(data).hexdigest() != digest:
+        ok = isinstance(layout, list) and all(
+            isinstance(e, list) and len(e) == 3 and all(isinstance(x, str) for x in e[:2])
+            for e in layout
+        )
+        if not ok:
+            raise CampaignError(
+                f"resume: {file} array {LAYOUT_ARRAY!r} is not a layout of guidance updates",
+                reason=errors.ANOTHER_OUT,
+            )
+        differs = _layout_difference(layout, rebuilt.layout)
+        if differs is not None:
+            raise CampaignError(
+                f"resume: {differs} differs from the stored campaign (its type, structure "
+                "or flags); rerun with the stored settings",
+                reason=errors.SETTINGS_DIFFER,
+            )
+        arrays = cls._load(file, {LAYOUT_ARRAY: ("U", ()), **rebuilt.specs()})
+        del arrays[LAYOUT_ARRAY]
+        stored_flat = StoredUpdates(layout, arrays)
+        if stored_flat.digest() != digest:
             raise CampaignError(
                 f"resume: {file} does not match {MANIFEST_NAME} (corrupt?)",
                 reason=errors.ANOTHER_OUT,
             )
-        # The store is this campaign's own output, written by zpm and checked against
-        # its manifest above; it is trusted as the code that reads it.
-        updates = pickle.loads(data)  # noqa: S301
-        if not isinstance(updates, tuple):
+        return stored_flat
+
+    @staticmethod
+    def _load_layout(file: Path) -> str:
+        """The layout text of ``file`` (its other arrays are read once the layout matches)."""
+        try:
+            with zipfile.ZipFile(file) as zf:
+                if f"{LAYOUT_ARRAY}.npy" not in zf.namelist():
+                    raise StoreFileError(f"has no array {LAYOUT_ARRAY!r}")
+                arr = _read_member(zf, LAYOUT_ARRAY, ("U", ()))
+        except StoreFileError as err:
+            raise CampaignError(f"resume: {file} {err}", reason=errors.ANOTHER_OUT) from None
+        except Exception as exc:  # noqa: BLE001 - a damaged zip: one line, no traceback
             raise CampaignError(
-                f"resume: {file} holds no guidance updates", reason=errors.ANOTHER_OUT
-            )
-        return data, updates
+                f"resume: {file} cannot be read ({type(exc).__name__})", reason=errors.ANOTHER_OUT
+            ) from None
+        return str(arr[()])
 
     def context(self, ctx: CampaignContext) -> CampaignContext:
         """``ctx`` flown with this store's numbers and updates (the first run's, when resuming)."""
@@ -503,10 +901,15 @@ class ChunkStore:
         self.root.mkdir(parents=True, exist_ok=True)
         if not (self.root / MANIFEST_NAME).exists():
             arrays = self.arrays
-            atomic_write(self.root / CONTEXT_NAME, lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]
-            data = self._updates_bytes
-            if data is not None:
-                atomic_write(self.root / UPDATES_NAME, lambda f: f.write(data))
+            atomic_write(
+                self.root / CONTEXT_NAME, lambda f: np.savez(f, allow_pickle=False, **arrays)
+            )
+            flat = self._stored_updates
+            if flat is not None:
+                named = {LAYOUT_ARRAY: np.array(_layout_text(flat.layout)), **flat.arrays}
+                atomic_write(
+                    self.root / UPDATES_NAME, lambda f: np.savez(f, allow_pickle=False, **named)
+                )
             text = json.dumps(self.manifest, indent=2) + "\n"
             atomic_write(self.root / MANIFEST_NAME, lambda f: f.write(text), text=True)
 
@@ -523,7 +926,9 @@ class ChunkStore:
         if not np.array_equal(arrays["index"], np.arange(start, stop, dtype=np.float64)):
             raise ValueError(f"chunk {start}-{stop}: index column does not match its range")
         named: dict[str, Any] = {**arrays, CHUNK_IDENTITY: np.array(self.identity)}
-        atomic_write(self.root / chunk_name(start, stop), lambda f: np.savez(f, **named))
+        atomic_write(
+            self.root / chunk_name(start, stop), lambda f: np.savez(f, allow_pickle=False, **named)
+        )
 
     def read_chunk(self, start: int, stop: int) -> dict[str, FloatArray] | None:
         """The chunk's columns, or ``None`` if its file is missing, partial, corrupt or foreign.
@@ -532,21 +937,17 @@ class ChunkStore:
         """
         file = self.root / chunk_name(start, stop)
         n = stop - start
+        expected: dict[str, ArraySpec] = {name: (np.dtype(np.float64), (n,)) for name in COLUMNS}
+        expected[CHUNK_IDENTITY] = ("U", ())
         try:
-            with np.load(file, allow_pickle=False) as data:
-                if set(data.files) != {*COLUMNS, CHUNK_IDENTITY}:
-                    return None
-                if str(data[CHUNK_IDENTITY]) != self.identity:
-                    return None
-                cols = {name: np.asarray(data[name]) for name in COLUMNS}
-        except Exception:  # noqa: BLE001 - any unreadable file is simply not finished
+            data = load_arrays(file, expected)
+        except StoreFileError:  # any unreadable file is simply not finished
             return None
-        for arr in cols.values():
-            if arr.dtype != np.float64 or arr.shape != (n,):
-                return None
-        if not np.array_equal(cols["index"], np.arange(start, stop, dtype=np.float64)):
+        if str(data.pop(CHUNK_IDENTITY)[()]) != self.identity:
             return None
-        return cols
+        if not np.array_equal(data["index"], np.arange(start, stop, dtype=np.float64)):
+            return None
+        return data
 
     def _listed(self) -> list[tuple[int, int]]:
         if not self.root.is_dir():
@@ -650,9 +1051,13 @@ REPLACED_PREFIX = ".zpm-replaced-"
 
 
 def is_store_entry(name: str) -> bool:
-    """Whether ``name`` is a file a campaign store writes (chunks, manifest, scratch files)."""
+    """Whether ``name`` is a file a campaign store writes (chunks, manifest, scratch files).
+
+    The pickled updates of an older zpm's store (:data:`LEGACY_UPDATES_NAME`) count: such a
+    store may be replaced (it is never resumed, :meth:`ChunkStore.open`).
+    """
     return (
-        name in (MANIFEST_NAME, CONTEXT_NAME, UPDATES_NAME)
+        name in (MANIFEST_NAME, CONTEXT_NAME, UPDATES_NAME, LEGACY_UPDATES_NAME)
         or _CHUNK_RE.match(name) is not None
         or (name.startswith(".") and name.endswith(".tmp"))
     )
