@@ -12,6 +12,7 @@ appears.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import io
 import json
@@ -40,11 +41,13 @@ from zpm.campaign.store import (
     UPDATES_NAME,
     ChunkStore,
     StoredUpdates,
+    atomic_write,
     chunk_name,
     first_difference,
     flatten_updates,
     substitute_updates,
 )
+from zpm.outputs import WriteError
 
 
 class _Payload:
@@ -352,6 +355,62 @@ def test_crafted_stores_are_refused_on_the_command_line(tmp_path: Path) -> None:
     assert again.returncode == 0, again.stderr
     assert not (old / "store" / LEGACY_UPDATES_NAME).exists()
     assert not marker.exists()
+
+
+# ---------------------------------------------------------------------------
+# writes that fail name their file
+
+
+def test_a_full_disk_names_the_file_and_leaves_no_temporary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from zpm.report import files
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    target = tmp_path / "chunk.npz"
+    with pytest.raises(WriteError) as err:
+        atomic_write(target, lambda f: f.write(b"x" * 100))
+    assert str(err.value) == f"cannot write {target}: No space left on device"
+    assert err.value.errno == errno.ENOSPC and err.value.path == target
+    with pytest.raises(OSError, match=r"^cannot write .*report\.md: No space left on device$"):
+        files.atomic_write_text(tmp_path / "report.md", "text")
+    assert list(tmp_path.iterdir()) == []  # no temporary left behind
+
+
+def test_a_full_disk_in_a_campaign_is_one_line_on_the_command_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from test_cli import assert_clean_stderr
+
+    from zpm import cli
+    from zpm.campaign import store
+
+    real = store.atomic_write
+
+    def full_disk(path: Path, write: Any, text: bool = False) -> None:
+        if Path(path).name.startswith("chunk-"):
+
+            def fail(f: Any) -> None:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+            return real(path, fail, text)
+        return real(path, write, text)
+
+    monkeypatch.setattr(store, "atomic_write", full_disk)
+    out = tmp_path / "c"
+    code = cli.run(["campaign", ISS12, "--factor", "attitude", "--samples", "5", "--workers",
+                    "1", "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert_clean_stderr(err)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert lines[-1] == (
+        f"zpm: error: cannot write {out / 'store' / chunk_name(0, 5)}: No space left on device"
+    )
+    assert not list((out / "store").glob(".*.tmp"))
 
 
 def test_campaigns_resume_from_the_new_store(iss12: Any, nominal12_z: Any, tmp_path: Path) -> None:

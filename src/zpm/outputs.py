@@ -17,12 +17,25 @@ from pathlib import Path
 from zpm import errors
 from zpm.locking import output_lock
 
-__all__ = ["OutputError", "output_dir", "refuse_existing"]
+__all__ = ["OutputError", "WriteError", "output_dir", "refuse_existing"]
 
 
 class OutputError(errors.ReasonedError, ValueError):
     """An output directory that cannot be used, or results that exist (``reason``:
     ``errors.EXISTS``, ``errors.ANOTHER_OUT``)."""
+
+
+class WriteError(OSError):
+    """A file that could not be written (a full disk, no permission, ...), in one line:
+    ``cannot write PATH: CAUSE``.  ``errno`` is the cause's, ``path`` the file's."""
+
+    def __init__(self, path: str | os.PathLike[str], cause: OSError) -> None:
+        what = cause.strerror or str(cause) or type(cause).__name__
+        super().__init__(cause.errno, f"cannot write {os.fspath(path)}: {what}")
+        self.path = Path(path)
+
+    def __str__(self) -> str:
+        return str(self.strerror)
 
 
 def refuse_existing(paths: Sequence[Path], replace: bool) -> None:

@@ -14,7 +14,8 @@ which never matches the chunk pattern), flushed and fsync'ed, then
 ``os.replace``'d onto its name and the directory fsync'ed.  A process killed
 at any point therefore leaves either a complete chunk or none; a file that
 still fails to load (a truncated copy, a disk error) is treated as not
-finished, deleted and recomputed.
+finished, deleted and recomputed.  A write that fails (a full disk) raises
+:class:`zpm.outputs.WriteError` naming the file.
 
 **A store holds data, never code.**  Anyone who can write ``out_dir`` can rewrite
 every file here, the manifest and its SHA-256 fingerprints included, so nothing read
@@ -87,6 +88,7 @@ from zpm import __version__, errors
 from zpm.campaign.evaluate import COLUMNS, CampaignContext
 from zpm.campaign.perturbations import CampaignError
 from zpm.control import Commands
+from zpm.outputs import WriteError
 from zpm.simulate import Target
 from zpm.types import FloatArray
 
@@ -618,11 +620,17 @@ def atomic_write(path: Path, write: Any, text: bool = False) -> None:
     """Write ``path`` atomically: ``write(fileobj)`` into a temp file, fsync, replace.
 
     ``text``: the file object is a UTF-8 text stream (``\n`` line ends), else binary.
+    An :class:`OSError` (a full disk, ...) becomes :class:`zpm.outputs.WriteError`,
+    ``cannot write PATH: CAUSE``; the temporary file is removed.
     """
     path = Path(path)
     tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
-    # os.open with 0o666 honours the umask (mkstemp would force 0o600).
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    try:
+        # os.open with 0o666 honours the umask (mkstemp would force 0o600).
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+        fd = os.open(tmp, flags, 0o666)
+    except OSError as err:
+        raise WriteError(path, err) from err
     try:
         f: IO[Any]
         if text:
@@ -634,11 +642,12 @@ def atomic_write(path: Path, write: Any, text: bool = False) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        try:
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
             os.unlink(tmp)
-        except FileNotFoundError:
-            pass
+        if isinstance(exc, OSError) and not isinstance(exc, WriteError):
+            # ENOSPC and the like name no file: say which one could not be written
+            raise WriteError(path, exc) from exc
         raise
     _fsync_dir(path.parent)
 

@@ -3,7 +3,8 @@
 Every writer goes through a temporary file in the destination directory and
 :func:`os.replace` (atomic on POSIX and Windows for paths on one file
 system), so an error or an interrupt part-way leaves the previous content
-(or nothing) in place.
+(or nothing) in place.  A write that fails (a full disk, ...) raises
+:class:`zpm.outputs.WriteError`, naming the file.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
+
+from zpm.outputs import WriteError
 
 __all__ = [
     "atomic_write_bytes",
@@ -28,10 +31,17 @@ _FILE_MODE = 0o644  # mkstemp creates 0600; results are ordinary readable files
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (creating parent directories); returns the path."""
+    """Write ``data`` to ``path`` atomically (creating parent directories); returns the path.
+
+    An :class:`OSError` (a full disk, ...) becomes :class:`zpm.outputs.WriteError`,
+    ``cannot write PATH: CAUSE``; the temporary file is removed.
+    """
     target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    except OSError as err:
+        raise WriteError(target, err) from err
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -39,9 +49,11 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
             os.fsync(fh.fileno())
         os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):  # ENOSPC and the like name no file: say which one
+            raise WriteError(target, exc) from exc
         raise
     return target
 
