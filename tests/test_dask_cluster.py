@@ -173,3 +173,61 @@ def test_campaign_on_dask_scheduler_and_workers(
     )
     for name in COLUMNS:
         assert np.array_equal(again.columns[name], reference[name], equal_nan=True), name
+
+
+# ---------------------------------------------------------------------------
+# a lost worker is not a lost scheduler
+
+
+class _Client:
+    """What :func:`lost_executor` reads of a ``distributed.Client``."""
+
+    def __init__(self, status: str) -> None:
+        self.status = status
+        self.scheduler = type("Rpc", (), {"address": "tcp://10.0.0.1:8786"})()
+
+
+def test_lost_workers_and_lost_schedulers_are_told_apart() -> None:
+    from distributed.client import FutureCancelledError
+    from distributed.scheduler import KilledWorker
+
+    from zpm import errors
+    from zpm.campaign.executors import SCHEDULER_LOST_REASON, lost_executor
+
+    worker = type("WorkerState", (), {"address": "tcp://10.0.0.2:40000"})()
+    killed = lost_executor(_Client("running"), KilledWorker("task-1", worker, 3), (50, 100))
+    assert str(killed).startswith("executor: samples 50..99: the Dask workers running them died")
+    assert "KilledWorker: 4 in a row" in str(killed) and killed.reason == errors.RESUME
+
+    data = lost_executor(_Client("running"), FutureCancelledError("k", "already forgotten"))
+    assert str(data).startswith("executor: a Dask worker of tcp://10.0.0.1:8786 died")
+    assert "already forgotten" in str(data) and data.reason == errors.RESUME
+
+    for exc, status in (
+        (FutureCancelledError("k", SCHEDULER_LOST_REASON), "running"),
+        (FutureCancelledError("k", "already forgotten"), "connecting"),
+        (OSError("Timed out"), "running"),
+    ):
+        lost = lost_executor(_Client(status), exc)
+        assert str(lost).startswith("executor: lost the connection to tcp://10.0.0.1:8786")
+        assert lost.reason == errors.CLUSTER_BACK
+
+
+def test_a_killed_worker_is_reported_as_a_lost_worker(ctx: CampaignContext) -> None:
+    """The only worker of a local cluster is killed mid-campaign: the context scattered to
+    it is lost with it (distributed cancels the tasks), which is not a lost scheduler."""
+    from zpm.campaign.executors import ExecutorError, dask_client, quiet_dask_logs, run_dask
+    from zpm.campaign.runner import _evaluate_chunk
+
+    chunks = [(i, i + 1) for i in range(200)]
+    with quiet_dask_logs(), dask_client(None, 1, STARTUP_TIMEOUT_S) as (client, _):
+        stream = run_dask(_evaluate_chunk, client, ctx, chunks)
+        start, stop, _ = next(stream)
+        assert (start, stop) in chunks
+        (pid,) = client.run(os.getpid).values()
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(ExecutorError, match=r"^executor: a Dask worker of .* died") as err:
+            for _ in stream:
+                pass
+        stream.close()
+    assert "lost the connection" not in str(err.value)

@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import random
 import shutil
 import signal
 import subprocess
@@ -479,8 +480,12 @@ def _peer(answer: bytes | None) -> tuple[str, Callable[[], None]]:
 
 @pytest.mark.parametrize(
     ("answer", "expected"),
-    [(None, "cannot reach"), (b"HTTP/1.1 400 Bad Request\r\n\r\n" * 8, "does not answer as")],
-    ids=["silent", "not-dask"],
+    [
+        (None, "cannot reach"),
+        (b"HTTP/1.1 400 Bad Request\r\n\r\n" * 8, "does not answer as"),
+        (random.Random(17).randbytes(4096), "does not answer as"),
+    ],
+    ids=["silent", "not-dask", "random-bytes"],
 )
 def test_a_scheduler_that_does_not_speak_dask_is_refused_in_time(
     tmp_path: Path, answer: bytes | None, expected: str
@@ -497,6 +502,27 @@ def test_a_scheduler_that_does_not_speak_dask_is_refused_in_time(
     assert f"scheduler: {expected}" in assert_one_line_error(proc, 2).replace(address + " ", "")
     assert elapsed < 30
     assert not (tmp_path / "c").exists()
+
+
+def test_a_peer_sending_random_bytes_is_not_a_dask_scheduler() -> None:
+    """Random bytes read as a frame length fail as MemoryError or ValueError ("Maximum
+    allowed dimension exceeded"), or the peer closes: each is the same one-line answer."""
+    from zpm.campaign.executors import _probe_scheduler
+    from zpm.campaign.perturbations import CampaignError
+
+    for seed in range(8):
+        address, stop = _peer(random.Random(seed).randbytes(4096))
+        try:
+            with pytest.raises(CampaignError) as err:
+                _probe_scheduler(address, 5.0)
+        finally:
+            stop()
+        msg = str(err.value)
+        assert msg.startswith(f"scheduler: {address} does not answer as a Dask scheduler ("), msg
+        assert msg.endswith("); check the address and port") and "\n" not in msg
+    for typo in ("tcp://host", "foo://host:1", "tcp://host:x"):
+        with pytest.raises(CampaignError, match=r"^scheduler: '.*' is not a scheduler address"):
+            _probe_scheduler(typo, 1.0)
 
 
 def test_a_lost_scheduler_is_one_line_and_exit_1(tmp_path: Path) -> None:

@@ -208,12 +208,27 @@ def _probe_scheduler(scheduler: str, timeout_s: float) -> None:
     ``distributed.Client`` bounds the TCP connect by its timeout but not the handshake
     that follows: a peer that accepts and never speaks blocks it for ever, and a service
     that is not Dask answers with bytes read as a frame length (a MemoryError of
-    exbibytes).  One connection through ``distributed.comm.connect`` under an asyncio
-    deadline settles both before the client is made.
+    exbibytes, or a ValueError "Maximum allowed dimension exceeded").  The address is
+    parsed first (a malformed one is the caller's typo); then one connection through
+    ``distributed.comm.connect`` under an asyncio deadline settles both before the client
+    is made: whatever else goes wrong in it is a peer that is not a Dask scheduler.
     """
     import asyncio
 
-    from distributed.comm import connect
+    from distributed.comm import CommClosedError, connect
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, location = parse_address(scheduler)
+        get_backend(scheme)  # an unknown scheme
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location)
+    except ValueError as exc:
+        raise CampaignError(
+            f"scheduler: {scheduler!r} is not a scheduler address ({exc}); give one such as "
+            "tcp://HOST:8786"
+        ) from None
 
     async def probe() -> None:
         comm = await asyncio.wait_for(connect(scheduler, timeout=timeout_s), timeout_s)
@@ -221,14 +236,17 @@ def _probe_scheduler(scheduler: str, timeout_s: float) -> None:
 
     try:
         asyncio.run(probe())
+    except CommClosedError as exc:  # connected, then closed by the peer during the handshake
+        raise CampaignError(
+            f"scheduler: {scheduler} does not answer as a Dask scheduler (it closed the "
+            f"connection: {type(exc).__name__}); check the address and port"
+        ) from None
     except (OSError, TimeoutError) as exc:
         raise CampaignError(
             f"scheduler: cannot reach {scheduler} within {timeout_s:g} s ({type(exc).__name__}); "
             "start one with `dask scheduler`",
             reason=errors.LOCAL_CLUSTER,
         ) from None
-    except ValueError as exc:  # a malformed address
-        raise CampaignError(f"scheduler: {exc}; give an address such as tcp://HOST:8786") from None
     except Exception as exc:  # noqa: BLE001 - whatever a foreign protocol makes the reader raise
         raise CampaignError(
             f"scheduler: {scheduler} does not answer as a Dask scheduler "
@@ -267,11 +285,44 @@ class ExecutorError(ReasonedError, RuntimeError):
     """
 
 
-def _lost_scheduler(client: Any, exc: BaseException) -> ExecutorError:
+#: What a FutureCancelledError says when the client lost its scheduler (distributed's own
+#: reason string; any other reason, e.g. "already forgotten", comes from the cluster).
+SCHEDULER_LOST_REASON = "scheduler-connection-lost"
+
+
+def lost_executor(client: Any, exc: BaseException, chunk: Chunk | None = None) -> ExecutorError:
+    """The campaign's error for ``exc``, raised while a Dask cluster ran ``chunk``: a lost
+    scheduler, a worker that died under its task, or data lost with a dead worker.
+
+    * ``KilledWorker``: the chunk's task killed every worker that ran it (out of memory?);
+    * a cancelled future whose reason is not the lost scheduler connection, while the
+      client still talks to its scheduler: a worker died and took the data the task
+      needed (the context, scattered to the workers) with it;
+    * anything else (closed comms, timeouts, the connection-lost cancellations): the
+      scheduler was lost.
+    """
+    from distributed import KilledWorker
+
     where = getattr(getattr(client, "scheduler", None), "address", None) or "the Dask scheduler"
+    name = type(exc).__name__
+    samples = "" if chunk is None else f" samples {chunk[0]}..{chunk[1] - 1}:"
+    if isinstance(exc, KilledWorker):
+        return ExecutorError(
+            f"executor:{samples} the Dask workers running them died ({name}: "
+            f"{exc.allowed_failures + 1} in a row; out of memory? see the workers' logs); the "
+            "finished chunks are stored",
+            reason=errors.RESUME,
+        )
+    reason = getattr(exc, "reason", None)
+    connected = getattr(client, "status", None) == "running"
+    if isinstance(exc, CancelledError) and reason != SCHEDULER_LOST_REASON and connected:
+        return ExecutorError(
+            f"executor: a Dask worker of {where} died and its data was lost with it ({name}: "
+            f"{reason or 'cancelled'}); the finished chunks are stored",
+            reason=errors.RESUME,
+        )
     return ExecutorError(
-        f"executor: lost the connection to {where} ({type(exc).__name__}); the finished "
-        "chunks are stored",
+        f"executor: lost the connection to {where} ({name}); the finished chunks are stored",
         reason=errors.CLUSTER_BACK,
     )
 
@@ -284,8 +335,15 @@ def run_dask(
     import distributed
 
     # What a lost scheduler raises: closed comms (OSError), timeouts, and the
-    # FutureCancelledError (a concurrent.futures.CancelledError) of every pending task.
-    lost = (OSError, TimeoutError, CancelledError, asyncio.CancelledError)
+    # FutureCancelledError (a concurrent.futures.CancelledError) of every pending task;
+    # what a lost worker raises: KilledWorker, or a FutureCancelledError of lost data.
+    lost = (
+        OSError,
+        TimeoutError,
+        CancelledError,
+        asyncio.CancelledError,
+        distributed.KilledWorker,
+    )
     try:
         ctx_future = client.scatter(ctx, broadcast=True)
         # pure=False: random task keys, so two campaigns on one scheduler never share results.
@@ -294,14 +352,14 @@ def run_dask(
             for start, stop in chunks
         }
     except lost as exc:
-        raise _lost_scheduler(client, exc) from None
+        raise lost_executor(client, exc) from None
     try:
         for fut in distributed.as_completed(list(futures)):
             start, stop = futures.pop(fut)
             try:
                 cols = fut.result()
             except lost as exc:
-                raise _lost_scheduler(client, exc) from None
+                raise lost_executor(client, exc, (start, stop)) from None
             fut.release()
             yield start, stop, cols
     finally:
