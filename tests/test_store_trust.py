@@ -41,10 +41,12 @@ from zpm.campaign.store import (
     UPDATES_NAME,
     ChunkStore,
     StoredUpdates,
+    StoreFileError,
     atomic_write,
     chunk_name,
     first_difference,
     flatten_updates,
+    load_arrays,
     substitute_updates,
 )
 from zpm.outputs import WriteError
@@ -278,6 +280,38 @@ def test_the_store_holds_no_pickle(noc: CampaignContext, tmp_path: Path) -> None
                     header = zf.open(member).read(256)
                     assert b"'O'" not in header and b"|O" not in header, (file, member)
             _members(file)  # loads without allow_pickle
+
+
+def test_the_checked_reader_reads_exactly_what_numpy_wrote(tmp_path: Path) -> None:
+    arrays = {
+        "f": np.asfortranarray(np.arange(12.0).reshape(3, 4)),
+        "text": np.array("héllo"),
+        "x": np.array(3.5),
+        "i": np.arange(5, dtype=np.int32),
+    }
+    file = tmp_path / "a.npz"
+    np.savez(file, allow_pickle=False, **arrays)
+    specs = {k: (v.dtype, v.shape) for k, v in arrays.items()}
+    got = load_arrays(file, {**specs, "text": ("U", ())})
+    for name, arr in arrays.items():
+        assert got[name].dtype == arr.dtype and np.array_equal(got[name], arr), name
+        assert got[name].flags.writeable and got[name].flags.owndata, name
+    assert got["f"].flags.f_contiguous
+
+    whole = file.read_bytes()
+    with zipfile.ZipFile(file) as zf:
+        header = zf.read("i.npy")[:-4]  # one int32 short
+    with zipfile.ZipFile(file, "w") as zf:
+        zf.writestr("i.npy", header)
+    with pytest.raises(StoreFileError, match=r"^array 'i' is truncated$"):
+        load_arrays(file, {"i": specs["i"]})
+    with zipfile.ZipFile(file, "w") as zf:
+        zf.writestr("notes.txt", "x")
+    with pytest.raises(StoreFileError, match=r"^holds 'notes.txt', which is not one NumPy array"):
+        load_arrays(file, {})
+    file.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(StoreFileError, match=r"^cannot be read \(BadZipFile\)$"):
+        load_arrays(file, specs)
 
 
 # ---------------------------------------------------------------------------

@@ -226,26 +226,29 @@ def _dtype_matches(found: np.dtype[Any], wanted: np.dtype[Any] | str) -> bool:
 
 def _read_member(zf: zipfile.ZipFile, name: str, wanted: ArraySpec) -> np.ndarray:
     dtype, shape = wanted
-    member = f"{name}.npy"
-    with zf.open(member) as fp:  # the header only: nothing is allocated for a wrong array
+    with zf.open(f"{name}.npy") as fp:
+        # the header first: nothing is allocated, nothing unpickled, for a wrong array
         version = npy_format.read_magic(fp)
         if version == (1, 0):
-            found_shape, _, found = npy_format.read_array_header_1_0(fp)
+            found_shape, fortran, found = npy_format.read_array_header_1_0(fp)
         elif version == (2, 0):
-            found_shape, _, found = npy_format.read_array_header_2_0(fp)
+            found_shape, fortran, found = npy_format.read_array_header_2_0(fp)
         else:
             raise StoreFileError(f"array {name!r} has an unknown format version {version}")
-    if found.hasobject:
-        raise StoreFileError(f"array {name!r} holds Python objects, not numbers")
-    if not _dtype_matches(found, dtype):
-        raise StoreFileError(f"array {name!r} is {found}, expected {dtype}")
-    if tuple(found_shape) != tuple(shape):
-        raise StoreFileError(f"array {name!r} has shape {found_shape}, expected {tuple(shape)}")
-    with zf.open(member) as fp:
-        arr = npy_format.read_array(fp, allow_pickle=False)
-    if arr.dtype != found or arr.shape != tuple(shape):  # pragma: no cover - read_array's own
-        raise StoreFileError(f"array {name!r} does not match its header")
-    return np.asarray(arr)
+        if found.hasobject:
+            raise StoreFileError(f"array {name!r} holds Python objects, not numbers")
+        if not _dtype_matches(found, dtype):
+            raise StoreFileError(f"array {name!r} is {found}, expected {dtype}")
+        if tuple(found_shape) != tuple(shape):
+            raise StoreFileError(f"array {name!r} has shape {found_shape}, expected {tuple(shape)}")
+        # then its bytes, as numpy's own reader takes them for an array without objects
+        # (read_array would parse the header a second time: 30 % of a chunk's read)
+        size = math.prod(found_shape) * found.itemsize
+        data = fp.read(size)
+    if len(data) != size:
+        raise StoreFileError(f"array {name!r} is truncated")
+    flat = np.frombuffer(data, dtype=found)
+    return flat.reshape(found_shape, order="F" if fortran else "C").copy(order="K")
 
 
 def load_arrays(file: Path, expected: dict[str, ArraySpec]) -> dict[str, np.ndarray]:
