@@ -11,6 +11,7 @@ import contextlib
 import dataclasses
 import json
 import os
+import random
 import shutil
 import signal
 import subprocess
@@ -84,7 +85,7 @@ def csv_files(root: Path) -> dict[str, bytes]:
 # kill and resume of guided runs
 
 
-@pytest.mark.parametrize("guidance", ["noc", "bounded"])
+@pytest.mark.parametrize("guidance", ["noc", "mpc", "bounded"])
 def test_guided_campaign_killed_and_resumed_is_bit_identical(tmp_path: Path, guidance: str) -> None:
     args = ("campaign", ISS12, "--factor", "attitude", "--guidance", guidance, "--samples", "40")
     out = tmp_path / guidance
@@ -479,8 +480,12 @@ def _peer(answer: bytes | None) -> tuple[str, Callable[[], None]]:
 
 @pytest.mark.parametrize(
     ("answer", "expected"),
-    [(None, "cannot reach"), (b"HTTP/1.1 400 Bad Request\r\n\r\n" * 8, "does not answer as")],
-    ids=["silent", "not-dask"],
+    [
+        (None, "cannot reach"),
+        (b"HTTP/1.1 400 Bad Request\r\n\r\n" * 8, "does not answer as"),
+        (random.Random(17).randbytes(4096), "does not answer as"),
+    ],
+    ids=["silent", "not-dask", "random-bytes"],
 )
 def test_a_scheduler_that_does_not_speak_dask_is_refused_in_time(
     tmp_path: Path, answer: bytes | None, expected: str
@@ -497,6 +502,27 @@ def test_a_scheduler_that_does_not_speak_dask_is_refused_in_time(
     assert f"scheduler: {expected}" in assert_one_line_error(proc, 2).replace(address + " ", "")
     assert elapsed < 30
     assert not (tmp_path / "c").exists()
+
+
+def test_a_peer_sending_random_bytes_is_not_a_dask_scheduler() -> None:
+    """Random bytes read as a frame length fail as MemoryError or ValueError ("Maximum
+    allowed dimension exceeded"), or the peer closes: each is the same one-line answer."""
+    from zpm.campaign.executors import _probe_scheduler
+    from zpm.campaign.perturbations import CampaignError
+
+    for seed in range(8):
+        address, stop = _peer(random.Random(seed).randbytes(4096))
+        try:
+            with pytest.raises(CampaignError) as err:
+                _probe_scheduler(address, 5.0)
+        finally:
+            stop()
+        msg = str(err.value)
+        assert msg.startswith(f"scheduler: {address} does not answer as a Dask scheduler ("), msg
+        assert msg.endswith("); check the address and port") and "\n" not in msg
+    for typo in ("tcp://host", "foo://host:1", "tcp://host:x"):
+        with pytest.raises(CampaignError, match=r"^scheduler: '.*' is not a scheduler address"):
+            _probe_scheduler(typo, 1.0)
 
 
 def test_a_lost_scheduler_is_one_line_and_exit_1(tmp_path: Path) -> None:
@@ -615,10 +641,11 @@ def test_an_absurd_campaign_is_refused_unless_forced(
     check_budget(999_999_999, "reopt", 6, 2, 5000, force=True)  # --force accepts it
 
 
-def test_a_store_keeps_and_restores_any_picklable_updates(
+def test_a_store_keeps_and_restores_the_numbers_of_any_plain_updates(
     iss12: Any, nominal12_z: Any, tmp_path: Path
 ) -> None:
-    """A guidance mode whose updates carry their own data: stored, compared, restored."""
+    """A guidance mode whose updates carry their own data: its numbers stored, compared and
+    flown; the objects themselves are rebuilt (never read from the store)."""
     from zpm.campaign.perturbations import CampaignError
     from zpm.campaign.runner import build_context
 
@@ -634,8 +661,9 @@ def test_a_store_keeps_and_restores_any_picklable_updates(
                             resume=True)  # fmt: skip
     flown = again.context(ctx).updates
     assert [type(u) for u in flown] == [_SolvingUpdate, _SolvingUpdate]
-    for got, want in zip(flown, first, strict=True):
+    for got, want, new in zip(flown, first, rebuilt, strict=True):
         assert got.time_s == want.time_s and np.array_equal(got.weights, want.weights)
+        assert got is not new and np.array_equal(new.weights, want.weights * (1 + 1e-12))
 
     other = (first[0], dataclasses.replace(first[1], weights=3 * w))
     with pytest.raises(CampaignError, match=r"^resume: update1\.weights differs"):
