@@ -140,8 +140,8 @@ def test_every_library_error_derives_from_zpm_error_and_a_builtin() -> None:
         cls = getattr(importlib.import_module(module), name)
         assert issubclass(cls, zpm.ZpmError), f"{module}.{name}"
         if cls not in (zpm.ZpmError, errors.ReasonedError):
-            # callers that catch ValueError / RuntimeError keep working
-            assert issubclass(cls, ValueError | RuntimeError), f"{module}.{name}"
+            # callers that catch ValueError / RuntimeError (OSError: a failed write) keep working
+            assert issubclass(cls, ValueError | RuntimeError | OSError | TypeError), f"{module}.{name}"
 
 
 def test_every_exported_error_subclasses_zpm_error_and_is_where_it_is_defined() -> None:
@@ -151,7 +151,9 @@ def test_every_exported_error_subclasses_zpm_error_and_is_where_it_is_defined() 
     raised = {name for _, name in _error_classes()} - {"ReasonedError", "SolveFailure"}
     # every error class a public call can raise is exported (WeightCountError through
     # its base CorrectionError; SolveFailure comes from zpm.workflow, the commands' steps)
-    assert raised - {"WeightCountError"} <= set(exported)
+    # StoreFileError never leaves the store (it becomes a CampaignError naming the file);
+    # NotDataError is a zpm defect (a mode whose updates a store cannot hold), not input
+    assert raised - {"WeightCountError", "StoreFileError", "NotDataError"} <= set(exported)
     for name in exported:
         assert issubclass(getattr(zpm, name), zpm.ZpmError), name
     builtin = {
@@ -164,6 +166,7 @@ def test_every_exported_error_subclasses_zpm_error_and_is_where_it_is_defined() 
         "OutputLockedError": ValueError,
         "ConvergenceError": RuntimeError,
         "ExecutorError": RuntimeError,
+        "WriteError": OSError,
     }
     assert set(builtin) == set(exported) - {"ZpmError"}
     for name, base in builtin.items():

@@ -67,6 +67,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "ExecutorError": ("zpm.campaign.executors", "ExecutorError"),
     "OutputError": ("zpm.outputs", "OutputError"),
     "OutputLockedError": ("zpm.locking", "OutputLockedError"),
+    "WriteError": ("zpm.outputs", "WriteError"),
 }
 
 __all__ = [
@@ -100,6 +101,7 @@ __all__ = [
     "ExecutorError",
     "OutputError",
     "OutputLockedError",
+    "WriteError",
 ]
 
 if TYPE_CHECKING:
@@ -111,6 +113,7 @@ if TYPE_CHECKING:
     from zpm.dynamics import PlantModel
     from zpm.errors import ZpmError
     from zpm.locking import OutputLockedError
+    from zpm.outputs import WriteError
     from zpm.nominal.problem import solve
     from zpm.nominal.solution import NominalError, Solution
     from zpm.nominal.transcription import ConvergenceError

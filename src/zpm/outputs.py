@@ -25,7 +25,7 @@ class OutputError(errors.ReasonedError, ValueError):
     ``errors.EXISTS``, ``errors.ANOTHER_OUT``)."""
 
 
-class WriteError(OSError):
+class WriteError(errors.ZpmError, OSError):
     """A file that could not be written (a full disk, no permission, ...), in one line:
     ``cannot write PATH: CAUSE``.  ``errno`` is the cause's, ``path`` the file's."""
 

@@ -206,8 +206,9 @@ def with_context_arrays(
 # checked before its data is read
 
 
-class StoreFileError(Exception):
-    """What is wrong with one store file, in one line (the caller names the file)."""
+class StoreFileError(errors.ZpmError, ValueError):
+    """What is wrong with one store file, in one line (internal: the store turns it into a
+    :class:`CampaignError` naming the file)."""
 
 
 #: What :func:`load_arrays` expects of one array: its dtype (or, as a one-letter
@@ -289,8 +290,9 @@ def load_arrays(file: Path, expected: dict[str, ArraySpec]) -> dict[str, np.ndar
 # arrays are stored; None, bools, ints and strings are compared from the layout only.
 
 
-class NotDataError(TypeError):
-    """An update holds something that is not numbers, flags, text or plain containers."""
+class NotDataError(errors.ZpmError, TypeError):
+    """An update holds something that is not numbers, flags, text or plain containers
+    (internal: a guidance mode whose updates a store cannot hold is a zpm defect)."""
 
 
 @dataclasses.dataclass(frozen=True)
