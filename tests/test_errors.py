@@ -141,7 +141,8 @@ def test_every_library_error_derives_from_zpm_error_and_a_builtin() -> None:
         assert issubclass(cls, zpm.ZpmError), f"{module}.{name}"
         if cls not in (zpm.ZpmError, errors.ReasonedError):
             # callers that catch ValueError / RuntimeError (OSError: a failed write) keep working
-            assert issubclass(cls, ValueError | RuntimeError | OSError | TypeError), f"{module}.{name}"
+            builtin = ValueError | RuntimeError | OSError | TypeError
+            assert issubclass(cls, builtin), f"{module}.{name}"
 
 
 def test_every_exported_error_subclasses_zpm_error_and_is_where_it_is_defined() -> None:

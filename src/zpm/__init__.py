@@ -113,11 +113,10 @@ if TYPE_CHECKING:
     from zpm.dynamics import PlantModel
     from zpm.errors import ZpmError
     from zpm.locking import OutputLockedError
-    from zpm.outputs import WriteError
     from zpm.nominal.problem import solve
     from zpm.nominal.solution import NominalError, Solution
     from zpm.nominal.transcription import ConvergenceError
-    from zpm.outputs import OutputError
+    from zpm.outputs import OutputError, WriteError
     from zpm.report.results import Perturbation
     from zpm.scenario import BoundaryState, Scenario, ScenarioError
     from zpm.scenario import builtins as builtin_scenarios
