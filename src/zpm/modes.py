@@ -10,9 +10,10 @@ from __future__ import annotations
 #: ``open`` nominal commands only; ``noc`` / ``mpc`` the linear laws measured against
 #: the expected flight, their plans checked against the bound; ``bounded`` the
 #: bound-aware convex correction with model-error estimation; ``reopt`` warm-started
-#: re-optimisation (the benchmark); ``noc-thesis`` / ``mpc-thesis`` the thesis's exact
-#: laws (reference variants).
-GUIDANCE = ("open", "noc", "mpc", "bounded", "reopt", "noc-thesis", "mpc-thesis")
+#: re-optimisation (the benchmark); ``scp`` sequential convex re-planning about the
+#: latest plan, with the estimate in its dynamics and a hard cap below h_sat;
+#: ``noc-thesis`` / ``mpc-thesis`` the thesis's exact laws (reference variants).
+GUIDANCE = ("open", "noc", "mpc", "bounded", "reopt", "scp", "noc-thesis", "mpc-thesis")
 #: Modes that correct through a linear law, with the law each uses.
 LINEAR_LAWS = {"noc": "noc", "mpc": "mpc", "noc-thesis": "noc", "mpc-thesis": "mpc"}
 #: Modes that measure the error against the nominal itself and fly every plan.
@@ -24,6 +25,7 @@ LABELS = {
     "mpc": "MPC",
     "bounded": "bound-aware",
     "reopt": "re-optimisation",
+    "scp": "sequential convex",
     "noc-thesis": "NOC (thesis law)",
     "mpc-thesis": "MPC (thesis law)",
 }

@@ -238,7 +238,7 @@ def _guidance(
     command_interval: float,
     step_s: float = DEFAULT_BATCH_STEP_S,
 ) -> tuple[tuple[Any, ...], tuple[Any, ...] | None]:
-    """Batch updates (linear laws: precomputed gains; bounded: per-sample solves) or reopt."""
+    """Batch updates (linear laws: precomputed gains; bounded, scp: per-sample solves) or reopt."""
     if guidance not in GUIDANCE:
         raise CampaignError(
             f"guidance: unknown mode {guidance!r}; use one of {', '.join(GUIDANCE)}"
@@ -278,6 +278,20 @@ def _guidance(
         fallback.prepare(schedule)
         return (), (scenario, nominal, fallback, reference)
     updates: list[Any] = []
+    if guidance == "scp":  # per-sample re-planning, an iteration cap and no clock
+        from zpm.correction.scp import PlanMemory, ScpBatchUpdate, ScpPlanner
+
+        planner = ScpPlanner(nominal, scenario, time_budget_s=None)
+        planner.prepare(schedule)  # stored with the context: every worker flies these
+        memory = PlanMemory()
+        assert reference is not None
+        for i, (t_c, ref) in enumerate(zip(schedule, reference, strict=True)):
+            updates.append(
+                ScpBatchUpdate(
+                    float(t_c), planner, ref, times[times >= t_c - 1e-9], memory, first=i == 0
+                )
+            )
+        return tuple(updates), None
     if guidance == "bounded":
         bounded = BoundedCorrector(nominal, scenario)
         bounded.prepare(schedule)  # stored with the context: every worker flies these grids

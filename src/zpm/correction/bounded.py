@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import clarabel
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from zpm import attitude
 from zpm.correction import tpbvp
@@ -65,6 +65,8 @@ if TYPE_CHECKING:
 
 N_X = 9  # [δω, δh, δθ]
 N_U = 3  # δu
+
+IntArray = NDArray[np.int64]
 
 #: Default terminal weight ``P`` on the scaled reduced state (``P = p I``).  The plan
 #: trades the terminal error against effort and the bound: with the bound inactive and
@@ -132,6 +134,89 @@ class _Grid:
     a_mat: sp.csc_matrix  # constraints, Clarabel's A
     p_mat: sp.csc_matrix
     n_eq: int
+
+
+@dataclass(frozen=True)
+class CollocationPattern:
+    """Where the equality rows of (B1) sit: ``δx_0 = δx_c`` and the Radau IIA rows.
+
+    Variables are ordered ``[δx_0 … δx_{K−1} (9 each), δu_1 … δu_{K−1} (3 each), …]``
+    (no control at node 0).  Rows ``0..8`` fix ``δx_0``; row block ``g = 1..K−1``
+    (9 rows each, segment ``s = (g − 1) // p``, stage ``j = (g − 1) % p + 1``) is
+
+        Σ_l D_jl δx_{sp+l} − h_s (A_g δx_g + B_g δu_g) = h_s d_g.
+
+    The entries come in four groups in this order, so a caller can give the ``A`` and
+    ``B`` blocks new values on the same pattern (:mod:`zpm.correction.scp`): the
+    identity of the initial rows, the ``D`` entries, the ``A`` blocks (all 81 entries of
+    every node, row-major) and the ``B`` blocks (27, row-major).
+    """
+
+    k: int
+    order: int
+    segments: int
+    rows: IntArray
+    cols: IntArray
+    n_fixed: int  # entries of the initial rows and of D
+    n_rows: int  # 9 K
+
+    @property
+    def a_slice(self) -> slice:
+        return slice(self.n_fixed, self.n_fixed + (self.k - 1) * N_X * N_X)
+
+    @property
+    def b_slice(self) -> slice:
+        start = self.n_fixed + (self.k - 1) * N_X * N_X
+        return slice(start, start + (self.k - 1) * N_X * N_U)
+
+    def fixed_values(self, diff: FloatArray) -> FloatArray:
+        """Values of the initial rows and of the ``D`` entries."""
+        p, k = self.order, self.k
+        stage = (np.arange(1, k) - 1) % p + 1
+        d_vals = np.repeat(np.asarray(diff)[stage, :], N_X, axis=1).reshape(-1)
+        # (the D entries run node g, column l, component i)
+        return np.concatenate([np.ones(N_X), d_vals])
+
+    def block_values(self, hs: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+        """Values of the ``−h_s A_g`` and ``−h_s B_g`` entries, ``a`` (K, 9, 9), ``b`` (K, 9, 3)."""
+        h_node = np.repeat(np.asarray(hs, dtype=float), self.order)[:, None, None]
+        return np.concatenate(
+            [(-h_node * a[1:, :N_X, :N_X]).reshape(-1), (-h_node * b[1:, :N_X, :N_U]).reshape(-1)]
+        )
+
+    def values(self, hs: FloatArray, diff: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+        return np.concatenate([self.fixed_values(diff), self.block_values(hs, a, b)])
+
+
+def collocation_pattern(k: int, order: int, segments: int) -> CollocationPattern:
+    """The :class:`CollocationPattern` of ``K = segments · order + 1`` Radau nodes."""
+    p = int(order)
+    g = np.arange(1, k)  # collocation nodes
+    seg = (g - 1) // p
+    comp = np.arange(N_X)
+    row0 = N_X + N_X * (g - 1)  # first row of node g's block
+    # D: node g, column l = 0..p, component i → row row0 + i, column 9 (s p + l) + i
+    d_rows = np.broadcast_to(row0[:, None, None] + comp[None, None, :], (k - 1, p + 1, N_X))
+    d_cols = N_X * (seg[:, None, None] * p + np.arange(p + 1)[None, :, None]) + comp[None, None, :]
+    # A_g: row row0 + i, column 9 g + j
+    a_rows = np.broadcast_to(row0[:, None, None] + comp[None, :, None], (k - 1, N_X, N_X))
+    a_cols = np.broadcast_to(N_X * g[:, None, None] + comp[None, None, :], (k - 1, N_X, N_X))
+    # B_g: row row0 + i, column 9 K + 3 (g − 1) + m
+    b_rows = np.broadcast_to(row0[:, None, None] + comp[None, :, None], (k - 1, N_X, N_U))
+    b_cols = np.broadcast_to(
+        k * N_X + N_U * (g[:, None, None] - 1) + np.arange(N_U)[None, None, :], (k - 1, N_X, N_U)
+    )
+    rows = np.concatenate([comp, d_rows.ravel(), a_rows.ravel(), b_rows.ravel()])
+    cols = np.concatenate([comp, d_cols.ravel(), a_cols.ravel(), b_cols.ravel()])
+    return CollocationPattern(
+        k=k,
+        order=p,
+        segments=int(segments),
+        rows=rows.astype(np.int64),
+        cols=cols.astype(np.int64),
+        n_fixed=N_X + d_rows.size,
+        n_rows=N_X * k,
+    )
 
 
 class BoundedCorrector:
@@ -252,42 +337,18 @@ class BoundedCorrector:
         k = times.size
         a_r = lin.A[:, :N_X, :N_X]
         b_r = lin.B[:, :N_X, :N_U]
-        d = rd.diff
         n_v = k * N_X + (k - 1) * N_U + 1
         ix = np.arange(k * N_X).reshape(k, N_X)
-        iu = np.full((k, N_U), -1)
-        iu[1:] = k * N_X + np.arange((k - 1) * N_U).reshape(k - 1, N_U)  # no control at node 0
         i_sigma = n_v - 1
-        rows: list[FloatArray] = []
-        cols: list[FloatArray] = []
-        vals: list[FloatArray] = []
-        # (a) δx_0 = δx_c
-        rows.append(np.arange(N_X, dtype=float))
-        cols.append(ix[0].astype(float))
-        vals.append(np.ones(N_X))
-        r0 = N_X
-        # (b) Radau IIA rows j = 1..p of each segment:
-        #     Σ_l D_jl δx_l − h_s (A δx_j + B δu_j) = h_s d_j
-        for seg in range(segs):
-            for j in range(1, p + 1):
-                g = seg * p + j
-                rr = r0 + N_X * (seg * p + (j - 1)) + np.arange(N_X)
-                for ll in range(p + 1):
-                    rows.append(rr.astype(float))
-                    cols.append(ix[seg * p + ll].astype(float))
-                    vals.append(np.full(N_X, d[j, ll]))
-                blk_a = -hs[seg] * a_r[g]
-                rows.append(np.repeat(rr, N_X).astype(float))
-                cols.append(np.tile(ix[g], N_X).astype(float))
-                vals.append(blk_a.ravel())
-                blk_b = -hs[seg] * b_r[g]
-                rows.append(np.repeat(rr, N_U).astype(float))
-                cols.append(np.tile(iu[g], N_X).astype(float))
-                vals.append(blk_b.ravel())
-        n_eq = r0 + N_X * segs * p
+        # (a) δx_0 = δx_c, (b) the Radau IIA rows of the dynamics
+        pattern = collocation_pattern(k, p, segs)
+        rows = [pattern.rows]
+        cols = [pattern.cols]
+        vals = [pattern.values(hs, rd.diff, a_r, b_r)]
+        n_eq = pattern.n_rows
         if self.hard_terminal:  # δx_N = 0
-            rows.append(n_eq + np.arange(N_X, dtype=float))
-            cols.append(ix[-1].astype(float))
+            rows.append(n_eq + np.arange(N_X, dtype=np.int64))
+            cols.append(ix[-1].astype(np.int64))
             vals.append(np.ones(N_X))
             n_eq += N_X
         # (c) cones at the collocation nodes: s = [hb + σ; ĥ*_k + δh_k]
@@ -314,8 +375,8 @@ class BoundedCorrector:
         c_rows.append(n_cone)
         c_cols.append(i_sigma)
         c_vals.append(-1.0)
-        all_rows = np.concatenate(rows + [np.array(c_rows, dtype=float)]).astype(np.int64)
-        all_cols = np.concatenate(cols + [np.array(c_cols, dtype=float)]).astype(np.int64)
+        all_rows = np.concatenate(rows + [np.array(c_rows, dtype=np.int64)])
+        all_cols = np.concatenate(cols + [np.array(c_cols, dtype=np.int64)])
         all_vals = np.concatenate(vals + [np.array(c_vals)])
         a_mat = sp.csc_matrix((all_vals, (all_rows, all_cols)), shape=(n_cone + 1, n_v))
         # Radau quadrature: each collocation node its segment's weight, the start none
@@ -494,8 +555,15 @@ class BoundedCorrector:
         du: FloatArray,
         residual: float,
         started: float,
+        law: str = "bounded",
+        exact_chart: bool = False,
     ) -> tuple[Correction, FloatArray]:
-        """The plan on the LGL output mesh, and its |h| at its own (Radau) nodes."""
+        """The plan on the LGL output mesh, and its |h| at its own (Radau) nodes.
+
+        The attitude is ``q* + E(q*) δθ`` normalised (first order in δθ), or with
+        ``exact_chart`` ``q* ⊗ δq(δθ)``, the exact inverse of ``δθ = 2·vec(q*⁻¹ ⊗ q)``
+        (:func:`chart_quaternion`; the sequential convex planner's state).
+        """
         sc = self.scales
         node_h = grid.x_nom[:, MOMENTUM] + dx[:, 3:6] * sc.momentum
         node_momentum = np.asarray(np.linalg.norm(node_h, axis=1), dtype=float)
@@ -507,10 +575,13 @@ class BoundedCorrector:
         states = x_nom.copy()
         states[:, OMEGA] += dx_l[:, 0:3] * sc.rate
         states[:, MOMENTUM] += dx_l[:, 3:6] * sc.momentum
-        q = x_nom[:, QUATERNION] + np.einsum(
-            "kij,kj->ki", attitude_map(x_nom[:, QUATERNION]), dx_l[:, 6:9]
-        )
-        states[:, QUATERNION] = attitude.normalize(q)
+        if exact_chart:
+            states[:, QUATERNION] = chart_quaternion(x_nom[:, QUATERNION], dx_l[:, 6:9])
+        else:
+            q = x_nom[:, QUATERNION] + np.einsum(
+                "kij,kj->ki", attitude_map(x_nom[:, QUATERNION]), dx_l[:, 6:9]
+            )
+            states[:, QUATERNION] = attitude.normalize(q)
         states[:, SLACK] = initial_slack(states[:, MOMENTUM], self.h_max)
         controls = grid.u_nom_lgl.copy()
         controls[:, 0:3] += du_l * sc.torque
@@ -519,7 +590,7 @@ class BoundedCorrector:
         )
         du_full = np.concatenate([du_l, np.zeros((du_l.shape[0], 1))], axis=1)
         corr = Correction(
-            law="bounded",
+            law=law,
             t_c=float(t_c),
             tf=float(self.nominal.tf),
             mesh=tpbvp.Mesh(
@@ -534,6 +605,20 @@ class BoundedCorrector:
             compute_time_s=time.perf_counter() - started,
         )
         return corr, node_momentum
+
+
+def chart_quaternion(q_nominal: ArrayLike, theta: ArrayLike) -> FloatArray:
+    """``q* ⊗ δq(θ)``, ``δq(θ) = [√(1 − |θ|²/4), θ/2]``: the attitude whose error is θ.
+
+    The exact inverse of ``θ = 2·vec(q*⁻¹ ⊗ q)`` (docs/method.md §6) on rotations under
+    180° from ``q*``; stacked ``(K, 4)``, ``(K, 3)``.
+    """
+    th = np.asarray(theta, dtype=float)
+    s2 = 1.0 - 0.25 * np.einsum("...i,...i->...", th, th)
+    if np.any(s2 < 0.0):
+        raise CorrectionError("attitude deviation beyond 180 degrees of the nominal")
+    dq = np.concatenate([np.sqrt(s2)[..., None], 0.5 * th], axis=-1)
+    return attitude.multiply(q_nominal, dq)
 
 
 def _matrix(value: ArrayLike, n: int, name: str, psd: bool = False, pd: bool = False) -> FloatArray:

@@ -19,6 +19,10 @@ corrected trajectory.  Guidance modes (:data:`GUIDANCE`):
   bound-aware correction's trajectory and the latest optimal plan's
   multipliers, capped in iterations and wall time, and the correction's
   plan flown (and reported as a fallback) when it does not converge;
+* ``scp`` — sequential convex re-planning about the plan in flight
+  (:mod:`zpm.correction.scp`): the model-error estimate in its dynamics, a
+  hard cap below h_sat, a trust region; the best verified iterate flies, and
+  an update with none keeps the previous commands;
 * ``noc-thesis`` / ``mpc-thesis`` — the thesis's exact laws, the error
   measured against the nominal itself (reference variants).
 
@@ -52,6 +56,7 @@ from zpm.correction.estimate import DEFAULT_WINDOW_S, ModelError, estimate_fligh
 from zpm.correction.laws import CorrectionError
 from zpm.correction.reference import expected_flight
 from zpm.correction.reopt import Reoptimiser
+from zpm.correction.scp import ScpFlight, ScpPlanner
 from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.nominal import ConvergenceError, Solution
@@ -75,7 +80,8 @@ class Update:
     planned), ``flown_peak`` the largest ``|h|`` flown from this update to
     the next; ``estimate`` the model error the plan used (``bounded``,
     ``reopt``'s correction); ``fallback`` is true when a re-optimisation
-    did not converge in its budget and the correction's plan flew instead.
+    did not converge in its budget and the correction's plan flew instead
+    (``scp``: when an earlier iterate flew because the latest failed its checks).
     """
 
     time_s: float
@@ -189,6 +195,7 @@ def fly_guided(
     bounded: BoundedCorrector | None = None,
     reoptimiser: Reoptimiser | None = None,
     reference: FloatArray | None = None,
+    scp: ScpPlanner | None = None,
 ) -> GuidedFlight:
     """Fly ``nominal`` (formulation S) in the plant with guidance updates (docs/method.md §7.4).
 
@@ -228,7 +235,7 @@ def fly_guided(
     x = scenario.initial.vector() if x0 is None else np.asarray(x0, dtype=float).copy()
     t0, tf = nominal.t0, nominal.tf
     updates: list[Update] = []
-    law: Corrector | BoundedCorrector | Reoptimiser | None = None
+    law: Corrector | BoundedCorrector | Reoptimiser | ScpFlight | None = None
     if guidance in LINEAR_LAWS:
         law = Corrector(nominal, scenario, LINEAR_LAWS[guidance], q=q, r=r, solver=solver)
     elif gains is not None:
@@ -242,7 +249,10 @@ def fly_guided(
             law = Reoptimiser(scenario, nominal, corrector)
         law.prepare()  # set-up, not an update: the capped IPOPT instance
     schedule = update_schedule(t0, tf, update_interval) if guidance != "open" else np.array([])
-    if guidance not in ("noc", "mpc", "bounded", "reopt") or not schedule.size:
+    if guidance == "scp":
+        law = ScpFlight(scp if scp is not None else ScpPlanner(nominal, scenario))
+        law.planner.prepare(schedule)  # set-up, not an update: the subproblems' patterns
+    if guidance not in ("noc", "mpc", "bounded", "reopt", "scp") or not schedule.size:
         reference = None
     elif reference is None:
         reference = expected_flight(scenario, commands, schedule)
@@ -261,7 +271,7 @@ def fly_guided(
             if reference is not None:
                 ref = reference[int(np.argmin(np.abs(schedule - t_now)))]
             estimate = None
-            if guidance in ("bounded", "reopt") and pieces:
+            if guidance in ("bounded", "reopt", "scp") and pieces:
                 history = _join(pieces, target, interval)
                 estimate = estimate_flight(
                     history.times, history.states, scenario.inertia, scenario.orbit_rate,
@@ -300,7 +310,7 @@ def fly_guided(
 
 def _update(
     guidance: str,
-    law: Corrector | BoundedCorrector | Reoptimiser | None,
+    law: Corrector | BoundedCorrector | Reoptimiser | ScpFlight | None,
     gains: dict[float, Any] | None,
     nominal: Solution,
     scenario: Scenario,
@@ -316,6 +326,8 @@ def _update(
     try:
         if isinstance(law, Reoptimiser):
             return _reoptimised(law, scenario, t_c, x, times, reference, estimate)
+        if isinstance(law, ScpFlight):
+            return _replanned(law, scenario, t_c, x, times, reference, estimate)
         if isinstance(law, BoundedCorrector):
             plan = law.correct(t_c, x, reference=reference, error=estimate)
             corr = plan.correction
@@ -390,6 +402,30 @@ def _reoptimised(
         Update(t_c, out.compute_time_s, True, msg, corr, out.planned_peak, None, estimate, True),
         corr.commands(times, scenario.inertia, scenario.kd),
     )
+
+
+def _replanned(
+    law: ScpFlight,
+    scenario: Scenario,
+    t_c: float,
+    x: FloatArray,
+    times: FloatArray,
+    reference: FloatArray | None,
+    estimate: ModelError | None,
+) -> tuple[Update, Commands | None]:
+    """An ``scp`` update: the best verified iterate flies, else the previous commands stay."""
+    plan = law.update(t_c, x, reference=reference, estimate=estimate)
+    corr = plan.correction
+    if corr is None:
+        return (
+            Update(t_c, plan.compute_time_s, False, plan.message, None, None, None, estimate),
+            None,
+        )
+    update = Update(
+        t_c, plan.compute_time_s, True, plan.message, corr, plan.planned_peak, None, estimate,
+        plan.fallback,
+    )  # fmt: skip
+    return update, corr.commands(times, scenario.inertia, scenario.kd)
 
 
 def _refused(peak: float, scenario: Scenario, kept: float | None = None) -> str:

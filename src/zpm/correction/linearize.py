@@ -19,6 +19,15 @@ full rank.  With ``E(q) = ½ T(q)[:, 1:4]`` (``δq = E δθ`` to first order,
 
 where ``Ṗ⁺`` uses ``Ė = ½ T(q̇*)[:, 1:4]``.  (The normal component of δq is
 of second order and drops out of the first-order correction.)
+
+:class:`ChartModel` is the model the sequential convex planner
+(:mod:`zpm.correction.scp`) linearises about any trajectory, not only the
+nominal: the exact nonlinear dynamics of the reduced deviation
+``z = [ω − ω*, h − h*, θ]`` from the nominal, with ``q = q* ⊗ δq(θ)``,
+``δq(θ) = [√(1 − |θ|²/4), θ/2]`` (the inverse of ``θ = 2·vec(q*⁻¹ ⊗ q)``), the
+plant's inertia ``J + ΔJ`` and a bias torque (docs/method.md §11.2).  Its
+Jacobian at ``z = 0`` with no model error is the ``[ω, h, θ]`` block of ``A_r``
+above (the two charts agree to first order about a trajectory of the model).
 """
 
 from __future__ import annotations
@@ -29,7 +38,7 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from zpm import attitude
 from zpm.nominal import model
@@ -79,61 +88,49 @@ _BLOCKS = (
 )  # fmt: skip
 
 
-#: Stacked output width per node.
-_WIDTH = sum(rows * cols for rows, cols in _BLOCKS)
-
-
 class _Evaluator:
-    """:func:`_derivatives` mapped over ``k`` nodes, called through CasADi's buffer API.
+    """A CasADi function mapped over ``k`` nodes, called through CasADi's buffer API.
 
     The buffer interface reads the inputs from and writes the outputs to
     NumPy arrays in place (no ``DM`` round trip, which costs more than the
-    derivatives themselves here).  A buffer is not reentrant, so each
-    thread gets its own evaluators (:func:`_evaluator`).
+    derivatives themselves here).  Inputs and the output are row-major
+    ``(k, width)`` arrays (CasADi's column-major ``(width, k)``).  A buffer is
+    not reentrant, so each thread gets its own evaluators (:func:`_evaluator`).
     """
 
-    def __init__(self, k: int) -> None:
-        self._fn = _derivatives().map(k)
+    def __init__(self, fn: ca.Function, k: int) -> None:
+        self._fn = fn.map(k)
         self._buffer, self._call = self._fn.buffer()
-        # column-major (rows, k) inputs are row-major (k, rows) arrays
-        self.x = np.zeros((k, N_FULL))
-        self.u = np.zeros((k, N_CONTROLS))
-        self.lam = np.zeros((k, N_FULL))
-        self.mu = np.zeros((k, 1))
-        self.p = np.zeros((k, model.n_params("slack")))
-        self.out = np.zeros((k, _WIDTH))
+        self.args = [np.zeros((k, fn.size1_in(i))) for i in range(fn.n_in())]
+        self.out = np.zeros((k, fn.size1_out(0)))
         # (the stubs list a size argument the Python binding does not take; it checks the
         # buffer's length itself)
-        for i, arr in enumerate((self.x, self.u, self.lam, self.mu, self.p)):
+        for i, arr in enumerate(self.args):
             self._buffer.set_arg(i, arr.reshape(-1).data)  # type: ignore[call-arg]
         self._buffer.set_res(0, self.out.reshape(-1).data)  # type: ignore[call-arg]
 
-    def __call__(
-        self, x: FloatArray, u: FloatArray, lam: FloatArray, mu: FloatArray, p: FloatArray
-    ) -> FloatArray:
-        self.x[:] = x
-        self.u[:] = u
-        self.lam[:] = lam
-        self.mu[:, 0] = mu
-        self.p[:] = p
+    def __call__(self, *inputs: FloatArray) -> FloatArray:
+        for arr, value in zip(self.args, inputs, strict=True):
+            arr[:] = value
         self._call()
         if self._buffer.ret() != 0:
-            raise RuntimeError("CasADi evaluation of the linearisation failed")
+            raise RuntimeError(f"CasADi evaluation of {self._fn.name()} failed")
         return self.out.copy()
 
 
 _local = threading.local()
 
 
-def _evaluator(k: int) -> _Evaluator:
-    cache: dict[int, _Evaluator] | None = getattr(_local, "evaluators", None)
+def _evaluator(fn: ca.Function, k: int) -> _Evaluator:
+    cache: dict[tuple[str, int], _Evaluator] | None = getattr(_local, "evaluators", None)
     if cache is None:
         cache = _local.evaluators = {}
-    ev = cache.get(k)
+    key = (fn.name(), k)
+    ev = cache.get(key)
     if ev is None:
         if len(cache) >= 64:
             cache.clear()
-        ev = cache[k] = _Evaluator(k)
+        ev = cache[key] = _Evaluator(fn, k)
     return ev
 
 
@@ -223,7 +220,7 @@ class Linearizer:
         ta = np.atleast_1d(np.asarray(t, dtype=float))
         x, u, lam, mu = self.scaled_nominal(ta)
         k = ta.size
-        stacked = _evaluator(k)(x, u, lam, mu, self._params)
+        stacked = _evaluator(_derivatives(), k)(x, u, lam, np.reshape(mu, (k, 1)), self._params)
         blocks = []
         offset = 0
         for rows, cols in _BLOCKS:
@@ -262,3 +259,131 @@ def linearize(nominal: Solution, scenario: object, t: ArrayLike) -> Linearizatio
     ``nominal`` must be a formulation-S solution of ``scenario``.
     """
     return Linearizer(nominal, scenario)(t)
+
+
+# -- the nominal's chart: dynamics of the deviation from it, about any trajectory ----------------
+
+N_CHART = 9  # z = [ω − ω*, h − h*, θ] (scaled)
+N_CHART_CONTROLS = 3  # v = u − u* (scaled)
+
+
+def chart_rhs(
+    z: ca.SX,
+    v: ca.SX,
+    xs: ca.SX,
+    us: ca.SX,
+    ws_dot: ca.SX,
+    j: ca.SX,
+    jinv: ca.SX,
+    bias: ca.SX,
+) -> ca.SX:
+    """``F(z, v)`` of :class:`ChartModel`, symbolic (scaled units, ω_orb = 1).
+
+    ``xs`` the nominal ``[ω*, h*, q*]``, ``us`` its ``u*``, ``ws_dot`` its ``ω̇*``;
+    ``j``, ``jinv`` the plant's inertia and its inverse (column-major 9-vectors),
+    ``bias`` the body-frame bias torque.
+    """
+    theta = z[6:9]
+    dq = ca.vertcat(ca.sqrt(1.0 - 0.25 * ca.dot(theta, theta)), 0.5 * theta)
+    q_star = xs[6:10]
+    q = model._quat_product(q_star, dq)
+    x = ca.vertcat(xs[0:3] + z[0:3], xs[3:6] + z[3:6], q)
+    jm, jinvm = ca.reshape(j, 3, 3), ca.reshape(jinv, 3, 3)
+    f = model.rigid_body_rhs(x, us + v, jm, jinvm)
+    w_dot = f[0:3] + ca.mtimes(jinvm, bias)
+    rel = ca.vertcat(0, x[0:3] + model._dcm_columns(q)[0])  # ω − ω_LVLH (A3), ω_orb = 1
+    rel_star = ca.vertcat(0, xs[0:3] + model._dcm_columns(q_star)[0])
+    # θ = 2 vec(δq) and δq̇ = ½ (δq ⊗ [0; rel] − [0; rel*] ⊗ δq), from q = q* ⊗ δq
+    theta_dot = (model._quat_product(dq, rel) - model._quat_product(rel_star, dq))[1:4]
+    return ca.vertcat(w_dot - ws_dot, v, theta_dot)
+
+
+@lru_cache(maxsize=1)
+def _chart_derivatives() -> ca.Function:
+    """``F(z, v)`` and its Jacobians at one node, stacked (inputs of :func:`chart_rhs`)."""
+    z = ca.SX.sym("z", N_CHART)
+    v = ca.SX.sym("v", N_CHART_CONTROLS)
+    xs = ca.SX.sym("xs", 10)
+    us = ca.SX.sym("us", 3)
+    ws_dot = ca.SX.sym("ws_dot", 3)
+    j = ca.SX.sym("j", 9)
+    jinv = ca.SX.sym("jinv", 9)
+    bias = ca.SX.sym("bias", 3)
+    big_f = chart_rhs(z, v, xs, us, ws_dot, j, jinv, bias)
+    outs = [big_f, ca.jacobian(big_f, z), ca.jacobian(big_f, v)]
+    stacked = ca.cse(ca.densify(ca.vertcat(*[ca.vec(o.T) for o in outs])))
+    return ca.Function("chart", [z, v, xs, us, ws_dot, j, jinv, bias], [stacked])
+
+
+@lru_cache(maxsize=1)
+def chart_sparsity() -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Structural non-zeros of ``∂F/∂z`` (9, 9) and ``∂F/∂v`` (9, 3), as booleans."""
+    z = ca.SX.sym("z", N_CHART)
+    v = ca.SX.sym("v", N_CHART_CONTROLS)
+    big_f = chart_rhs(
+        z, v, ca.SX.sym("xs", 10), ca.SX.sym("us", 3), ca.SX.sym("w", 3), ca.SX.sym("j", 9),
+        ca.SX.sym("ji", 9), ca.SX.sym("b", 3),
+    )  # fmt: skip
+    masks = []
+    for var in (z, v):
+        sp_ = ca.jacobian(big_f, var).sparsity()
+        mask = np.zeros((sp_.size1(), sp_.size2()), dtype=bool)
+        for r, c in zip(*sp_.get_triplet(), strict=True):
+            mask[r, c] = True
+        mask.setflags(write=False)
+        masks.append(mask)
+    return masks[0], masks[1]
+
+
+@dataclass(frozen=True)
+class ChartPoint:
+    """``F`` (K, 9), ``∂F/∂z`` (K, 9, 9) and ``∂F/∂v`` (K, 9, 3) at K nodes (scaled)."""
+
+    f: FloatArray
+    fz: FloatArray
+    fv: FloatArray
+
+
+class ChartModel:
+    """Dynamics of the deviation from the nominal, ``ż = F(z, v, t)``, with a model error.
+
+    ``z = [ω − ω*, h − h*, θ]`` and ``v = u − u*`` in the scaled units of
+    docs/method.md §5.4, ``q = q* ⊗ δq(θ)`` (module docstring).  ``F`` is exact
+    (no linearisation): the ω rows are the plant's ``ω̇`` with inertia
+    ``J + ΔJ`` and the bias torque, less the nominal's ``ω̇*`` in the model
+    (zero error); ``ḣ − ḣ* = v``; the θ rows are the kinematics of the
+    relative attitude.  ``nominal`` holds the nominal ``[ω*, h*, q*]`` (K, 10) and
+    ``u*`` (K, 3) at the nodes, scaled.
+    """
+
+    def __init__(self, x_nominal: FloatArray, u_nominal: FloatArray, inertia: FloatArray) -> None:
+        self.xs = np.ascontiguousarray(x_nominal, dtype=float)
+        self.us = np.ascontiguousarray(u_nominal, dtype=float)
+        self.k = self.xs.shape[0]
+        self.j_model = np.asarray(inertia, dtype=float)
+        zero = np.zeros((self.k, N_CHART))
+        # ω̇* of the model itself: F's ω rows at z = 0, v = 0 with no error and ω̇* = 0
+        self.ws_dot = np.zeros((self.k, 3))
+        self.ws_dot = self.evaluate(zero, zero[:, :3], None, None).f[:, 0:3].copy()
+
+    def evaluate(
+        self,
+        z: FloatArray,
+        v: FloatArray,
+        delta_inertia: FloatArray | None = None,
+        bias: FloatArray | None = None,
+    ) -> ChartPoint:
+        """``F`` and its Jacobians at ``z`` (K, 9), ``v`` (K, 3); errors scaled, or ``None``."""
+        j = self.j_model if delta_inertia is None else self.j_model + delta_inertia
+        b = np.zeros(3) if bias is None else np.asarray(bias, dtype=float)
+        k = self.k
+        out = _evaluator(_chart_derivatives(), k)(
+            z, v, self.xs, self.us, self.ws_dot, j.ravel(order="F"),
+            np.linalg.inv(j).ravel(order="F"), b,
+        )  # fmt: skip
+        n, m = N_CHART, N_CHART_CONTROLS
+        return ChartPoint(
+            f=out[:, 0:n],
+            fz=out[:, n : n + n * n].reshape(k, n, n),
+            fv=out[:, n + n * n :].reshape(k, n, m),
+        )
