@@ -230,9 +230,9 @@ def test_study_flies_every_mode_by_default_and_names_the_recommended_one(
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     study = json.loads((out / "study.json").read_text())
-    assert len(study["campaigns"]) == 49
+    assert len(study["campaigns"]) == 56
     modes = {s["guidance"] for s in study["campaigns"].values()}
-    assert modes == {"open", "noc", "mpc", "bounded", "reopt", "noc-thesis", "mpc-thesis"}
+    assert modes == {"open", "noc", "mpc", "bounded", "reopt", "scp", "noc-thesis", "mpc-thesis"}
     assert all(s["samples"] == 1 for s in study["campaigns"].values() if s["guidance"] == "reopt")
     rec = study["recommended_mode"]
     assert rec["mode"] not in ("open", "reopt")  # reopt flew fewer samples: not comparable
@@ -244,4 +244,4 @@ def test_study_flies_every_mode_by_default_and_names_the_recommended_one(
     assert rec["never_worse_than_open_loop"] == (not worse)
     html = (out / "report.html").read_text()
     assert "Recommended guidance mode" in html and "Re-optimisation campaigns fly 1" in html
-    assert "--modes open,noc,mpc,bounded,reopt,noc-thesis,mpc-thesis --reopt-samples 1" in html
+    assert "--modes open,noc,mpc,bounded,reopt,scp,noc-thesis,mpc-thesis --reopt-samples 1" in html

@@ -11,7 +11,9 @@ here as explicit substitutions (CHANGELOG.md):
 * ``zpm study --reopt-samples`` defaults to the campaign's own sample count (was 10):
   re-optimisation is capped and falls back on the correction, so full counts run;
 * campaigns have one more column (``updates_fallback``), so the result sizes of the
-  two budget refusals in ``errors.json`` grew (9.8 to 10.1 GB, 4.8e3 to 4.94e3 GB).
+  two budget refusals in ``errors.json`` grew (9.8 to 10.1 GB, 4.8e3 to 4.94e3 GB);
+* a guidance mode was added, ``scp`` (listed after ``reopt``), so a study has 56
+  campaigns (was 49) and its budget refusal in ``errors.json`` grew (4.94e3 to 5.64e3 GB).
 
 Re-record (only for an intended change, documented in CHANGELOG.md) with
 ``python tests/test_cli_snapshots.py --record``.
@@ -46,6 +48,19 @@ RENAMES: tuple[tuple[str, str], ...] = (
     ("formulations zpm and slack", "formulations inequality and slack"),
     ("iss-12a1-yaw90-zpm-flight", "iss-12a1-yaw90-inequality-flight"),
     ("12A.1 zpm nominal", "12A.1 inequality nominal"),
+    # a guidance mode was added: scp, sequential convex re-planning (CHANGELOG.md)
+    ("|reopt|noc-thesis|", "|reopt|scp|noc-thesis|"),
+    (
+        "the benchmark), noc-thesis / mpc-thesis",
+        "the benchmark), scp (sequential convex re-planning about the plan in flight, hard "
+        "cap below h_sat), noc-thesis / mpc-thesis",
+    ),
+    ("reopt, noc-thesis, mpc-thesis", "reopt, scp, noc-thesis, mpc-thesis"),
+    ("bounded,reopt,noc-thesis", "bounded,reopt,scp,noc-thesis"),
+    (
+        "49 campaigns (4,900,000,000 samples in all) would assemble about 4.94e+03 GB",
+        "56 campaigns (5,600,000,000 samples in all) would assemble about 5.64e+03 GB",
+    ),
     # re-optimisation campaigns fly the full sample count unless told otherwise
     (
         "(one NLP solve per sample and update). [default: 10; x>=1]",

@@ -14,11 +14,11 @@ from zpm.study import run_study, study_plan, summary_table
 
 def test_plan_covers_factors_modes_and_model_errors(iss12: scenario.Scenario) -> None:
     keys = [c.key for c in study_plan(iss12)]
-    modes = ("open", "noc", "mpc", "bounded", "reopt", "noc-thesis", "mpc-thesis")
+    modes = ("open", "noc", "mpc", "bounded", "reopt", "scp", "noc-thesis", "mpc-thesis")
     for factor in ("attitude", "rate", "momentum", "window", "inertia05", "inertia10", "bias"):
         for mode in modes:
             assert f"{factor}-{mode}" in keys
-    assert len(keys) == len(set(keys)) == 49
+    assert len(keys) == len(set(keys)) == 56
     assert len(study_plan(iss12, ("open", "noc", "mpc"))) == 21
 
 

@@ -164,7 +164,8 @@ GUIDANCE_HELP = (
     "Closed-loop guidance (docs/corrections.md): open (nominal commands only), noc "
     "(neighboring optimal control corrections), mpc (linear MPC corrections), bounded "
     "(bound-aware convex correction with model-error estimation, the recommended mode), "
-    "reopt (warm-started re-optimisation, the benchmark), noc-thesis / mpc-thesis (the "
+    "reopt (warm-started re-optimisation, the benchmark), scp (sequential convex re-planning "
+    "about the plan in flight, hard cap below h_sat), noc-thesis / mpc-thesis (the "
     "thesis's exact laws, reference variants). Anything but open needs a formulation-slack "
     "nominal (the default then)."
 )

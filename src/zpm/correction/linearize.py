@@ -25,7 +25,7 @@ of second order and drops out of the first-order correction.)
 nominal: the exact nonlinear dynamics of the reduced deviation
 ``z = [ω − ω*, h − h*, θ]`` from the nominal, with ``q = q* ⊗ δq(θ)``,
 ``δq(θ) = [√(1 − |θ|²/4), θ/2]`` (the inverse of ``θ = 2·vec(q*⁻¹ ⊗ q)``), the
-plant's inertia ``J + ΔJ`` and a bias torque (docs/method.md §11.2).  Its
+plant's inertia ``J + ΔJ`` and a bias torque (docs/method.md §10.5).  Its
 Jacobian at ``z = 0`` with no model error is the ``[ω, h, θ]`` block of ``A_r``
 above (the two charts agree to first order about a trajectory of the model).
 """
@@ -111,7 +111,8 @@ class _Evaluator:
 
     def __call__(self, *inputs: FloatArray) -> FloatArray:
         for arr, value in zip(self.args, inputs, strict=True):
-            arr[:] = value
+            # a (k,) input of a width-1 argument (the path multiplier) is a column
+            arr[:] = value if np.ndim(value) != 1 or arr.shape[1] != 1 else value[:, None]
         self._call()
         if self._buffer.ret() != 0:
             raise RuntimeError(f"CasADi evaluation of {self._fn.name()} failed")
@@ -121,7 +122,9 @@ class _Evaluator:
 _local = threading.local()
 
 
-def _evaluator(fn: ca.Function, k: int) -> _Evaluator:
+def _evaluator(k: int, fn: ca.Function | None = None) -> _Evaluator:
+    """The thread's evaluator of ``fn`` (default :func:`_derivatives`) over ``k`` nodes."""
+    fn = _derivatives() if fn is None else fn
     cache: dict[tuple[str, int], _Evaluator] | None = getattr(_local, "evaluators", None)
     if cache is None:
         cache = _local.evaluators = {}
@@ -220,7 +223,7 @@ class Linearizer:
         ta = np.atleast_1d(np.asarray(t, dtype=float))
         x, u, lam, mu = self.scaled_nominal(ta)
         k = ta.size
-        stacked = _evaluator(_derivatives(), k)(x, u, lam, np.reshape(mu, (k, 1)), self._params)
+        stacked = _evaluator(k)(x, u, lam, mu, self._params)
         blocks = []
         offset = 0
         for rows, cols in _BLOCKS:
@@ -377,7 +380,7 @@ class ChartModel:
         j = self.j_model if delta_inertia is None else self.j_model + delta_inertia
         b = np.zeros(3) if bias is None else np.asarray(bias, dtype=float)
         k = self.k
-        out = _evaluator(_chart_derivatives(), k)(
+        out = _evaluator(k, _chart_derivatives())(
             z, v, self.xs, self.us, self.ws_dot, j.ravel(order="F"),
             np.linalg.inv(j).ravel(order="F"), b,
         )  # fmt: skip

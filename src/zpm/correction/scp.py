@@ -1,4 +1,4 @@
-"""Re-planning by sequential convex programming about the latest plan (docs/method.md §11.2).
+"""Re-planning by sequential convex programming about the latest plan (docs/method.md §10.5).
 
 The bound-aware correction (:mod:`zpm.correction.bounded`) solves one convex
 program linearised about the nominal.  On large errors its plan is far from
@@ -20,7 +20,7 @@ bound-aware correction (same grid, same weights ``W``):
     subject to Σ_l D_jl z_{sp+l} = h_s F(z_g, v_g)        (Radau IIA, every stage g)
                z_0 = δx_c                                  (the measured error)
                ‖h*_k + δh_k‖ ≤ h_max + σ,  σ ≥ 0          (soft bound, k ≥ 1)
-               ‖h*_k + δh_k‖ ≤ h_cap < h_sat               (hard cap, k ≥ 1)        (S1)
+               ‖h*_k + δh_k‖ ≤ h_cap < h_sat               (hard cap, k ≥ 1)        (Q1)
 
 The cost, the cone, the cap and the terminal weight are exact in ``z``; only
 the dynamics are nonlinear.  ``δx_c`` is the bound-aware correction's
@@ -30,18 +30,18 @@ re-planned).
 **One iteration** about the iterate ``(z̄, v̄)`` linearises ``F`` there
 (CasADi Jacobians, :class:`ChartModel`) and solves, with Clarabel,
 
-    (S1) with  Σ_l D_jl z_l − h_s (F̄_z z_g + F̄_v v_g) − ν_g = h_s (F̄ − F̄_z z̄_g − F̄_v v̄_g),
+    (Q1) with  Σ_l D_jl z_l − h_s (F̄_z z_g + F̄_v v_g) − ν_g = h_s (F̄ − F̄_z z̄_g − F̄_v v̄_g),
                + μ Σ_g ‖ν_g‖   in the cost  (virtual control: ν on the ω and θ rows),
-               ‖(z_k − z̄_k)_{ω,θ}‖ ≤ r        at every node k ≥ 1 (trust region)     (S2)
+               ‖(z_k − z̄_k)_{ω,θ}‖ ≤ r        at every node k ≥ 1 (trust region)     (Q2)
 
-``ν`` keeps (S2) feasible whatever the radius; the ``h`` rows are linear
-(``ḣ = u``) and need neither.  The merit of an iterate is the cost of (S1)
+``ν`` keeps (Q2) feasible whatever the radius; the ``h`` rows are linear
+(``ḣ = u``) and need neither.  The merit of an iterate is the cost of (Q1)
 plus ``μ Σ_g ‖r_g‖``, ``r_g`` the nonlinear collocation residual of stage
-``g``; (S2)'s optimum is its prediction, so the ratio of the actual to the
+``g``; (Q2)'s optimum is its prediction, so the ratio of the actual to the
 predicted decrease accepts or rejects the step and grows or shrinks ``r``.
 The residual, not an integration of the model, is the defect: it is what
 the linear model predicts, so the ratio measures the linearisation alone,
-and it vanishes at a solution of (S1).
+and it vanishes at a solution of (Q1).
 
 **Iteration 0** is the step from the reference — the previous update's plan
 (warm start) or the nominal — with no trust region: it takes the plan to
@@ -66,7 +66,7 @@ flown.
 
 There is always a start: node 0 is the measurement and is not bounded, the
 cones and the cap begin at node 1, and the plan's model has no torque limit,
-so (S2) is feasible for any measured ``|h|`` (also above ``h_max`` or
+so (Q2) is feasible for any measured ``|h|`` (also above ``h_max`` or
 ``h_cap``).
 """
 
@@ -121,8 +121,10 @@ if TYPE_CHECKING:
 #: so the flight can peak above the planned nodes; 5 % of h_sat (720 ft·lbf·s on both
 #: built-in scenarios) leaves room for both.  The recoverability oracle plans with 3 %.
 DEFAULT_CAP_FRACTION = 0.95
-#: The cap is also imposed at this many times in each interval between nodes after node 1
-#: (the plan's |h| can bulge between its nodes: 13A.1 ... measured below).
+#: The cap is also imposed at this many times in each interval between nodes after node 1:
+#: the plan's |h| bulges between its nodes where it rides the cap (12A.1 window campaign,
+#: seed 0, sample 3: own peak 14,551 at the command times with the cap at the nodes only,
+#: above h_sat; 13,947 with one point between the nodes).
 CAP_POINTS = 1
 #: Exact-penalty weight ``μ`` of the collocation residual (per stage, 2-norm, scaled
 #: state units) in the merit and of the virtual control in the subproblem.  It must
@@ -240,7 +242,7 @@ class _Iterate:
 
 @dataclass
 class _ScpGrid:
-    """The subproblem (S2) of one update time, everything but the iterate's values."""
+    """The subproblem (Q2) of one update time, everything but the iterate's values."""
 
     base: _Grid
     chart: ChartModel
@@ -553,7 +555,7 @@ class ScpPlanner:
     def _subproblem_data(
         self, grid: _ScpGrid, it: _Iterate, z0: FloatArray, radius: float
     ) -> tuple[FloatArray, FloatArray]:
-        """CSC values of (S2)'s matrix and its right-hand side about iterate ``it``."""
+        """CSC values of (Q2)'s matrix and its right-hand side about iterate ``it``."""
         nc = grid.k - 1
         fz, fv = it.f.fz, it.f.fv
         hn = grid.h_node[:, None, None]
@@ -823,7 +825,7 @@ class ScpPlanner:
 
 
 def _objective(grid: _ScpGrid, xs: FloatArray) -> float:
-    """``½ xᵀ P x + qᵀ x`` of (S2) (P stored upper-triangular)."""
+    """``½ xᵀ P x + qᵀ x`` of (Q2) (P stored upper-triangular)."""
     n = grid.i_sigma
     zv = xs[:n]
     return 0.5 * float(zv @ (grid.p_sym @ zv)) + float(grid.q_vec @ xs)
@@ -835,7 +837,17 @@ def _with_time(corr: Correction, elapsed: float) -> Correction:
     return replace(corr, compute_time_s=elapsed)
 
 
+_SETTINGS: list[Any] = []
+
+
 def _settings() -> Any:
+    """Clarabel's settings of the subproblems, built once (the solver copies them)."""
+    if not _SETTINGS:
+        _SETTINGS.append(_new_settings())
+    return _SETTINGS[0]
+
+
+def _new_settings() -> Any:
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.max_threads = 1
