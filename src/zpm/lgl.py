@@ -6,10 +6,19 @@ interior nodes come from SciPy's Gauss–Jacobi rule.  Weights follow (P2), the
 differentiation matrix (P3).  Interpolation between nodes is barycentric
 Lagrange (SciPy's :class:`~scipy.interpolate.BarycentricInterpolator`),
 which is numerically stable, never linear.
+
+SciPy forms each barycentric weight as a product over the other nodes, taken
+in a random order for stability; left alone it draws that order from NumPy's
+global random state, which is seeded afresh in every process, so the weights
+(and every interpolated command, reference state and linearisation) differed
+in their last bits from one process to the next and a campaign sample's row
+depended on the process that flew it.  :func:`barycentric` fixes the order's
+seed: the same nodes give the same bits in any process.
 """
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -22,6 +31,30 @@ from zpm.types import FloatArray
 
 MIN_ORDER = 2
 MAX_ORDER = 400
+#: Seed of the product order of SciPy's barycentric weights (see the module docstring)
+WEIGHT_ORDER_SEED = 0
+#: SciPy's name for that generator: ``rng`` from SciPy 1.15, ``random_state`` before
+_RNG_KEYWORD = next(
+    (
+        k
+        for k in ("rng", "random_state")
+        if k in inspect.signature(BarycentricInterpolator.__init__).parameters
+    ),
+    None,
+)
+
+
+def barycentric(nodes: ArrayLike, values: ArrayLike, axis: int = 0) -> BarycentricInterpolator:
+    """SciPy's barycentric interpolant of ``values`` at ``nodes``, the same bits in any process.
+
+    Its weights' product order comes from a generator seeded with
+    :data:`WEIGHT_ORDER_SEED`, not from NumPy's global random state (which
+    differs per process and which any other draw would advance).
+    """
+    kwargs = (
+        {} if _RNG_KEYWORD is None else {_RNG_KEYWORD: np.random.default_rng(WEIGHT_ORDER_SEED)}
+    )
+    return BarycentricInterpolator(np.asarray(nodes, dtype=float), values, axis=axis, **kwargs)
 
 
 @dataclass(frozen=True)
@@ -89,7 +122,7 @@ def _grid(order: int) -> LGL:
 @lru_cache(maxsize=64)
 def _identity_interpolator(order: int) -> BarycentricInterpolator:
     grid = _grid(order)
-    return BarycentricInterpolator(grid.tau, np.eye(grid.size))
+    return barycentric(grid.tau, np.eye(grid.size))
 
 
 def lgl(order: int) -> LGL:
@@ -108,14 +141,14 @@ def interpolation_matrix(nodes: ArrayLike, at: ArrayLike) -> FloatArray:
     ``at[i]``; a point that coincides with a node gives the unit row exactly.
     """
     x = np.asarray(nodes, dtype=float)
-    interp = BarycentricInterpolator(x, np.eye(x.size))
+    interp = barycentric(x, np.eye(x.size))
     return np.atleast_2d(np.asarray(interp(np.atleast_1d(np.asarray(at, dtype=float)))))
 
 
 def interpolate(nodes: ArrayLike, values: ArrayLike, at: ArrayLike) -> FloatArray:
     """Barycentric interpolant of ``values`` (rows at ``nodes``) evaluated at ``at``."""
     vals = np.asarray(values, dtype=float)
-    interp = BarycentricInterpolator(np.asarray(nodes, dtype=float), vals, axis=0)
+    interp = barycentric(nodes, vals)
     return np.asarray(interp(np.asarray(at, dtype=float)))
 
 
@@ -153,7 +186,7 @@ def radau(order: int) -> Radau:
     weights = (1.0 + points) / (p * p * lm1 * lm1)
     weights[-1] = 2.0 / (p * p)
     tau = np.concatenate([[-1.0], points])
-    diff = np.asarray(BarycentricInterpolator(tau, np.eye(p + 1)).derivative(tau), dtype=float)
+    diff = np.asarray(barycentric(tau, np.eye(p + 1)).derivative(tau), dtype=float)
     for arr in (tau, weights, diff):
         arr.setflags(write=False)
     return Radau(order=p, tau=tau, weights=weights, diff=diff)

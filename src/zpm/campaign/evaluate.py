@@ -84,9 +84,16 @@ def _fly_reoptimised(
     """Re-optimisation guidance, one adaptive single run per sample (docs/method.md §7.4).
 
     Each update is capped at :data:`~zpm.correction.reopt.DEFAULT_MAX_ITER`
-    IPOPT iterations and has no wall-time budget, so a sample flies the same
-    whatever the machine's load; a re-optimisation that does not converge flies the bound-aware
-    correction and is counted in ``updates_fallback``.
+    IPOPT iterations and has no wall-time budget (nor has the fallback's convex
+    solve, built so by :func:`zpm.campaign.runner.build_context`), so a sample
+    flies the same whatever the machine's load; a re-optimisation that does not
+    converge flies the bound-aware correction and is counted in ``updates_fallback``.
+    Nothing a sample leaves behind reaches the next one: each gets its own
+    :class:`~zpm.correction.reopt.Reoptimiser` (warm-started from the nominal), the
+    shared fallback only caches its grids of the update times (built before the
+    chunk), and the IPOPT instance keeps no state between solves; with the
+    interpolation's weights seeded (:func:`zpm.lgl.barycentric`) a sample's row is
+    the same bits in any chunk, order and process.
     """
     from zpm.correction import reopt
     from zpm.correction.guidance import fly_guided

@@ -273,13 +273,14 @@ def _guidance(
         reference = expected_flight(
             scenario, nominal_cmds, schedule, None if guidance == "reopt" else step_s
         )
+    # campaigns give the convex solves no clock: a sample must not depend on the load
     if guidance == "reopt":  # the fallback correction, its grids built once for every worker
-        fallback = BoundedCorrector(nominal, scenario)
+        fallback = BoundedCorrector(nominal, scenario, time_limit_s=None)
         fallback.prepare(schedule)
         return (), (scenario, nominal, fallback, reference)
     updates: list[Any] = []
     if guidance == "bounded":
-        bounded = BoundedCorrector(nominal, scenario)
+        bounded = BoundedCorrector(nominal, scenario, time_limit_s=None)
         bounded.prepare(schedule)  # stored with the context: every worker flies these grids
         assert reference is not None
         for t_c, ref in zip(schedule, reference, strict=True):

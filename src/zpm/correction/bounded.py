@@ -95,6 +95,10 @@ RESIDUAL_TOLERANCE = 1e-6
 #: 60 (open loop 55).
 DEFAULT_ORDER = 4
 DEFAULT_SEGMENTS = 8
+#: Wall-time limit of one convex solve in real-time use (s); the solves take a few ms
+#: (p99 ≤ 18 ms, docs/corrections.md).  Campaigns pass ``None`` (no clock, the iteration
+#: cap alone), so that a sample's flight does not depend on the machine's load.
+DEFAULT_TIME_LIMIT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,7 @@ class BoundedCorrector:
         (scaled momentum); a small one trades excess against effort
     q, r : state and effort weights on the scaled reduced variables (default 0, I)
     h_bound : the bound the plan keeps (default the scenario's ``h_max``)
+    time_limit_s : Clarabel's wall-time limit per solve (s); ``None``: none
     """
 
     def __init__(
@@ -160,6 +165,7 @@ class BoundedCorrector:
         excess_weight: float = DEFAULT_EXCESS_WEIGHT,
         order: int = DEFAULT_ORDER,
         segments: int = DEFAULT_SEGMENTS,
+        time_limit_s: float | None = DEFAULT_TIME_LIMIT_S,
     ) -> None:
         if nominal.formulation != "slack":
             raise CorrectionError("corrections need a formulation-S nominal (formulation 'slack')")
@@ -193,6 +199,11 @@ class BoundedCorrector:
         if not (math.isfinite(excess_weight) and excess_weight > 0.0):
             raise CorrectionError(f"excess weight must be a positive number, got {excess_weight}")
         self.excess_weight = float(excess_weight)
+        if time_limit_s is not None and not (math.isfinite(time_limit_s) and time_limit_s > 0.0):
+            raise CorrectionError(
+                f"time limit must be a positive number of seconds or None, got {time_limit_s}"
+            )
+        self.time_limit_s = None if time_limit_s is None else float(time_limit_s)
         self._linearizer = Linearizer(nominal, scenario)
         self._units = error_units(scenario)
         self._x_unit = self.scales.state("slack")
@@ -453,7 +464,7 @@ class BoundedCorrector:
         # collocation-residual check below (1e-6) would notice
         settings.iterative_refinement_enable = False
         settings.max_iter = 100
-        settings.time_limit = 1.0
+        settings.time_limit = math.inf if self.time_limit_s is None else self.time_limit_s
         solver = clarabel.DefaultSolver(grid.p_mat, q_vec, grid.a_mat, b, cones, settings)
         sol = solver.solve()
         status = str(sol.status)

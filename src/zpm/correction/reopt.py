@@ -189,6 +189,7 @@ class Reoptimiser:
                 excess_weight=c.excess_weight,
                 order=c.order,
                 segments=c.segments,
+                time_limit_s=c.time_limit_s,
             )
             self._latest_correction = law
         return law
