@@ -8,10 +8,13 @@ here as explicit substitutions (CHANGELOG.md):
 
 * ``--nodes`` is now ``--order`` (``--nodes`` still works, with a deprecation warning);
 * formulation Z is now named ``inequality`` (``zpm`` is still accepted as an alias);
-* ``zpm study --reopt-samples`` defaults to the campaign's own sample count (was 10):
-  re-optimisation is capped and falls back on the correction, so full counts run;
-* campaigns have one more column (``updates_fallback``), so the result sizes of the
-  two budget refusals in ``errors.json`` grew (9.8 to 10.1 GB, 4.8e3 to 4.94e3 GB).
+* campaigns have one more column (``updates_fallback``), so the result size of the
+  campaign budget refusal in ``errors.json`` grew (9.8 to 10.1 GB).
+
+Re-recorded for issue 17 (a default study that answers in minutes): ``help-study.txt``
+(``--reopt-samples`` defaults to 25, ``--full``, the plan and estimate) and the study
+budget refusal of ``errors.json`` (its re-optimisation campaigns count 25 samples each:
+4.2e9 samples, 4.23e3 GB).
 
 Re-record (only for an intended change, documented in CHANGELOG.md) with
 ``python tests/test_cli_snapshots.py --record``.
@@ -46,12 +49,6 @@ RENAMES: tuple[tuple[str, str], ...] = (
     ("formulations zpm and slack", "formulations inequality and slack"),
     ("iss-12a1-yaw90-zpm-flight", "iss-12a1-yaw90-inequality-flight"),
     ("12A.1 zpm nominal", "12A.1 inequality nominal"),
-    # re-optimisation campaigns fly the full sample count unless told otherwise
-    (
-        "(one NLP solve per sample and update). [default: 10; x>=1]",
-        "(one capped NLP solve per sample and update, sample by sample). "
-        "Default: the campaign's own count. [x>=1]",
-    ),
 )
 
 

@@ -45,11 +45,18 @@ if TYPE_CHECKING:
 #: The study's modes: every guidance mode, open loop first (the reference every mode
 #: is judged against); re-optimisation campaigns fly ``reopt_samples`` samples.
 GUIDANCE_MODES = GUIDANCE
+#: Samples per campaign (every mode but re-optimisation): the count of the studies in
+#: docs/corrections.md.
 REFERENCE_SAMPLES = 250
-#: Re-optimisation flies one capped NLP solve per sample and update, sample by
-#: sample: its campaigns fly the full sample count (``None``) unless told to fly
-#: fewer, which the report then says.
-DEFAULT_REOPT_SAMPLES: int | None = None
+#: Samples per re-optimisation campaign of the default study: its first 25.  It
+#: flies one capped NLP solve per sample and update, sample by sample, and is the
+#: study's dearest mode: measured 3.1 s of CPU per 12A.1 sample and 5.5 s per 13A.1
+#: sample on the loaded development machine, estimated 1.35 s and 2.7 s on a quiet one
+#: (:mod:`zpm.campaign.budget`).  At 25 the default study is estimated at about 5 min
+#: on 12A.1 and 10 on 13A.1 on 2 cores; at the full count (``None``, ``zpm study
+#: --full``) at about 23 and 47 min.  A study with fewer says so in its report, and its
+#: re-optimisation is then no candidate for the recommended mode.
+DEFAULT_REOPT_SAMPLES: int | None = 25
 
 
 @dataclass(frozen=True)
@@ -91,6 +98,37 @@ def study_plan(scenario: Scenario, modes: tuple[str, ...] = GUIDANCE_MODES) -> l
             CampaignSpec(f"bias-{g}", "bias", g, {"bias_torque": c.bias_torque}, "bias torque")
         )
     return plan
+
+
+def campaign_samples(
+    spec: CampaignSpec,
+    samples: int = REFERENCE_SAMPLES,
+    window_samples: int | None = None,
+    reopt_samples: int | None = DEFAULT_REOPT_SAMPLES,
+) -> int:
+    """How many samples the study flies in campaign ``spec`` (the first ones of the draw).
+
+    Window campaigns fly ``window_samples`` (default ``samples``); re-optimisation
+    campaigns at most ``reopt_samples`` (``None``: as many as the others).
+    """
+    n = (window_samples or samples) if spec.factor == "window" else samples
+    if spec.guidance == "reopt" and reopt_samples is not None:
+        n = min(n, int(reopt_samples))
+    return int(n)
+
+
+def planned_campaigns(
+    scenario: Scenario,
+    modes: tuple[str, ...] = GUIDANCE_MODES,
+    samples: int = REFERENCE_SAMPLES,
+    window_samples: int | None = None,
+    reopt_samples: int | None = DEFAULT_REOPT_SAMPLES,
+) -> list[tuple[CampaignSpec, int]]:
+    """The study's campaigns in the order they run, each with its sample count."""
+    return [
+        (spec, campaign_samples(spec, samples, window_samples, reopt_samples))
+        for spec in study_plan(scenario, modes)
+    ]
 
 
 @dataclass
@@ -224,9 +262,12 @@ def run_study(
     the same); ``seed`` is shared by all campaigns (each factor draws its own
     stream, docs/method.md §8).  ``resume`` continues every campaign's store.
     ``on_campaign(i, n, spec)`` is called before each campaign (progress).
-    Re-optimisation campaigns fly ``reopt_samples`` samples (``None``: the
-    same as the others); the report says so.  ``out_dir`` is locked for the
-    whole study (:mod:`zpm.locking`).
+    Re-optimisation campaigns fly their first ``reopt_samples`` samples
+    (default :data:`DEFAULT_REOPT_SAMPLES`; ``None``: as many as the others,
+    the full study); the report says so.  :func:`planned_campaigns` lists the
+    campaigns with their counts and :func:`zpm.campaign.budget.estimate_study`
+    their run time.  ``out_dir`` is locked for the whole study
+    (:mod:`zpm.locking`).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -308,9 +349,7 @@ def _run_study(
             update_interval=update_interval,
             prepared=prepared,
         )
-        n = (window_samples or samples) if spec.factor == "window" else samples
-        if spec.guidance == "reopt" and reopt_samples is not None:
-            n = min(n, int(reopt_samples))
+        n = campaign_samples(spec, samples, window_samples, reopt_samples)
         res: CampaignResult = run_campaign(
             ctx,
             n,

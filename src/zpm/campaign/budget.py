@@ -1,22 +1,47 @@
-"""Refuse a campaign whose size or run time is absurd before anything runs.
+"""What a campaign or a study will cost before anything runs: its size and run time.
 
-A campaign of 999,999,999 samples is a valid request for the store, but it
-would assemble about 850 GB of columns and CSV, and a re-optimised campaign
-of a million samples would run for years.  :func:`check_budget` estimates
-both from the sample count, the guidance and the workers, and refuses beyond
-:data:`MAX_RESULT_BYTES` or :data:`MAX_RUN_TIME_S` unless ``force``.
+One cost model serves two purposes: :func:`check_budget` refuses a campaign
+whose size or run time is absurd (a campaign of 999,999,999 samples is a valid
+request for the store, but it would assemble about 1 TB of results; a
+re-optimised campaign of a million samples would run for weeks) beyond
+:data:`MAX_RESULT_BYTES` or :data:`MAX_RUN_TIME_S` unless ``force``; and
+:func:`estimate_study` tells a study's user what it will run and about how long
+it takes (``zpm study`` prints it before it starts).
 
-The run-time model is deliberately coarse (an order of magnitude on this
-kind of machine, docs/campaigns.md "Chunks"): batched flights (open loop,
-NOC, MPC and their thesis variants) cost a fixed ~0.45 s per chunk plus ~1 ms
-per sample; the bound-aware correction ~0.05 s per update per sample (one convex
-solve); re-optimisation, and any mode not listed, ~1 s per update per sample.
+The model prices one sample of each mode from the scenario's size (:class:`Workload`):
+
+* batched flights (open loop, NOC, MPC and their thesis variants): a fixed
+  cost per chunk per RK4 step (the steps are the same whatever the batch size)
+  and a cost per sample per step; NOC and MPC add, per update, the prediction of
+  keeping the commands for the samples whose plan is refused;
+* the bound-aware correction: the batched flight plus one convex solve (and a
+  model-error estimate) per sample and update;
+* re-optimisation: an adaptive single-run flight per sample (a cost per held
+  command) plus one capped update per sample and update (the correction, at
+  most 12 IPOPT iterations, the plan's commands); the IPOPT instance is built
+  once per worker process;
+* per mode, once per study (:func:`zpm.study.run_study` shares it between its
+  campaigns): the gains or grids of the update times; and the nominal solve.
+
+Chunks are spread over the workers in rounds (:func:`zpm.campaign.runner.default_chunk_size`
+decides the chunks); a 250-sample batched campaign is one chunk, flown by one
+process.  The coefficients are seconds on a quiet 2-core machine: measured as
+CPU time per piece on the loaded development machine (12A.1 and 13A.1, every
+mode, 3–250 samples), then scaled by one factor (0.47) so that the model
+reproduces the two studies measured on a quiet machine, ``zpm study
+--samples 250 --reopt-samples 25`` in 263 s (12A.1) and 607 s (13A.1); it
+gives 289 s and 605 s.  Treat an estimate as good to a factor of about 1.5: the
+cost of NOC's, MPC's and re-optimisation's samples depends on the factor
+(measured up to 5× between attitude and window samples for MPC on 13A.1), and
+a loaded machine takes longer.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from zpm import errors
@@ -30,11 +55,16 @@ if TYPE_CHECKING:
 __all__ = [
     "MAX_RESULT_BYTES",
     "MAX_RUN_TIME_S",
+    "CampaignEstimate",
+    "StudyEstimate",
+    "Workload",
     "check_budget",
     "check_campaign_budget",
     "check_study_budget",
     "estimate",
+    "estimate_study",
     "guidance_updates",
+    "workload",
 ]
 
 #: Largest assembled result accepted without ``force``: columns plus samples.csv (bytes).
@@ -43,26 +73,140 @@ MAX_RESULT_BYTES = 4 * 10**9
 MAX_RUN_TIME_S = 7 * 86_400.0
 #: Bytes per sample: one float64 per column, and about 20 characters per CSV field.
 BYTES_PER_SAMPLE = 8 * len(COLUMNS) + 20 * len(COLUMNS)
-#: Batched flights: fixed cost per chunk and cost per sample, s.
-CHUNK_COST_S = 0.45
-BATCHED_SAMPLE_COST_S = 1e-3
+
+# -- the cost model's coefficients, quiet-machine seconds (see the module docstring) -------
+#: Batched flight: fixed cost of a chunk per RK4 step, and cost per sample per step.
+CHUNK_STEP_S = 1.0e-3
+SAMPLE_STEP_S = 0.7e-6
 BATCHED_MODES = ("open", "noc", "mpc", "noc-thesis", "mpc-thesis")
-#: Per-sample solves: cost per update per sample, s (by mode; others SOLVE_COST_S).
-SOLVE_COSTS_S = {"bounded": 0.05}
-SOLVE_COST_S = 1.0
+#: Linear laws: the prediction of keeping the commands, per sample, update and RK4 step
+#: (a study's average over its factors; the thesis laws fly every plan and predict nothing).
+PREDICTION_STEP_S = {"noc": 2.1e-6, "mpc": 0.35e-6}
+#: Bound-aware correction: one convex solve and model-error estimate per sample and update.
+BOUNDED_UPDATE_S = 0.010
+#: Re-optimisation: its adaptive single-run flight per held command, and one update
+#: (correction, capped IPOPT solve, the plan's commands), per sample.  Measured about
+#: the same per update on 12A.1 (25 nodes) and 13A.1 (101): the capped solves are
+#: small, and many 13A.1 updates start above h_max and fall back without a solve.
+REOPT_COMMAND_S = 1.25e-3
+REOPT_UPDATE_S = 0.10
+#: Re-optimisation: building the capped IPOPT instance, once per worker process.
+REOPT_SOLVER_BUILD_S = 0.5
+#: A mode's set-up per update time (gains, grids), once per study.
+SETUP_UPDATE_S = 0.03
+#: The nominal solve: a fixed part and a part per node of the mesh.
+NOMINAL_S = 0.5
+NOMINAL_NODE_S = 0.01
+#: Starting a process pool for a campaign of more than one chunk; a local Dask cluster.
+POOL_START_S = 0.1
+DASK_START_S = 2.5
+
+
+@dataclass(frozen=True)
+class Workload:
+    """The size of one sample's flight, in the units the cost model prices.
+
+    ``updates`` guidance updates per flight; ``steps`` RK4 steps of a batched
+    flight; ``commands`` held commands (re-optimisation's adaptive single run);
+    ``nodes`` nodes of the scenario's LGL mesh (the nominal's NLP).
+    """
+
+    guidance: str
+    updates: int
+    steps: int
+    commands: int
+    nodes: int
+
+    def sample_s(self) -> float:
+        """Seconds per sample, excluding its chunk's fixed cost (a mode the model does not
+        know is priced as re-optimisation, the dearest)."""
+        flight = self.steps * SAMPLE_STEP_S
+        g = self.guidance
+        if g in BATCHED_MODES:
+            return flight + self.updates * self.steps * PREDICTION_STEP_S.get(g, 0.0)
+        if g == "bounded":
+            return flight + self.updates * BOUNDED_UPDATE_S
+        return self.commands * REOPT_COMMAND_S + max(self.updates, 1) * REOPT_UPDATE_S
+
+    def chunk_s(self) -> float:
+        """Fixed seconds per chunk (batched flights; reopt flies sample by sample)."""
+        return self.steps * CHUNK_STEP_S if self.guidance in (*BATCHED_MODES, "bounded") else 0.0
+
+    def worker_s(self) -> float:
+        """Seconds each worker process spends once per campaign before its first sample."""
+        return 0.0 if self.guidance in (*BATCHED_MODES, "bounded") else REOPT_SOLVER_BUILD_S
+
+    def setup_s(self) -> float:
+        """The mode's set-up (once per study): gains or grids; reopt's expected flight too."""
+        if self.guidance == "open":
+            return 0.0
+        setup = max(self.updates, 1) * SETUP_UPDATE_S
+        if self.guidance not in (*BATCHED_MODES, "bounded"):
+            setup += self.commands * REOPT_COMMAND_S  # the expected flight, an adaptive run
+        return setup
+
+
+def workload(
+    s: Scenario, guidance: str, update_interval: float | None, step_s: float | None = None
+) -> Workload:
+    """The :class:`Workload` of a campaign of scenario ``s`` flown with ``guidance``."""
+    from zpm.simulate import DEFAULT_BATCH_STEP_S
+
+    duration = float(s.duration)
+    interval = float(s.command_interval)
+    step = min(float(step_s if step_s is not None else DEFAULT_BATCH_STEP_S), interval)
+    order = sum(s.segments) if s.segments else int(s.nodes)
+    return Workload(
+        guidance=guidance,
+        updates=guidance_updates(duration, guidance, update_interval),
+        steps=math.ceil(duration / step - 1e-9),
+        commands=math.ceil(duration / interval - 1e-9),
+        nodes=int(order) + 1,
+    )
+
+
+#: The workload :func:`estimate` assumes when given none: a 12A.1-sized flight.
+_DEFAULT_SHAPE = {"steps": 600, "commands": 600, "nodes": 25}
+
+
+def _rounds(samples: int, workers: int, chunk_size: int) -> tuple[int, int, int]:
+    """``(chunks, processes, rounds)``: chunks flown by ``processes`` in ``rounds``."""
+    chunks = max(math.ceil(samples / max(chunk_size, 1)), 1)
+    processes = max(min(workers, chunks), 1)
+    return chunks, processes, math.ceil(chunks / processes)
+
+
+def campaign_seconds(work: Workload, samples: int, workers: int, chunk_size: int) -> float:
+    """Wall seconds of a campaign's chunks (its set-up excluded, see :meth:`Workload.setup_s`).
+
+    Chunks run in rounds of ``min(workers, chunks)``: a round costs one full chunk.
+    """
+    if samples <= 0:
+        return 0.0
+    chunks, processes, rounds = _rounds(samples, workers, chunk_size)
+    per_chunk = work.chunk_s() + min(chunk_size, samples) * work.sample_s()
+    seconds = rounds * per_chunk + work.worker_s()
+    return seconds + (POOL_START_S if processes > 1 else 0.0)
 
 
 def estimate(
-    samples: int, guidance: str, updates: int, workers: int, chunk_size: int
+    samples: int,
+    guidance: str,
+    updates: int,
+    workers: int,
+    chunk_size: int,
+    work: Workload | None = None,
 ) -> tuple[float, float]:
-    """``(result bytes, run time s)`` of a campaign (see the module docstring)."""
+    """``(result bytes, run time s)`` of a campaign, set-up included (module docstring).
+
+    ``work`` describes the scenario's flight; without it, a 12A.1-sized one with
+    ``updates`` updates.
+    """
+    if work is None:
+        work = Workload(guidance=guidance, updates=updates, **_DEFAULT_SHAPE)
     size = float(samples) * BYTES_PER_SAMPLE
-    if guidance in BATCHED_MODES:
-        work = math.ceil(samples / max(chunk_size, 1)) * CHUNK_COST_S
-        work += samples * BATCHED_SAMPLE_COST_S
-    else:
-        work = float(samples) * max(updates, 1) * SOLVE_COSTS_S.get(guidance, SOLVE_COST_S)
-    return size, work / max(workers, 1)
+    seconds = work.setup_s() + campaign_seconds(work, samples, max(workers, 1), chunk_size)
+    return size, seconds
 
 
 def check_budget(
@@ -73,27 +217,38 @@ def check_budget(
     chunk_size: int,
     force: bool,
     what: str | None = None,
+    work: Workload | None = None,
 ) -> None:
     """Refuse (:class:`CampaignError`) an absurd campaign unless ``force``.
 
     ``workers`` ``None`` (a cluster of unknown size) skips the run-time estimate.
-    ``what`` describes the samples in the message (default ``"N samples"``).
+    ``what`` describes the samples in the message (default ``"N samples"``);
+    ``work`` the flight (:func:`estimate`).
     """
     if force:
         return
-    size, seconds = estimate(samples, guidance, updates, workers or 1, chunk_size)
+    size, seconds = estimate(samples, guidance, updates, workers or 1, chunk_size, work)
     what = what or f"{samples:,} samples"
+    how = f" with {guidance} guidance"
+    _refuse(size, None if workers is None else seconds, workers, what, how)
+
+
+def _refuse(
+    size: float, seconds: float | None, workers: int | None, what: str, how: str = ""
+) -> None:
+    """The refusals of :func:`check_budget`: ``what`` names the samples, ``how`` how they
+    fly (run time only); ``seconds`` ``None``: no run-time estimate."""
     if size > MAX_RESULT_BYTES:
         raise CampaignError(
             f"samples: {what} would assemble about {size / 1e9:.3g} GB of results "
             f"(more than {MAX_RESULT_BYTES / 1e9:g} GB); use fewer samples",
             reason=errors.FORCE,
         )
-    if workers is not None and seconds > MAX_RUN_TIME_S:
+    if seconds is not None and seconds > MAX_RUN_TIME_S:
         raise CampaignError(
-            f"samples: {what} with {guidance} guidance would take about "
-            f"{seconds / 86_400:.3g} days on {workers} worker(s) (estimate; more than "
-            f"{MAX_RUN_TIME_S / 86_400:g}); use fewer samples or more workers",
+            f"samples: {what}{how} would take about {seconds / 86_400:.3g} days on {workers} "
+            f"worker(s) (estimate; more than {MAX_RUN_TIME_S / 86_400:g}); use fewer samples "
+            "or more workers",
             reason=errors.FORCE,
         )
 
@@ -105,6 +260,14 @@ def guidance_updates(duration: float, guidance: str, update_interval: float | No
     if update_interval is None:
         return 1
     return math.ceil(duration / update_interval - 1e-9)
+
+
+def _local_workers(executor: str, workers: int | None) -> int:
+    from zpm.campaign.runner import DEFAULT_DASK_WORKERS
+
+    if executor == "dask":
+        return int(workers or DEFAULT_DASK_WORKERS)
+    return int(workers or os.cpu_count() or 1)
 
 
 def check_campaign_budget(
@@ -120,17 +283,80 @@ def check_campaign_budget(
 ) -> None:
     """:func:`check_budget` of one campaign as :func:`zpm.campaign.runner.run_campaign` would
     run it (its default workers and chunk size); a scheduler's cluster has unknown size."""
-    from zpm.campaign.runner import DEFAULT_DASK_WORKERS, default_chunk_size
+    from zpm.campaign.runner import default_chunk_size
 
-    if scheduler is not None:
-        n_workers = None
-    elif executor == "dask":
-        n_workers = workers or DEFAULT_DASK_WORKERS
-    else:
-        n_workers = workers or os.cpu_count() or 1
+    n_workers = None if scheduler is not None else _local_workers(executor, workers)
     size = chunk_size or default_chunk_size(samples, n_workers or 1, guidance)
-    updates = guidance_updates(s.duration, guidance, update_interval)
-    check_budget(samples, guidance, updates, n_workers, size, force)
+    work = workload(s, guidance, update_interval)
+    check_budget(samples, guidance, work.updates, n_workers, size, force, work=work)
+
+
+@dataclass(frozen=True)
+class CampaignEstimate:
+    """One planned campaign: its key, mode, sample count and estimated wall seconds."""
+
+    key: str
+    guidance: str
+    samples: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class StudyEstimate:
+    """A study's planned campaigns and estimated run time (:func:`estimate_study`).
+
+    ``seconds`` is the whole study's: the nominal solve, each mode's set-up
+    (``setup_s``, by mode) and the campaigns, one after another.
+    """
+
+    campaigns: tuple[CampaignEstimate, ...]
+    nominal_s: float
+    setup_s: dict[str, float]
+    workers: int
+    result_bytes: float
+
+    @property
+    def seconds(self) -> float:
+        return self.nominal_s + sum(self.setup_s.values()) + sum(c.seconds for c in self.campaigns)
+
+    def by_mode(self) -> dict[str, tuple[tuple[int, ...], float]]:
+        """``mode -> (sample count of each campaign, seconds incl. set-up)``, in plan order."""
+        out: dict[str, tuple[tuple[int, ...], float]] = {}
+        for c in self.campaigns:
+            counts, sec = out.get(c.guidance, ((), self.setup_s.get(c.guidance, 0.0)))
+            out[c.guidance] = ((*counts, c.samples), sec + c.seconds)
+        return out
+
+
+def estimate_study(
+    s: Scenario,
+    planned: Sequence[tuple[str, str, int]],
+    update_interval: float | None,
+    executor: str = "local",
+    workers: int | None = None,
+) -> StudyEstimate:
+    """The run time of a study's ``planned`` campaigns, ``(key, guidance, samples)`` each,
+    run one after another as :func:`zpm.study.run_study` runs them (default chunks)."""
+    from zpm.campaign.runner import default_chunk_size
+
+    n_workers = _local_workers(executor, workers)
+    works: dict[str, Workload] = {}
+    campaigns = []
+    for key, guidance, samples in planned:
+        work = works.setdefault(guidance, workload(s, guidance, update_interval))
+        chunk = default_chunk_size(samples, n_workers, guidance)
+        seconds = campaign_seconds(work, samples, n_workers, chunk)
+        if executor == "dask" and _rounds(samples, n_workers, chunk)[0] > 1:
+            seconds += DASK_START_S
+        campaigns.append(CampaignEstimate(key, guidance, int(samples), seconds))
+    nodes = next(iter(works.values())).nodes if works else workload(s, "open", None).nodes
+    return StudyEstimate(
+        campaigns=tuple(campaigns),
+        nominal_s=NOMINAL_S + NOMINAL_NODE_S * nodes,
+        setup_s={g: w.setup_s() for g, w in works.items()},
+        workers=n_workers,
+        result_bytes=float(sum(c.samples for c in campaigns)) * BYTES_PER_SAMPLE,
+    )
 
 
 def check_study_budget(
@@ -142,22 +368,22 @@ def check_study_budget(
     workers: int | None,
     force: bool,
     modes: tuple[str, ...] = GUIDANCE,
-) -> None:
+    reopt_samples: int | None = None,
+) -> StudyEstimate:
     """:func:`check_budget` of a whole study (:func:`zpm.study.run_study` holds all its
-    campaigns' results at once), priced as guided campaigns of ``samples`` each."""
-    from zpm.campaign.runner import DEFAULT_DASK_WORKERS, default_chunk_size
-    from zpm.study import study_plan
+    campaigns' results at once); returns its :func:`estimate_study`.
 
-    plan = study_plan(s, modes)
-    total = sum((window_samples or samples) if c.factor == "window" else samples for c in plan)
-    updates = guidance_updates(s.duration, "noc", update_interval)
-    n_workers = workers or (DEFAULT_DASK_WORKERS if executor == "dask" else os.cpu_count() or 1)
-    check_budget(
-        total,
-        "noc",
-        updates,
-        n_workers,
-        default_chunk_size(samples, n_workers),
-        force,
-        what=f"the study's {len(plan)} campaigns ({total:,} samples in all)",
+    ``reopt_samples`` caps the re-optimisation campaigns as :func:`zpm.study.run_study`
+    does (``None``: the same count as the others).
+    """
+    from zpm.study import planned_campaigns
+
+    plan = planned_campaigns(s, modes, samples, window_samples, reopt_samples)
+    est = estimate_study(
+        s, [(spec.key, spec.guidance, n) for spec, n in plan], update_interval, executor, workers
     )
+    if not force:
+        total = sum(c.samples for c in est.campaigns)
+        what = f"the study's {len(plan)} campaigns ({total:,} samples in all)"
+        _refuse(est.result_bytes, est.seconds, est.workers, what)
+    return est

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections import Counter
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -26,18 +28,28 @@ from zpm.cli.options import (
     force_option,
     out_option,
     resume_option,
-    samples_option,
     seed_option,
     update_interval_option,
     workers_option,
 )
 from zpm.modes import GUIDANCE
+from zpm.study import DEFAULT_REOPT_SAMPLES, REFERENCE_SAMPLES
+
+if TYPE_CHECKING:
+    from zpm.campaign.budget import StudyEstimate
 
 
 @click.command("study")
 @SCENARIO_ARGUMENT
 @out_option("Output directory. Default: zpm-out/<scenario>-study.")
-@samples_option("Samples per campaign.", value_type=click.IntRange(min=1))
+@click.option(
+    "--samples",
+    type=click.IntRange(min=1),
+    default=REFERENCE_SAMPLES,
+    show_default=True,
+    metavar="N",
+    help="Samples per campaign (re-optimisation: see --reopt-samples).",
+)
 @count_option("--window-samples", "Samples per window campaign. Default: --samples.")
 @seed_option("Seed shared by every campaign (each factor draws its own stream).")
 @update_interval_option("Seconds between NOC/MPC updates from t0 (> 0), or 'initial' (t0 only).")
@@ -54,8 +66,15 @@ from zpm.modes import GUIDANCE
 )
 @count_option(
     "--reopt-samples",
-    "Samples per re-optimisation campaign (one capped NLP solve per sample and update, "
-    "sample by sample). Default: the campaign's own count.",
+    "Samples per re-optimisation campaign, the first ones of each (one capped NLP solve "
+    "per sample and update, sample by sample: the study's dearest mode).",
+    default=DEFAULT_REOPT_SAMPLES,
+)
+@click.option(
+    "--full",
+    is_flag=True,
+    help="The full study: re-optimisation campaigns fly as many samples as the others "
+    "(--samples). Several times longer: the estimate printed at the start says how long.",
 )
 @resume_option("Continue the study stored in DIR (same settings).")
 @force_option(
@@ -74,6 +93,7 @@ def study_cmd(
     workers: int | None,
     modes: str,
     reopt_samples: int | None,
+    full: bool,
     resume: bool,
     force: bool,
 ) -> None:
@@ -81,11 +101,18 @@ def study_cmd(
 
     Solves the formulation-slack nominal, then runs 7 campaigns per mode
     (attitude, rate, momentum, window, inertia ±5 % and ±10 %, bias torque;
-    same samples in every mode; re-optimisation with --reopt-samples), one
-    directory each in DIR, and writes DIR/study.json (every number, the
-    recommended mode, settings, seeds, software versions) and DIR/report.html
-    (self-contained: tables, figures, what the numbers show). Progress: one
-    line per campaign on stderr.
+    the same samples in every mode), one directory each in DIR, and writes
+    DIR/study.json (every number, the recommended mode, settings, seeds,
+    software versions) and DIR/report.html (self-contained: tables, figures,
+    what the numbers show).
+
+    By default re-optimisation flies the first 25 samples of each campaign
+    and the others 250: minutes on 2 cores (about 5 min for
+    iss-12a1-yaw90, 10 for iss-13a1-recovery). --full flies re-optimisation
+    at the full count too (about 23 and 47 min); --samples and
+    --reopt-samples choose the counts. Before it starts, the planned
+    campaigns and an estimate of the run time go to stderr; then one
+    progress line per campaign.
     """
     from zpm.campaign.budget import check_study_budget
     from zpm.campaign.store import check_sample_count
@@ -96,6 +123,13 @@ def study_cmd(
         raise click.UsageError(
             "--resume continues the stored study, --force replaces it; pass only one"
         )
+    given = click.get_current_context().get_parameter_source("reopt_samples")
+    if full and given is not click.core.ParameterSource.DEFAULT:
+        raise click.UsageError(
+            "--full flies re-optimisation at --samples, --reopt-samples at its own count; "
+            "pass only one"
+        )
+    reopt = None if full else reopt_samples
     mode_list = tuple(m.strip() for m in modes.split(",") if m.strip())
     unknown = [m for m in mode_list if m not in GUIDANCE_MODES]
     if unknown or not mode_list or mode_list[0] != "open" or len(set(mode_list)) != len(mode_list):
@@ -110,9 +144,10 @@ def study_cmd(
                 check_sample_count(n, name)
     check_intervals(s, None, update_interval, guided=True)
     with input_errors(CampaignError):
-        check_study_budget(
-            s, samples, window_samples, update_interval, executor, workers, force, mode_list
-        )
+        est = check_study_budget(
+            s, samples, window_samples, update_interval, executor, workers, force, mode_list,
+            reopt_samples=reopt,
+        )  # fmt: skip
     out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-study"
     with output_dir(out_dir, (), force=True), input_errors(CampaignError):
         if not (resume or force) and os.path.lexists(out_dir / STUDY_JSON):
@@ -120,6 +155,8 @@ def study_cmd(
                 f"{out_dir / STUDY_JSON} already exists; pass --resume to continue the study, "
                 "--force to replace it, or choose another --out"
             )
+        for line in plan_lines(est, samples, reopt, resume):
+            progress(line)
         if force:
             clear_study(s, out_dir)
         sol = solve(s, "slack", None)
@@ -135,8 +172,43 @@ def study_cmd(
             workers=workers,
             resume=resume,
             modes=mode_list,
-            reopt_samples=reopt_samples,
+            reopt_samples=reopt,
             progress=progress,
         )
     click.echo(f"Study: {out_dir / STUDY_JSON}")
     click.echo(f"Report: {report}")
+
+
+def plan_lines(
+    est: StudyEstimate, samples: int, reopt_samples: int | None, resume: bool = False
+) -> list[str]:
+    """What ``zpm study`` prints before it starts: the campaigns by mode, with their
+    sample counts and estimated times, and the whole study's estimate."""
+    modes = est.by_mode()
+    n_factors = max((len(counts) for counts, _ in modes.values()), default=0)
+    lines = [
+        f"plan: {len(est.campaigns)} campaigns ({n_factors} factors x {len(modes)} modes) "
+        f"on {est.workers} worker(s):"
+    ]
+    width = max((len(m) for m in modes), default=0)
+    for mode, (counts, seconds) in modes.items():
+        what = ", ".join(f"{k} x {n} samples" for n, k in Counter(counts).items())
+        note = ""
+        if mode == "reopt" and reopt_samples is not None and reopt_samples < samples:
+            note = f" (the first {reopt_samples} of each campaign; --full flies all)"
+        lines.append(f"  {mode:<{width}}  {what}, ~{duration(seconds)}{note}")
+    lines.append(
+        f"estimated run time: about {duration(est.seconds)} (nominal solve "
+        f"~{duration(est.nominal_s)}; a coarse model for a quiet machine, docs/campaigns.md "
+        '"Studies"' + ("; less for what the store already holds)" if resume else ")")
+    )
+    return lines
+
+
+def duration(seconds: float) -> str:
+    """``"40 s"``, ``"4.8 min"`` or ``"1.3 h"``."""
+    if seconds < 90.0:
+        return f"{max(seconds, 1.0):.0f} s"
+    if seconds < 90 * 60.0:
+        return f"{seconds / 60.0:.1f} min"
+    return f"{seconds / 3600.0:.1f} h"

@@ -398,8 +398,9 @@ def reproduce_command(study: Mapping[str, Any]) -> str:
     modes = [str(m) for m in settings.get("modes", [])]
     if modes and modes != ["open", "noc", "mpc"]:
         command += f" --modes {','.join(modes)}"
-        if "reopt" in modes and settings.get("reopt_samples") is not None:
-            command += f" --reopt-samples {settings['reopt_samples']}"
+        if "reopt" in modes:  # None: re-optimisation flew the full count (zpm study --full)
+            n_reopt = settings.get("reopt_samples")
+            command += " --full" if n_reopt is None else f" --reopt-samples {n_reopt}"
     return command
 
 
