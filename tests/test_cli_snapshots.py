@@ -8,12 +8,13 @@ here as explicit substitutions (CHANGELOG.md):
 
 * ``--nodes`` is now ``--order`` (``--nodes`` still works, with a deprecation warning);
 * formulation Z is now named ``inequality`` (``zpm`` is still accepted as an alias);
-* ``zpm study --reopt-samples`` defaults to the campaign's own sample count (was 10):
-  re-optimisation is capped and falls back on the correction, so full counts run;
 * campaigns have one more column (``updates_fallback``), so the result sizes of the
   two budget refusals in ``errors.json`` grew (9.8 to 10.1 GB, 4.8e3 to 4.94e3 GB);
-* a guidance mode was added, ``scp`` (listed after ``reopt``), so a study has 56
-  campaigns (was 49) and its budget refusal in ``errors.json`` grew (4.94e3 to 5.64e3 GB).
+* a guidance mode was added, ``scp`` (listed after ``reopt``).
+
+Re-recorded for issue 17 (a default study that answers in minutes): ``help-study.txt``
+(``--reopt-samples`` defaults to 25, ``--full``, the plan and estimate) and the study
+budget refusal of ``errors.json`` (its re-optimisation campaigns count 25 samples each).
 
 Re-record (only for an intended change, documented in CHANGELOG.md) with
 ``python tests/test_cli_snapshots.py --record``.
@@ -58,8 +59,8 @@ RENAMES: tuple[tuple[str, str], ...] = (
     ("reopt, noc-thesis, mpc-thesis", "reopt, scp, noc-thesis, mpc-thesis"),
     ("bounded,reopt,noc-thesis", "bounded,reopt,scp,noc-thesis"),
     (
-        "49 campaigns (4,900,000,000 samples in all) would assemble about 4.94e+03 GB",
-        "56 campaigns (5,600,000,000 samples in all) would assemble about 5.64e+03 GB",
+        "49 campaigns (4,200,000,175 samples in all) would assemble about 4.23e+03 GB",
+        "56 campaigns (4,900,000,175 samples in all) would assemble about 4.94e+03 GB",
     ),
     # re-optimisation campaigns fly the full sample count unless told otherwise
     (
