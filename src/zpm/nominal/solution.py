@@ -8,7 +8,9 @@ interpolation (docs/method.md §4); quaternions are re-normalised after interpol
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,9 +20,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from zpm import attitude, errors
-from zpm.lgl import Mesh
+from zpm.lgl import MAX_ORDER, MAX_SEGMENTS, MIN_ORDER, Mesh
 from zpm.lgl import mesh as make_mesh
-from zpm.nominal.model import FORMULATION_ALIASES
+from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS, n_controls, n_states
 from zpm.nominal.transcription import NLPResult
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -240,25 +242,61 @@ class Solution:
         Path(path).write_text(json.dumps(self.to_json_dict(units), indent=1))
 
     @classmethod
-    def from_json_dict(cls, d: dict[str, Any]) -> Solution:
-        if d.get("format_version") != FORMAT_VERSION:
+    def from_json_dict(cls, d: Any) -> Solution:
+        """The solution a ``nominal.json`` object holds, its fields and shapes checked.
+
+        Raises :class:`NominalError` naming the first field that is missing, of the
+        wrong type or shape, or not finite.  Nothing here knows the scenario:
+        :func:`zpm.nominal.check.check_nominal_for` checks the solution against it.
+        """
+        if not isinstance(d, dict):
             raise NominalError(
-                f"nominal.json format_version must be {FORMAT_VERSION}, "
-                f"got {d.get('format_version')!r}",
+                f"not a usable nominal: a JSON object expected, got {type(d).__name__}",
+                reason=errors.RESOLVE,
+            )
+        version = d.get("format_version")
+        # bool is an int in Python: JSON true must not pass as version 1
+        if type(version) is not int or version != FORMAT_VERSION:
+            raise NominalError(
+                f"format_version must be {FORMAT_VERSION} (an integer), got {_short(version)}",
                 reason=errors.STALE,
             )
-        if d.get("status") != "Solve_Succeeded" and not str(d.get("status", "")).startswith(
-            "Solved"
+        status = d.get("status")
+        if not isinstance(status, str) or not (
+            status == "Solve_Succeeded" or status.startswith("Solved")
         ):
-            raise NominalError(f"nominal.json holds a failed solve (status {d.get('status')!r})")
-        arr = lambda k: np.asarray(d[k], dtype=float)  # noqa: E731
-        return cls(
-            scenario_name=str(d["scenario"]),
+            raise NominalError(f"holds a failed solve (status {_short(status)})")
+        formulation = _field(d, "formulation")
+        if not isinstance(formulation, str) or formulation not in (
+            *FORMULATIONS,
+            *FORMULATION_ALIASES,
+        ):
+            names = ", ".join(repr(f) for f in (*FORMULATIONS, *FORMULATION_ALIASES))
+            raise NominalError(
+                f"field formulation must be one of {names}, got {_short(formulation)}",
+                reason=errors.RESOLVE,
+            )
+        scenario_name = _field(d, "scenario")
+        if not isinstance(scenario_name, str):
+            raise NominalError(
+                f"field scenario must be a scenario name, got {_short(scenario_name)}",
+                reason=errors.RESOLVE,
+            )
+        order = _integer(d, "order")
+        if not MIN_ORDER <= order <= MAX_ORDER:
+            raise NominalError(
+                f"field order must be an LGL order in [{MIN_ORDER}, {MAX_ORDER}], got {order}",
+                reason=errors.RESOLVE,
+            )
+        arr = lambda k: _array(d, k)  # noqa: E731
+        opt = lambda k: None if d.get(k) is None else _number(d, k)  # noqa: E731
+        sol = cls(
+            scenario_name=scenario_name,
             # files written before the rename name formulation Z "zpm"
-            formulation=FORMULATION_ALIASES.get(str(d["formulation"]), str(d["formulation"])),
-            order=int(d["order"]),
-            t0=float(d["t0"]),
-            tf=float(d["tf"]),
+            formulation=FORMULATION_ALIASES.get(formulation, formulation),
+            order=order,
+            t0=_number(d, "t0"),
+            tf=_number(d, "tf"),
             times=arr("times"),
             states=arr("states"),
             controls=arr("controls"),
@@ -267,34 +305,193 @@ class Solution:
             nu_initial=arr("nu_initial"),
             nu_terminal=arr("nu_terminal"),
             hamiltonian=arr("hamiltonian"),
-            cost=float(d["cost"]),
-            h_max=float(d["h_max"]),
-            status=str(d["status"]),
-            iterations=int(d["iterations"]),
-            solve_time_s=float(d["solve_time_s"]),
-            mesh=_mesh_from_json(d),
-            torque_max=None if d.get("torque_max") is None else float(d["torque_max"]),
-            peak_weight=None if d.get("peak_weight") is None else float(d["peak_weight"]),
-            gamma=None if d.get("gamma") is None else float(d["gamma"]),
-            torque_multipliers=(
-                None if d.get("torque_multipliers") is None else arr("torque_multipliers")
-            ),
+            cost=_number(d, "cost"),
+            h_max=_number(d, "h_max"),
+            status=status,
+            iterations=_integer(d, "iterations"),
+            solve_time_s=_number(d, "solve_time_s"),
+            mesh=None,
+            torque_max=opt("torque_max"),
+            peak_weight=opt("peak_weight"),
+            gamma=opt("gamma"),
+            torque_multipliers=None
+            if d.get("torque_multipliers") is None
+            else arr("torque_multipliers"),
         )
+        problem = malformed(sol)
+        if problem is not None:
+            raise NominalError(f"malformed nominal: {problem}", reason=errors.RESOLVE)
+        # the mesh is built once the arrays are known to fit its order (an LGL grid
+        # costs O(N²): a huge order in a small file is refused above, not built)
+        return dataclasses.replace(sol, mesh=_mesh_from_json(d))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Solution:
-        return cls.from_json_dict(json.loads(Path(path).read_text()))
+        """The solution in a ``nominal.json`` file; :class:`NominalError` naming the file.
+
+        The file's own consistency is checked (:meth:`from_json_dict`), not whether it
+        solves a scenario: read a nominal to fly with
+        :func:`zpm.nominal.check.load_nominal`, which checks it against its scenario
+        like a fresh solve.
+        """
+        file = Path(path)
+        try:
+            data = json.loads(file.read_text())
+            return cls.from_json_dict(data)
+        except NominalError as err:
+            raise NominalError(f"{file}: {err}", reason=err.reason) from err
+        except RecursionError as err:
+            # json (and NumPy on the arrays) recurse once per nesting level
+            raise NominalError(
+                f"{file}: not a nominal file (JSON nested too deeply)", reason=errors.RESOLVE
+            ) from err
+        except KeyError as err:
+            raise NominalError(
+                f"{file}: not a nominal file (missing key {err})", reason=errors.RESOLVE
+            ) from err
+        except (OSError, ValueError, TypeError) as err:
+            raise NominalError(
+                f"{file}: not a usable nominal: {' '.join(str(err).split())}",
+                reason=errors.RESOLVE,
+            ) from err
+
+
+def malformed(sol: Solution) -> str | None:
+    """What makes ``sol``'s arrays unusable, as a phrase naming the field; ``None`` if nothing.
+
+    Shapes follow from the order and formulation (``K = order + 1`` nodes, ``n`` states,
+    ``m`` controls); every value must be finite, the horizon and ``h_max`` positive
+    and the node times strictly increasing.
+    """
+    if sol.formulation not in FORMULATIONS:
+        return f"formulation {sol.formulation!r} is not one of {', '.join(FORMULATIONS)}"
+    if not isinstance(sol.order, int | np.integer) or isinstance(sol.order, bool):
+        return f"order must be an integer, got {sol.order!r}"
+    if sol.mesh is not None and (not isinstance(sol.mesh, Mesh) or sol.mesh.order != sol.order):
+        return f"its mesh is not a zpm.lgl.Mesh of order {sol.order}"
+    k = int(sol.order) + 1
+    n, m = n_states(sol.formulation), n_controls(sol.formulation)
+    expected: dict[str, tuple[int, ...]] = {
+        "times": (k,),
+        "states": (k, n),
+        "controls": (k, m),
+        "costates": (k, n),
+        "path_multipliers": (k,),
+        "nu_initial": (n,),
+        "nu_terminal": (9,),
+        "hamiltonian": (k,),
+    }
+    if sol.torque_multipliers is not None:
+        expected["torque_multipliers"] = (k,)
+    for name, shape in expected.items():
+        value = np.asarray(getattr(sol, name))
+        if value.shape != shape:
+            return (
+                f"{name} has shape {value.shape}, expected {shape} "
+                f"(order {sol.order}, formulation {sol.formulation}): array shapes do not match"
+            )
+        if not np.issubdtype(value.dtype, np.number) or not np.all(np.isfinite(value)):
+            return f"{name} holds non-finite values"
+    for name in ("t0", "tf", "h_max", "cost", "torque_max", "peak_weight", "gamma"):
+        value = getattr(sol, name)
+        if value is not None and not math.isfinite(float(value)):
+            return f"{name} is not finite ({value})"
+    if not sol.tf > sol.t0:
+        return f"the horizon [t0, tf] = [{sol.t0:g}, {sol.tf:g}] s is empty"
+    if not sol.h_max > 0.0:
+        return f"h_max must be positive, got {sol.h_max:g}"
+    if not np.all(np.diff(np.asarray(sol.times)) > 0.0):
+        return "times do not increase strictly"
+    return None
+
+
+def _short(value: object) -> str:
+    """``value`` for a one-line message: its JSON spelling, cut short."""
+    try:
+        text = json.dumps(value)
+    except (TypeError, ValueError, RecursionError):
+        text = type(value).__name__
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _field(d: dict[str, Any], key: str) -> Any:
+    if key not in d:
+        raise KeyError(key)
+    return d[key]
+
+
+def _number(d: dict[str, Any], key: str) -> float:
+    value = _field(d, key)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise NominalError(
+            f"field {key} must be a number, got {_short(value)}", reason=errors.RESOLVE
+        )
+    return float(value)
+
+
+def _integer(d: dict[str, Any], key: str) -> int:
+    value = _field(d, key)
+    if type(value) is not int:
+        raise NominalError(
+            f"field {key} must be an integer, got {_short(value)}", reason=errors.RESOLVE
+        )
+    return value
+
+
+def _array(d: dict[str, Any], key: str) -> FloatArray:
+    """Field ``key`` as a float array: nested lists of numbers only (no strings, no objects)."""
+    value = _field(d, key)
+    try:
+        out = np.asarray(value, dtype=float)
+        numeric = _numbers_only(value)
+    except RecursionError as err:
+        raise NominalError(f"field {key} is nested too deeply", reason=errors.RESOLVE) from err
+    except (ValueError, TypeError) as err:
+        raise NominalError(
+            f"field {key} must be an array of numbers ({' '.join(str(err).split())})",
+            reason=errors.RESOLVE,
+        ) from err
+    if not numeric:
+        raise NominalError(f"field {key} must be an array of numbers", reason=errors.RESOLVE)
+    return out
+
+
+def _numbers_only(value: Any) -> bool:
+    """Whether ``value`` is a (nested) list of JSON numbers (``"1.5"`` or ``true`` are not)."""
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def _mesh_from_json(d: dict[str, Any]) -> Mesh | None:
     """The mesh of a nominal.json (files before multi-segment meshes hold one segment)."""
     if "segments" not in d:
         return None
-    orders = [int(n) for n in d["segments"]]
-    m = make_mesh(orders, d.get("breakpoints", []))
-    if m.order != int(d["order"]):
+    segments, breakpoints = d["segments"], d.get("breakpoints", [])
+    if not (
+        isinstance(segments, list)
+        and 0 < len(segments) <= MAX_SEGMENTS
+        and all(type(n) is int for n in segments)
+    ):
         raise NominalError(
-            f"nominal.json segments {orders} do not add up to its order {d['order']}",
+            f"field segments must be a list of at most {MAX_SEGMENTS} integer LGL orders, "
+            f"got {_short(segments)}",
+            reason=errors.RESOLVE,
+        )
+    if not (isinstance(breakpoints, list) and _numbers_only(breakpoints)):
+        raise NominalError(
+            f"field breakpoints must be a list of numbers, got {_short(breakpoints)}",
+            reason=errors.RESOLVE,
+        )
+    if sum(segments) != int(d["order"]):
+        raise NominalError(
+            f"segments {segments} do not add up to its order {d['order']}",
             reason=errors.STALE,
         )
+    try:
+        m = make_mesh(segments, breakpoints)
+    except (TypeError, ValueError) as err:
+        raise NominalError(
+            f"fields segments/breakpoints: {' '.join(str(err).split())}", reason=errors.RESOLVE
+        ) from err
     return None if m.segments == 1 else m
