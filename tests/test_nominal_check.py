@@ -101,7 +101,9 @@ def test_load_nominal_refuses_a_file_that_is_not_a_usable_nominal(
 def test_check_nominal_refuses_another_scenarios_nominal(
     small12: Solution, iss13: scenario.Scenario
 ) -> None:
-    with pytest.raises(NominalError, match="is for scenario 'iss-12a1-yaw90'") as err:
+    with pytest.raises(
+        NominalError, match="solves scenario 'iss-12a1-yaw90', not 'iss-13a1-recovery'"
+    ) as err:
         check_nominal(small12, iss13, "here")
     assert err.value.reason == errors.OTHER_SCENARIO
 

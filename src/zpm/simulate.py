@@ -491,6 +491,9 @@ def fly(
     plant that is exactly the optimiser's model (no inertia error, no
     disturbance) — pass ``plant`` to fly a different vehicle.
     """
+    from zpm.nominal.check import check_nominal_for
+
+    check_nominal_for(scenario, solution)  # NominalError: another scenario's, or not a solution
     from zpm.control import nominal_commands
 
     interval = float(scenario.command_interval if command_interval is None else command_interval)

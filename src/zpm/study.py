@@ -37,6 +37,7 @@ from zpm.campaign.store import atomic_write
 from zpm.locking import output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
 from zpm.nominal import Solution, solve
+from zpm.nominal.check import check_nominal_for
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
@@ -228,6 +229,9 @@ def run_study(
     same as the others); the report says so.  ``out_dir`` is locked for the
     whole study (:mod:`zpm.locking`).
     """
+    if nominal is not None:  # before any directory or campaign (zpm.nominal.check)
+        guided = not isinstance(modes, tuple | list) or any(m != "open" for m in modes)
+        check_nominal_for(scenario, nominal, formulation="slack" if guided else None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with output_lock(out):

@@ -169,19 +169,12 @@ def build_context(
     checked = validate_ranges(factor, {**defaults, **(ranges or {})})
     if not _is_int(seed) or int(seed) < 0:
         raise CampaignError(f"seed: must be a non-negative integer, got {seed!r}")
-    name = getattr(nominal, "scenario_name", scenario.name)
-    if name != scenario.name:
-        raise CampaignError(
-            f"nominal: solves scenario {name!r}, not {scenario.name!r}; solve it for this scenario"
-        )
-    if not (
-        math.isclose(float(nominal.t0), scenario.t0, abs_tol=1e-9)
-        and math.isclose(float(nominal.tf), scenario.tf, rel_tol=1e-12, abs_tol=1e-9)
-    ):
-        raise CampaignError(
-            f"nominal: horizon [{nominal.t0:g}, {nominal.tf:g}] s differs from the scenario's "
-            f"[{scenario.t0:g}, {scenario.tf:g}] s; solve the nominal for this scenario"
-        )
+    from zpm.nominal.check import NominalError, check_nominal_for
+
+    try:  # the one scenario/nominal check (zpm.nominal.check), as a campaign argument error
+        check_nominal_for(scenario, nominal)
+    except NominalError as err:
+        raise CampaignError(str(err), reason=err.reason) from err
     interval = scenario.command_interval if command_interval is None else command_interval
     try:
         interval = check_command_interval(interval, scenario.duration)

@@ -55,6 +55,7 @@ from zpm.correction.reopt import Reoptimiser
 from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.nominal import ConvergenceError, Solution
+from zpm.nominal.check import check_nominal_for
 from zpm.simulate import SimulationResult, Target, final_errors, keep_peak, plan_rescued, simulate
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
@@ -207,6 +208,7 @@ def fly_guided(
     stay.  A re-optimisation that does not converge flies its bound-aware
     correction instead, recorded as a fallback.
     """
+    check_nominal_for(scenario, nominal)  # NominalError: another scenario's, or not a solution
     if guidance not in GUIDANCE:
         raise CorrectionError(f"guidance must be one of {', '.join(GUIDANCE)}, got {guidance!r}")
     if nominal.formulation != "slack":

@@ -313,8 +313,13 @@ def solve(
         a condition of the problem (:mod:`zpm.nominal.verify`: boundary states,
         the momentum bound at the nodes, the slack invariant of S); no
         solution is returned then.
+    zpm.nominal.solution.NominalError
+        if ``warm_start`` is of another formulation or scenario (within a millisecond).
     """
     formulation = model.canonical_formulation(formulation)
+    from zpm.nominal.check import check_warm_start
+
+    check_warm_start(scenario, formulation, warm_start)  # before any NLP is built
     if order is not None and mesh is not None:
         raise ValueError("give either order or mesh, not both")
     if mesh is not None:
