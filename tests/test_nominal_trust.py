@@ -180,6 +180,16 @@ def test_another_scenarios_file_is_refused_even_renamed(
     load_nominal(folder, iss13)  # and with its own scenario it loads
 
 
+def test_the_defects_fingerprint_the_inertia(
+    nominal12_s: Solution, iss12: scenario.Scenario
+) -> None:
+    inertia = np.array(iss12.inertia)
+    inertia[0, 0] *= 1.001  # the same scenario with J_xx edited by 0.1 %
+    edited = dataclasses.replace(iss12, inertia=inertia)
+    with pytest.raises(NominalError, match=r"collocation defect \S+ at node \d+ \(state omega_x\)"):
+        check_nominal_for(edited, nominal12_s)
+
+
 def test_a_multi_segment_nominal_with_edited_controls_is_refused(
     nominal13_z: Solution, iss13: scenario.Scenario
 ) -> None:
