@@ -311,8 +311,8 @@ def solve(
     zpm.nominal.transcription.ConvergenceError
         if IPOPT does not report success, or if it does but the result breaks
         a condition of the problem (:mod:`zpm.nominal.verify`: boundary states,
-        the momentum bound at the nodes, the slack invariant of S); no
-        solution is returned then.
+        the momentum bound at the nodes, the slack invariant of S, the collocation
+        defects); no solution is returned then.
     zpm.nominal.solution.NominalError
         if ``warm_start`` is of another formulation or scenario (within a millisecond).
     """
