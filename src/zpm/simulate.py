@@ -520,10 +520,12 @@ def fly(
     checks): a bad one raises :class:`~zpm.validation.ValidationError` naming it.
     """
     from zpm.control import nominal_commands
+    from zpm.nominal.check import check_nominal_for
 
     interval, start, kp_, kd_ = _checked_flight(
         scenario, solution, x0, command_interval, plant, kp, kd
     )
+    check_nominal_for(scenario, solution)  # NominalError: another scenario's, or not a solution
     plant_ = plant or PlantModel(
         inertia=np.asarray(scenario.inertia),
         orbit_rate=scenario.orbit_rate,

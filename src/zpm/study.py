@@ -38,6 +38,7 @@ from zpm.campaign.store import atomic_write
 from zpm.locking import output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
 from zpm.nominal import Solution, solve
+from zpm.nominal.check import check_nominal_for
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
@@ -337,6 +338,9 @@ def run_study(
         executor, workers, nominal,
     )  # fmt: skip
     out = _checked_out_dir(out_dir)
+    if nominal is not None:  # before any directory or campaign (zpm.nominal.check)
+        guided = any(m != "open" for m in modes)
+        check_nominal_for(scenario, nominal, formulation="slack" if guided else None)
     out.mkdir(parents=True, exist_ok=True)
     with output_lock(out):
         return _run_study(

@@ -60,6 +60,7 @@ from zpm.correction.scp import ScpFlight, ScpPlanner
 from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.nominal import ConvergenceError, Solution
+from zpm.nominal.check import check_nominal_for
 from zpm.simulate import SimulationResult, Target, final_errors, keep_peak, plan_rescued, simulate
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
@@ -254,6 +255,7 @@ def fly_guided(
     interval, x = _checked_arguments(
         scenario, nominal, guidance, update_interval, x0, plant, command_interval, q, r, solver
     )
+    check_nominal_for(scenario, nominal)  # NominalError: another scenario's, or not a solution
     plant_ = plant or PlantModel(
         inertia=np.asarray(scenario.inertia),
         orbit_rate=scenario.orbit_rate,

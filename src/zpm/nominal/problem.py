@@ -351,12 +351,17 @@ def solve(
     zpm.nominal.transcription.ConvergenceError
         if IPOPT does not report success, or if it does but the result breaks
         a condition of the problem (:mod:`zpm.nominal.verify`: boundary states,
-        the momentum bound at the nodes, the slack invariant of S); no
-        solution is returned then.
+        the momentum bound at the nodes, the slack invariant of S, the collocation
+        defects); no solution is returned then.
+    zpm.nominal.solution.NominalError
+        if ``warm_start`` is of another formulation or scenario (within a millisecond).
     """
     formulation, grid = _checked_arguments(
         scenario, formulation, order, mesh, max_iter, time_budget_s
     )
+    from zpm.nominal.check import check_warm_start
+
+    check_warm_start(scenario, formulation, warm_start)  # before any NLP is built
     t_start = time.perf_counter()
     peak = scenario.peak_weight is not None
     tr = _transcription_for(scenario, formulation, grid)
