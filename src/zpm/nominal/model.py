@@ -9,7 +9,10 @@ principal moment) the problem is written in
 
 in which (D1)–(D3), (A4) keep their form with ``ω̂_orb = 1``.  The parameter
 vector of every function here is ``p = [vec Ĵ (9), vec Ĵ⁻¹ (9), ĥ_max²,
-x̂_0 (n), x̂_f (10)]`` so one transcription serves every scenario.
+x̂_0 (n), x̂_f (10), τ̂_d (3)]`` so one transcription serves every scenario;
+``τ̂_d = τ_d / (J_ref ω_orb²)`` is the constant body-frame disturbance torque of
+(D1), zero in a nominal design (docs/method.md §9) and the true plant's bias in the
+recoverability oracle (docs/method.md §11).
 """
 
 from __future__ import annotations
@@ -107,7 +110,7 @@ def n_controls(formulation: str) -> int:
 
 
 def n_params(formulation: str) -> int:
-    return 9 + 9 + 1 + n_states(formulation) + 10
+    return 9 + 9 + 1 + n_states(formulation) + 10 + 3
 
 
 def _quat_product(q: ca.SX, p: ca.SX) -> ca.SX:
@@ -133,23 +136,40 @@ def unpack_params(p: ca.SX, formulation: str) -> dict[str, ca.SX]:
         "hmax2": p[18],
         "x0": p[19 : 19 + n],
         "xf": p[19 + n : 29 + n],
+        "bias": p[29 + n : 32 + n],
     }
 
 
-def pack_params(inertia: FloatArray, h_max: float, x0: FloatArray, xf: FloatArray) -> FloatArray:
-    """Parameter vector in scaled units (column-major vec, as CasADi reshapes)."""
+def pack_params(
+    inertia: FloatArray,
+    h_max: float,
+    x0: FloatArray,
+    xf: FloatArray,
+    bias: FloatArray | None = None,
+) -> FloatArray:
+    """Parameter vector in scaled units (column-major vec, as CasADi reshapes).
+
+    ``bias`` is the scaled constant disturbance torque ``τ̂_d`` (3,), zero when omitted.
+    """
     j = np.asarray(inertia, dtype=float)
+    tau = np.zeros(3) if bias is None else np.asarray(bias, dtype=float).reshape(3)
     return np.concatenate(
-        [j.ravel(order="F"), np.linalg.inv(j).ravel(order="F"), [h_max**2], x0, xf]
+        [j.ravel(order="F"), np.linalg.inv(j).ravel(order="F"), [h_max**2], x0, xf, tau]
     )
 
 
-def rigid_body_rhs(x: ca.SX, u: ca.SX, j: ca.SX, jinv: ca.SX) -> ca.SX:
-    """(D1), (D2), (A4) with ``ω_orb = 1`` for ``x = [ω, h, q]``, ``u`` the CMG torque."""
+def rigid_body_rhs(x: ca.SX, u: ca.SX, j: ca.SX, jinv: ca.SX, bias: ca.SX | None = None) -> ca.SX:
+    """(D1), (D2), (A4) with ``ω_orb = 1`` for ``x = [ω, h, q]``, ``u`` the CMG torque.
+
+    ``bias`` is the constant disturbance ``τ̂_d`` of (D1) (none when omitted).
+    """
     omega, h, q = x[OMEGA], x[MOMENTUM], x[QUATERNION]
     c2, c3 = _dcm_columns(q)
     tau_gg = 3.0 * ca.cross(c3, ca.mtimes(j, c3))  # (D3)
-    omega_dot = ca.mtimes(jinv, -ca.cross(omega, ca.mtimes(j, omega) + h) - u + tau_gg)  # (D1)
+    torque = -ca.cross(omega, ca.mtimes(j, omega) + h) - u + tau_gg
+    if bias is not None:
+        torque = torque + bias  # τ_d; adding an exact zero leaves a nominal's bits unchanged
+    omega_dot = ca.mtimes(jinv, torque)  # (D1)
     rel = omega + c2  # ω − ω_LVLH, (A3) with ω_orb = 1
     q_dot = 0.5 * _quat_product(q, ca.vertcat(0, rel))  # (A4)
     return ca.vertcat(omega_dot, u, q_dot)  # (D2): ḣ = u
@@ -189,7 +209,7 @@ def model_functions(
     lam = ca.SX.sym("lam", n)
     mu = ca.SX.sym("mu", 2 if torque_limit else 1)
     par = unpack_params(p, formulation)
-    rb = rigid_body_rhs(x[0:10], u[0:3], par["J"], par["Jinv"])
+    rb = rigid_body_rhs(x[0:10], u[0:3], par["J"], par["Jinv"], par["bias"])
     h = x[MOMENTUM]
     if formulation == "slack":
         f = ca.vertcat(rb, u[3])  # ȧ = u_a

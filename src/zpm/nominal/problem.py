@@ -102,12 +102,19 @@ def _boundary_vectors(
     return x0 / unit0, xf / sc.state("inequality")
 
 
-def scaled_parameters(scenario: Scenario, formulation: str) -> FloatArray:
-    """Parameter vector of the scaled model functions (:mod:`zpm.nominal.model`)."""
+def scaled_parameters(
+    scenario: Scenario, formulation: str, bias_torque: FloatArray | None = None
+) -> FloatArray:
+    """Parameter vector of the scaled model functions (:mod:`zpm.nominal.model`).
+
+    ``bias_torque`` is a constant body-frame disturbance ``τ_d`` of (D1) in the
+    scenario's torque unit (zero when omitted, as in every nominal design).
+    """
     sc = scales_for(scenario)
     x0, xf = _boundary_vectors(scenario, formulation, sc)
+    bias = None if bias_torque is None else np.asarray(bias_torque, dtype=float) / sc.torque
     return model.pack_params(
-        np.asarray(scenario.inertia) / sc.inertia, scenario.h_max / sc.momentum, x0, xf
+        np.asarray(scenario.inertia) / sc.inertia, scenario.h_max / sc.momentum, x0, xf, bias
     )
 
 
@@ -279,6 +286,7 @@ def solve(
     guess: Trajectory | None = None,
     max_iter: int | None = None,
     time_budget_s: float | None = None,
+    bias_torque: FloatArray | None = None,
 ) -> Solution:
     """Optimal nominal maneuver of ``scenario`` (docs/method.md §5).
 
@@ -305,6 +313,9 @@ def solve(
         status (``Maximum_Iterations_Exceeded``, ``Maximum_WallTime_Exceeded``).
         The budget is IPOPT's: interpolating the guess and checking the
         result come on top (a few ms).
+    bias_torque : a constant body-frame disturbance torque ``τ_d`` (3,) in (D1), in
+        the scenario's torque unit; default none (a nominal design, docs/method.md §9).
+        The recoverability oracle (docs/method.md §11) designs with the true plant's bias.
 
     Raises
     ------
@@ -333,7 +344,13 @@ def solve(
     tr = _transcription_for(scenario, formulation, grid)
     sc = scales_for(scenario)
     duration = (scenario.tf - scenario.t0) / sc.time
-    params = scaled_parameters(scenario, formulation)
+    if bias_torque is not None:
+        bias_torque = np.asarray(bias_torque, dtype=float)
+        if bias_torque.shape != (3,) or not np.all(np.isfinite(bias_torque)):
+            raise ValueError(
+                f"bias_torque must be 3 finite numbers (torque unit), got {bias_torque!r}"
+            )
+    params = scaled_parameters(scenario, formulation, bias_torque)
     if scenario.torque_max is not None:
         params = np.append(params, (scenario.torque_max / sc.torque) ** 2)
     free_guess = None
