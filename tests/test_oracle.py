@@ -1,19 +1,25 @@
-"""The bias torque of the design model (docs/method.md §11).
+"""The recoverability oracle and the bias torque of the design model (docs/method.md §11).
 
 Truths used: a zero bias leaves the NLP of before the bias bit for bit (rebuilt
 here from the model's pieces); a plan designed with a bias satisfies (D1) with
-that bias when integrated independently (SciPy, the NumPy plant physics).
+that bias when integrated independently (SciPy, the NumPy plant physics); the
+inertial angular momentum is conserved without external torque, and bounded by
+the external torques' budget along any flight (the oracle's proof); every
+verdict ``True`` is a flight that stays below h_sat and ends on target.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from zpm import scenario
-from zpm.dynamics import PlantModel, state_derivative
+import zpm
+from zpm import attitude, oracle, scenario
+from zpm.dynamics import PlantModel, angular_momentum_lvlh, state_derivative
 from zpm.nominal import Solution, model, solve
 from zpm.nominal.problem import default_guess, scaled_parameters, scales_for, transcription
 from zpm.nominal.transcription import OCP, Transcription
@@ -148,3 +154,256 @@ def test_a_plan_designed_with_a_bias_satisfies_the_biased_dynamics(
 def test_bias_torque_must_be_three_finite_numbers(iss12: scenario.Scenario) -> None:
     with pytest.raises(ValueError, match="bias_torque must be 3 finite numbers"):
         solve(iss12, "inequality", bias_torque=np.array([1.0, np.nan, 0.0]))
+
+
+# ---------------------------------------------------------------------------
+# the oracle
+
+
+def test_nominal_start_is_recoverable_and_its_flight_ends_on_target(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    r = zpm.recoverable(iss12, iss12.initial.vector(), nominal=nominal12_z)
+    assert isinstance(r, zpm.Recoverability)
+    assert r.recoverable is True and r.plan is not None and r.flight is not None
+    assert (r.solves, r.continuation, r.margin) == (1, False, oracle.DEFAULT_MARGIN)
+    h_o = (1.0 - oracle.DEFAULT_MARGIN) * iss12.h_sat
+    assert r.plan.peak_momentum <= h_o * (1.0 + 1e-5)
+    assert r.flight.ok and r.flight.peak_momentum < iss12.h_sat
+    assert r.flight.attitude_error_deg <= oracle.FINAL_ATTITUDE_TOL_DEG
+    # the adaptive single run (DOP853) agrees with the batched verification flight
+    ref = zpm.fly(iss12, r.plan)
+    assert not ref.saturated
+    assert ref.peak_momentum == pytest.approx(r.flight.peak_momentum, rel=1e-3)
+    assert ref.attitude_error_deg == pytest.approx(r.flight.attitude_error_deg, abs=1e-3)
+
+
+def test_realtime_test_case_is_recoverable(iss12: scenario.Scenario, nominal12_z: Solution) -> None:
+    x0 = _realtime_start(iss12)
+    r = zpm.recoverable(iss12, x0, nominal=nominal12_z)
+    assert r.recoverable is True and r.flight is not None and r.flight.ok
+    assert r.plan is not None
+    np.testing.assert_allclose(r.plan.states[0], x0, rtol=0.0, atol=1e-6)
+    assert "recoverable: direct solve" in r.reason
+
+
+def test_the_sign_of_the_start_quaternion_does_not_matter(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    """q and −q are one attitude: the start is aligned with the nominal's sign first.
+
+    Without that, (O1) fixes the other sign at t0 and every warm start is a half-turn of
+    the quaternion away (measured on 13A.1 window samples 5, 11 and 47).
+    """
+    x0 = _realtime_start(iss12)
+    flipped = x0.copy()
+    flipped[QUATERNION] *= -1.0
+    r = zpm.recoverable(iss12, flipped, nominal=nominal12_z)
+    assert r.recoverable is True and r.solves == 1 and r.plan is not None
+    np.testing.assert_allclose(r.plan.states[0], x0, rtol=0.0, atol=1e-6)
+
+
+def test_the_true_plant_plan_flies_and_the_nominal_plant_plan_misses(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    x0 = _realtime_start(iss12)
+    true = _true_plant(iss12)
+    r = zpm.recoverable(iss12, x0, true, nominal=nominal12_z)
+    assert r.recoverable is True and r.plan is not None and r.flight is not None
+    assert r.flight.ok
+    wrong = zpm.recoverable(iss12, x0, nominal=nominal12_z)  # designed for the nominal plant
+    assert wrong.plan is not None
+    missed = oracle.fly_plan(iss12, wrong.plan, x0, true)
+    assert not missed.ok  # flown in the true plant it misses the final state
+    assert missed.momentum_error > 10 * r.flight.momentum_error
+    assert np.abs(r.plan.states[:, MOMENTUM] - wrong.plan.states[:, MOMENTUM]).max() > 500.0
+
+
+def test_a_start_at_saturation_is_unrecoverable_by_proof(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    x0 = iss12.initial.vector()
+    h = x0[MOMENTUM]
+    x0[MOMENTUM] = h / np.linalg.norm(h) * iss12.h_sat
+    r = zpm.recoverable(iss12, x0, nominal=nominal12_z)
+    assert r.recoverable is False and r.plan is None and r.solves == 0
+    assert r.reason.startswith("unrecoverable (proof): |h(t0)|")
+    # by definition (docs/method.md §2): any flight from there has saturated at t0
+    flight = zpm.fly(iss12, nominal12_z, x0=x0)
+    assert flight.saturated and flight.saturation_time_s == iss12.t0
+
+
+def test_inertial_momentum_is_conserved_without_external_torque(iss12: scenario.Scenario) -> None:
+    """Isotropic inertia (no gravity gradient), no CMG torque: H_I constant.
+
+    Neither the LVLH components nor the frame turned the other way are.
+    """
+    j = 3e7 * np.eye(3)
+    x0 = iss12.initial.vector()
+    x0[OMEGA] += np.array([2e-4, -1e-4, 3e-4])
+    out = solve_ivp(
+        lambda t, xv: state_derivative(xv, np.zeros(3), j, iss12.orbit_rate),
+        (0.0, 6000.0),
+        x0,
+        method="DOP853",
+        rtol=1e-11,
+        atol=1e-13,
+        dense_output=True,
+    )
+    t = np.linspace(0.0, 6000.0, 13)
+    xs = out.sol(t).T
+    h_i = oracle.inertial_momentum(xs, t, j, iss12.orbit_rate)
+    h_l = angular_momentum_lvlh(xs, j)
+    h_w = oracle.inertial_momentum(xs, t, j, -iss12.orbit_rate)  # the wrong sense of the turn
+    scale = np.linalg.norm(h_i[0])
+    assert np.abs(h_i - h_i[0]).max() < 1e-7 * scale
+    assert np.abs(h_l - h_l[0]).max() > 0.2 * scale
+    assert np.abs(h_w - h_w[0]).max() > 0.2 * scale
+
+
+def test_the_momentum_budget_bounds_a_flight_and_proves_a_large_tumble_unrecoverable(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    true = _true_plant(iss12)
+    x0 = _realtime_start(iss12)
+    flight = zpm.fly(iss12, nominal12_z, x0=x0, plant=true)  # any control: the PD loop's
+    j = true.plant_inertia
+    t = flight.times - iss12.t0
+    h_i = oracle.inertial_momentum(flight.states, t, j, iss12.orbit_rate)
+    _, supply = oracle.momentum_budget(iss12, x0, true)
+    change = np.linalg.norm(h_i - h_i[0], axis=1)
+    assert change.max() > 0.05 * supply  # gravity gradient does change H_I: not vacuous
+    assert np.all(change <= supply * t / iss12.duration + 1e-9 * supply)
+    tumble = iss12.initial.vector()
+    tumble[OMEGA] += np.array([0.0, 0.0, 0.02])  # 1.1 deg/s about z: |J δω| ≈ 8e5 ft·lbf·s
+    need, supply = oracle.momentum_budget(iss12, tumble, _plant(iss12))
+    assert need > supply
+    r = zpm.recoverable(iss12, tumble, nominal=nominal12_z)
+    assert r.recoverable is False and r.solves == 0
+    assert "the total angular momentum must change by" in r.reason
+
+
+def test_a_plan_whose_flight_fails_is_refused_and_not_a_proof(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    """With a 0.01 % margin the plan rides at h_sat, and its flight goes over."""
+    r = zpm.recoverable(iss12, _realtime_start(iss12), nominal=nominal12_z, margin=1e-4)
+    assert r.recoverable is None and r.plan is None
+    assert r.flight is not None and not r.flight.ok
+    assert r.flight.peak_momentum >= iss12.h_sat
+    assert r.solves == 2 and r.margin == 2e-4  # the margin doubled once, then reported
+    assert r.reason.startswith("not found (no proof of infeasibility)")
+    assert "the plan's flight failed" in r.reason
+
+
+def test_running_out_of_solves_is_undecided(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    r = zpm.recoverable(
+        iss12, _realtime_start(iss12), nominal=nominal12_z, margin=1e-4, max_solves=1
+    )
+    assert r.recoverable is None and r.solves == 1
+    assert "the budget of 1 solves is spent" in r.reason
+
+
+def _walker(iss12: scenario.Scenario, nominal: Solution, max_solves: int = 40) -> oracle._Search:
+    return oracle._Search(iss12, _plant(iss12), iss12.initial.vector(), nominal, max_solves)
+
+
+def test_continuation_halves_a_failed_step_and_grows_a_good_one(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    """On a path where any step longer than 0.1 fails, the walk gets to 1 in short steps."""
+    walk = _walker(iss12, nominal12_z)
+    tried: list[tuple[float, bool]] = []
+    at = {"s": 0.0}
+
+    def step(s: float, warm: Solution) -> Solution | None:
+        walk.solves += 1
+        ok = s - at["s"] <= 0.1 + 1e-12
+        tried.append((s, ok))
+        if ok:
+            at["s"] = s
+        return warm if ok else None
+
+    sol, reached, _ = walk.follow(step, nominal12_z, oracle.FIRST_STEP)
+    assert sol is nominal12_z and reached == 1.0
+    assert tried[:3] == [(0.25, False), (0.125, False), (0.0625, True)]
+    assert tried[3] == (0.1875, False)  # doubled after the success, then halved again
+    goods = [s for s, ok in tried if ok]
+    assert np.all(np.diff([0.0, *goods]) <= 0.1 + 1e-12) and goods[-1] == 1.0
+
+
+def test_continuation_stalls_below_the_smallest_step_and_within_the_budget(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    walk = _walker(iss12, nominal12_z)
+
+    def wall(s: float, warm: Solution) -> Solution | None:
+        walk.solves += 1
+        return warm if s <= 0.6 else None
+
+    sol, reached, _ = walk.follow(wall, nominal12_z, oracle.FIRST_STEP)
+    assert sol is None and 0.6 - oracle.MIN_STEP <= reached <= 0.6
+    assert walk.solves <= 20  # each stall costs about log2(1 / MIN_STEP) solves
+    tight = _walker(iss12, nominal12_z, max_solves=3)
+    _, reached, _ = tight.follow(
+        lambda s, w: (setattr(tight, "solves", tight.solves + 1), None)[1], nominal12_z, 0.5
+    )
+    assert reached == 0.0 and tight.solves == 3
+
+
+def test_continuation_finds_a_plan_where_the_direct_solve_fails(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    """12A.1 window sample 3 drawn at 30° and 25 mdeg/s (seed 0): 24° and 3.9 mdeg/s.
+
+    Measured: the direct solve ends Infeasible_Problem_Detected after 117 iterations;
+    the walk at the bound stalls near λ = 0.75; with the bound relaxed to 2 h_sat the
+    rest of the walk and the tightening back to h_o find a plan (11 solves, 7 s on a
+    quiet machine), which flies.
+    """
+    from zpm.campaign.perturbations import sample
+
+    p = sample(
+        iss12.name, "window", 0, [3], {"attitude_deg": 30.0, "rate_mdeg_s": 25.0}, iss12.inertia
+    )
+    x0 = iss12.initial.vector()
+    euler = attitude.to_euler(x0[QUATERNION]) + p.attitude_rad[0]
+    x0[QUATERNION] = attitude.from_euler(*euler)
+    x0[OMEGA] += p.rate[0]
+    r = zpm.recoverable(iss12, x0, nominal=nominal12_z)
+    assert r.recoverable is True and r.continuation and r.solves > 2
+    assert r.flight is not None and r.flight.ok
+    assert r.reason.startswith("recoverable: continuation")
+    ref = zpm.fly(iss12, r.plan, x0=x0)  # the adaptive single run agrees: it flies
+    assert not ref.saturated and ref.peak_momentum < iss12.h_sat
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"x0": np.zeros(9)}, "x0: must be 10 finite numbers"),
+        ({"x0": np.r_[np.zeros(6), np.zeros(4)]}, "x0: the quaternion"),
+        ({"plant": "disturbance"}, "plant: the oracle models a constant bias torque only"),
+        ({"plant": "orbit"}, "plant: orbit_rate"),
+        ({"margin": 0.5}, "margin: must be a fraction of h_sat"),
+        ({"max_solves": 0}, "max_solves: must be a positive integer"),
+        ({"nominal": "other"}, "nominal: solves 'iss-12a1-yaw90' on \\[0, 6000\\] s, not"),
+    ],
+)
+def test_bad_input_names_the_field(
+    iss12: scenario.Scenario, nominal12_z: Solution, change: dict[str, object], match: str
+) -> None:
+    kwargs: dict[str, object] = {"x0": iss12.initial.vector(), "plant": None}
+    kwargs.update(change)
+    if kwargs["plant"] == "disturbance":
+        kwargs["plant"] = _plant(iss12, disturbance=lambda t, q: np.zeros(3))
+    elif kwargs["plant"] == "orbit":
+        kwargs["plant"] = dataclasses.replace(_plant(iss12), orbit_rate=2e-3)
+    s = iss12
+    if kwargs.pop("nominal", None) == "other":
+        s = dataclasses.replace(iss12, tf=5000.0)
+    x0 = kwargs.pop("x0")
+    with pytest.raises(ValueError, match=match):
+        zpm.recoverable(s, x0, nominal=nominal12_z, **kwargs)  # type: ignore[arg-type]

@@ -52,6 +52,9 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "CampaignResult": ("zpm.campaign.runner", "CampaignResult"),
     "run_study": ("zpm.study", "run_study"),
     "StudyResult": ("zpm.study", "StudyResult"),
+    # recoverability (the oracle)
+    "recoverable": ("zpm.oracle", "recoverable"),
+    "Recoverability": ("zpm.oracle", "Recoverability"),
     # errors
     "ScenarioError": ("zpm.scenario", "ScenarioError"),
     "ConvergenceError": ("zpm.nominal.transcription", "ConvergenceError"),
@@ -80,6 +83,8 @@ __all__ = [
     "CampaignResult",
     "run_study",
     "StudyResult",
+    "recoverable",
+    "Recoverability",
     "ScenarioError",
     "ConvergenceError",
     "CorrectionError",
@@ -95,6 +100,7 @@ if TYPE_CHECKING:
     from zpm.nominal.problem import solve
     from zpm.nominal.solution import Solution
     from zpm.nominal.transcription import ConvergenceError
+    from zpm.oracle import Recoverability, recoverable
     from zpm.report.results import Perturbation
     from zpm.scenario import BoundaryState, Scenario, ScenarioError
     from zpm.scenario import builtins as builtin_scenarios
