@@ -56,6 +56,9 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "CampaignResult": ("zpm.campaign.runner", "CampaignResult"),
     "run_study": ("zpm.study", "run_study"),
     "StudyResult": ("zpm.study", "StudyResult"),
+    # recoverability (the oracle)
+    "recoverable": ("zpm.oracle", "recoverable"),
+    "Recoverability": ("zpm.oracle", "Recoverability"),
     # errors: every one derives from ZpmError (and ValueError or RuntimeError)
     "ZpmError": ("zpm.errors", "ZpmError"),
     "ValidationError": ("zpm.validation", "ValidationError"),
@@ -91,6 +94,8 @@ __all__ = [
     "CampaignResult",
     "run_study",
     "StudyResult",
+    "recoverable",
+    "Recoverability",
     "ZpmError",
     "ValidationError",
     "ScenarioError",
@@ -116,6 +121,7 @@ if TYPE_CHECKING:
     from zpm.nominal.problem import solve
     from zpm.nominal.solution import NominalError, Solution
     from zpm.nominal.transcription import ConvergenceError
+    from zpm.oracle import Recoverability, recoverable
     from zpm.outputs import OutputError, WriteError
     from zpm.report.results import Perturbation
     from zpm.scenario import BoundaryState, Scenario, ScenarioError

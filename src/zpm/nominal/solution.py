@@ -65,6 +65,9 @@ class Solution:
     torque_multipliers : (K,) multipliers of ``uᵀu − τ_max² ≤ 0`` (H2), or ``None``
     peak_weight : ``w`` of a lowest-peak design (objective ``∫uᵀu dt + w γ``), or ``None``
     gamma : its optimal bound ``γ*`` on ``|h|²`` (momentum²); ``√γ*`` is the peak it allows
+    bias_torque : the constant body-frame disturbance ``τ_d`` (3,) of (D1) the design
+        model carried (torque unit; the oracle's plans, docs/method.md §11), or ``None``
+        for none (every nominal)
     """
 
     scenario_name: str
@@ -91,6 +94,7 @@ class Solution:
     torque_multipliers: FloatArray | None = None
     peak_weight: float | None = None
     gamma: float | None = None
+    bias_torque: FloatArray | None = None
 
     @property
     def grid(self) -> Mesh:
@@ -236,6 +240,7 @@ class Solution:
             "torque_multipliers": (
                 None if self.torque_multipliers is None else self.torque_multipliers.tolist()
             ),
+            "bias_torque": None if self.bias_torque is None else self.bias_torque.tolist(),
         }
 
     def save(self, path: str | os.PathLike[str], units: dict[str, str] | None = None) -> None:
@@ -317,6 +322,7 @@ class Solution:
             torque_multipliers=None
             if d.get("torque_multipliers") is None
             else arr("torque_multipliers"),
+            bias_torque=None if d.get("bias_torque") is None else arr("bias_torque"),
         )
         problem = malformed(sol)
         if problem is not None:
@@ -383,6 +389,8 @@ def malformed(sol: Solution) -> str | None:
     }
     if sol.torque_multipliers is not None:
         expected["torque_multipliers"] = (k,)
+    if sol.bias_torque is not None:
+        expected["bias_torque"] = (3,)
     for name, shape in expected.items():
         value = np.asarray(getattr(sol, name))
         if value.shape != shape:

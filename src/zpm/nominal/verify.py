@@ -90,7 +90,8 @@ def collocation_defects(scenario: Scenario, sol: Solution) -> FloatArray:
     x = np.asarray(sol.states, dtype=float) / sc.state(formulation)
     u = np.asarray(sol.controls, dtype=float) / sc.control(formulation)
     k = x.shape[0]
-    p = scaled_parameters(scenario, formulation)  # f reads only the inertia from it
+    # f reads only the inertia and the design model's bias (D1) from it
+    p = scaled_parameters(scenario, formulation, sol.bias_torque)
     f = np.asarray(_dynamics_at_nodes(formulation, k)(x.T, u.T, np.tile(p, (k, 1)).T)).T
     half_t = 0.5 * (sol.tf - sol.t0) * sc.orbit_rate  # T̂/2 in scaled time
     grid = sol.grid
