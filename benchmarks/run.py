@@ -19,7 +19,7 @@ JSON — into a fresh temporary directory):
 * ``campaign 250`` — 250 samples in this process (one chunk) and on a local
   process pool of 2 workers (two chunks of 125);
 * ``one by one`` — the same samples flown singly with the adaptive
-  :func:`zpm.simulate.fly` (a subset, scaled per sample), and the throughput
+  :func:`zpm.fly` (a subset, scaled per sample), and the throughput
   ratio of the campaign to it; also how closely the two agree;
 * ``campaign 2000`` — 2,000 samples: in this process, local pool of 2
   workers, and Dask on a running ``LocalCluster`` of 2 single-threaded
@@ -49,7 +49,8 @@ import numpy as np
 
 from zpm import __version__, attitude, scenario
 from zpm.nominal import problem, solve
-from zpm.simulate import fly, perturbed_state
+from zpm.plant.perturbation import perturbed_state
+from zpm.plant.single import fly
 
 TARGETS = {  # issue "Nominal ZPM design and flight", 12A.1 at the default order
     ("iss-12a1-yaw90", "cold build+solve"): 0.5,

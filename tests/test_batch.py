@@ -9,7 +9,10 @@ from zpm import scenario
 from zpm.control import nominal_commands
 from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
-from zpm.simulate import Target, fly, perturbed_state, simulate_batch
+from zpm.plant.batch import simulate_batch
+from zpm.plant.loop import Target
+from zpm.plant.perturbation import perturbed_state
+from zpm.plant.single import fly
 
 
 def _target(sc: scenario.Scenario) -> Target:
@@ -187,7 +190,7 @@ def test_batch_rejects_bad_input(iss12: scenario.Scenario, nominal12_z: Solution
 def test_plant_inverse_is_exact_per_sample(iss12: scenario.Scenario, spread: dict) -> None:  # type: ignore[type-arg]
     # the batch's J⁻¹ is element-wise: each matrix of a stack gets the bits it gets alone
     # (LAPACK's need not, on every CPU), and it is J's inverse to rounding
-    from zpm.simulate import _inverse3
+    from zpm.plant.loop import inverse3 as _inverse3
 
     j = np.asarray(iss12.inertia)[None] + spread["dj"]
     stack = _inverse3(j)

@@ -10,15 +10,17 @@ import pytest
 from zpm import scenario
 from zpm.correction import bounded as bd
 from zpm.correction import tpbvp
+from zpm.correction.acceptance import plan_accepted
 from zpm.correction.bounded import BoundedCorrector
-from zpm.correction.corrector import measured_error, plan_accepted
+from zpm.correction.corrector import measured_error
 from zpm.correction.estimate import estimate_flight
 from zpm.correction.guidance import fly_guided
 from zpm.correction.laws import CorrectionError
 from zpm.correction.linearize import Linearizer
 from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
-from zpm.simulate import fly, perturbed_state
+from zpm.plant.perturbation import perturbed_state
+from zpm.plant.single import fly
 
 #: The real-time case of 12A.1 (docs/method.md §9.1): attitude perturbation (rad).
 ATT = np.radians([2.23, -2.48, -2.98])

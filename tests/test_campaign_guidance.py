@@ -15,7 +15,7 @@ from zpm.campaign.runner import build_context, run_campaign
 from zpm.correction.corrector import Corrector
 from zpm.correction.guidance import fly_guided, update_schedule
 from zpm.nominal import Solution
-from zpm.simulate import perturbed_state
+from zpm.plant.perturbation import perturbed_state
 
 
 @pytest.mark.parametrize("guidance", ["noc", "mpc"])

@@ -19,7 +19,7 @@ from zpm.correction.reopt import Reoptimiser
 from zpm.lgl import lgl
 from zpm.nominal import Solution, model, solve
 from zpm.nominal.problem import scaled_parameters, scales_for
-from zpm.simulate import perturbed_state
+from zpm.plant.perturbation import perturbed_state
 
 
 @pytest.fixture(scope="module")

@@ -14,9 +14,12 @@ import pytest
 
 from zpm import control, scenario
 from zpm.campaign.runner import build_context
+from zpm.correction.acceptance import keep_peak, plan_rescued
 from zpm.correction.guidance import fly_guided
 from zpm.nominal import Solution
-from zpm.simulate import Target, keep_peak, perturbed_state, plan_rescued, simulate_batch
+from zpm.plant.batch import simulate_batch
+from zpm.plant.loop import Target
+from zpm.plant.perturbation import perturbed_state
 
 # 13A.1 window campaign, seed 0, sample 115 (docs/corrections.md): the PD loop's
 # transient on this 4.8° error saturates the CMGs 43 s into the open-loop flight

@@ -297,7 +297,7 @@ def test_corrections_work_unchanged_on_a_multi_segment_nominal(
 ) -> None:
     """The correction code reads the nominal only through its public interface."""
     from zpm.correction.corrector import Corrector
-    from zpm.simulate import perturbed_state
+    from zpm.plant.perturbation import perturbed_state
 
     single = solve(iss12, "slack", order=48)
     multi = solve(iss12, "slack", mesh=mesh([24, 24]))

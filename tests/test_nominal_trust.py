@@ -306,7 +306,7 @@ def test_the_library_refuses_another_scenarios_nominal_at_the_entry(
     def never(*_: object, **__: object) -> None:
         raise AssertionError("work started before the nominal was checked")
 
-    monkeypatch.setattr("zpm.simulate.simulate", never)
+    monkeypatch.setattr("zpm.plant.single.simulate", never)
     monkeypatch.setattr("zpm.correction.guidance.simulate", never)
     other = "solves scenario 'iss-12a1-yaw90', not 'iss-13a1-recovery'"
     _refused_quickly(lambda: api.fly(iss13, nominal12_s), NominalError, other)

@@ -24,7 +24,7 @@ from zpm.dynamics import PlantModel, angular_momentum_lvlh, state_derivative
 from zpm.nominal import Solution, model, solve
 from zpm.nominal.problem import default_guess, scaled_parameters, scales_for, transcription
 from zpm.nominal.transcription import OCP, Transcription
-from zpm.simulate import perturbed_state
+from zpm.plant.perturbation import perturbed_state
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 
@@ -34,7 +34,8 @@ def _fly_plan(s: scenario.Scenario, plan: Solution, x0: Any = None) -> Any:
     (its start, its bound), so its commands are flown through the plant directly."""
     from zpm.control import nominal_commands
     from zpm.dynamics import PlantModel
-    from zpm.simulate import Target, simulate
+    from zpm.plant.loop import Target
+    from zpm.plant.single import simulate
 
     commands = nominal_commands(plan, s.inertia, s.kd, s.command_interval)
     plant = PlantModel(

@@ -16,7 +16,7 @@ from zpm.correction.laws import CorrectionError
 from zpm.correction.reopt import Reoptimiser
 from zpm.correction.timing import timing_study
 from zpm.nominal import ConvergenceError, Solution, solve
-from zpm.simulate import perturbed_state
+from zpm.plant.perturbation import perturbed_state
 
 
 def _measured(nominal: Solution, t_c: float) -> np.ndarray:

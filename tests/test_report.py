@@ -14,10 +14,11 @@ import pytest
 
 from zpm import attitude, report
 from zpm.nominal import Solution
+from zpm.plant.perturbation import Perturbation
+from zpm.plant.single import SimulationResult, fly
 from zpm.report import files as report_files
 from zpm.report.figures import FLIGHT_FIGURES, NOMINAL_FIGURES
 from zpm.scenario import Scenario
-from zpm.simulate import SimulationResult, fly
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -40,7 +41,7 @@ def flight12(iss12: Scenario, nominal12_z: Solution) -> SimulationResult:
 @pytest.fixture(scope="module")
 def saturated12(iss12: Scenario, nominal12_z: Solution) -> tuple[SimulationResult, object]:
     """A flight that saturates: a large momentum perturbation towards h_sat."""
-    pert = report.Perturbation(momentum=(0.0, 0.0, -9000.0))
+    pert = Perturbation(momentum=(0.0, 0.0, -9000.0))
     x0 = pert.initial_state(iss12.initial.vector())
     result = fly(iss12, nominal12_z, x0=x0)
     assert result.saturated
@@ -158,7 +159,7 @@ def test_write_nominal_round_trips_through_solution_load(
 def test_write_flight_records_what_was_flown(
     iss12: Scenario,
     nominal12_z: Solution,
-    saturated12: tuple[SimulationResult, report.Perturbation],
+    saturated12: tuple[SimulationResult, Perturbation],
     tmp_path: Path,
 ) -> None:
     result, pert = saturated12
@@ -190,10 +191,10 @@ def test_write_flight_records_what_was_flown(
 
 def test_perturbation_units_and_zero(iss12: Scenario) -> None:
     x0 = iss12.initial.vector()
-    zero = report.Perturbation()
+    zero = Perturbation()
     assert zero.is_zero and zero.describe("u") == "none"
     np.testing.assert_array_equal(zero.initial_state(x0), x0)
-    p = report.Perturbation(
+    p = Perturbation(
         attitude_deg=(1.0, -2.0, 3.0), rate_mdeg_s=(7.0, 0.0, -7.0), momentum=(3000.0, 0.0, 0.0)
     )
     x = p.initial_state(x0)
@@ -213,7 +214,7 @@ def test_perturbation_units_and_zero(iss12: Scenario) -> None:
 @pytest.mark.parametrize("bad", [(1.0, 2.0), (1.0, 2.0, 3.0, 4.0), (0.0, math.nan, 0.0)])
 def test_perturbation_rejects_bad_values(bad: tuple[float, ...]) -> None:
     with pytest.raises(ValueError, match="three finite numbers"):
-        report.Perturbation(attitude_deg=bad)  # type: ignore[arg-type]
+        Perturbation(attitude_deg=bad)  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------------------
@@ -265,7 +266,7 @@ def report_inputs(
     iss12: Scenario,
     nominal12_z: Solution,
     flight12: SimulationResult,
-    saturated12: tuple[SimulationResult, report.Perturbation],
+    saturated12: tuple[SimulationResult, Perturbation],
     tmp_path: Path,
 ) -> tuple[Path, list[report.NominalRow], list[report.FlightRow]]:
     root = tmp_path / "study"
@@ -273,7 +274,7 @@ def report_inputs(
     nominal_rows = [report.nominal_row(nominal12_z, iss12, json_path=nom.json, figures=nom.figures)]
     flight_rows = []
     for label, (result, pert) in {
-        "plain": (flight12, report.Perturbation()),
+        "plain": (flight12, Perturbation()),
         "saturating | case": saturated12,
     }.items():
         x0 = pert.initial_state(iss12.initial.vector())

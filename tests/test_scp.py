@@ -21,7 +21,8 @@ from zpm.correction.linearize import N_CHART, N_CHART_CONTROLS, chart_rhs
 from zpm.correction.scp import ScpPlan, ScpPlanner
 from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
-from zpm.simulate import Target, simulate
+from zpm.plant.loop import Target
+from zpm.plant.single import simulate
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from zpm import attitude, control, dynamics, simulate
+from zpm import attitude, control, dynamics
 from zpm.dynamics import PlantModel
+from zpm.plant import loop, single
+from zpm.plant.perturbation import perturbed_state
 
 KP, KD = control.DEFAULT_KP, control.DEFAULT_KD
 
@@ -22,7 +24,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _hermite_peak(res: simulate.SimulationResult) -> float:
+def _hermite_peak(res: single.SimulationResult) -> float:
     """Independent estimate of max |h(t)|: cubic Hermite interpolation of |h|² between
     output points, with d|h|²/dt = 2 hᵀu from the produced torques (ḣ = u, D2)."""
     t = res.times
@@ -54,7 +56,7 @@ def test_closed_loop_rhs_matches_vectorised_reference(iss12, with_errors: bool) 
         }
     plant = _plant(iss12, **extra)
     kp, kd = 1.3 * KP, 0.9 * KD
-    rhs = simulate._closed_loop_rhs(
+    rhs = single._closed_loop_rhs(
         plant.plant_inertia, j, kp, kd, plant.orbit_rate, plant.h_sat, plant
     )
     rng = np.random.default_rng(2024)
@@ -92,7 +94,7 @@ def test_closed_loop_rhs_matches_vectorised_reference(iss12, with_errors: bool) 
 @pytest.mark.parametrize("which", ["nominal12_z", "nominal12_s"])
 def test_fly_12a1_nominal(which: str, request, iss12) -> None:
     nominal = request.getfixturevalue(which)
-    res = simulate.fly(iss12, nominal)
+    res = single.fly(iss12, nominal)
     node_peak = float(nominal.momentum_norm.max())
     track = np.abs(res.states[:, 3:6] - nominal.state_at(res.times)[:, 3:6]).max()
     print(
@@ -116,13 +118,13 @@ def test_fly_12a1_nominal(which: str, request, iss12) -> None:
     assert res.peak_momentum == pytest.approx(_hermite_peak(res), rel=1e-5)
     assert res.peak_momentum_pct == pytest.approx(100.0 * res.peak_momentum / iss12.h_sat)
     assert res.rate_error_mdeg_s == pytest.approx(np.degrees(res.rate_error) * 1e3)
-    err = simulate.final_errors(res.final_state, _target(iss12))
+    err = loop.final_errors(res.final_state, _target(iss12))
     assert err == pytest.approx((res.attitude_error_deg, res.rate_error, res.momentum_error))
     assert_allclose(np.linalg.norm(res.states[:, 6:10], axis=1), 1.0, atol=1e-8)
 
 
-def _target(scn) -> simulate.Target:
-    return simulate.Target(
+def _target(scn) -> loop.Target:
+    return loop.Target(
         omega=np.asarray(scn.final.omega),
         momentum=np.asarray(scn.final.momentum),
         quaternion=np.asarray(scn.final.quaternion),
@@ -137,7 +139,7 @@ def test_fly_tolerance_study(which: str, request, iss12) -> None:
     plant = _plant(iss12)
     x0 = nominal.states[0, :10]
     runs = {
-        rtol: simulate.simulate(
+        rtol: single.simulate(
             cmds,
             x0,
             nominal.t0,
@@ -164,7 +166,7 @@ def test_fly_tolerance_study(which: str, request, iss12) -> None:
         assert d_mom < 1e-5
         assert abs(r.peak_momentum - ref.peak_momentum) < 1e-5
     # from the nominal's own start the flown maneuver matches the scenario-start run
-    flown = simulate.fly(iss12, nominal)
+    flown = single.fly(iss12, nominal)
     assert abs(flown.attitude_error_deg - ref.attitude_error_deg) < 1e-6
 
 
@@ -179,8 +181,8 @@ def test_fly_tolerance_study(which: str, request, iss12) -> None:
     ],
 )
 def test_saturating_run(perturbation: dict, iss12, nominal12_z) -> None:
-    x0 = simulate.perturbed_state(iss12.initial.vector(), **perturbation)
-    res = simulate.fly(iss12, nominal12_z, x0=x0)
+    x0 = perturbed_state(iss12.initial.vector(), **perturbation)
+    res = single.fly(iss12, nominal12_z, x0=x0)
     h_sat = iss12.h_sat
     h_norm = np.linalg.norm(res.states[:, 3:6], axis=1)
     print(
@@ -205,8 +207,8 @@ def test_saturating_run(perturbation: dict, iss12, nominal12_z) -> None:
 
 
 def test_unsaturated_perturbed_run_reports_true_peak(iss12, nominal12_z) -> None:
-    x0 = simulate.perturbed_state(iss12.initial.vector(), momentum=(3000.0, 3000.0, 3000.0))
-    res = simulate.fly(iss12, nominal12_z, x0=x0)
+    x0 = perturbed_state(iss12.initial.vector(), momentum=(3000.0, 3000.0, 3000.0))
+    res = single.fly(iss12, nominal12_z, x0=x0)
     h_norm = np.linalg.norm(res.states[:, 3:6], axis=1)
     print(f"\n+3000 momentum: peak {res.peak_momentum_pct:.1f} % of h_sat")
     assert not res.saturated
@@ -228,7 +230,7 @@ def test_perturbed_state(scn_name: str, request) -> None:
         att = rng.uniform(-np.deg2rad(4.0), np.deg2rad(4.0), size=3)
         rate = np.deg2rad(rng.uniform(-7e-3, 7e-3, size=3))  # ±7 mdeg/s
         mom = rng.uniform(-3000.0, 3000.0, size=3)
-        x = simulate.perturbed_state(x0, attitude_rad=att, rate=rate, momentum=mom)
+        x = perturbed_state(x0, attitude_rad=att, rate=rate, momentum=mom)
         assert_allclose(x0, x0_copy, atol=0)  # input untouched
         assert_allclose(
             _wrap(attitude.to_euler(x[6:10]) - attitude.to_euler(x0[6:10]) - att), 0.0, atol=1e-9
@@ -237,7 +239,7 @@ def test_perturbed_state(scn_name: str, request) -> None:
         assert_allclose(x[0:3], x0[0:3] + rate, rtol=0, atol=1e-18)
         assert_allclose(x[3:6], x0[3:6] + mom, rtol=0, atol=1e-9)
     # no perturbation: same attitude
-    same = simulate.perturbed_state(x0)
+    same = perturbed_state(x0)
     assert attitude.error_angle(same[6:10], x0[6:10]) < 1e-9
     assert_allclose(same[0:6], x0[0:6], atol=0)
 
@@ -254,13 +256,13 @@ def test_perturbed_state(scn_name: str, request) -> None:
 )
 def test_bad_initial_state_raises(x0: np.ndarray, iss12, nominal12_z) -> None:
     with pytest.raises(ValueError):
-        simulate.fly(iss12, nominal12_z, x0=x0)
+        single.fly(iss12, nominal12_z, x0=x0)
 
 
 def test_bad_horizon_raises(iss12, nominal12_z) -> None:
     cmds = control.nominal_commands(nominal12_z, iss12.inertia, iss12.kd, 10.0)
     with pytest.raises(ValueError):
-        simulate.simulate(
+        single.simulate(
             cmds,
             iss12.initial.vector(),
             100.0,
@@ -279,7 +281,7 @@ def test_bad_horizon_raises(iss12, nominal12_z) -> None:
 @pytest.mark.parametrize("which", ["nominal13_z", "nominal13_s"])
 def test_fly_13a1_nominal(which: str, request, iss13) -> None:
     nominal = request.getfixturevalue(which)
-    res = simulate.fly(iss13, nominal)
+    res = single.fly(iss13, nominal)
     node_peak = float(nominal.momentum_norm.max())
     print(
         f"\n{which}: attitude error {res.attitude_error_deg:.5f} deg, "
@@ -297,14 +299,14 @@ def test_fly_13a1_nominal(which: str, request, iss13) -> None:
 
 def test_fly_with_unmodelled_inertia_error_and_bias(iss12, nominal12_z) -> None:
     """The plant flies J + ΔJ and a bias torque; the PD law keeps the optimiser's J."""
-    exact = simulate.fly(iss12, nominal12_z)
-    same = simulate.fly(iss12, nominal12_z, plant=_plant(iss12))
+    exact = single.fly(iss12, nominal12_z)
+    same = single.fly(iss12, nominal12_z, plant=_plant(iss12))
     # (equal to round-off only: the commands come from BLAS-evaluated interpolation)
     assert same.attitude_error_deg == pytest.approx(exact.attitude_error_deg, rel=1e-8)
     assert same.peak_momentum == pytest.approx(exact.peak_momentum, rel=1e-12)
     j = np.asarray(iss12.inertia)
     plant = _plant(iss12, inertia_error=0.05 * j, bias_torque=np.array([0.5, -0.5, 0.5]))
-    res = simulate.fly(iss12, nominal12_z, plant=plant)
+    res = single.fly(iss12, nominal12_z, plant=plant)
     print(
         f"\n+5 % inertia, 0.5 ft·lbf bias: attitude error {res.attitude_error_deg:.4f} deg, "
         f"momentum error {res.momentum_error:.1f}, peak {res.peak_momentum_pct:.1f} %"
@@ -330,7 +332,7 @@ def test_start_above_capacity_is_saturated_at_t0(iss12, nominal12_z) -> None:
     saturated" is the first time |h| ≥ h_sat; SimulationResult: "first time it did")."""
     x0 = iss12.initial.vector().copy()
     x0[3:6] *= 1.01 * iss12.h_sat / np.linalg.norm(x0[3:6])
-    res = simulate.fly(iss12, nominal12_z, x0=x0)
+    res = single.fly(iss12, nominal12_z, x0=x0)
     h_norm = np.linalg.norm(res.states[:, 3:6], axis=1)
     assert res.saturated
     assert res.saturation_time_s == nominal12_z.t0

@@ -19,8 +19,8 @@ import pytest
 from zpm import scenario
 from zpm.dynamics import limit_torque
 from zpm.nominal import Solution, solve, verify
+from zpm.plant.single import fly
 from zpm.scenario.checks import MAX_TORQUE_SWEEP
-from zpm.simulate import fly
 
 ISS12 = "iss-12a1-yaw90"
 
@@ -232,7 +232,7 @@ def test_campaign_plant_saturates_the_torque_like_the_single_run(
     """The batched campaign plant applies ``torque_max`` as the single run does."""
     from zpm.campaign.evaluate import evaluate
     from zpm.campaign.runner import build_context
-    from zpm.simulate import perturbed_state
+    from zpm.plant.perturbation import perturbed_state
 
     sc, _, sol = limits["inequality"]
     assert sc.torque_max is not None

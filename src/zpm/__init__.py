@@ -44,10 +44,10 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "solve": ("zpm.nominal.problem", "solve"),
     "Solution": ("zpm.nominal.solution", "Solution"),
     # flights
-    "fly": ("zpm.simulate", "fly"),
-    "SimulationResult": ("zpm.simulate", "SimulationResult"),
+    "fly": ("zpm.plant.single", "fly"),
+    "SimulationResult": ("zpm.plant.single", "SimulationResult"),
     "PlantModel": ("zpm.dynamics", "PlantModel"),
-    "Perturbation": ("zpm.report.results", "Perturbation"),
+    "Perturbation": ("zpm.plant.perturbation", "Perturbation"),
     "fly_guided": ("zpm.correction.guidance", "fly_guided"),
     "GuidedFlight": ("zpm.correction.guidance", "GuidedFlight"),
     # campaigns and studies
@@ -123,13 +123,13 @@ if TYPE_CHECKING:
     from zpm.nominal.transcription import ConvergenceError
     from zpm.oracle import Recoverability, recoverable
     from zpm.outputs import OutputError, WriteError
-    from zpm.report.results import Perturbation
+    from zpm.plant.perturbation import Perturbation
+    from zpm.plant.single import SimulationResult, fly
     from zpm.scenario import BoundaryState, Scenario, ScenarioError
     from zpm.scenario import builtins as builtin_scenarios
     from zpm.scenario import load as load_scenario
     from zpm.scenario import loads as loads_scenario
     from zpm.scenario import to_toml as scenario_to_toml
-    from zpm.simulate import SimulationResult, fly
     from zpm.study import StudyResult, run_study
     from zpm.validation import ValidationError
 

@@ -44,7 +44,8 @@ from zpm.workflow import (
 
 if TYPE_CHECKING:
     from zpm.nominal import Solution
-    from zpm.report import GuidedRow, Perturbation
+    from zpm.plant.perturbation import Perturbation
+    from zpm.report import GuidedRow
     from zpm.scenario import Scenario
 
 __all__ = ["DemoPlan", "DemoResult", "DemoSettings", "Flight", "demo_plan", "run_demo"]
@@ -192,7 +193,7 @@ def _flight(
 ) -> Flight:
     """The ``form`` nominal of a scenario flown from ``start`` with commands ``interval``
     apart, into ``root/<scenario>-<form>-flight<suffix>``."""
-    from zpm.report import Perturbation
+    from zpm.plant.perturbation import Perturbation
 
     base = f"{scenario_name}-{form}"
     return Flight(
@@ -210,7 +211,7 @@ def demo_plan(
     root: Path, scenarios: Sequence[Scenario], settings: DemoSettings = DemoSettings()
 ) -> DemoPlan:
     """The demo's nominal solves, flights and campaigns, with their output directories."""
-    from zpm.report import Perturbation
+    from zpm.plant.perturbation import Perturbation
 
     nominals: list[tuple[Scenario, str, Path]] = []
     flights: list[Flight] = []
@@ -310,9 +311,10 @@ def _realtime(
     progress: Progress,
 ) -> Any:
     """docs/method.md §9.1 real-time case: every realtime flight from the perturbed start."""
+    from zpm.plant.perturbation import perturbed_state
+    from zpm.plant.single import fly
     from zpm.report import atomic_write_json, guidance_label, guided_row, units_of
     from zpm.report.guidance import guidance_figures
-    from zpm.simulate import fly, perturbed_state
 
     assert s.realtime_perturbation is not None
     out_dir = plan.realtime_dir

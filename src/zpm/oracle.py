@@ -42,8 +42,9 @@ from zpm.dynamics import PlantModel, angular_momentum_lvlh
 from zpm.nominal.problem import shortest_arc_slerp, solve
 from zpm.nominal.solution import Solution
 from zpm.nominal.transcription import ConvergenceError
+from zpm.plant.batch import DEFAULT_BATCH_STEP_S, simulate_batch
+from zpm.plant.loop import Target
 from zpm.scenario import BoundaryState, ScenarioError
-from zpm.simulate import DEFAULT_BATCH_STEP_S, Target, simulate_batch
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
@@ -356,8 +357,8 @@ def fly_plan(scenario: Scenario, plan: Solution, x0: FloatArray, plant: PlantMod
 
     The scenario's gains and command interval, feed-forward commands computed with
     the controller's (the scenario's) inertia (docs/method.md §3), the campaigns'
-    batched RK4 plant (:func:`zpm.simulate.simulate_batch`, steps of
-    :data:`~zpm.simulate.DEFAULT_BATCH_STEP_S`): the oracle's verdict is on the
+    batched RK4 plant (:func:`zpm.plant.batch.simulate_batch`, steps of
+    :data:`~zpm.plant.batch.DEFAULT_BATCH_STEP_S`): the oracle's verdict is on the
     simulator that decides a campaign's failures.
     """
     commands = control.nominal_commands(

@@ -23,9 +23,10 @@ from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 if TYPE_CHECKING:
     from zpm.campaign.runner import CampaignResult
     from zpm.nominal import Solution
-    from zpm.report import CampaignFiles, Perturbation
+    from zpm.plant.perturbation import Perturbation
+    from zpm.plant.single import SimulationResult
+    from zpm.report import CampaignFiles
     from zpm.scenario import Scenario
-    from zpm.simulate import SimulationResult
 
 __all__ = [
     "Progress",
@@ -121,7 +122,7 @@ def fly_nominal(
     step: str = "",
 ) -> tuple[SimulationResult, Any]:
     """Fly ``sol`` open loop from the perturbed initial state; ``(result, x0)``."""
-    from zpm.simulate import fly
+    from zpm.plant.single import fly
 
     interval = s.command_interval if command_interval is None else command_interval
     progress(
@@ -214,8 +215,8 @@ def run_one_campaign(
     """
     from zpm.campaign.runner import SCHEDULER_TIMEOUT_S, build_context, run_campaign
     from zpm.campaign.store import replacing
+    from zpm.plant.batch import DEFAULT_BATCH_STEP_S
     from zpm.report import campaign_paths, write_campaign
-    from zpm.simulate import DEFAULT_BATCH_STEP_S
 
     ctx = build_context(
         s,

@@ -158,7 +158,7 @@ def workload(
     s: Scenario, guidance: str, update_interval: float | None, step_s: float | None = None
 ) -> Workload:
     """The :class:`Workload` of a campaign of scenario ``s`` flown with ``guidance``."""
-    from zpm.simulate import DEFAULT_BATCH_STEP_S
+    from zpm.plant.batch import DEFAULT_BATCH_STEP_S
 
     duration = float(s.duration)
     interval = float(s.command_interval)

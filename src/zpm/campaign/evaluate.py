@@ -16,7 +16,8 @@ from numpy.typing import NDArray
 from zpm import attitude
 from zpm.campaign.perturbations import sample
 from zpm.control import Commands
-from zpm.simulate import DEFAULT_BATCH_STEP_S, BatchResult, Target, simulate_batch
+from zpm.plant.batch import DEFAULT_BATCH_STEP_S, BatchResult, simulate_batch
+from zpm.plant.loop import Target
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 

@@ -68,7 +68,8 @@ from zpm.campaign.store import (
 )
 from zpm.locking import OutputLockedError, output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
-from zpm.simulate import DEFAULT_BATCH_STEP_S, Target
+from zpm.plant.batch import DEFAULT_BATCH_STEP_S
+from zpm.plant.loop import Target
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
@@ -246,8 +247,9 @@ def _guidance(
             f"formulation: guidance {guidance!r} corrects a formulation-S nominal; "
             "solve the nominal with formulation 'slack'"
         )
+    from zpm.correction.acceptance import PLAN_MARGIN
     from zpm.correction.bounded import BoundedBatchUpdate, BoundedCorrector
-    from zpm.correction.corrector import PLAN_MARGIN, Corrector
+    from zpm.correction.corrector import Corrector
     from zpm.correction.guidance import update_schedule
     from zpm.correction.laws import CorrectionError
     from zpm.correction.reference import expected_flight

@@ -89,7 +89,7 @@ from zpm.campaign.evaluate import COLUMNS, CampaignContext
 from zpm.campaign.perturbations import CampaignError
 from zpm.control import Commands
 from zpm.outputs import WriteError
-from zpm.simulate import Target
+from zpm.plant.loop import Target
 from zpm.types import FloatArray
 
 STORE_FORMAT = "zpm-campaign-store"

@@ -20,8 +20,8 @@ from zpm.scenario import Scenario, ScenarioError
 
 if TYPE_CHECKING:
     from zpm.nominal import Solution
-    from zpm.report import Perturbation
-    from zpm.simulate import SimulationResult
+    from zpm.plant.perturbation import Perturbation
+    from zpm.plant.single import SimulationResult
 
 EXIT_OK = 0
 EXIT_SOLVER = 1

@@ -138,7 +138,8 @@ def simulate_cmd(
     and DIR/guidance-momentum.png (|h| guided vs the open-loop flight from
     the same start, with h_max and h_sat) are written too.
     """
-    from zpm.report import Perturbation, flight_paths, write_flight
+    from zpm.plant.perturbation import Perturbation
+    from zpm.report import flight_paths, write_flight
     from zpm.validation import ValidationError, check_solver
 
     s = load_scenario(scenario_ref)

@@ -33,7 +33,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import clarabel
 import numpy as np
@@ -50,7 +50,7 @@ from zpm.correction.corrector import (
     error_units,
     reference_state,
 )
-from zpm.correction.estimate import ModelError
+from zpm.correction.estimate import Accumulator, ModelError
 from zpm.correction.laws import CorrectionError
 from zpm.correction.linearize import Linearizer, attitude_map
 from zpm.lgl import interpolation_matrix, lgl, radau
@@ -60,6 +60,7 @@ from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
+    from zpm.plant.batch import EstimatorFactory
     from zpm.scenario import Scenario
 
 
@@ -655,7 +656,7 @@ def _matrix(value: ArrayLike, n: int, name: str, psd: bool = False, pd: bool = F
 class BoundedBatchUpdate:
     """A campaign's bound-aware update at ``time_s``: one convex solve per sample.
 
-    Implements the batch-update protocol of :func:`zpm.simulate.simulate_batch`
+    Implements the batch-update protocol of :func:`zpm.plant.batch.simulate_batch`
     (with the model-error estimate of each sample's flight so far).  A sample
     whose solve fails keeps its commands; the failure is counted.
     """
@@ -664,7 +665,8 @@ class BoundedBatchUpdate:
     corrector: BoundedCorrector
     reference: FloatArray  # expected [ω, h, q] at time_s
     command_times: FloatArray
-    needs_estimate: bool = True
+    #: the plant estimates the model error for this update (docs/method.md §7.5)
+    estimator: ClassVar[EstimatorFactory] = Accumulator
     #: interpolation from the plan's LGL nodes to the command times, built once here and
     #: shipped with the update (a rebuilt one may differ in the last bits, see __getstate__)
     command_interp: FloatArray = field(init=False, repr=False)
@@ -675,7 +677,7 @@ class BoundedBatchUpdate:
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:
-        from zpm.simulate import BatchCommands
+        from zpm.plant.batch import BatchCommands
 
         c = self.corrector
         n, m = states.shape[0], self.command_times.size

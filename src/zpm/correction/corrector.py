@@ -26,17 +26,18 @@ from threadpoolctl import ThreadpoolController
 from zpm import attitude
 from zpm.control import Commands, feedforward_commands
 from zpm.correction import tpbvp
+from zpm.correction.acceptance import plan_accepted, rescue_refused
 from zpm.correction.laws import LAWS, CorrectionError, LawMatrices, check_weights, law_matrices
 from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearizer, attitude_map
 from zpm.lgl import lgl
 from zpm.nominal.problem import initial_slack, scales_for
 from zpm.nominal.solution import Solution
+from zpm.plant.batch import BatchCommands
 from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
-    from zpm.simulate import BatchCommands
 
 
 SOLVERS = ("fast", "reference")
@@ -393,33 +394,6 @@ class Corrector:
         return PrecomputedGain(self, float(t_c), mesh, times, lin, mats, gain, residual, cmd)
 
 
-#: A linear correction is flown only when its own plan keeps ``|h|`` at its nodes below
-#: ``max(h_max + margin · (h_sat − h_max), |h(t_c)|)``, with the margin of its law.  NOC
-#: and MPC know nothing of the bound, and on a nominal that rides on it their late
-#: plans ask for momentum near or beyond capacity (measured on 13A.1: NOC planned
-#: 13,563 and 14,987 ft·lbf·s at 8,000 and 9,000 s, h_max 7,500, h_sat 14,400), which
-#: saturates the CMGs where the previous commands would not.  Margins measured on the
-#: 250-sample rate, momentum, attitude and window campaigns of both scenarios
-#: (docs/corrections.md): NOC's plans leave the linear model sooner (17–20° of
-#: attitude on 13A.1 rate errors, MPC's 12°) and need 0.1 (at 0.25 NOC fails 8–10 of
-#: 250 13A.1 rate samples against 7 open loop, at 0.5 42); MPC flies best at 0.5
-#: (window 36 failures, at 0.1 80–85).  At 0.01 both are open loop in all but name.
-PLAN_MARGIN = {"noc": 0.1, "mpc": 0.5}
-
-
-def plan_accepted(
-    planned_peak: ArrayLike,
-    measured_momentum: ArrayLike,
-    h_max: float,
-    h_sat: float,
-    margin: float,
-) -> Any:
-    """Whether a linear plan respects the bound (see :data:`PLAN_MARGIN`)."""
-    limit = float(h_max) + float(margin) * (float(h_sat) - float(h_max))
-    allowed = np.maximum(limit, np.asarray(measured_momentum, dtype=float))
-    return np.asarray(planned_peak, dtype=float) <= allowed
-
-
 @dataclass(frozen=True)
 class PrecomputedGain:
     """``z = K δx_c`` for one update time; :meth:`correct` is a matrix–vector product."""
@@ -515,9 +489,9 @@ class CommandGain:
     def commands(self, states: FloatArray) -> tuple[FloatArray, FloatArray] | BatchCommands:
         """Per-sample commands (S, M, 4) and (S, M, 3) for states (S, 10) (a batch update).
 
-        With :attr:`plan_margin`, a :class:`~zpm.simulate.BatchCommands` that also
+        With :attr:`plan_margin`, a :class:`~zpm.plant.batch.BatchCommands` that also
         says which samples' plans pass the plan check (the others keep the commands
-        they had, unless keeping them is predicted worse: ``keep_check``) and their
+        they had, unless keeping them is predicted worse: ``rescue``) and their
         planned peaks.
         """
         dx0 = reduced_error(self.x_star_c, states, self.h_max, self.units)  # (S, 10)
@@ -530,12 +504,10 @@ class CommandGain:
         w = self.w_nominal[None] + inc[:, 4 * m :].reshape(s, m, 3)
         if self.plan_margin is None:
             return q, w
-        from zpm.simulate import BatchCommands
-
         h_meas = np.sqrt(np.einsum("sj,sj->s", states[:, MOMENTUM], states[:, MOMENTUM]))
         peaks = self.planned_peaks(states)
         accepted = plan_accepted(peaks, h_meas, self.h_max, self.h_sat, self.plan_margin)
-        return BatchCommands(q, w, np.asarray(accepted, dtype=bool), peaks, keep_check=True)
+        return BatchCommands(q, w, np.asarray(accepted, dtype=bool), peaks, rescue=rescue_refused)
 
 
 def _command_map(

@@ -15,7 +15,7 @@ equations, accumulated window by window (so a campaign keeps 90 numbers per
 sample, not its history).
 
 The integrals come from the caller: the batched plant integrates them with
-the same RK4 stages as the state (:func:`zpm.simulate.simulate_batch`), a
+the same RK4 stages as the state (:func:`zpm.plant.batch.simulate_batch`), a
 single flight by the trapezoid rule on its dense output
 (:func:`window_integrals`).  Everything is vectorised over samples
 (leading axis ``S``).
@@ -23,6 +23,7 @@ single flight by the trapezoid rule on its dense output
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,6 +140,10 @@ class Accumulator:
     magnitudes are comparable.
     """
 
+    #: window length (s): the batched plant closes a window at the first command
+    #: update this long after the last
+    window_s: float = DEFAULT_WINDOW_S
+
     def __init__(self, model_inertia: ArrayLike, orbit_rate: float, samples: int) -> None:
         self.j_model = np.asarray(model_inertia, dtype=float)
         self.orbit_rate = float(orbit_rate)
@@ -164,6 +169,20 @@ class Accumulator:
         self._x_a = np.array(x, dtype=float).reshape(self.samples, 10)
         self._integral[:] = 0.0
         self._open = True
+
+    def add_rk4(self, h: float, stages: Sequence[FloatArray]) -> None:
+        """Add one RK4 step of length ``h`` from its four stage states (each (S, 10)).
+
+        The integrals take the same stages as the state (the batched plant's), with
+        RK4's weights ``(1, 2, 2, 1) h / 6``.
+        """
+        self.add(
+            (h / 6.0)
+            * sum(
+                c * integrand(st, self.orbit_rate)
+                for c, st in zip((1.0, 2.0, 2.0, 1.0), stages, strict=True)
+            )
+        )
 
     def add(self, increment: ArrayLike) -> None:
         """Add ``∫ integrand dt`` over a piece of the open window, (S, 7, 3)."""

@@ -44,14 +44,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from zpm.control import Commands, command_times, nominal_commands
+from zpm.correction.acceptance import PLAN_MARGIN, keep_peak, plan_accepted, plan_rescued
 from zpm.correction.bounded import BoundedCorrector
-from zpm.correction.corrector import (
-    PLAN_MARGIN,
-    Correction,
-    Corrector,
-    plan_accepted,
-    reference_state,
-)
+from zpm.correction.corrector import Correction, Corrector, reference_state
 from zpm.correction.estimate import DEFAULT_WINDOW_S, ModelError, estimate_flight
 from zpm.correction.laws import CorrectionError
 from zpm.correction.reference import expected_flight
@@ -61,7 +56,8 @@ from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.nominal import ConvergenceError, Solution
 from zpm.nominal.check import check_nominal_for
-from zpm.simulate import SimulationResult, Target, final_errors, keep_peak, plan_rescued, simulate
+from zpm.plant.loop import Target, final_errors
+from zpm.plant.single import SimulationResult, simulate
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 if TYPE_CHECKING:
@@ -195,7 +191,7 @@ def _checked_arguments(
 ) -> tuple[float, FloatArray]:
     """:func:`fly_guided`'s arguments checked: ``(command interval s, initial state)``."""
     from zpm import validation
-    from zpm.simulate import _checked_flight
+    from zpm.plant.single import _checked_flight
 
     if not isinstance(guidance, str) or guidance not in GUIDANCE:
         raise CorrectionError(f"guidance: must be one of {', '.join(GUIDANCE)}, got {guidance!r}")

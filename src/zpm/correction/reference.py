@@ -26,7 +26,9 @@ from numpy.typing import ArrayLike
 
 from zpm.control import Commands
 from zpm.dynamics import PlantModel
-from zpm.simulate import Target, simulate, simulate_batch
+from zpm.plant.batch import simulate_batch
+from zpm.plant.loop import Target
+from zpm.plant.single import simulate
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:

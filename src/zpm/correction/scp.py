@@ -76,7 +76,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import clarabel
 import numpy as np
@@ -105,7 +105,7 @@ from zpm.correction.corrector import (
     _state_error,
     reference_state,
 )
-from zpm.correction.estimate import ModelError
+from zpm.correction.estimate import Accumulator, ModelError
 from zpm.correction.laws import CorrectionError
 from zpm.correction.linearize import ChartModel, chart_sparsity
 from zpm.lgl import interpolation_matrix, radau
@@ -114,6 +114,7 @@ from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
+    from zpm.plant.batch import EstimatorFactory
     from zpm.scenario import Scenario
 
 #: Hard cap on the planned |h| as a fraction of h_sat.  The plan's nodes are tens of
@@ -952,7 +953,7 @@ class PlanMemory:
 class ScpBatchUpdate:
     """A campaign's re-planning update at ``time_s``: one SCP per sample.
 
-    Implements the batch-update protocol of :func:`zpm.simulate.simulate_batch`
+    Implements the batch-update protocol of :func:`zpm.plant.batch.simulate_batch`
     (with each sample's model-error estimate).  ``first`` marks the flight's
     first update, which forgets the plans of the previous batch.  A sample whose
     plan is refused keeps its commands and is counted.
@@ -964,7 +965,8 @@ class ScpBatchUpdate:
     command_times: FloatArray
     memory: PlanMemory
     first: bool = False
-    needs_estimate: bool = True
+    #: the plant estimates the model error for this update (docs/method.md §7.5)
+    estimator: ClassVar[EstimatorFactory] = Accumulator
     command_interp: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -974,7 +976,7 @@ class ScpBatchUpdate:
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:
-        from zpm.simulate import BatchCommands
+        from zpm.plant.batch import BatchCommands
 
         pl = self.planner
         n, m = states.shape[0], self.command_times.size

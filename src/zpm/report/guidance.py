@@ -15,7 +15,7 @@
 
 Figures are :class:`matplotlib.figure.Figure` objects (Agg, no pyplot), as
 in :mod:`zpm.report.figures`.  A *flight* here is ``(label, result)`` with
-``result`` a :class:`zpm.simulate.SimulationResult`.
+``result`` a :class:`zpm.plant.single.SimulationResult`.
 """
 
 from __future__ import annotations

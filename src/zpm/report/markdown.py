@@ -16,9 +16,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from zpm import __version__
+from zpm.plant.perturbation import Perturbation
 from zpm.report.campaign import format_ranges, format_tolerance, format_window, guidance_label
 from zpm.report.files import atomic_write_text
-from zpm.report.results import Perturbation, peak_momentum_interpolated, peak_momentum_node
+from zpm.report.results import peak_momentum_interpolated, peak_momentum_node
 
 if TYPE_CHECKING:
     from zpm.nominal.solution import Solution

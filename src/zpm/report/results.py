@@ -14,7 +14,6 @@ file is written atomically (:mod:`zpm.report.files`).
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -30,11 +29,11 @@ from zpm.report import figures
 from zpm.report import guidance as guidance_figures
 from zpm.report.files import atomic_write_json
 from zpm.report.plotting import save_png
-from zpm.simulate import perturbed_state
 from zpm.state import MOMENTUM
 
 if TYPE_CHECKING:
     from zpm.nominal.solution import Solution
+    from zpm.plant.perturbation import Perturbation
     from zpm.scenario import Scenario
 
 
@@ -44,7 +43,6 @@ __all__ = [
     "SIMULATION_FORMAT_VERSION",
     "FlightFiles",
     "NominalFiles",
-    "Perturbation",
     "flight_paths",
     "guidance_label",
     "nominal_json",
@@ -93,71 +91,6 @@ def peak_momentum_interpolated(solution: Solution) -> float:
     t = np.linspace(solution.t0, solution.tf, _PEAK_SAMPLES_PER_ORDER * solution.order + 1)
     dense = float(np.linalg.norm(solution.state_at(t)[:, MOMENTUM], axis=1).max())
     return max(dense, peak_momentum_node(solution))
-
-
-# ---------------------------------------------------------------------------
-# perturbation of the initial state
-
-
-def _triple(values: Sequence[float], what: str) -> tuple[float, float, float]:
-    out = tuple(float(v) for v in values)
-    if len(out) != 3 or not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{what} must be three finite numbers, got {list(values)!r}")
-    return out
-
-
-@dataclass(frozen=True)
-class Perturbation:
-    """Initial-state perturbation of a flight (docs/method.md §8), in the units users give it.
-
-    ``attitude_deg``: (roll, pitch, yaw) deg added to the initial Euler angles;
-    ``rate_mdeg_s``: body rate per axis, mdeg/s; ``momentum``: CMG momentum per
-    axis, scenario momentum unit.
-    """
-
-    attitude_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    rate_mdeg_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    momentum: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        set_ = object.__setattr__
-        set_(self, "attitude_deg", _triple(self.attitude_deg, "attitude perturbation"))
-        set_(self, "rate_mdeg_s", _triple(self.rate_mdeg_s, "rate perturbation"))
-        set_(self, "momentum", _triple(self.momentum, "momentum perturbation"))
-
-    @property
-    def is_zero(self) -> bool:
-        return not any(self.attitude_deg + self.rate_mdeg_s + self.momentum)
-
-    def initial_state(self, x0: Any) -> Any:
-        """``x0 = [ω, h, q]`` perturbed; ``x0`` itself (a copy) when there is no perturbation."""
-        if self.is_zero:
-            return np.array(x0, dtype=float)
-        return perturbed_state(
-            x0,
-            attitude_rad=np.radians(self.attitude_deg),
-            rate=np.radians(self.rate_mdeg_s) * 1e-3,
-            momentum=self.momentum,
-        )
-
-    def describe(self, momentum_unit: str) -> str:
-        """Short text, e.g. ``attitude (2.23, -2.48, -2.98) deg``; ``none`` if zero."""
-        parts = []
-        fmt = lambda v: "(" + ", ".join(f"{x:g}" for x in v) + ")"  # noqa: E731
-        if any(self.attitude_deg):
-            parts.append(f"attitude {fmt(self.attitude_deg)} deg")
-        if any(self.rate_mdeg_s):
-            parts.append(f"rate {fmt(self.rate_mdeg_s)} mdeg/s")
-        if any(self.momentum):
-            parts.append(f"momentum {fmt(self.momentum)} {momentum_unit}")
-        return "; ".join(parts) if parts else "none"
-
-    def to_json_dict(self) -> dict[str, list[float]]:
-        return {
-            "attitude_deg": list(self.attitude_deg),
-            "rate_mdeg_s": list(self.rate_mdeg_s),
-            "momentum": list(self.momentum),
-        }
 
 
 # ---------------------------------------------------------------------------

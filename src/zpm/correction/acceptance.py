@@ -1,0 +1,119 @@
+"""Plan acceptance: whether a guidance update's plan is flown (docs/method.md §7.4).
+
+A linear law (NOC, MPC) knows nothing of the momentum bound, so its plans are
+checked against it (:func:`plan_accepted`, :data:`PLAN_MARGIN`); a refused
+plan is flown all the same when keeping the commands in force is predicted to
+saturate the CMGs (:func:`keep_peak`, :func:`plan_rescued`); in a batch
+:func:`rescue_refused` makes that decision for the plant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from zpm.control import Commands
+from zpm.plant.batch import DEFAULT_BATCH_STEP_S, BatchCommands, KeptCommands, simulate_batch
+from zpm.plant.loop import Target
+from zpm.types import FloatArray
+
+#: A linear correction is flown only when its own plan keeps ``|h|`` at its nodes below
+#: ``max(h_max + margin · (h_sat − h_max), |h(t_c)|)``, with the margin of its law.  NOC
+#: and MPC know nothing of the bound, and on a nominal that rides on it their late
+#: plans ask for momentum near or beyond capacity (measured on 13A.1: NOC planned
+#: 13,563 and 14,987 ft·lbf·s at 8,000 and 9,000 s, h_max 7,500, h_sat 14,400), which
+#: saturates the CMGs where the previous commands would not.  Margins measured on the
+#: 250-sample rate, momentum, attitude and window campaigns of both scenarios
+#: (docs/corrections.md): NOC's plans leave the linear model sooner (17–20° of
+#: attitude on 13A.1 rate errors, MPC's 12°) and need 0.1 (at 0.25 NOC fails 8–10 of
+#: 250 13A.1 rate samples against 7 open loop, at 0.5 42); MPC flies best at 0.5
+#: (window 36 failures, at 0.1 80–85).  At 0.01 both are open loop in all but name.
+PLAN_MARGIN = {"noc": 0.1, "mpc": 0.5}
+
+
+def plan_accepted(
+    planned_peak: ArrayLike,
+    measured_momentum: ArrayLike,
+    h_max: float,
+    h_sat: float,
+    margin: float,
+) -> Any:
+    """Whether a linear plan respects the bound (see :data:`PLAN_MARGIN`)."""
+    limit = float(h_max) + float(margin) * (float(h_sat) - float(h_max))
+    allowed = np.maximum(limit, np.asarray(measured_momentum, dtype=float))
+    return np.asarray(planned_peak, dtype=float) <= allowed
+
+
+def keep_peak(
+    commands: Commands,
+    quaternions: FloatArray,
+    rates: FloatArray,
+    states: FloatArray,
+    t_c: float,
+    t_stop: float,
+    inertia: ArrayLike,
+    orbit_rate: float,
+    h_sat: float,
+    kp: float,
+    kd: float,
+    target: Target,
+    max_step: float = DEFAULT_BATCH_STEP_S,
+    torque_max: float | None = None,
+) -> FloatArray:
+    """Peak ``|h|`` predicted for keeping the commands in force, per sample (S,).
+
+    The guidance's own model (``inertia`` known exactly, no disturbance) flies
+    each sample's commands (``quaternions`` (S, M, 4), ``rates`` (S, M, 3) at
+    ``commands.times``) from ``states`` (S, 10) over ``[t_c, t_stop]``; ``h_sat``
+    where that flight saturates (:func:`plan_rescued` decides what it means for
+    a refused plan).  The guidance predicts to the end of the maneuver: keeping
+    the commands with no correction after this one, whatever the update
+    schedule, so that more updates cannot make the decision worse.  One sample
+    costs about 15 ms per 1,000 s of flight (one core).
+    """
+    pred = simulate_batch(
+        commands, states, t_c, t_stop, inertia, np.zeros(3), orbit_rate, h_sat, inertia,
+        kp, kd, target, max_step, torque_max=torque_max, per_sample=(quaternions, rates),
+    )  # fmt: skip
+    return pred.peak_momentum
+
+
+def plan_rescued(planned_peak: ArrayLike, kept_peak: ArrayLike, h_sat: float) -> NDArray[np.bool_]:
+    """Whether a plan the plan check refused is flown all the same (docs/corrections.md).
+
+    Only when keeping the commands in force to the end of the maneuver is
+    predicted to saturate the CMGs (``kept_peak`` from :func:`keep_peak` reaches
+    ``h_sat``) while the plan itself stays below ``h_sat``: keeping them is then
+    a failure in the guidance's own model, and the plan is the only chance.  A
+    kept flight that merely peaks higher than the plan does not count, because
+    a refused plan's peak is the linear model's and far from the nominal it is
+    not to be trusted (measured: flying the plan whenever the kept peak was the
+    higher failed 18 of 250 13A.1 rate samples with NOC, against 3 with no
+    exception at all and 0 with this one).
+    """
+    kept = np.asarray(kept_peak, dtype=float)
+    planned = np.asarray(planned_peak, dtype=float)
+    return np.asarray((kept >= float(h_sat)) & (planned < float(h_sat)), dtype=bool)
+
+
+def rescue_refused(out: BatchCommands, kept: KeptCommands) -> BatchCommands:
+    """``out`` with the refused samples whose plans :func:`plan_rescued` flies accepted.
+
+    A :class:`~zpm.plant.batch.Rescue`: the batched plant calls it with the
+    refused samples' commands in force (``kept``); :func:`keep_peak` predicts
+    keeping them, in the guidance's own model, to the end of the maneuver.
+    """
+    if out.accepted is None or out.planned_peak is None:
+        return out
+    peak = keep_peak(
+        kept.commands, kept.quaternions, kept.rates, kept.states, kept.t_c, kept.t_stop,
+        kept.inertia, kept.orbit_rate, kept.h_sat, kept.kp, kept.kd, kept.target,
+        kept.max_step, kept.torque_max,
+    )  # fmt: skip
+    worse = plan_rescued(out.planned_peak[kept.samples], peak, kept.h_sat)
+    accepted = out.accepted.copy()
+    accepted[kept.samples[worse]] = True
+    return dataclasses.replace(out, accepted=accepted)
