@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from zpm import attitude, report
+from zpm import files as report_files
 from zpm.nominal import Solution
 from zpm.plant.perturbation import Perturbation
 from zpm.plant.single import SimulationResult, fly
-from zpm.report import files as report_files
 from zpm.report.figures import FLIGHT_FIGURES, NOMINAL_FIGURES
 from zpm.scenario import Scenario
 

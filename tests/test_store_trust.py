@@ -42,13 +42,13 @@ from zpm.campaign.store import (
     ChunkStore,
     StoredUpdates,
     StoreFileError,
-    atomic_write,
     chunk_name,
     first_difference,
     flatten_updates,
     load_arrays,
     substitute_updates,
 )
+from zpm.files import atomic_write
 from zpm.outputs import WriteError
 
 
@@ -398,7 +398,7 @@ def test_crafted_stores_are_refused_on_the_command_line(tmp_path: Path) -> None:
 def test_a_full_disk_names_the_file_and_leaves_no_temporary(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from zpm.report import files
+    from zpm import files
 
     def full(fd: int) -> None:
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

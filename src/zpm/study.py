@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 from zpm import __version__, errors
 from zpm.campaign.perturbations import CampaignError
 from zpm.campaign.runner import CampaignResult, build_context, run_campaign
-from zpm.campaign.store import atomic_write
+from zpm.files import atomic_write
 from zpm.locking import output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
 from zpm.nominal import Solution, solve

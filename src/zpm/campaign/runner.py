@@ -62,10 +62,10 @@ from zpm.campaign.executors import (
 from zpm.campaign.perturbations import FACTORS, RANGE_UNITS, CampaignError, validate_ranges
 from zpm.campaign.store import (
     ChunkStore,
-    atomic_write,
     check_sample_count,
     missing_ranges,
 )
+from zpm.files import atomic_write
 from zpm.locking import OutputLockedError, output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
 from zpm.plant.batch import DEFAULT_BATCH_STEP_S

@@ -73,13 +73,12 @@ import json
 import math
 import os
 import re
-import secrets
 import shutil
 import tempfile
 import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 from numpy.lib import format as npy_format
@@ -88,7 +87,7 @@ from zpm import __version__, errors
 from zpm.campaign.evaluate import COLUMNS, CampaignContext
 from zpm.campaign.perturbations import CampaignError
 from zpm.control import Commands
-from zpm.outputs import WriteError
+from zpm.files import atomic_write
 from zpm.plant.loop import Target
 from zpm.types import FloatArray
 
@@ -606,55 +605,6 @@ def _relative_difference(stored: FloatArray, new: FloatArray) -> float:
     if diff == 0.0:
         return 0.0
     return diff / scale if scale > 0.0 else math.inf
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory handles
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write(path: Path, write: Any, text: bool = False) -> None:
-    """Write ``path`` atomically: ``write(fileobj)`` into a temp file, fsync, replace.
-
-    ``text``: the file object is a UTF-8 text stream (``\n`` line ends), else binary.
-    An :class:`OSError` (a full disk, ...) becomes :class:`zpm.outputs.WriteError`,
-    ``cannot write PATH: CAUSE``; the temporary file is removed.
-    """
-    path = Path(path)
-    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
-    try:
-        # os.open with 0o666 honours the umask (mkstemp would force 0o600).
-        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-        fd = os.open(tmp, flags, 0o666)
-    except OSError as err:
-        raise WriteError(path, err) from err
-    try:
-        f: IO[Any]
-        if text:
-            f = os.fdopen(fd, "w", encoding="utf-8", newline="")
-        else:
-            f = os.fdopen(fd, "wb")
-        with f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        if isinstance(exc, OSError) and not isinstance(exc, WriteError):
-            # ENOSPC and the like name no file: say which one could not be written
-            raise WriteError(path, exc) from exc
-        raise
-    _fsync_dir(path.parent)
 
 
 class ChunkStore:

@@ -9,10 +9,12 @@ simulation results, scenarios and paths.  Every file is written atomically.
 * :mod:`zpm.report.guidance` — figures of guided flights (variations, momentum);
 * :mod:`zpm.report.campaign` — a robustness campaign's figure, ``campaign.json``
   with units, and its one-paragraph summary;
-* :mod:`zpm.report.markdown` — the summary tables and the report;
-* :mod:`zpm.report.files` — atomic writes.
+* :mod:`zpm.report.markdown` — the summary tables and the report.
+
+The writers of :mod:`zpm.files` are handed on here.
 """
 
+from zpm.files import atomic_write_bytes, atomic_write_json, atomic_write_text
 from zpm.report.campaign import (
     CampaignFiles,
     campaign_json,
@@ -21,7 +23,6 @@ from zpm.report.campaign import (
     write_campaign,
 )
 from zpm.report.figures import campaign_figures, flight_figures, nominal_figures
-from zpm.report.files import atomic_write_bytes, atomic_write_json, atomic_write_text
 from zpm.report.guidance import guidance_figures
 from zpm.report.markdown import (
     CampaignRow,

@@ -35,9 +35,9 @@ from typing import TYPE_CHECKING, Any
 from zpm import __version__
 from zpm.campaign.evaluate import MAGNITUDE
 from zpm.campaign.runner import CSV_NAME, STORE_DIR, SUMMARY_NAME
+from zpm.files import atomic_write_text
 from zpm.modes import LABELS
 from zpm.report import figures
-from zpm.report.files import atomic_write_text
 
 if TYPE_CHECKING:
     from zpm.nominal.solution import Solution

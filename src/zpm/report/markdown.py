@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from zpm import __version__
+from zpm.files import atomic_write_text
 from zpm.plant.perturbation import Perturbation
 from zpm.report.campaign import format_ranges, format_tolerance, format_window, guidance_label
-from zpm.report.files import atomic_write_text
 from zpm.report.results import peak_momentum_interpolated, peak_momentum_node
 
 if TYPE_CHECKING:

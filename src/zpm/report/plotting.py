@@ -25,7 +25,7 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from zpm.report.files import atomic_write_bytes  # noqa: E402
+from zpm.files import atomic_write_bytes  # noqa: E402
 
 __all__ = [
     "PEAK_PCT_LABEL",

@@ -8,7 +8,7 @@ Layout of one result directory (the ``zpm`` command's ``--out``):
   ``flight-euler.png``, ``flight-rates.png``, ``flight-momentum.png``.
 
 The names differ, so a flight may be written next to its nominal.  Every
-file is written atomically (:mod:`zpm.report.files`).
+file is written atomically (:mod:`zpm.files`).
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ from typing import TYPE_CHECKING, Any, TypedDict
 import numpy as np
 
 from zpm import __version__
+from zpm.files import atomic_write_json
 from zpm.modes import LABELS
 from zpm.nominal.solution import NOMINAL_JSON, STATE_NAMES
 from zpm.report import figures
 from zpm.report import guidance as guidance_figures
-from zpm.report.files import atomic_write_json
 from zpm.report.plotting import save_png
 from zpm.state import MOMENTUM
 

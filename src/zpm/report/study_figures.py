@@ -36,9 +36,9 @@ from matplotlib.patches import Rectangle
 from numpy.typing import ArrayLike
 
 from zpm.campaign.evaluate import MAGNITUDE
+from zpm.files import atomic_write_bytes
 from zpm.modes import LABELS
 from zpm.report import plotting
-from zpm.report.files import atomic_write_bytes
 from zpm.types import FloatArray
 
 __all__ = [

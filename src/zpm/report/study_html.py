@@ -38,8 +38,8 @@ from urllib.parse import quote
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from zpm.files import atomic_write_text
 from zpm.report import study_figures as sf
-from zpm.report.files import atomic_write_text
 
 __all__ = [
     "REPORT_NAME",
