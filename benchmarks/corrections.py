@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from zpm import __version__, scenario
+from zpm import scenario
+from zpm._version import __version__
 from zpm.campaign.runner import build_context, run_campaign
 from zpm.correction.corrector import Corrector
 from zpm.correction.timing import timing_study

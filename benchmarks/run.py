@@ -47,7 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from zpm import __version__, attitude, scenario
+from zpm import attitude, scenario
+from zpm._version import __version__
 from zpm.nominal import problem, solve
 from zpm.plant.perturbation import perturbed_state
 from zpm.plant.single import fly

@@ -29,7 +29,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from zpm._version import __version__
 
 #: Public name → (module, attribute) where it is defined today.
 _EXPORTS: dict[str, tuple[str, str]] = {

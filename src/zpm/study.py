@@ -31,7 +31,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from zpm import __version__, errors
+from zpm import errors
+from zpm._version import __version__
 from zpm.campaign.perturbations import CampaignError
 from zpm.campaign.runner import CampaignResult, build_context, run_campaign
 from zpm.files import atomic_write

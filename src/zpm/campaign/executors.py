@@ -255,9 +255,9 @@ def _probe_scheduler(scheduler: str, timeout_s: float) -> None:
 
 
 def _versions() -> dict[str, str]:
-    import zpm
+    from zpm._version import __version__
 
-    return {"zpm": zpm.__version__, "numpy": np.__version__}
+    return {"zpm": __version__, "numpy": np.__version__}
 
 
 def _check_worker_versions(client: Any, scheduler: str) -> None:

@@ -83,7 +83,8 @@ from typing import Any
 import numpy as np
 from numpy.lib import format as npy_format
 
-from zpm import __version__, errors
+from zpm import errors
+from zpm._version import __version__
 from zpm.campaign.evaluate import COLUMNS, CampaignContext
 from zpm.campaign.perturbations import CampaignError
 from zpm.control import Commands

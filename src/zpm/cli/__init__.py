@@ -49,7 +49,7 @@ from typing import Any, NoReturn
 
 import click
 
-from zpm import __version__
+from zpm._version import __version__
 from zpm.cli.campaign import campaign_cmd
 from zpm.cli.common import EXIT_INPUT, EXIT_OK, EXIT_SOLVER, advised, error, one_line, progress
 from zpm.cli.demo import demo_cmd

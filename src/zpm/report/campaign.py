@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from zpm import __version__
+from zpm._version import __version__
 from zpm.campaign.evaluate import MAGNITUDE
 from zpm.campaign.runner import CSV_NAME, STORE_DIR, SUMMARY_NAME
 from zpm.files import atomic_write_text

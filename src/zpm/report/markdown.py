@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from zpm import __version__
+from zpm._version import __version__
 from zpm.files import atomic_write_text
 from zpm.plant.perturbation import Perturbation
 from zpm.report.campaign import format_ranges, format_tolerance, format_window, guidance_label

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
-from zpm import __version__
+from zpm._version import __version__
 from zpm.files import atomic_write_json
 from zpm.modes import LABELS
 from zpm.nominal.solution import NOMINAL_JSON, STATE_NAMES
