@@ -199,3 +199,55 @@ def test_plant_inverse_is_exact_per_sample(iss12: scenario.Scenario, spread: dic
         np.testing.assert_allclose(stack[k] @ j[k], np.eye(3), rtol=0, atol=1e-14)
     with pytest.raises(ValueError, match="singular"):
         _inverse3(np.zeros((3, 3)))
+
+
+def test_a_peak_between_step_ends_saturates_as_in_the_single_run(
+    iss12: scenario.Scenario, nominal12_z: Solution
+) -> None:
+    """|h| that reaches h_sat inside a 10-s step and comes back down is a saturation.
+
+    This start peaks at 11,206.5 ft·lbf·s (adaptive single run, no limit); with the
+    capacity set to 11,182 the single run saturates, and so must the batch, although
+    no step end reaches h_sat (before: saturated False with peak 11,206.5 > h_sat).
+    """
+    sc = iss12
+    h_sat = 11_182.0
+    x0 = perturbed_state(
+        sc.initial.vector(),
+        np.radians([-1.2, 0.547, 0.184]),
+        np.radians([2.832, -1.568, -2.245]) * 1e-3,
+    )
+    j = np.asarray(sc.inertia)
+    single = fly(
+        sc, nominal12_z, x0=x0, plant=PlantModel(inertia=j, orbit_rate=sc.orbit_rate, h_sat=h_sat)
+    )
+    cmd = nominal_commands(nominal12_z, sc.inertia, sc.kd, sc.command_interval)
+
+    def batch(starts: np.ndarray) -> object:
+        return simulate_batch(
+            cmd, starts, sc.t0, sc.tf, j, np.zeros(3), sc.orbit_rate, h_sat, j, sc.kp, sc.kd,
+            _target(sc),
+        )  # fmt: skip
+
+    one = batch(x0[None])
+    assert single.saturated
+    assert one.saturated.tolist() == [True]  # type: ignore[attr-defined]
+    assert one.peak_momentum.tolist() == [h_sat]  # type: ignore[attr-defined]
+    t_sat = float(one.saturation_time_s[0])  # type: ignore[attr-defined]
+    assert single.saturation_time_s == pytest.approx(t_sat, abs=sc.command_interval)
+    # the rule everywhere: a sample not saturated never peaks at or above h_sat
+    rng = np.random.default_rng(3)
+    starts = np.array(
+        [
+            perturbed_state(
+                sc.initial.vector(),
+                np.radians(rng.uniform(-2, 2, 3)),
+                np.radians(rng.uniform(-3, 3, 3)) * 1e-3,
+            )
+            for _ in range(40)
+        ]
+    )
+    many = batch(np.vstack([starts, x0[None]]))
+    free = ~many.saturated  # type: ignore[attr-defined]
+    assert np.all(many.peak_momentum[free] < h_sat)  # type: ignore[attr-defined]
+    assert many.saturated[-1]  # type: ignore[attr-defined]

@@ -170,8 +170,20 @@ class BatchResult:
         return int(self.peak_momentum.size)
 
 
-def _hermite_peak(p0: Any, p1: Any, m0: Any, m1: Any) -> Any:
-    """Maximum over a step of the cubic Hermite interpolant of ``|h|²``.
+def _hermite(p0: Any, p1: Any, m0: Any, m1: Any, s: Any) -> Any:
+    """The cubic Hermite interpolant of ``|h|²`` over a step at ``s`` in [0, 1]."""
+    s2 = s * s
+    s3 = s2 * s
+    return (
+        (2 * s3 - 3 * s2 + 1) * p0
+        + (s3 - 2 * s2 + s) * m0
+        + (3 * s2 - 2 * s3) * p1
+        + (s3 - s2) * m1
+    )
+
+
+def _hermite_peak(p0: Any, p1: Any, m0: Any, m1: Any) -> tuple[Any, Any]:
+    """Maximum over a step of the cubic Hermite interpolant of ``|h|²``, and where (s in [0, 1]).
 
     ``p0, p1`` are the end values and ``m0, m1`` the end slopes times the step;
     where the slope turns from + to − the peak lies inside the step, at a
@@ -181,24 +193,37 @@ def _hermite_peak(p0: Any, p1: Any, m0: Any, m1: Any) -> Any:
     b = 6.0 * (p1 - p0) - 4.0 * m0 - 2.0 * m1
     c = m0
     inside = (m0 > 0.0) & (m1 < 0.0)
+    best = np.maximum(p0, p1)
+    where = np.where(p1 >= p0, 1.0, 0.0)
     if not np.any(inside):
-        return np.maximum(p0, p1)
+        return best, where
     disc = np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))
     safe_a = np.where(np.abs(a) > 1e-300, a, 1.0)
     linear = np.abs(a) <= 1e-12 * (np.abs(b) + np.abs(c))
-    best = np.maximum(p0, p1)
     for root in ((-b + disc) / (2.0 * safe_a), (-b - disc) / (2.0 * safe_a)):
         sroot = np.clip(np.where(linear, -c / np.where(b != 0.0, b, 1.0), root), 0.0, 1.0)
-        s2 = sroot * sroot
-        s3 = s2 * sroot
-        val = (
-            (2 * s3 - 3 * s2 + 1) * p0
-            + (s3 - 2 * s2 + sroot) * m0
-            + (3 * s2 - 2 * s3) * p1
-            + (s3 - s2) * m1
-        )
+        val = _hermite(p0, p1, m0, m1, sroot)
+        higher = inside & (val > best)
+        where = np.where(higher, sroot, where)
         best = np.where(inside, np.maximum(best, val), best)
-    return best
+    return best, where
+
+
+def _hermite_crossing(p0: Any, p1: Any, m0: Any, m1: Any, level: float, s_peak: Any) -> Any:
+    """First ``s`` in ``[0, s_peak]`` where the Hermite interpolant reaches ``level``.
+
+    The interpolant rises from ``p0 < level`` to its peak ``≥ level`` at ``s_peak``
+    (its derivative has no root in between), so bisection brackets the crossing;
+    40 halvings leave it within 1e-12 of the step.
+    """
+    lo = np.zeros_like(np.asarray(s_peak, dtype=float))
+    hi = np.asarray(s_peak, dtype=float).copy()
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        above = _hermite(p0, p1, m0, m1, mid) >= level
+        hi = np.where(above, mid, hi)
+        lo = np.where(above, lo, mid)
+    return hi
 
 
 #: Default longest step of the batched RK4 (s).  The closed loop's fastest
@@ -238,8 +263,11 @@ def simulate_batch(
     ``bias_torque`` (3,) or (S, 3).  Each command interval is split into
     equal RK4 steps no longer than ``max_step``; the quaternion is
     re-normalised at every command update, as in the single run.  The peak
-    ``|h|`` and the saturation time are taken on the step grid (saturation
-    time interpolated linearly in ``|h|²`` within the step).
+    ``|h|`` is the largest of the cubic Hermite interpolants of ``|h|²`` over
+    the steps, and a sample saturates where that peak reaches ``h_sat``, as in the
+    single run: at a step end (the saturation time interpolated linearly in
+    ``|h|²`` within the step) or between the step ends (the time where the
+    interpolant reaches ``h_sat²``).
 
     ``updates`` are guidance updates (docs/method.md §7.4) at command times: each
     maps the batch's states at its time to per-sample commands for that and
@@ -386,14 +414,20 @@ def simulate_batch(
             )
             k1_new = f(x_new, qc, wc)  # reused as the next step's first stage
             hh_new = x_new[3] * x_new[3] + x_new[4] * x_new[4] + x_new[5] * x_new[5]
-            peak2 = np.maximum(
-                peak2, _hermite_peak(hh, hh_new, h * hh_rate(x, k1), h * hh_rate(x_new, k1_new))
-            )
+            m0, m1 = h * hh_rate(x, k1), h * hh_rate(x_new, k1_new)
+            step_peak2, s_peak = _hermite_peak(hh, hh_new, m0, m1)
+            peak2 = np.maximum(peak2, step_peak2)
             crossed = np.isnan(sat_time) & (hh_new >= hs2)
             if crossed.any():
                 frac = (hs2 - hh) / np.where(hh_new > hh, hh_new - hh, 1.0)
                 t_cross = t_start + h * (i + np.clip(frac, 0.0, 1.0))
                 sat_time = np.where(crossed, t_cross, sat_time)
+            # |h| can reach h_sat between the step ends and come back down: the
+            # interpolant's peak counts, as the single flight's peak event does
+            crossed = np.isnan(sat_time) & (step_peak2 >= hs2)
+            if crossed.any():
+                s_cross = _hermite_crossing(hh, hh_new, m0, m1, hs2, s_peak)
+                sat_time = np.where(crossed, t_start + h * (i + s_cross), sat_time)
             x, k1, hh = x_new, k1_new, hh_new
         qn = root(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
         x = x[:6] + tuple(c / qn for c in x[QUATERNION])
