@@ -16,20 +16,18 @@ from zpm.campaign.budget import (
     guidance_updates,
 )
 from zpm.campaign.perturbations import CampaignError
+from zpm.campaign.replacement import (
+    REPLACED_PREFIX,
+    check_store_is_ours,
+    recover_replaced,
+    replacing,
+)
 from zpm.campaign.runner import (
     MAX_CONNECT_TIMEOUT_S,
     check_connect_timeout,
     check_executor_options,
 )
-from zpm.campaign.store import (
-    MAX_SAMPLES,
-    REPLACED_PREFIX,
-    check_sample_count,
-    check_store_is_ours,
-    is_store_entry,
-    recover_replaced,
-    replacing,
-)
+from zpm.campaign.store import MAX_SAMPLES, check_sample_count, is_store_entry
 
 
 @pytest.fixture(scope="module")

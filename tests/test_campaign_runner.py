@@ -28,9 +28,10 @@ import pytest
 from zpm import errors
 from zpm.campaign import runner
 from zpm.campaign.evaluate import COLUMNS, CampaignContext, evaluate
+from zpm.campaign.identity import CONTEXT_NAME, MANIFEST_NAME
 from zpm.campaign.perturbations import CampaignError
 from zpm.campaign.runner import build_context, default_chunk_size, run_campaign, split
-from zpm.campaign.store import CONTEXT_NAME, MANIFEST_NAME, ChunkStore, chunk_name
+from zpm.campaign.store import ChunkStore, chunk_name
 
 SAMPLES = 48
 SEED = 2024

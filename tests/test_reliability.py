@@ -25,7 +25,8 @@ import numpy as np
 import pytest
 from test_cli import ISS12, assert_clean_stderr, assert_one_line_error, zpm
 
-from zpm.campaign.store import UPDATES_NAME, ChunkStore, compare_updates
+from zpm.campaign.identity import UPDATES_NAME, compare_updates
+from zpm.campaign.store import ChunkStore
 
 STORE_INPUTS = ("manifest.json", "context.npz", UPDATES_NAME)
 

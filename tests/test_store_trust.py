@@ -29,9 +29,7 @@ from test_cli import ISS12, assert_one_line_error, zpm
 
 from zpm import errors
 from zpm.campaign.evaluate import CampaignContext, evaluate
-from zpm.campaign.perturbations import CampaignError
-from zpm.campaign.runner import build_context, run_campaign
-from zpm.campaign.store import (
+from zpm.campaign.identity import (
     CONTEXT_NAME,
     LAYOUT_ARRAY,
     LEGACY_UPDATES_NAME,
@@ -39,15 +37,16 @@ from zpm.campaign.store import (
     STORE_VERSION,
     UPDATE_RTOL,
     UPDATES_NAME,
-    ChunkStore,
     StoredUpdates,
     StoreFileError,
-    chunk_name,
     first_difference,
     flatten_updates,
     load_arrays,
     substitute_updates,
 )
+from zpm.campaign.perturbations import CampaignError
+from zpm.campaign.runner import build_context, run_campaign
+from zpm.campaign.store import ChunkStore, chunk_name
 from zpm.files import atomic_write
 from zpm.outputs import WriteError
 

@@ -463,7 +463,7 @@ def clear_study(scenario: Scenario, out_dir: Path) -> None:
     """Remove the study outputs of ``out_dir`` (:func:`study_outputs`), nothing else; a
     campaign directory whose store is not a campaign store's is refused first
     (:func:`zpm.campaign.store.check_store_is_ours`)."""
-    from zpm.campaign.store import check_store_is_ours
+    from zpm.campaign.replacement import check_store_is_ours
 
     for p in study_outputs(scenario, out_dir):
         if p.is_symlink() or p.is_file():

@@ -213,8 +213,8 @@ def run_one_campaign(
     deleted only once the new store is written (:func:`zpm.campaign.store.replacing`).
     ``bar`` is the progress bar of :func:`zpm.campaign.runner.run_campaign`.
     """
+    from zpm.campaign.replacement import replacing
     from zpm.campaign.runner import SCHEDULER_TIMEOUT_S, build_context, run_campaign
-    from zpm.campaign.store import replacing
     from zpm.plant.batch import DEFAULT_BATCH_STEP_S
     from zpm.report import campaign_paths, write_campaign
 

@@ -60,11 +60,7 @@ from zpm.campaign.executors import (
     run_pool,
 )
 from zpm.campaign.perturbations import FACTORS, RANGE_UNITS, CampaignError, validate_ranges
-from zpm.campaign.store import (
-    ChunkStore,
-    check_sample_count,
-    missing_ranges,
-)
+from zpm.campaign.store import ChunkStore, check_sample_count, missing_ranges
 from zpm.files import atomic_write
 from zpm.locking import OutputLockedError, output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES

@@ -60,7 +60,7 @@ def campaign_ranges(factor: str, items: Sequence[tuple[str, float]]) -> dict[str
 
 def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     """Without --resume or --force, a directory holding campaign outputs is refused."""
-    from zpm.campaign.store import check_store_is_ours
+    from zpm.campaign.replacement import check_store_is_ours
     from zpm.report import campaign_paths
 
     store = out_dir / "store"
@@ -208,8 +208,8 @@ def campaign_cmd(
     --scheduler tcp://HOST:8786. See docs/campaigns.md.
     """
     from zpm.campaign.budget import check_campaign_budget
+    from zpm.campaign.replacement import recover_replaced
     from zpm.campaign.runner import check_connect_timeout, check_executor_options
-    from zpm.campaign.store import recover_replaced
     from zpm.report import describe_campaign
     from zpm.workflow import run_one_campaign
 
