@@ -18,7 +18,8 @@ from zpm.correction.estimate import ModelError
 from zpm.correction.guidance import fly_guided
 from zpm.correction.laws import CorrectionError
 from zpm.correction.linearize import N_CHART, N_CHART_CONTROLS, chart_rhs
-from zpm.correction.scp import ScpPlan, ScpPlanner
+from zpm.correction.scp import ScpPlanner
+from zpm.correction.scp_problem import ScpPlan
 from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
 from zpm.plant.loop import Target

@@ -244,10 +244,11 @@ def _guidance(
             "solve the nominal with formulation 'slack'"
         )
     from zpm.correction.acceptance import PLAN_MARGIN
-    from zpm.correction.bounded import BoundedBatchUpdate, BoundedCorrector
+    from zpm.correction.bounded import BoundedCorrector
     from zpm.correction.corrector import Corrector
     from zpm.correction.guidance import update_schedule
     from zpm.correction.laws import CorrectionError
+    from zpm.correction.plan_updates import BoundedBatchUpdate
     from zpm.correction.reference import expected_flight
 
     with campaign_errors():
@@ -272,7 +273,8 @@ def _guidance(
         return (), (scenario, nominal, fallback, reference)
     updates: list[Any] = []
     if guidance == "scp":  # per-sample re-planning, an iteration cap and no clock
-        from zpm.correction.scp import PlanMemory, ScpBatchUpdate, ScpPlanner
+        from zpm.correction.plan_updates import PlanMemory, ScpBatchUpdate
+        from zpm.correction.scp import ScpPlanner
 
         planner = ScpPlanner(nominal, scenario, time_budget_s=None)
         planner.prepare(schedule)  # stored with the context: every worker flies these

@@ -32,16 +32,17 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import clarabel
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from zpm import attitude
 from zpm.correction import tpbvp
+from zpm.correction.collocation import N_U, N_X, collocation_pattern
 from zpm.correction.corrector import (
     Correction,
     _measured_state,
@@ -50,7 +51,7 @@ from zpm.correction.corrector import (
     error_units,
     reference_state,
 )
-from zpm.correction.estimate import Accumulator, ModelError
+from zpm.correction.estimate import ModelError
 from zpm.correction.laws import CorrectionError
 from zpm.correction.linearize import Linearizer, attitude_map
 from zpm.lgl import interpolation_matrix, lgl, radau
@@ -60,14 +61,8 @@ from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
-    from zpm.plant.batch import EstimatorFactory
     from zpm.scenario import Scenario
 
-
-N_X = 9  # [δω, δh, δθ]
-N_U = 3  # δu
-
-IntArray = NDArray[np.int64]
 
 #: Default terminal weight ``P`` on the scaled reduced state (``P = p I``).  The plan
 #: trades the terminal error against effort and the bound: with the bound inactive and
@@ -139,89 +134,6 @@ class _Grid:
     a_mat: sp.csc_matrix  # constraints, Clarabel's A
     p_mat: sp.csc_matrix
     n_eq: int
-
-
-@dataclass(frozen=True)
-class CollocationPattern:
-    """Where the equality rows of (B1) sit: ``δx_0 = δx_c`` and the Radau IIA rows.
-
-    Variables are ordered ``[δx_0 … δx_{K−1} (9 each), δu_1 … δu_{K−1} (3 each), …]``
-    (no control at node 0).  Rows ``0..8`` fix ``δx_0``; row block ``g = 1..K−1``
-    (9 rows each, segment ``s = (g − 1) // p``, stage ``j = (g − 1) % p + 1``) is
-
-        Σ_l D_jl δx_{sp+l} − h_s (A_g δx_g + B_g δu_g) = h_s d_g.
-
-    The entries come in four groups in this order, so a caller can give the ``A`` and
-    ``B`` blocks new values on the same pattern (:mod:`zpm.correction.scp`): the
-    identity of the initial rows, the ``D`` entries, the ``A`` blocks (all 81 entries of
-    every node, row-major) and the ``B`` blocks (27, row-major).
-    """
-
-    k: int
-    order: int
-    segments: int
-    rows: IntArray
-    cols: IntArray
-    n_fixed: int  # entries of the initial rows and of D
-    n_rows: int  # 9 K
-
-    @property
-    def a_slice(self) -> slice:
-        return slice(self.n_fixed, self.n_fixed + (self.k - 1) * N_X * N_X)
-
-    @property
-    def b_slice(self) -> slice:
-        start = self.n_fixed + (self.k - 1) * N_X * N_X
-        return slice(start, start + (self.k - 1) * N_X * N_U)
-
-    def fixed_values(self, diff: FloatArray) -> FloatArray:
-        """Values of the initial rows and of the ``D`` entries."""
-        p, k = self.order, self.k
-        stage = (np.arange(1, k) - 1) % p + 1
-        d_vals = np.repeat(np.asarray(diff)[stage, :], N_X, axis=1).reshape(-1)
-        # (the D entries run node g, column l, component i)
-        return np.concatenate([np.ones(N_X), d_vals])
-
-    def block_values(self, hs: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-        """Values of the ``−h_s A_g`` and ``−h_s B_g`` entries, ``a`` (K, 9, 9), ``b`` (K, 9, 3)."""
-        h_node = np.repeat(np.asarray(hs, dtype=float), self.order)[:, None, None]
-        return np.concatenate(
-            [(-h_node * a[1:, :N_X, :N_X]).reshape(-1), (-h_node * b[1:, :N_X, :N_U]).reshape(-1)]
-        )
-
-    def values(self, hs: FloatArray, diff: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
-        return np.concatenate([self.fixed_values(diff), self.block_values(hs, a, b)])
-
-
-def collocation_pattern(k: int, order: int, segments: int) -> CollocationPattern:
-    """The :class:`CollocationPattern` of ``K = segments · order + 1`` Radau nodes."""
-    p = int(order)
-    g = np.arange(1, k)  # collocation nodes
-    seg = (g - 1) // p
-    comp = np.arange(N_X)
-    row0 = N_X + N_X * (g - 1)  # first row of node g's block
-    # D: node g, column l = 0..p, component i → row row0 + i, column 9 (s p + l) + i
-    d_rows = np.broadcast_to(row0[:, None, None] + comp[None, None, :], (k - 1, p + 1, N_X))
-    d_cols = N_X * (seg[:, None, None] * p + np.arange(p + 1)[None, :, None]) + comp[None, None, :]
-    # A_g: row row0 + i, column 9 g + j
-    a_rows = np.broadcast_to(row0[:, None, None] + comp[None, :, None], (k - 1, N_X, N_X))
-    a_cols = np.broadcast_to(N_X * g[:, None, None] + comp[None, None, :], (k - 1, N_X, N_X))
-    # B_g: row row0 + i, column 9 K + 3 (g − 1) + m
-    b_rows = np.broadcast_to(row0[:, None, None] + comp[None, :, None], (k - 1, N_X, N_U))
-    b_cols = np.broadcast_to(
-        k * N_X + N_U * (g[:, None, None] - 1) + np.arange(N_U)[None, None, :], (k - 1, N_X, N_U)
-    )
-    rows = np.concatenate([comp, d_rows.ravel(), a_rows.ravel(), b_rows.ravel()])
-    cols = np.concatenate([comp, d_cols.ravel(), a_cols.ravel(), b_cols.ravel()])
-    return CollocationPattern(
-        k=k,
-        order=p,
-        segments=int(segments),
-        rows=rows.astype(np.int64),
-        cols=cols.astype(np.int64),
-        n_fixed=N_X + d_rows.size,
-        n_rows=N_X * k,
-    )
 
 
 class BoundedCorrector:
@@ -650,59 +562,3 @@ def _matrix(value: ArrayLike, n: int, name: str, psd: bool = False, pd: bool = F
     if pd and eig.min() <= 0.0:
         raise CorrectionError(f"{name} must be positive definite")
     return np.array(m)
-
-
-@dataclass
-class BoundedBatchUpdate:
-    """A campaign's bound-aware update at ``time_s``: one convex solve per sample.
-
-    Implements the batch-update protocol of :func:`zpm.plant.batch.simulate_batch`
-    (with the model-error estimate of each sample's flight so far).  A sample
-    whose solve fails keeps its commands; the failure is counted.
-    """
-
-    time_s: float
-    corrector: BoundedCorrector
-    reference: FloatArray  # expected [ω, h, q] at time_s
-    command_times: FloatArray
-    #: the plant estimates the model error for this update (docs/method.md §7.5)
-    estimator: ClassVar[EstimatorFactory] = Accumulator
-    #: interpolation from the plan's LGL nodes to the command times, built once here and
-    #: shipped with the update (a rebuilt one may differ in the last bits, see __getstate__)
-    command_interp: FloatArray = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        mesh = self.corrector._grid(self.time_s).mesh
-        phys = tpbvp.Mesh(self.time_s, float(self.corrector.nominal.tf), mesh.segments, mesh.order)
-        self.command_interp = phys.interpolation_matrix(self.command_times)
-
-    def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:
-        from zpm.plant.batch import BatchCommands
-
-        c = self.corrector
-        n, m = states.shape[0], self.command_times.size
-        q = np.zeros((n, m, 4))
-        w = np.zeros((n, m, 3))
-        accepted = np.zeros(n, dtype=bool)
-        planned = np.full(n, np.nan)
-        interp = self.command_interp
-        # the docs/method.md §3 rule of feedforward_commands, ω_c = ω − (K_d J)⁻¹ u, in einsum loops
-        kd_j_inv = np.linalg.inv(float(c.scenario.kd) * np.asarray(c.scenario.inertia))
-        for i in range(n):
-            err = None if estimate is None else estimate.sample(i)
-            try:
-                plan = c.correct(self.time_s, states[i], reference=self.reference, error=err)
-            except CorrectionError:
-                continue
-            corr = plan.correction
-            x = np.einsum("mk,kj->mj", interp, corr.states)
-            u = np.einsum("mk,kj->mj", interp, corr.controls[:, 0:3])
-            qi = (
-                x[:, QUATERNION]
-                / np.sqrt(np.einsum("mj,mj->m", x[:, QUATERNION], x[:, QUATERNION]))[:, None]
-            )
-            q[i] = np.where(qi[:, :1] < 0.0, -qi, qi)
-            w[i] = x[:, OMEGA] - np.einsum("ij,mj->mi", kd_j_inv, u)
-            accepted[i] = True
-            planned[i] = plan.planned_peak
-        return BatchCommands(q, w, accepted, planned)
