@@ -416,7 +416,7 @@ def synthetic_result(factor: str, columns: dict[str, np.ndarray], **settings: ob
 
 
 def test_peak_momentum_figure_overlays_several_series(tmp_path: Path) -> None:
-    from zpm.report.figures import plot_peak_momentum
+    from zpm.report.campaign_figures import plot_peak_momentum
 
     series = [
         ("open loop", synthetic_columns("attitude", seed=1)),
@@ -447,7 +447,7 @@ def test_peak_momentum_figure_overlays_several_series(tmp_path: Path) -> None:
 
 
 def test_window_figure_single_and_several_series(tmp_path: Path) -> None:
-    from zpm.report.figures import plot_campaign_window
+    from zpm.report.campaign_figures import plot_campaign_window
 
     one = synthetic_columns("window")
     assert_png(plot_campaign_window([("", one)], tmp_path / "w1.png", title="one"))

@@ -4,11 +4,13 @@ Nothing here knows about the command line: functions take solutions,
 simulation results, scenarios and paths.  Every file is written atomically.
 
 * :mod:`zpm.report.figures` — PNG figures of a nominal and of a flight;
+* :mod:`zpm.report.campaign_figures` — PNG figures of campaigns;
 * :mod:`zpm.report.results` — ``nominal.json`` / ``simulation.json`` content
   and the writers of a result directory;
 * :mod:`zpm.report.guidance` — figures of guided flights (variations, momentum);
 * :mod:`zpm.report.campaign` — a robustness campaign's figure, ``campaign.json``
   with units, and its one-paragraph summary;
+* :mod:`zpm.report.rows` — the report's rows: a nominal, a flight, a campaign;
 * :mod:`zpm.report.markdown` — the summary tables and the report.
 
 The writers of :mod:`zpm.files` are handed on here.
@@ -22,22 +24,10 @@ from zpm.report.campaign import (
     describe_campaign,
     write_campaign,
 )
-from zpm.report.figures import campaign_figures, flight_figures, nominal_figures
+from zpm.report.campaign_figures import campaign_figures
+from zpm.report.figures import flight_figures, nominal_figures
 from zpm.report.guidance import guidance_figures
-from zpm.report.markdown import (
-    CampaignRow,
-    FlightRow,
-    GuidedRow,
-    NominalRow,
-    StudyLink,
-    campaign_row,
-    flight_row,
-    guided_row,
-    nominal_row,
-    render_report,
-    timing_table,
-    write_report,
-)
+from zpm.report.markdown import render_report, timing_table, write_report
 from zpm.report.results import (
     FLIGHT_JSON,
     NOMINAL_JSON,
@@ -53,6 +43,17 @@ from zpm.report.results import (
     units_of,
     write_flight,
     write_nominal,
+)
+from zpm.report.rows import (
+    CampaignRow,
+    FlightRow,
+    GuidedRow,
+    NominalRow,
+    StudyLink,
+    campaign_row,
+    flight_row,
+    guided_row,
+    nominal_row,
 )
 
 __all__ = [

@@ -37,7 +37,7 @@ from zpm.campaign.evaluate import MAGNITUDE
 from zpm.campaign.runner import CSV_NAME, STORE_DIR, SUMMARY_NAME
 from zpm.files import atomic_write_text
 from zpm.modes import LABELS
-from zpm.report import figures
+from zpm.report import campaign_figures as figures
 
 if TYPE_CHECKING:
     from zpm.nominal.solution import Solution
