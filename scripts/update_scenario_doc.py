@@ -15,13 +15,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from zpm.scenario import schema
+from zpm.scenario import schema_doc
 
 
 def main(argv: list[str]) -> int:
     doc = Path(argv[0]) if argv else Path(__file__).resolve().parents[1] / "docs/scenario-format.md"
     try:
-        changed = schema.update_doc(doc)
+        changed = schema_doc.update_doc(doc)
     except ValueError as exc:
         print(exc, file=sys.stderr)
         return 1

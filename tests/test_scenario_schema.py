@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from zpm import scenario
-from zpm.scenario import schema
+from zpm.scenario import schema, schema_doc
 from zpm.scenario.schema import FIELDS, OPTIONAL, REQUIRED, SECTIONS
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "scenario-format.md"
@@ -48,29 +48,31 @@ def _keys(data: dict[str, Any], prefix: str = "") -> set[str]:
 
 
 def test_doc_key_tables_are_the_schema() -> None:
-    assert schema.check_doc(_doc_text()) == []
+    assert schema_doc.check_doc(_doc_text()) == []
 
 
 def test_check_doc_sees_a_drifted_or_missing_table() -> None:
     text = _doc_text()
     drifted = text.replace("| `h_sat` | number | R |", "| `h_sat` | number | `1.0` |")
     assert drifted != text
-    assert schema.check_doc(drifted) == ["the table of [vehicle] differs from zpm.scenario.schema"]
+    assert schema_doc.check_doc(drifted) == [
+        "the table of [vehicle] differs from zpm.scenario.schema"
+    ]
     marker = "<!-- keys of [orbit] (generated): scripts/update_scenario_doc.py -->\n"
     assert marker in text
-    assert schema.check_doc(text.replace(marker, "")) == ["no table for [orbit]"]
+    assert schema_doc.check_doc(text.replace(marker, "")) == ["no table for [orbit]"]
 
 
 def test_update_doc_regenerates_the_tables(tmp_path: Path) -> None:
     text = _doc_text()
     doc = tmp_path / "scenario-format.md"
     doc.write_text(text.replace("| `rate` | number | R |", "| `rate` | integer | R |"), "utf-8")
-    assert schema.update_doc(doc) is True
+    assert schema_doc.update_doc(doc) is True
     assert doc.read_text("utf-8") == text
-    assert schema.update_doc(doc) is False
+    assert schema_doc.update_doc(doc) is False
     doc.write_text(text.replace("<!-- keys of [solver]", "<!-- (removed) [solver]"), "utf-8")
     with pytest.raises(ValueError, match=r"no key table for \[solver\]"):
-        schema.update_doc(doc)
+        schema_doc.update_doc(doc)
 
 
 def test_every_scenario_attribute_has_a_toml_path() -> None:

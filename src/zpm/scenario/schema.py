@@ -4,8 +4,7 @@
 (:mod:`zpm.scenario.toml_io`: unknown and missing keys, the type of each value,
 the defaults, the order and comments of :func:`~zpm.scenario.to_toml`), the
 TOML paths that error messages name, and the key tables of
-``docs/scenario-format.md`` (:func:`markdown_table`; a test compares them with
-the document, ``scripts/update_scenario_doc.py`` rewrites them).
+``docs/scenario-format.md`` (:mod:`zpm.scenario.schema_doc`).
 
 A :class:`Field` is one key: its dotted TOML path, its :class:`Kind` (how a value
 is read, checked and written), its default (or :data:`REQUIRED` / :data:`OPTIONAL`),
@@ -17,11 +16,9 @@ values (``h_max <= h_sat``, ``tf > t0``, the mesh, the scales) are in
 from __future__ import annotations
 
 import math
-import re
 import unicodedata
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,11 +49,8 @@ __all__ = [
     "Field",
     "Kind",
     "Section",
-    "check_doc",
     "fields_of",
-    "markdown_table",
     "toml_path",
-    "update_doc",
 ]
 
 DEFAULT_NODES = 40
@@ -563,90 +557,3 @@ _PATHS.update(
 def toml_path(attr: str) -> str:
     """The dotted TOML path of a :class:`~zpm.scenario.Scenario` attribute."""
     return _PATHS[attr]
-
-
-# ---------------------------------------------------------------------------
-# the key tables of docs/scenario-format.md
-
-_TOP = "top level"  # the marker's name of the top-level table
-_HEADER = "| key | type | default | unit | meaning |\n|---|---|---|---|---|\n"
-_MARKER = re.compile(r"^<!-- keys of \[(?P<path>[^\]]*)\] \(generated\): [^\n]* -->\n", re.M)
-
-
-def _doc_default(f: Field) -> str:
-    if f.doc_default is not None:
-        return f.doc_default
-    if f.default is REQUIRED:
-        return "R"
-    if f.default is OPTIONAL:
-        return "none"
-    return f"`{f.kind.write(f.default)}`"
-
-
-def markdown_table(section: str) -> str:
-    """The docs' key table of ``section`` (``""``: the top level), generated from :data:`FIELDS`.
-
-    ``R`` in the default column marks a required key.
-    """
-    rows = [
-        f"| `{f.key}` | {f.kind.doc} | {_doc_default(f)} | {f.unit or '–'} | {f.doc} |\n"
-        for f in fields_of(section)
-    ]
-    return _HEADER + "".join(rows)
-
-
-def _marker(section: str) -> str:
-    """The line after which the docs hold the key table of ``section``."""
-    name = section or _TOP
-    return f"<!-- keys of [{name}] (generated): scripts/update_scenario_doc.py -->\n"
-
-
-def _documented() -> list[str]:
-    return [s.path for s in SECTIONS if s.documented_with is None]
-
-
-def _tables_in(text: str) -> dict[str, tuple[int, int]]:
-    """Section path -> (start, end) of the table after its marker in ``text``."""
-    out = {}
-    for m in _MARKER.finditer(text):
-        end = m.end()
-        while text.startswith("|", end):
-            newline = text.find("\n", end)
-            end = len(text) if newline < 0 else newline + 1
-        path = m.group("path")
-        out["" if path == _TOP else path] = (m.end(), end)
-    return out
-
-
-def check_doc(text: str) -> list[str]:
-    """What differs between the key tables of a docs/scenario-format.md text and the schema."""
-    found = _tables_in(text)
-    problems = [f"no table for [{p}]" for p in _documented() if p not in found]
-    problems += [f"a table for [{p}], not a section" for p in found if p not in _documented()]
-    for path, (start, end) in found.items():
-        if path in _documented() and text[start:end] != markdown_table(path):
-            problems.append(f"the table of [{path}] differs from zpm.scenario.schema")
-    return problems
-
-
-def update_doc(path: str | Path) -> bool:
-    """Rewrite the key tables of ``path`` (docs/scenario-format.md) from the schema.
-
-    Every documented section's table must already be there, after its marker line;
-    returns whether the file changed.
-    """
-    p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    found = _tables_in(text)
-    missing = [s for s in _documented() if s not in found]
-    if missing:
-        raise ValueError(
-            f"{p}: no key table for {', '.join(f'[{s}]' for s in missing)}; "
-            f"add a line {_marker(missing[0]).strip()!r} where it belongs"
-        )
-    new = text
-    for section, (start, end) in sorted(found.items(), key=lambda kv: -kv[1][0]):
-        new = new[:start] + markdown_table(section) + new[end:]
-    if new != text:
-        p.write_text(new, encoding="utf-8")
-    return new != text
