@@ -54,6 +54,13 @@ def _study(**kwargs: Any) -> Call:
     return call
 
 
+def _context_range(factor: str, key: str) -> Call:
+    def call(s: Scenario, z: Solution, sl: Solution, tmp: Path) -> Any:
+        return zpm.build_context(s, z, factor, 0, ranges={key: 1e300})
+
+    return call
+
+
 V, C, K = zpm.ValidationError, zpm.CorrectionError, zpm.CampaignError
 
 #: (id, call, exported class, what the message must name)
@@ -301,6 +308,22 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
         K,
         "ranges:",
     ),
+    # campaign ranges beyond what one flight may start with (each once accepted)
+    *[
+        (
+            f"context-range-{factor}-{key}",
+            _context_range(factor, key),
+            K,
+            f"range: {key}",
+        )
+        for factor, key in (
+            ("attitude", "attitude_deg"),
+            ("rate", "rate_mdeg_s"),
+            ("window", "rate_mdeg_s"),
+            ("momentum", "momentum"),
+            ("bias", "bias_torque"),
+        )
+    ],
     (
         "context-update-interval-7",
         lambda s, z, sl, t: zpm.build_context(

@@ -433,3 +433,30 @@ def check_perturbation(
             f"perturbation.momentum: norm {mom:.3g} exceeds {PERTURBATION_SCALE:g} h_sat "
             f"= {momentum_limit(h_sat):.3g}"
         )
+
+
+def check_ranges_for(ranges: dict[str, float], scenario: Scenario) -> None:
+    """Campaign half-widths within the scale :func:`check_perturbation` allows one flight.
+
+    ``ranges`` are a factor's checked half-widths (positive, finite: see
+    :func:`zpm.campaign.perturbations.validate_ranges`).  A draw may reach ``±range``
+    on each axis, so the per-axis half-widths are bounded by the single-flight limits
+    over ``√3``: the attitude by 360 deg, the rate and momentum by :func:`rate_limit`
+    and :func:`momentum_limit`, and the bias torque by one that would sweep
+    :data:`PERTURBATION_SCALE` times ``h_sat`` over the maneuver.  Raises
+    :class:`ValidationError` naming the range and its largest accepted value.
+    """
+    root3 = math.sqrt(3.0)
+    top = {
+        "attitude_deg": 360.0,
+        "rate_mdeg_s": math.degrees(rate_limit(scenario.h_sat, scenario.inertia)) * 1e3 / root3,
+        "momentum": momentum_limit(scenario.h_sat) / root3,
+        "bias_torque": PERTURBATION_SCALE * float(scenario.h_sat) / scenario.duration / root3,
+    }
+    for key, value in ranges.items():
+        limit = top.get(key)
+        if limit is not None and not value <= limit:
+            raise ValidationError(
+                f"range: {key} = {value:g} is out of scale for {scenario.name}; "
+                f"give a half-width <= {limit:.4g}"
+            )

@@ -177,6 +177,8 @@ def build_context(
             raise CampaignError(f"ranges: expected a dict of half-widths, got {ranges!r}")
     defaults = scenario.campaign.for_factor(factor) if factor in FACTORS else {}
     checked = validate_ranges(factor, {**defaults, **(ranges or {})})
+    with campaign_errors():
+        validation.check_ranges_for(checked, scenario)
     from zpm.nominal.check import NominalError, check_nominal_for
 
     try:  # the one scenario/nominal check (zpm.nominal.check), as a campaign argument error
