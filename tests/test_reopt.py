@@ -46,6 +46,22 @@ def test_warm_start_from_the_correction_reaches_the_same_optimum(
     np.testing.assert_allclose(guided.states[0, :10], x, atol=1e-6 * iss12.h_max)
 
 
+def test_measured_quaternion_of_the_other_sign_is_the_same_start(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    """q and -q are one attitude: the capped re-optimisation from -q converges to the
+    plan from +q (once, it failed and fell back at every update)."""
+    t_c = 2000.0
+    x = _measured(nominal12_s, t_c)
+    flipped = x.copy()
+    flipped[6:10] = -flipped[6:10]
+    law = Reoptimiser.for_scenario(iss12, nominal12_s, max_iter=None, time_budget_s=None)
+    plain, other = law.solve(t_c, x), law.solve(t_c, flipped)
+    assert other.cost == pytest.approx(plain.cost, rel=1e-9)
+    assert other.iterations == plain.iterations
+    np.testing.assert_allclose(other.states, plain.states, atol=1e-9 * iss12.h_max)
+
+
 def test_iteration_cap_falls_back_to_the_correction(
     iss12: scenario.Scenario, nominal12_s: Solution
 ) -> None:

@@ -209,7 +209,16 @@ class Reoptimiser:
                     "where formulation S has no start"
                 ),
             )
-        start = BoundaryState(omega=x[OMEGA], momentum=x[MOMENTUM], quaternion=x[QUATERNION])
+        q = np.asarray(x[QUATERNION], dtype=float)
+        warm = self.latest if self.latest is not None else self.nominal
+        q_warm = np.asarray(warm.state_at(float(t_c)), dtype=float).reshape(-1)[QUATERNION]
+        if float(q @ q_warm) < 0.0:
+            # q and -q are one attitude, but the re-planned start fixes all four components:
+            # a measured q of the other sign than the warm start's leaves IPOPT a half-turn
+            # of the quaternion to travel, and it fails (13A.1 window samples 5, 11 and 47
+            # fell back on the correction at every update; docs/method.md §11 does the same)
+            q = -q
+        start = BoundaryState(omega=x[OMEGA], momentum=x[MOMENTUM], quaternion=q)
         tail = dataclasses.replace(self.scenario, t0=float(t_c), initial=start)
         return solve(
             tail,
