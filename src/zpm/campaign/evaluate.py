@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zpm import attitude
-from zpm.campaign.perturbations import sample
+from zpm.campaign.perturbations import Perturbations, sample
 from zpm.control import Commands
 from zpm.simulate import DEFAULT_BATCH_STEP_S, BatchResult, Target, simulate_batch
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
@@ -141,16 +141,27 @@ def _fly_reoptimised(
     )
 
 
-def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[str, FloatArray]:
-    """Per-sample rows (columns :data:`COLUMNS`) for samples ``indices``."""
-    p = sample(ctx.scenario_name, ctx.factor, ctx.seed, indices, ctx.ranges, ctx.inertia)
-    n = len(p)
-    x0 = np.tile(ctx.x0, (n, 1))
+def initial_states(ctx: CampaignContext, p: Perturbations) -> FloatArray:
+    """The perturbed initial states ``[ω, h, q]`` (n, 10) of samples ``p``.
+
+    The attitude perturbation adds to the nominal start's (roll, pitch, yaw); rate and
+    momentum add to its body rate and CMG momentum (docs/method.md §8).  Every flight
+    of a campaign, and the oracle's question about it, starts here.
+    """
+    x0 = np.tile(ctx.x0, (len(p), 1))
     if p.attitude_rad.any():
         euler = attitude.to_euler(ctx.x0[QUATERNION])[None, :] + p.attitude_rad
         x0[:, QUATERNION] = attitude.from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
     x0[:, OMEGA] += p.rate
     x0[:, MOMENTUM] += p.momentum
+    return x0
+
+
+def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[str, FloatArray]:
+    """Per-sample rows (columns :data:`COLUMNS`) for samples ``indices``."""
+    p = sample(ctx.scenario_name, ctx.factor, ctx.seed, indices, ctx.ranges, ctx.inertia)
+    n = len(p)
+    x0 = initial_states(ctx, p)
     j_plant = ctx.inertia[None, :, :] + p.inertia_error  # realisable: sample() checks each
     if ctx.guidance == "reopt":
         res = _fly_reoptimised(ctx, x0, j_plant, p.bias_torque)

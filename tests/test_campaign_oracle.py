@@ -1,0 +1,102 @@
+"""The oracle over a campaign's samples (zpm.campaign.oracle, docs/method.md §11).
+
+Each sample is rebuilt as the campaign flew it; the verdicts agree with
+:func:`zpm.recoverable` called by hand, both ways (a plan that flies, a proof that
+none exists), and the counts of :func:`oracle_summary` are checked against counts
+made independently from the same arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import zpm
+from zpm.campaign import oracle as campaign_oracle
+from zpm.campaign.evaluate import evaluate, initial_states
+from zpm.campaign.perturbations import sample
+from zpm.campaign.runner import build_context
+from zpm.nominal import Solution
+from zpm.scenario import Scenario
+
+
+def test_starts_are_the_flown_ones(iss12: Scenario, nominal12_z: Solution) -> None:
+    """initial_states is what evaluate flies: its columns record the same perturbation."""
+    ctx = build_context(iss12, nominal12_z, "window", 0)
+    p = sample(ctx.scenario_name, ctx.factor, ctx.seed, range(4), ctx.ranges, ctx.inertia)
+    x0 = initial_states(ctx, p)
+    rows = evaluate(ctx, range(4))
+    angle = np.degrees(zpm.attitude.error_angle(ctx.x0[None, 6:10], x0[:, 6:10]))
+    np.testing.assert_allclose(angle, rows["attitude_deg"], rtol=1e-12)
+    rate = np.degrees(np.linalg.norm(x0[:, 0:3] - ctx.x0[0:3], axis=1)) * 1e3
+    np.testing.assert_allclose(rate, rows["rate_mdeg_s"], rtol=1e-9)
+
+
+def test_verdicts_both_ways(iss12: Scenario, nominal12_z: Solution) -> None:
+    """A small attitude error is recoverable (a plan flew); a start with the CMGs past
+    saturation is proved unrecoverable; each equals zpm.recoverable by hand."""
+    small = build_context(iss12, nominal12_z, "attitude", 0, ranges={"attitude_deg": 1.0})
+    v = campaign_oracle.ask(iss12, nominal12_z, small, [0])
+    assert v.recoverable.tolist() == [1.0]
+    p = sample(small.scenario_name, small.factor, 0, range(1), small.ranges, small.inertia)
+    by_hand = zpm.recoverable(iss12, initial_states(small, p)[0], nominal=nominal12_z)
+    assert by_hand.recoverable is True
+    assert v.solves[0] == by_hand.solves
+
+    big = build_context(iss12, nominal12_z, "momentum", 0, ranges={"momentum": 3 * iss12.h_sat})
+    p = sample(big.scenario_name, big.factor, 0, range(20), big.ranges, big.inertia)
+    h0 = np.linalg.norm(initial_states(big, p)[:, 3:6], axis=1)
+    saturated = np.flatnonzero(h0 >= iss12.h_sat)[:2]
+    assert saturated.size == 2
+    v = campaign_oracle.ask(iss12, nominal12_z, big, saturated)
+    assert v.recoverable.tolist() == [0.0, 0.0]
+    assert all("saturated at the start" in r for r in v.reasons)
+    assert v.solves.tolist() == [0, 0]
+    pooled = campaign_oracle.ask(iss12, nominal12_z, big, saturated, workers=2)
+    assert pooled.to_json()[0]["reason"] == v.to_json()[0]["reason"]
+    np.testing.assert_array_equal(pooled.recoverable, v.recoverable)
+
+
+def _verdicts(index: list[int], values: list[float]) -> campaign_oracle.OracleVerdicts:
+    n = len(index)
+    return campaign_oracle.OracleVerdicts(
+        index=np.array(index, dtype=np.int64),
+        recoverable=np.array(values, dtype=float),
+        reasons=("r",) * n,
+        solves=np.ones(n, dtype=np.int64),
+        wall_time_s=np.full(n, 0.5),
+    )
+
+
+def test_summary_counts() -> None:
+    """Six samples, two modes: counts made by hand from the same table."""
+    failed = {
+        "open": np.array([1, 1, 1, 1, 0, 1], dtype=bool),
+        "scp": np.array([1, 1, 0, 1, 0, 1], dtype=bool),
+    }
+    # asked: 0 (flies), 1 (proved), 2 (undecided but mode scp flies it: a miss), 3 (undecided)
+    v = _verdicts([0, 1, 2, 3], [1.0, 0.0, np.nan, np.nan])
+    col = campaign_oracle.recoverable_column(~np.logical_and(*failed.values()), v)
+    np.testing.assert_array_equal(col, [1.0, 0.0, 1.0, np.nan, 1.0, np.nan])
+    out = campaign_oracle.oracle_summary(failed, v)
+    assert out["samples"] == 6 and out["asked"] == 4
+    assert out["unrecoverable"] == 3  # samples 1 (proved), 3 (undecided), 5 (not asked)
+    assert (out["proved"], out["undecided"], out["not_asked"]) == (1, 1, 1)
+    assert out["misses"] == 1 and out["miss_indices"] == [2]
+    assert campaign_oracle.failed_samples(failed).tolist() == [0, 1, 3, 5]
+    att = np.array([1.0, 9.0, 3.0, 8.0, 2.0, 7.0])
+    rate = np.array([1.0, 1.0, 2.0, 2.0, 1.0, 3.0])
+    win = campaign_oracle.oracle_summary(failed, v, (att, rate))["window"]
+    from zpm.campaign.analysis import uncertainty_window
+
+    assert win == uncertainty_window(att, rate, col != 1.0)
+
+
+def test_bad_arguments(iss12: Scenario, nominal12_z: Solution) -> None:
+    ctx = build_context(iss12, nominal12_z, "attitude", 0)
+    with pytest.raises(ValueError, match="^indices:"):
+        campaign_oracle.ask(iss12, nominal12_z, ctx, [-1])
+    with pytest.raises(ValueError, match="^workers:"):
+        campaign_oracle.ask(iss12, nominal12_z, ctx, [0], workers=0)
+    with pytest.raises(ValueError, match="^failed_by_mode:"):
+        campaign_oracle.oracle_summary({}, _verdicts([], []))
