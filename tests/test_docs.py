@@ -1,4 +1,4 @@
-"""Every code block of README.md and docs/*.md runs, so none can rot.
+"""Every code block of README.md and docs/**/*.md runs, so none can rot.
 
 How each kind of block is checked:
 
@@ -18,8 +18,9 @@ How each kind of block is checked:
 * ``toml`` — parsed as a scenario; it must be a valid scenario and equal
   the built-in it shows;
 * ``text`` — output listings, not commands: not executed, but each is
-  checked against real output (:data:`LISTINGS` says where): the README's
-  output layout against the files its commands write, the store layout of
+  checked against real output (:data:`LISTINGS` says where): the output
+  layout of docs/cli.md against the files the README's commands write, the
+  command reference of docs/cli.md against ``--help``, the store layout of
   docs/campaigns.md against its python block's campaign, its error listing
   message by message against the library;
 * indented blocks (four spaces) — the one in docs/scenario-format.md is an
@@ -49,7 +50,7 @@ import pytest
 from zpm import scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 BIN = Path(sys.executable).parent
 ZPM = BIN / "zpm"
 DASK = BIN / "dask"
@@ -113,8 +114,10 @@ def _with(lang: str) -> list[Any]:
 
 #: Output listings (```text): a first line of each, and how it is checked.
 LISTINGS = {
-    "zpm-out/": "output layout of the README: checked against the files its command block "
-    "writes (_check_output_layout)",
+    "zpm-out/": "output layout of docs/cli.md: checked against the files the README's command "
+    "block writes (_check_output_layout)",
+    "Usage: zpm": "command reference of docs/cli.md: each command's --help, regenerated and "
+    "compared by tests/test_cli_doc.py",
     "OUT/": "store layout of docs/campaigns.md: checked against the store its python block "
     "writes (_check_campaigns)",
     "samples: must be an integer": "error messages of docs/campaigns.md: each reproduced by "
@@ -307,10 +310,11 @@ def _check_campaigns(ns: dict[str, Any]) -> None:
 
 
 def _check_readme_api(ns: dict[str, Any]) -> None:
-    s, sol = ns["s"], ns["sol"]
-    assert sol.peak_momentum == pytest.approx(s.h_max, rel=1e-6)
+    """What the README says its example prints: open loop saturates, bound-aware 69.9 %."""
+    s, sol = ns["s"], ns["nominal"]
+    assert sol.formulation == "slack" and sol.peak_momentum <= s.h_max * (1 + 1e-6)
     assert ns["open_loop"].saturated and not ns["guided"].flight.saturated
-    assert ns["res"].summary["samples"] == 40
+    assert round(ns["guided"].flight.peak_momentum_pct, 1) == 69.9
 
 
 #: A distinctive line of a python block → set-up (globals for its exec) and check.
@@ -426,8 +430,8 @@ def test_cluster_block(block: Block, cluster: str, tmp_path: Path) -> None:
 
 
 def test_the_cluster_recipe_is_complete() -> None:
-    """Scheduler, worker and campaign all appear, in the README and in docs/campaigns.md."""
-    for name in ("README.md", "campaigns.md"):
+    """Scheduler, worker and campaign all appear in docs/campaigns.md (the README links it)."""
+    for name in ("campaigns.md",):
         cmds = [c for b in ALL_BLOCKS if b.path.name == name and b.lang == "sh"
                 and _is_cluster_block(b) for c in commands(b)]  # fmt: skip
         assert [c.split()[:2] for c in cmds] == [
