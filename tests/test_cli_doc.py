@@ -93,7 +93,7 @@ def test_the_check_mode_reports_a_stale_page(tmp_path: Path) -> None:
     proc = subprocess.run([*run, "--check", str(stale)], capture_output=True, text=True)
     assert proc.returncode == 1 and "run python scripts/update_cli_doc.py" in proc.stderr
     assert subprocess.run([*run, str(stale)], capture_output=True).returncode == 0
-    assert stale.read_text(encoding="utf-8") == DOC.read_text(encoding="utf-8")
+    assert stale.read_text(encoding="utf-8") == _script().expected(DOC)
     (tmp_path / "none.md").write_text("# no marker\n")
     proc = subprocess.run([*run, str(tmp_path / "none.md")], capture_output=True, text=True)
     assert proc.returncode == 1 and "no marker line" in proc.stderr

@@ -43,8 +43,9 @@ def test_the_mode_table_lists_every_guidance_mode_with_its_label() -> None:
     rows = [r for r in table.splitlines() if r.startswith("| `")]
     cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
     assert all(len(c) == 3 for c in cells), "a '|' inside a cell splits the row"
-    assert [c[0].strip("`") for c in cells] == list(modes.GUIDANCE)
-    assert [c[1] for c in cells] == [modes.LABELS[m] for m in modes.GUIDANCE]
+    fix = "README.md 'Guidance modes': one row per zpm.modes mode, in its order, with its label"
+    assert [c[0].strip("`") for c in cells] == list(modes.GUIDANCE), fix
+    assert [c[1] for c in cells] == [modes.LABELS[m] for m in modes.GUIDANCE], fix
 
 
 def test_the_readme_figure_is_one_the_demo_writes(tmp_path: Path) -> None:
