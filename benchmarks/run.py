@@ -207,7 +207,7 @@ def _fly_one_by_one(sc: Any, nominal: Any, ctx: Any, count: int) -> dict[str, An
     return {
         "scenario": CAMPAIGN_SCENARIO,
         "benchmark": "one by one",
-        "how": "zpm.simulate.fly, one at a time",
+        "how": "zpm.fly, one at a time",
         "samples": count,
         "median_s": elapsed / count,
         "total_s": elapsed,
@@ -352,7 +352,7 @@ def print_campaign_rows(rows: list[dict[str, Any]]) -> None:
             f"Dask LocalCluster of 2 workers: start-up {cluster['startup_s']:.2f} s, "
             f"shut-down {cluster['shutdown_s']:.2f} s (paid by every run without --scheduler)"
         )
-    single = by.get(("one by one", "zpm.simulate.fly, one at a time"))
+    single = by.get(("one by one", "zpm.fly, one at a time"))
     if single is not None:
         print(
             f"one by one vs campaign: saturated flags agree on {single['saturation_agreement']}"
