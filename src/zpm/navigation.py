@@ -1,0 +1,182 @@
+"""Navigation: attitude, rate and gyro bias from the sensors (docs/method.md §12.2).
+
+A multiplicative extended Kalman filter (Lefferts, Markley & Shuster 1982) for
+``S`` samples at once (leading axis).  Its state is the small body-frame attitude
+error and the gyro-bias error, ``δx = [δθ, δb]``, with the true attitude
+``q = q̂ ⊗ δq(δθ)`` and the true bias ``b = b̂ + δb``.  The gyro is the process
+input: between measurements ``k`` and ``k + 1`` (interval ``Δt``) the estimated
+rate ``ω̂ = ω̃_k − b̂`` is held, and
+
+* ``q̂ ← q̂ ⊗ exp(½ (ω̂ − ω_LVLH(q̂)) Δt)`` (kinematics (A4) relative to LVLH, the
+  step's rotation made by SciPy's rotation vector);
+* ``P ← Φ P Φᵀ + Q``, ``Φ = expm(F Δt)``, ``F = [[−[ω̂×], −I], [0, 0]]`` (the
+  linearised error dynamics), ``Q = diag(σ_ω² Δt² I, 0)``: the gyro's white noise,
+  held over the step, turns the attitude by ``η_ω Δt``; the bias is constant.
+
+A star-tracker measurement ``q̃`` gives the innovation
+``z = rotvec(q̂* ⊗ q̃) = δθ + η_q`` (``H = [I 0]``, ``R = σ_q² I``); the gain
+``K = P Hᵀ (H P Hᵀ + R)⁻¹`` gives ``δx = K z``, the covariance is updated in
+Joseph form, and the reset moves ``δθ`` into ``q̂`` (``q̂ ← q̂ ⊗ δq(δθ)``) and ``δb``
+into ``b̂`` so that the error state is zero again after each update.
+
+The filter starts from the first star-tracker measurement with
+``P₀ = diag(σ_q² I, σ_b² I)`` and ``b̂ = 0``.  Momentum needs no filter:
+:meth:`Navigator.state` reports the telemetry ``h̃``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.spatial.transform import Rotation
+
+from zpm.attitude import conjugate, from_scipy, lvlh_rate, multiply, normalize
+from zpm.sensors import SensorModel
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
+
+__all__ = ["ATTITUDE_FLOOR_RAD", "Navigator", "attitude_error", "transition"]
+
+#: The star tracker's σ in the filter is at least this (rad): a noise-free star
+#: tracker with a noisy gyro would otherwise give a singular innovation covariance.
+ATTITUDE_FLOOR_RAD = 1e-9
+
+
+def _rotvec_to_quat(v: FloatArray) -> FloatArray:
+    flat = v.reshape(-1, 3)
+    return from_scipy(Rotation.from_rotvec(flat)).reshape(v.shape[:-1] + (4,))
+
+
+def attitude_error(q_est: ArrayLike, q_true: ArrayLike) -> FloatArray:
+    """Body-frame rotation vector ``δθ`` with ``q_true = q_est ⊗ δq(δθ)``: (..., 4) → (..., 3)."""
+    e = multiply(conjugate(np.asarray(q_est, dtype=float)), np.asarray(q_true, dtype=float))
+    xyzw = np.concatenate([e[..., 1:], e[..., :1]], axis=-1).reshape(-1, 4)
+    return np.asarray(Rotation.from_quat(xyzw).as_rotvec()).reshape(e.shape[:-1] + (3,))
+
+
+def _cross_matrix(v: FloatArray) -> FloatArray:
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def transition(rate: ArrayLike, dt: float) -> FloatArray:
+    """``Φ = expm(F Δt)`` of the error dynamics for held rates ``ω̂`` (S, 3): (S, 6, 6).
+
+    ``Φ₁₁ = exp(−[ω̂×] Δt)`` is the step's rotation matrix (SciPy's rotation vector);
+    ``Φ₁₂ = −∫₀^Δt exp(−[ω̂×] s) ds = −Δt (I − [ω̂×] Δt / 2 + [ω̂×]² Δt² / 6)`` to
+    within ``|ω̂|³ Δt⁴ / 24`` (ISS rates are below 4e-3 rad/s: below 3e-9 at 1 Hz);
+    ``Φ₂₁ = 0``, ``Φ₂₂ = I``.  SciPy's ``expm`` of the stacked 6×6 matrices agrees
+    (1.2e-9 at 1 Hz, rates of 3.5e-3 rad/s) but costs 0.5 s a step for 50 samples.
+    """
+    w = np.asarray(rate, dtype=float)
+    wx = _cross_matrix(w)
+    phi = np.zeros(w.shape[:-1] + (6, 6))
+    phi[..., :3, :3] = Rotation.from_rotvec(-(w * dt).reshape(-1, 3)).as_matrix().reshape(wx.shape)
+    phi[..., :3, 3:] = -dt * (np.eye(3) - wx * (dt / 2.0) + (wx @ wx) * (dt * dt / 6.0))
+    phi[..., 3:, 3:] = np.eye(3)
+    return phi
+
+
+class Navigator:
+    """The MEKF of ``S`` samples (module docstring) for sensors ``model``.
+
+    Call :meth:`start` with the first measurement (S, 10), then, for every
+    measurement after it, :meth:`step` with the interval since the previous one
+    and the new measurement: it propagates with the previous gyro sample and
+    updates with the new star-tracker sample.  :meth:`state` gives the navigated
+    state ``[ω̂, h̃, q̂]`` (S, 10) the guidance should see; ``q``, ``bias`` and
+    ``covariance`` (S, 6, 6) are the filter's own.
+    """
+
+    def __init__(self, model: SensorModel, orbit_rate: float, samples: int) -> None:
+        self.model = model
+        self.orbit_rate = float(orbit_rate)
+        self.samples = int(samples)
+        sq = max(model.sigma_attitude, ATTITUDE_FLOOR_RAD)
+        self._r = sq**2
+        self.q = np.zeros((self.samples, 4))
+        self.q[:, 0] = 1.0
+        self.bias = np.zeros((self.samples, 3))
+        self.covariance = np.zeros((self.samples, 6, 6))
+        self._last = np.zeros((self.samples, 10))
+        self.updates = 0
+
+    def start(self, measurement: ArrayLike) -> None:
+        z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
+        self.q = normalize(z[:, QUATERNION])
+        self.bias = np.zeros((self.samples, 3))
+        p0 = np.zeros((6, 6))
+        p0[:3, :3] = self._r * np.eye(3)
+        p0[3:, 3:] = self.model.sigma_bias**2 * np.eye(3)
+        self.covariance = np.broadcast_to(p0, (self.samples, 6, 6)).copy()
+        self._last = z.copy()
+
+    @property
+    def rate(self) -> FloatArray:
+        """``ω̂ = ω̃ − b̂`` of the latest measurement (S, 3)."""
+        return self._last[:, OMEGA] - self.bias
+
+    def state(self) -> FloatArray:
+        """The navigated state ``[ω̂, h̃, q̂]`` (S, 10)."""
+        out = np.empty((self.samples, 10))
+        out[:, OMEGA] = self.rate
+        out[:, MOMENTUM] = self._last[:, MOMENTUM]
+        out[:, QUATERNION] = self.q
+        return out
+
+    def attitude_sigma(self) -> FloatArray:
+        """The filter's σ of ``δθ`` per axis (S, 3), rad."""
+        return np.sqrt(np.maximum(np.einsum("sii->si", self.covariance[:, :3, :3]), 0.0))
+
+    def propagate(self, dt: float) -> None:
+        """Propagate over ``dt`` with the latest gyro sample held (module docstring)."""
+        w = self.rate
+        rel = w - lvlh_rate(self.q, self.orbit_rate)
+        self.q = normalize(multiply(self.q, _rotvec_to_quat(rel * dt)))
+        phi = transition(w, dt)
+        p = phi @ self.covariance @ np.swapaxes(phi, 1, 2)
+        p[:, :3, :3] += (self.model.sigma_rate * dt) ** 2 * np.eye(3)
+        self.covariance = 0.5 * (p + np.swapaxes(p, 1, 2))
+
+    def update(self, measurement: ArrayLike) -> None:
+        """Star-tracker update and reset with measurement ``[ω̃, h̃, q̃]`` (S, 10)."""
+        z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
+        innovation = attitude_error(self.q, z[:, QUATERNION])
+        p = self.covariance
+        s = p[:, :3, :3] + self._r * np.eye(3)
+        gain = np.swapaxes(np.linalg.solve(s, np.swapaxes(p[:, :, :3], 1, 2)), 1, 2)  # P Hᵀ S⁻¹
+        dx = np.einsum("sij,sj->si", gain, innovation)
+        ikh = np.broadcast_to(np.eye(6), p.shape).copy()
+        ikh[:, :, :3] -= gain
+        p = ikh @ p @ np.swapaxes(ikh, 1, 2) + self._r * gain @ np.swapaxes(gain, 1, 2)
+        self.covariance = 0.5 * (p + np.swapaxes(p, 1, 2))
+        self.q = normalize(multiply(self.q, _rotvec_to_quat(dx[:, :3])))
+        self.bias = self.bias + dx[:, 3:]
+        self._last = z.copy()
+        self.updates += 1
+
+    def step(self, dt: float, measurement: ArrayLike) -> FloatArray:
+        """Propagate over ``dt``, update with ``measurement``; returns :meth:`state`."""
+        self.propagate(float(dt))
+        self.update(measurement)
+        return self.state()
+
+    def run(self, times: ArrayLike, measurements: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Filter a whole measured history ``(K,)``, ``(S, K, 10)``.
+
+        Returns the navigated states (S, K, 10) and the attitude-error covariances
+        (S, K, 3, 3), both after each update (the first is the start).
+        """
+        t = np.asarray(times, dtype=float)
+        zs = np.asarray(measurements, dtype=float).reshape(self.samples, t.size, 10)
+        states = np.empty((self.samples, t.size, 10))
+        cov = np.empty((self.samples, t.size, 3, 3))
+        self.start(zs[:, 0])
+        states[:, 0], cov[:, 0] = self.state(), self.covariance[:, :3, :3]
+        for k in range(1, t.size):
+            states[:, k] = self.step(t[k] - t[k - 1], zs[:, k])
+            cov[:, k] = self.covariance[:, :3, :3]
+        return states, cov

@@ -1,0 +1,89 @@
+"""The multiplicative EKF (docs/method.md §12.2) on analytic rotations."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from zpm.attitude import from_scipy
+from zpm.navigation import Navigator, _cross_matrix, attitude_error, transition
+from zpm.sensors import SensorModel
+
+FINE = SensorModel(attitude_deg=0.01, rate_mdeg_s=0.05, gyro_bias_mdeg_s=0.01, momentum=10.0)
+RATE = np.radians([0.05, -0.03, 0.08])  # rad/s, about ISS maneuver rates
+
+
+def _constant_rate(n: int, dt: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Exact states of a constant-rate rotation (no orbit): q(t) = q₀ ⊗ exp(ω t)."""
+    t = np.arange(n) * dt
+    q0 = Rotation.from_euler("xyz", [10.0, 20.0, 30.0], degrees=True)
+    x = np.zeros((n, 10))
+    x[:, 0:3] = RATE
+    x[:, 3:6] = 1000.0
+    x[:, 6:10] = from_scipy(q0 * Rotation.from_rotvec(t[:, None] * RATE))
+    return t, x
+
+
+def _filter(model: SensorModel, samples: int, n: int, seed: int = 0):  # type: ignore[no-untyped-def]
+    t, x = _constant_rate(n)
+    stream = model.stream("analytic", "navigation", seed, range(samples))
+    z = stream.measure_history(np.broadcast_to(x, (samples,) + x.shape))
+    nav = Navigator(model, 0.0, samples)
+    est, cov = nav.run(t, z)
+    err = attitude_error(est[..., 6:10], np.broadcast_to(x[:, 6:10], est[..., 6:10].shape))
+    return nav, stream, est, cov, err
+
+
+def test_transition_matches_the_matrix_exponential() -> None:
+    w = np.random.default_rng(1).normal(size=(5, 3)) * 2e-3
+    f = np.zeros((5, 6, 6))
+    f[:, :3, :3] = -_cross_matrix(w)
+    f[:, :3, 3:] = -np.eye(3)
+    assert np.abs(expm(f * 1.0) - transition(w, 1.0)).max() < 1e-8
+
+
+def test_filter_converges_on_a_constant_rate_rotation() -> None:
+    """A gyro with a large bias and no white noise: the bias is found, the attitude follows."""
+    model = SensorModel(attitude_deg=0.01, gyro_bias_mdeg_s=1.0)
+    nav, stream, est, cov, err = _filter(model, 4, 1200)
+    bias_err = np.abs(nav.bias - stream.gyro_bias)
+    assert np.all(np.abs(stream.gyro_bias) > 0.0)
+    assert bias_err.max() < 0.01 * np.abs(stream.gyro_bias).max()
+    assert np.all(bias_err < 3.0 * np.sqrt(np.einsum("sii->si", nav.covariance[:, 3:, 3:])))
+    # after 600 s the filtered attitude is better than one star-tracker sample
+    late = np.abs(err[:, 600:])
+    assert late.max() < 2.0 * model.sigma_attitude
+    assert np.sqrt(np.mean(late**2)) < 0.5 * model.sigma_attitude
+    # the navigated rate is the gyro less the estimated bias: the true rate
+    assert np.abs(est[:, -1, 0:3] - RATE).max() < 0.01 * np.abs(stream.gyro_bias).max()
+
+
+def test_nees_is_within_its_chi2_bounds_over_a_flight() -> None:
+    s, n = 50, 1500
+    nav, stream, _, cov, err = _filter(FINE, s, n, seed=11)
+    nees = np.einsum("ski,skij,skj->sk", err, np.linalg.inv(cov), err).mean(axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * s) / s
+    inside = np.mean((nees >= lo) & (nees <= hi))
+    # consecutive NEES are strongly correlated (the filter averages ~100 star-tracker
+    # samples), so the fraction inside scatters widely around 95 %; the flight mean is
+    # a much tighter statistic, held to the per-time bounds
+    assert inside >= 0.8
+    assert lo <= nees.mean() <= hi
+    # final attitude knowledge error within 2 σ of the star tracker, every sample and axis
+    assert np.abs(err[:, -1]).max() <= 2.0 * FINE.sigma_attitude
+    # and within the filter's own 2 σ in about 95 % of samples and axes
+    sigma = np.sqrt(np.einsum("sii->si", cov[:, -1]))
+    assert np.mean(np.abs(err[:, -1]) <= 2.0 * sigma) >= 0.85
+    # the gyro bias too: NEES of δb within the 99 % bounds at the end
+    eb = nav.bias - stream.gyro_bias
+    nees_b = np.einsum("si,sij,sj->s", eb, np.linalg.inv(nav.covariance[:, 3:, 3:]), eb).mean()
+    assert chi2.ppf(0.005, 3 * s) / s <= nees_b <= chi2.ppf(0.995, 3 * s) / s
+
+
+def test_zero_noise_navigation_is_the_truth() -> None:
+    nav, _, est, _, err = _filter(SensorModel.none(), 2, 50)
+    _, x = _constant_rate(50)
+    assert np.abs(err).max() < 1e-12
+    assert np.array_equal(est[:, :, 0:6], np.broadcast_to(x[:, 0:6], est[:, :, 0:6].shape))
