@@ -1,4 +1,4 @@
-"""Sensors: what a flight can measure of the plant's true state (docs/method.md §12).
+"""Sensors: what a flight can measure of the plant's true state (docs/method.md §12.1).
 
 The plant integrates the true state ``x = [ω, h, q]``; guidance sees only
 measurements, taken every ``1 / rate_hz`` seconds (measurement ``k`` at
