@@ -10,10 +10,10 @@ from scipy.stats import chi2
 from zpm import fly, scenario
 from zpm.correction.estimate import (
     Accumulator,
-    EstimateError,
     ModelPrior,
     estimate_flight,
 )
+from zpm.correction.laws import CorrectionError
 from zpm.dynamics import PlantModel
 from zpm.navigation import Navigator
 from zpm.nominal.solution import Solution
@@ -47,9 +47,9 @@ def flown(
 
 
 def test_prior_is_checked_and_is_the_estimate_before_any_window() -> None:
-    with pytest.raises(EstimateError, match="prior: inertia_frac must be positive"):
+    with pytest.raises(CorrectionError, match="prior: inertia_frac must be positive"):
         ModelPrior(inertia_frac=0.0)
-    with pytest.raises(EstimateError, match="prior: bias_torque must be a number"):
+    with pytest.raises(CorrectionError, match="prior: bias_torque must be a number"):
         ModelPrior(bias_torque="1")  # type: ignore[arg-type]
     j = np.diag([2.0e7, 3.0e7, 4.0e7])
     est = Accumulator(j, 1.1e-3, 2, noise=FINE).estimate()
@@ -107,6 +107,24 @@ def test_posterior_standard_deviations_are_consistent_over_seeds(
     # and not by overstated σ: the scatter of the estimates is most of the reported σ
     ratio = np.std(est.parameters, axis=0) / np.median(est.std, axis=0)
     assert np.all(ratio > 0.5) and np.all(ratio < 1.5)
+
+
+def test_coarse_sensors_stay_consistent(
+    flown: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], iss12: scenario.Scenario
+) -> None:
+    """Issue 20's coarse gyro: the regressors' own noise is removed (errors in variables)."""
+    t, x, j, truth = flown
+    s = 40
+    coarse = SensorModel(attitude_deg=0.1, rate_mdeg_s=0.5, momentum=10.0)
+    z = coarse.stream(iss12.name, "inertia", 4, range(s)).measure_history(
+        np.broadcast_to(x, (s,) + x.shape)
+    )
+    est = estimate_flight(t, z, j, iss12.orbit_rate, noise=coarse)
+    assert est.std is not None
+    zscore = (est.parameters - truth) / est.std
+    assert np.mean(np.abs(zscore) <= 2.0) >= 0.90
+    # no systematic pull: the mean z of every element within 4 standard errors of 0
+    assert np.all(np.abs(zscore.mean(axis=0)) <= 4.0 / np.sqrt(s))
 
 
 @pytest.mark.slow

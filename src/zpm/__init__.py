@@ -71,6 +71,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "OutputError": ("zpm.outputs", "OutputError"),
     "OutputLockedError": ("zpm.locking", "OutputLockedError"),
     "WriteError": ("zpm.outputs", "WriteError"),
+    "SensorError": ("zpm.sensors", "SensorError"),
 }
 
 __all__ = [
@@ -107,6 +108,7 @@ __all__ = [
     "OutputError",
     "OutputLockedError",
     "WriteError",
+    "SensorError",
 ]
 
 if TYPE_CHECKING:
@@ -130,6 +132,7 @@ if TYPE_CHECKING:
     from zpm.scenario import load as load_scenario
     from zpm.scenario import loads as loads_scenario
     from zpm.scenario import to_toml as scenario_to_toml
+    from zpm.sensors import SensorError
     from zpm.study import StudyResult, run_study
     from zpm.validation import ValidationError
 

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from zpm.errors import ZpmError
+from zpm.correction.laws import CorrectionError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
@@ -106,10 +106,6 @@ def window_integrals(times: ArrayLike, states: ArrayLike, orbit_rate: float) -> 
     return np.asarray(np.trapezoid(g, t, axis=0), dtype=float)
 
 
-class EstimateError(ZpmError, ValueError):
-    """A model-error prior outside what zpm accepts; one line naming the field."""
-
-
 #: Off-diagonal (and diagonal) inertia elements smaller than this fraction of
 #: ``J_ref`` get the prior width of one this size: a model with a zero product of
 #: inertia must not be told that its error there is exactly zero.
@@ -140,9 +136,9 @@ class ModelPrior:
         for name in ("inertia_frac", "bias_torque"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-                raise EstimateError(f"prior: {name} must be a number, got {value!r}")
+                raise CorrectionError(f"prior: {name} must be a number, got {value!r}")
             if not (np.isfinite(value) and value > 0.0):
-                raise EstimateError(f"prior: {name} must be positive and finite, got {value}")
+                raise CorrectionError(f"prior: {name} must be positive and finite, got {value}")
 
     def std(self, model_inertia: ArrayLike) -> FloatArray:
         """Prior σ of ``θ`` (9,), physical units, for the model inertia."""
@@ -299,7 +295,9 @@ class Accumulator:
     ``Y_k = Ψ_k θ + n_k − n_0``, carry independent noises once the start's ``n_0`` is an
     unknown of its own (prior ``N(0, Σ_n)``, marginalised away); each ``Y_k`` is
     weighted by ``(Σ_n + Σ_I,k)⁻¹``, ``Σ_I,k`` the noise of the integrals summed so far
-    (:func:`integral_noise`, from :meth:`add_samples`).  :meth:`add` and
+    (:func:`integral_noise`, from :meth:`add_samples`).  The gyro noise the
+    measured ``Δω`` brings into the inertia columns themselves (errors in variables)
+    is removed from the normal equations on average.  :meth:`add` and
     :meth:`add_rk4` carry no integral noise (the plant's true states).
     """
 
@@ -441,6 +439,19 @@ class Accumulator:
         aw = np.swapaxes(a, 1, 2) @ weight
         self._b_normal += aw @ a
         self._b_rhs += (aw @ self._y_sum[..., None])[..., 0]
+        rate_var = 0.0 if self.noise is None else self.noise.sigma_rate**2
+        if rate_var > 0.0:
+            # errors in variables: the inertia columns hold the measured E_i (ω_k − ω_0),
+            # the right-hand side −J (ω_k − ω_0); the noise of ω_k they share adds
+            # σ_ω² tr(E_i W E_j) and −σ_ω² tr(E_i W J) to the normal equations on
+            # average, which is removed (the corrected score; ω_0's noise is part of
+            # the unknown n_0).  Left in, it pulled ΔJ's diagonal 2σ low with issue
+            # 20's coarse gyro (0.5 mdeg/s).
+            sc = self._scale[:6]
+            nn = rate_var * np.einsum("iab,sbc,jca->sij", BASIS, weight, BASIS)
+            nr = -rate_var * np.einsum("iab,sbc,ca->si", BASIS, weight, self.j_model)
+            self._b_normal[:, :6, :6] -= nn * np.outer(sc, sc)
+            self._b_rhs[:, :6] -= nr * sc
 
     def _posterior(self) -> tuple[FloatArray, FloatArray]:
         """Posterior mean (S, 9) and covariance (S, 9, 9) of ``θ``, physical units."""
