@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from zpm.attitude import conjugate, from_scipy, lvlh_rate, multiply, normalize
+from zpm.attitude import conjugate, from_scipy, multiply, normalize
 from zpm.sensors import SensorModel
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -45,6 +45,11 @@ ATTITUDE_FLOOR_RAD = 1e-9
 def _rotvec_to_quat(v: FloatArray) -> FloatArray:
     flat = v.reshape(-1, 3)
     return from_scipy(Rotation.from_rotvec(flat)).reshape(v.shape[:-1] + (4,))
+
+
+def _rotation(q: FloatArray) -> Rotation:
+    """A stack of SciPy rotations of scalar-first quaternions (S, 4)."""
+    return Rotation.from_quat(np.concatenate([q[:, 1:], q[:, :1]], axis=1))
 
 
 def attitude_error(q_est: ArrayLike, q_true: ArrayLike) -> FloatArray:
@@ -99,6 +104,7 @@ class Navigator:
         self._r = sq**2
         self.q = np.zeros((self.samples, 4))
         self.q[:, 0] = 1.0
+        self._rot = Rotation.identity(self.samples)
         self.bias = np.zeros((self.samples, 3))
         self.covariance = np.zeros((self.samples, 6, 6))
         self._last = np.zeros((self.samples, 10))
@@ -107,6 +113,7 @@ class Navigator:
     def start(self, measurement: ArrayLike) -> None:
         z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
         self.q = normalize(z[:, QUATERNION])
+        self._rot = _rotation(self.q)
         self.bias = np.zeros((self.samples, 3))
         p0 = np.zeros((6, 6))
         p0[:3, :3] = self._r * np.eye(3)
@@ -134,8 +141,9 @@ class Navigator:
     def propagate(self, dt: float) -> None:
         """Propagate over ``dt`` with the latest gyro sample held (module docstring)."""
         w = self.rate
-        rel = w - lvlh_rate(self.q, self.orbit_rate)
-        self.q = normalize(multiply(self.q, _rotvec_to_quat(rel * dt)))
+        # ω_LVLH(q̂) = −ω_orb C(q̂)[:, 1], and SciPy's matrix is C(q̂)ᵀ (zpm.attitude.to_scipy)
+        rel = w + self.orbit_rate * self._rot.as_matrix()[:, 1, :]
+        self._set(self._rot * Rotation.from_rotvec(rel * dt))
         phi = transition(w, dt)
         p = phi @ self.covariance @ np.swapaxes(phi, 1, 2)
         p[:, :3, :3] += (self.model.sigma_rate * dt) ** 2 * np.eye(3)
@@ -144,7 +152,7 @@ class Navigator:
     def update(self, measurement: ArrayLike) -> None:
         """Star-tracker update and reset with measurement ``[ω̃, h̃, q̃]`` (S, 10)."""
         z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
-        innovation = attitude_error(self.q, z[:, QUATERNION])
+        innovation = np.asarray((self._rot.inv() * _rotation(z[:, QUATERNION])).as_rotvec())
         p = self.covariance
         s = p[:, :3, :3] + self._r * np.eye(3)
         gain = np.swapaxes(np.linalg.solve(s, np.swapaxes(p[:, :, :3], 1, 2)), 1, 2)  # P Hᵀ S⁻¹
@@ -153,10 +161,19 @@ class Navigator:
         ikh[:, :, :3] -= gain
         p = ikh @ p @ np.swapaxes(ikh, 1, 2) + self._r * gain @ np.swapaxes(gain, 1, 2)
         self.covariance = 0.5 * (p + np.swapaxes(p, 1, 2))
-        self.q = normalize(multiply(self.q, _rotvec_to_quat(dx[:, :3])))
+        self._set(self._rot * Rotation.from_rotvec(dx[:, :3]))
         self.bias = self.bias + dx[:, 3:]
         self._last = z.copy()
         self.updates += 1
+
+    def _set(self, rot: Rotation) -> None:
+        """Take ``rot`` as the estimate; ``q`` keeps the hemisphere it had (q and −q are
+        one attitude, and guidance compares quaternion components with the plan's)."""
+        self._rot = rot
+        xyzw = np.asarray(rot.as_quat())
+        q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+        flip = np.sum(q * self.q, axis=1) < 0.0
+        self.q = np.where(flip[:, None], -q, q)
 
     def step(self, dt: float, measurement: ArrayLike) -> FloatArray:
         """Propagate over ``dt``, update with ``measurement``; returns :meth:`state`."""
