@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from zpm.attitude import from_scipy
-from zpm.navigation import Navigator, _cross_matrix, attitude_error, transition
+from zpm.navigation import Navigator, Sensing, _cross_matrix, attitude_error, transition
 from zpm.sensors import SensorModel
 
 FINE = SensorModel(attitude_deg=0.01, rate_mdeg_s=0.05, gyro_bias_mdeg_s=0.01, momentum=10.0)
@@ -87,3 +87,16 @@ def test_zero_noise_navigation_is_the_truth() -> None:
     _, x = _constant_rate(50)
     assert np.abs(err).max() < 1e-12
     assert np.array_equal(est[:, :, 0:6], np.broadcast_to(x[:, 0:6], est[:, :, 0:6].shape))
+
+
+def test_sensing_is_the_stream_and_filter_in_step_and_the_identity_without_noise() -> None:
+    t, x = _constant_rate(30)
+    xs = np.broadcast_to(x, (3,) + x.shape)
+    sensing = Sensing(FINE, 0.0, "analytic", "navigation", 0, [4, 1, 7])
+    got = np.stack([sensing.observe(xs[:, k]) for k in range(t.size)], axis=1)
+    z = FINE.stream("analytic", "navigation", 0, [4, 1, 7]).measure_history(xs)
+    expected, _ = Navigator(FINE, 0.0, 3).run(t, z)
+    assert np.array_equal(got, expected)
+    exact = Sensing(SensorModel.none(), 0.0, "analytic", "navigation", 0, [4, 1, 7])
+    for k in range(5):
+        assert np.array_equal(exact.observe(xs[:, k]), xs[:, k])

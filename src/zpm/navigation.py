@@ -35,7 +35,7 @@ from zpm.sensors import SensorModel
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
-__all__ = ["ATTITUDE_FLOOR_RAD", "Navigator", "attitude_error", "transition"]
+__all__ = ["ATTITUDE_FLOOR_RAD", "Navigator", "Sensing", "attitude_error", "transition"]
 
 #: The star tracker's σ in the filter is at least this (rad): a noise-free star
 #: tracker with a noisy gyro would otherwise give a singular innovation covariance.
@@ -197,3 +197,49 @@ class Navigator:
             states[:, k] = self.step(t[k] - t[k - 1], zs[:, k])
             cov[:, k] = self.covariance[:, :3, :3]
         return states, cov
+
+
+class Sensing:
+    """Sensors and navigation of ``S`` samples together: what a flight loop calls.
+
+    Call :meth:`observe` with the true states (S, 10) at every measurement time
+    ``t_0 + k / rate_hz`` in order (``k = 0, 1, ...``); it measures them
+    (:class:`zpm.sensors.SensorStream`, measurement ``k``), filters
+    (:class:`Navigator`) and returns the navigated state ``[ω̂, h̃, q̂]`` (S, 10) the
+    guidance, plan checks and the estimator should see.  With
+    :meth:`SensorModel.none() <zpm.sensors.SensorModel.none>` it returns the true
+    states themselves, bit for bit, and runs no filter.
+    """
+
+    def __init__(
+        self,
+        model: SensorModel,
+        orbit_rate: float,
+        scenario: str,
+        factor: str,
+        seed: int,
+        indices: ArrayLike | range,
+    ) -> None:
+        self.model = model
+        self.stream = model.stream(scenario, factor, seed, indices)
+        self.samples = self.stream.samples
+        self.navigator = Navigator(model, orbit_rate, self.samples)
+        self.count = 0
+
+    @property
+    def interval(self) -> float:
+        """Time between measurements (s)."""
+        return self.model.interval
+
+    def observe(self, x_true: ArrayLike) -> FloatArray:
+        """The navigated state after the next measurement of ``x_true`` (S, 10)."""
+        x = np.asarray(x_true, dtype=float).reshape(self.samples, 10)
+        k = self.count
+        self.count += 1
+        if self.model.is_zero:
+            return x
+        z = self.stream.measure(k, x)
+        if k == 0:
+            self.navigator.start(z)
+            return self.navigator.state()
+        return self.navigator.step(self.interval, z)

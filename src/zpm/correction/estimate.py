@@ -383,7 +383,12 @@ class Accumulator:
         A one-sample accumulator also takes ``(K, 10)``.  With a noise model the
         samples' integral noise (:func:`integral_noise`) is added to the window's.
         Consecutive calls should share their end samples (each call integrates
-        between its own first and last times).
+        between its own first and last times).  A flight loop may call it once per
+        measurement with the pair ``[t_{k−1}, t_k]``: the integrals are the same, and
+        the integral noise of each shared sample is counted at half its variance,
+        which matters little, since for the ISS the integral noise of a 100-s window
+        has about 1e-4 of the end-point variance (coarse gyro: σ 4.4 against 350
+        momentum units).
         """
         t = np.asarray(times, dtype=float)
         x = np.asarray(states, dtype=float).reshape(self.samples, t.size, 10)
