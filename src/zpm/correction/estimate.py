@@ -386,9 +386,9 @@ class Accumulator:
         between its own first and last times).  A flight loop may call it once per
         measurement with the pair ``[t_{k−1}, t_k]``: the integrals are the same, and
         the integral noise of each shared sample is counted at half its variance,
-        which matters little, since for the ISS the integral noise of a 100-s window
-        has about 1e-4 of the end-point variance (coarse gyro: σ 4.4 against 350
-        momentum units).
+        which matters little: on 12A.1 with issue 20's coarse sensors a 100-s
+        window's integral noise has σ 1.4 to 1.7 against 269 for the end points
+        (momentum units, rms per axis).
         """
         t = np.asarray(times, dtype=float)
         x = np.asarray(states, dtype=float).reshape(self.samples, t.size, 10)
