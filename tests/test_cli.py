@@ -10,20 +10,24 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import re
-import subprocess
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import (
+    ISS12,
+    assert_clean_stderr,
+    assert_one_line_error,
+    assert_png,
+    no_temp_files,
+    zpm,
+)
 
 from zpm import attitude, cli, scenario
 from zpm.nominal import ConvergenceError, Solution
 
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 NOMINAL_FIGURES = ("euler.png", "rates.png", "momentum.png")
 FLIGHT_FIGURES = ("flight-euler.png", "flight-rates.png", "flight-momentum.png")
 SUMMARY_KEYS = {
@@ -49,63 +53,6 @@ FLIGHT_KEYS = {
     "command_interval_s",
     "scenario",
 }
-ISS12 = "iss-12a1-yaw90"
-
-
-# What must never reach a user's stderr: a traceback, or a warning of Python, NumPy,
-# SciPy, Matplotlib, CasADi or IPOPT ("...Warning: ...", "WARNING(...)", the IPOPT banner).
-_FOREIGN_STDERR = re.compile(
-    r"Traceback|^\s+File \"|\w+Warning: |warnings\.warn|WARNING|Ipopt is released", re.M
-)
-
-
-def assert_clean_stderr(stderr: str) -> None:
-    """No traceback and no foreign warning on stderr (only zpm's own lines)."""
-    found = _FOREIGN_STDERR.search(stderr)
-    assert found is None, f"foreign output on stderr ({found.group(0)!r}):\n{stderr}"
-
-
-def zpm(
-    *args: str | os.PathLike[str], cwd: Path, timeout: float = 300
-) -> subprocess.CompletedProcess[str]:
-    """Run ``python -m zpm.cli ARGS`` in ``cwd``, as a user would run ``zpm ARGS``.
-
-    Every run's stderr is checked: no traceback, no foreign warning.
-    """
-    proc = subprocess.run(
-        [sys.executable, "-m", "zpm.cli", *map(str, args)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, "MPLBACKEND": "Agg"},
-    )
-    assert_clean_stderr(proc.stderr)
-    return proc
-
-
-def assert_one_line_error(proc: subprocess.CompletedProcess[str], code: int) -> str:
-    """Exit ``code``; exactly one ``zpm: error:`` line, the last on stderr; no traceback."""
-    assert proc.returncode == code, (proc.returncode, proc.stderr)
-    assert "Traceback" not in proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    errors = [line for line in lines if line.startswith("zpm: error: ")]
-    assert len(errors) == 1, proc.stderr
-    assert lines[-1] == errors[0]
-    assert all(line.startswith("zpm: ") for line in lines), proc.stderr
-    return errors[0]
-
-
-def assert_png(path: Path) -> None:
-    assert path.is_file(), path
-    data = path.read_bytes()
-    assert data[:8] == PNG_MAGIC, path
-    assert len(data) > 10_000, path  # a real figure, not an empty canvas
-
-
-def no_temp_files(root: Path) -> bool:
-    return not [p for p in root.rglob("*") if p.name.endswith(".tmp")]
-
 
 # ---------------------------------------------------------------------------
 # fixtures: one 12A.1 solve shared by the tests of this module

@@ -13,7 +13,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from test_cli import ISS12, assert_one_line_error, assert_png, no_temp_files, zpm
+from helpers import ISS12, assert_one_line_error, assert_png, no_temp_files, zpm
 
 SAMPLES = 60
 SUMMARY_KEYS = {

@@ -7,46 +7,13 @@ study run uses a few samples per campaign.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from test_cli import assert_clean_stderr
+from helpers import ISS12, assert_only_error, assert_png, zpm
 
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-ISS12 = "iss-12a1-yaw90"
 REALTIME = "2.23,-2.48,-2.98"
 TIMING_KEYS = {"mean_s", "std_s", "p99_s", "count"}
-
-
-def zpm(
-    *args: str | os.PathLike[str], cwd: Path, timeout: float = 600
-) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.run(
-        [sys.executable, "-m", "zpm.cli", *map(str, args)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, "ZPM_DEBUG": ""},
-    )
-    assert_clean_stderr(proc.stderr)  # no traceback, no foreign warning
-    return proc
-
-
-def one_line_error(proc: subprocess.CompletedProcess[str], code: int) -> str:
-    assert proc.returncode == code, (proc.returncode, proc.stderr)
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith("zpm: error: ")
-    assert "Traceback" not in proc.stderr
-    return lines[0]
-
-
-def assert_png(path: Path) -> None:
-    assert path.read_bytes()[:8] == PNG_MAGIC, path
 
 
 def test_simulate_noc_real_time_case(tmp_path: Path) -> None:
@@ -125,7 +92,7 @@ def test_simulate_initial_only_mpc_one_update(tmp_path: Path) -> None:
 )
 def test_simulate_bad_guidance_input(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
     proc = zpm("simulate", ISS12, *args, "--out", tmp_path / "x", cwd=tmp_path)
-    line = one_line_error(proc, 2)
+    line = assert_only_error(proc, 2)
     assert needle in line
     assert not (tmp_path / "x").exists()
 
@@ -144,7 +111,7 @@ def test_simulate_guidance_refuses_zpm_nominal(tmp_path: Path) -> None:
         tmp_path / "f",
         cwd=tmp_path,
     )
-    line = one_line_error(proc, 2)
+    line = assert_only_error(proc, 2)
     assert "formulation-slack" in line and "'inequality'" in line
 
 
@@ -161,7 +128,7 @@ def test_timing_writes_json_and_table(tmp_path: Path) -> None:
     assert "median / reopt" in proc.stdout and "re-optimisation" in proc.stdout
     assert proc.stdout.strip().splitlines()[-1] == f"Timing: {out / 'timing.json'}"
     again = zpm("timing", ISS12, "--cases", "1", "--out", out, cwd=tmp_path)
-    assert "--force" in one_line_error(again, 2)
+    assert "--force" in assert_only_error(again, 2)
 
 
 def test_campaign_with_noc_guidance(tmp_path: Path) -> None:
@@ -200,7 +167,7 @@ def test_campaign_with_noc_guidance(tmp_path: Path) -> None:
         tmp_path / "bad",
         cwd=tmp_path,
     )
-    assert "--formulation slack" in one_line_error(bad, 2)
+    assert "--formulation slack" in assert_only_error(bad, 2)
 
 
 def test_study_writes_json_and_report(tmp_path: Path) -> None:
@@ -217,7 +184,7 @@ def test_study_writes_json_and_report(tmp_path: Path) -> None:
     assert "zpm: [21/21] bias-mpc" in proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == f"Report: {out / 'report.html'}"
     again = zpm("study", ISS12, "--samples", "12", "--out", out, cwd=tmp_path)
-    assert "--resume" in one_line_error(again, 2)
+    assert "--resume" in assert_only_error(again, 2)
 
 
 def test_study_flies_every_mode_by_default_and_names_the_recommended_one(

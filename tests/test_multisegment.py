@@ -11,10 +11,13 @@ corrections rely on.
 from __future__ import annotations
 
 import dataclasses
+import json
+import subprocess
 
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import zpm_here
 from ocp_cases import assert_interior_adjoint_rows, double_integrator, ocp_1d
 
 from zpm import scenario
@@ -336,24 +339,12 @@ def test_bad_mesh_keys_are_refused_with_one_line(
 def test_cli_solves_the_scenario_mesh_and_flies_the_saved_nominal(
     iss12: scenario.Scenario, tmp_path
 ) -> None:  # type: ignore[no-untyped-def]
-    import json
-    import os
-    import subprocess
-    import sys
-
     meshed = dataclasses.replace(iss12, name="meshed", segments=(12, 12, 12))
     path = tmp_path / "meshed.toml"
     path.write_text(scenario.to_toml(meshed))
 
     def zpm(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "zpm.cli", *args],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=300,
-            env={**os.environ, "MPLBACKEND": "Agg"},
-        )
+        return zpm_here(*args, cwd=tmp_path)  # the mesh rule is the library's: in-process
 
     out = tmp_path / "nom"
     proc = zpm("solve", str(path), "--formulation", "slack", "--out", str(out))

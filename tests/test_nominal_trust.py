@@ -18,7 +18,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
-from test_cli import assert_one_line_error, zpm
+from helpers import assert_one_line_error, zpm
 
 import zpm as api
 from zpm import errors, scenario

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_cli import ISS12, assert_clean_stderr, assert_one_line_error, zpm
+from helpers import ISS12, assert_clean_stderr, assert_one_line_error, command_env, zpm
 
 from zpm.campaign.store import UPDATES_NAME, ChunkStore, compare_updates
 
@@ -38,7 +38,7 @@ def start(*args: str | os.PathLike[str], cwd: Path) -> subprocess.Popen[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env={**os.environ, "MPLBACKEND": "Agg"},
+        env=command_env(),
     )
 
 

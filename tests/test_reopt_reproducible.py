@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_cli import ISS12, assert_clean_stderr, zpm
+from helpers import ISS12, assert_clean_stderr, zpm
 
 from zpm import lgl
 from zpm.campaign.evaluate import COLUMNS, CampaignContext, evaluate

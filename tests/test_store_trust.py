@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_cli import ISS12, assert_one_line_error, zpm
+from helpers import ISS12, assert_one_line_error, zpm
 
 from zpm import errors
 from zpm.campaign.evaluate import CampaignContext, evaluate
