@@ -14,14 +14,21 @@ import contextlib
 import io
 import os
 import re
+import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 ISS12 = "iss-12a1-yaw90"
 ISS13 = "iss-13a1-recovery"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+#: The session's small 12A.1 study (tests/conftest.py ``study12``): samples per campaign
+#: (window campaigns too) and modes.
+STUDY12_SAMPLES = 30
+STUDY12_MODES = ("open", "noc", "mpc")
 
 # What must never reach a user's stderr: a traceback, or a warning of Python, NumPy,
 # SciPy, Matplotlib, CasADi or IPOPT ("...Warning: ...", "WARNING(...)", the IPOPT banner).
@@ -73,19 +80,47 @@ def _inside(cwd: Path) -> Iterator[None]:
             os.environ["ZPM_DEBUG"] = debug
 
 
-def zpm_here(*args: str | os.PathLike[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+class CommandTimeout(Exception):
+    """``zpm_here`` ran past its ``timeout``."""
+
+
+@contextlib.contextmanager
+def _deadline(seconds: float | None) -> Iterator[None]:
+    """Raise :class:`CommandTimeout` in this (main) thread after ``seconds``: a run that
+    should be refused at once fails the test instead of hanging it."""
+    if seconds is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum: int, frame: object) -> None:
+        raise CommandTimeout(f"still running after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def zpm_here(
+    *args: str | os.PathLike[str], cwd: Path, timeout: float | None = None
+) -> subprocess.CompletedProcess[str]:
     """Run ``zpm ARGS`` in this process (:func:`zpm.cli.run`) in ``cwd``.
 
     The same result as :func:`zpm`: exit status, stdout and stderr as text, the
     stderr checked the same way.  Output the libraries write to the C-level file
-    descriptors (IPOPT's) is not in it: the subprocess tests see that.
+    descriptors (IPOPT's) is not in it: the subprocess tests see that.  A run past
+    ``timeout`` seconds becomes an internal error (exit 1) naming the timeout.
     """
     from zpm import cli
 
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()
     with _inside(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.run(argv)
+        with _deadline(timeout):
+            code = cli.run(argv)
     proc = subprocess.CompletedProcess(["zpm", *argv], code, out.getvalue(), err.getvalue())
     assert_clean_stderr(proc.stderr)
     return proc

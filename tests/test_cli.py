@@ -1,8 +1,13 @@
-"""End-to-end tests of the ``zpm`` command, run as a user runs it (a subprocess).
+"""End-to-end tests of the ``zpm`` command.
 
 Exit status: 0 success, 1 solver failure, 2 bad input; every error is one
-``zpm: error: ...`` line on stderr and never a traceback.  The 13A.1 solves
-(several seconds each) appear only in the one ``zpm demo`` test.
+``zpm: error: ...`` line on stderr and never a traceback.  The command as a user
+runs it (a subprocess: ``helpers.zpm``) solves and flies once each, fails to
+converge, lists, helps and refuses bad input; the rules of options, outputs and
+nominal files, which live in the library, run in this process
+(``helpers.zpm_here``: the same exit status and stderr, no interpreter start and
+no NLP build per test).  The 13A.1 solves (several seconds each) appear only in
+the one ``zpm demo`` test.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from helpers import (
     assert_png,
     no_temp_files,
     zpm,
+    zpm_here,
 )
 
 from zpm import attitude, cli, scenario
@@ -145,7 +151,7 @@ def test_solve_writes_summary_node_data_and_figures(
 
 
 def test_solve_default_out_dir_and_nodes_option(tmp_path: Path) -> None:
-    proc = zpm("solve", ISS12, "--formulation", "slack", "--order", "12", cwd=tmp_path)
+    proc = zpm_here("solve", ISS12, "--formulation", "slack", "--order", "12", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "zpm-out" / f"{ISS12}-slack"
     assert proc.stdout.strip() == f"Nominal: {Path('zpm-out') / f'{ISS12}-slack' / 'nominal.json'}"
@@ -162,7 +168,7 @@ def test_solve_default_out_dir_and_nodes_option(tmp_path: Path) -> None:
 def test_solve_accepts_a_scenario_file(tmp_path: Path) -> None:
     path = tmp_path / "mine.toml"
     path.write_text(scenario.to_toml(dataclasses.replace(scenario.load(ISS12), name="mine")))
-    proc = zpm("solve", path, "--nodes", "10", cwd=tmp_path)  # the deprecated alias of --order
+    proc = zpm_here("solve", path, "--nodes", "10", cwd=tmp_path)  # the deprecated alias of --order
     assert proc.returncode == 0, proc.stderr
     assert proc.stderr.startswith("zpm: warning: --nodes is deprecated; use --order")
     data = json.loads((tmp_path / "zpm-out" / "mine-inequality" / "nominal.json").read_text())
@@ -171,7 +177,7 @@ def test_solve_accepts_a_scenario_file(tmp_path: Path) -> None:
 
 def test_solve_refuses_to_overwrite_without_force(solved12: Path, tmp_path: Path) -> None:
     before = {name: (solved12 / name).read_bytes() for name in ("nominal.json", *NOMINAL_FIGURES)}
-    proc = zpm("solve", ISS12, "--out", solved12, cwd=tmp_path)
+    proc = zpm_here("solve", ISS12, "--out", solved12, cwd=tmp_path)
     line = assert_one_line_error(proc, 2)
     assert "already exists" in line and "--force" in line
     after = {name: (solved12 / name).read_bytes() for name in before}
@@ -180,9 +186,9 @@ def test_solve_refuses_to_overwrite_without_force(solved12: Path, tmp_path: Path
 
 def test_solve_force_overwrites(tmp_path: Path) -> None:
     out = tmp_path / "n"
-    assert zpm("solve", ISS12, "--order", "8", "--out", out, cwd=tmp_path).returncode == 0
+    assert zpm_here("solve", ISS12, "--order", "8", "--out", out, cwd=tmp_path).returncode == 0
     first = json.loads((out / "nominal.json").read_text())
-    proc = zpm("solve", ISS12, "--order", "10", "--out", out, "--force", cwd=tmp_path)
+    proc = zpm_here("solve", ISS12, "--order", "10", "--out", out, "--force", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     second = json.loads((out / "nominal.json").read_text())
     assert (first["order"], second["order"]) == (8, 10)
@@ -261,7 +267,7 @@ def test_simulate_next_to_its_nominal_and_with_the_json_file(
     nominal_dir.mkdir()
     for name in ("nominal.json", *NOMINAL_FIGURES):
         (nominal_dir / name).write_bytes((solved12 / name).read_bytes())
-    proc = zpm(
+    proc = zpm_here(
         "simulate",
         ISS12,
         "--nominal",
@@ -280,7 +286,7 @@ def test_simulate_next_to_its_nominal_and_with_the_json_file(
 
 def test_simulate_with_perturbations(solved12: Path, tmp_path: Path) -> None:
     out = tmp_path / "perturbed"
-    proc = zpm(
+    proc = zpm_here(
         "simulate",
         ISS12,
         "--nominal",
@@ -325,7 +331,7 @@ def test_simulate_with_perturbations(solved12: Path, tmp_path: Path) -> None:
 
 
 def test_simulate_solves_first_without_nominal(tmp_path: Path) -> None:
-    proc = zpm("simulate", ISS12, "--formulation", "slack", "--order", "10", cwd=tmp_path)
+    proc = zpm_here("simulate", ISS12, "--formulation", "slack", "--order", "10", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "zpm-out" / f"{ISS12}-slack-flight"
     data = json.loads((out / "simulation.json").read_text())
@@ -338,10 +344,10 @@ def test_simulate_solves_first_without_nominal(tmp_path: Path) -> None:
 def test_simulate_refuses_to_overwrite(solved12: Path, tmp_path: Path) -> None:
     out = tmp_path / "f"
     args = ("simulate", ISS12, "--nominal", solved12, "--out", out)
-    assert zpm(*args, cwd=tmp_path).returncode == 0
-    line = assert_one_line_error(zpm(*args, cwd=tmp_path), 2)
+    assert zpm_here(*args, cwd=tmp_path).returncode == 0
+    line = assert_one_line_error(zpm_here(*args, cwd=tmp_path), 2)
     assert "simulation.json already exists" in line and "--force" in line
-    assert zpm(*args, "--force", cwd=tmp_path).returncode == 0
+    assert zpm_here(*args, "--force", cwd=tmp_path).returncode == 0
 
 
 # ---------------------------------------------------------------------------
@@ -371,10 +377,23 @@ BAD_OPTIONS = [
 
 @pytest.mark.parametrize(("args", "expected"), BAD_OPTIONS)
 def test_bad_options_exit_2_with_one_line(tmp_path: Path, args: list[str], expected: str) -> None:
-    proc = zpm(*args, cwd=tmp_path)
+    proc = zpm_here(*args, cwd=tmp_path)
     line = assert_one_line_error(proc, 2)
     assert expected in line
     assert not (tmp_path / "zpm-out").exists()  # failed fast: nothing solved, nothing written
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [p for p in BAD_OPTIONS if p.id in ("unknown-scenario", "order-not-integer", "rate-nan-value")],
+)
+def test_bad_options_exit_2_in_a_process_of_their_own(
+    tmp_path: Path, args: list[str], expected: str
+) -> None:
+    """The same rules as a user meets them: the exit status of a real process, no traceback."""
+    line = assert_one_line_error(zpm(*args, cwd=tmp_path), 2)
+    assert expected in line
+    assert not (tmp_path / "zpm-out").exists()
 
 
 def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
@@ -382,11 +401,11 @@ def test_bad_scenario_file_exits_2(tmp_path: Path) -> None:
     text = scenario.to_toml(scenario.load(ISS12)).replace("h_max = 10000.0", "h_max = 20000.0")
     assert "h_max = 20000.0" in text
     bad.write_text(text)
-    line = assert_one_line_error(zpm("solve", bad, cwd=tmp_path), 2)
+    line = assert_one_line_error(zpm_here("solve", bad, cwd=tmp_path), 2)
     assert "maneuver.h_max" in line
     broken = tmp_path / "broken.toml"
     broken.write_text("name = [unclosed\n")
-    assert_one_line_error(zpm("solve", broken, cwd=tmp_path), 2)
+    assert_one_line_error(zpm_here("solve", broken, cwd=tmp_path), 2)
 
 
 def _edited_nominal(solved12: Path, tmp_path: Path, edit: object) -> Path:
@@ -428,38 +447,43 @@ BAD_NOMINALS = [
 def test_bad_nominal_exits_2(solved12: Path, tmp_path: Path, edit: object, expected: str) -> None:
     nominal_dir = _edited_nominal(solved12, tmp_path, edit)
     out = tmp_path / "flight"
-    proc = zpm("simulate", ISS12, "--nominal", nominal_dir, "--out", out, cwd=tmp_path)
+    proc = zpm_here("simulate", ISS12, "--nominal", nominal_dir, "--out", out, cwd=tmp_path)
     line = assert_one_line_error(proc, 2)
     assert expected in line
+    assert not out.exists()
+
+
+def test_a_bad_nominal_exits_2_in_a_process_of_its_own(solved12: Path, tmp_path: Path) -> None:
+    nominal_dir = _edited_nominal(solved12, tmp_path, _set("status", "Infeasible_Problem_Detected"))
+    out = tmp_path / "flight"
+    proc = zpm("simulate", ISS12, "--nominal", nominal_dir, "--out", out, cwd=tmp_path)
+    assert "failed solve" in assert_one_line_error(proc, 2)
     assert not out.exists()
 
 
 def test_nominal_dir_without_nominal_json_exits_2(tmp_path: Path) -> None:
     empty = tmp_path / "empty"
     empty.mkdir()
-    line = assert_one_line_error(zpm("simulate", ISS12, "--nominal", empty, cwd=tmp_path), 2)
+    line = assert_one_line_error(zpm_here("simulate", ISS12, "--nominal", empty, cwd=tmp_path), 2)
     assert "no nominal.json" in line
     line = assert_one_line_error(
-        zpm("simulate", ISS12, "--nominal", tmp_path / "absent", cwd=tmp_path), 2
+        zpm_here("simulate", ISS12, "--nominal", tmp_path / "absent", cwd=tmp_path), 2
     )
     assert "absent" in line
 
 
 def test_nominal_options_conflicts_exit_2(solved12: Path, tmp_path: Path) -> None:
-    line = assert_one_line_error(
-        zpm("simulate", ISS12, "--nominal", solved12, "--formulation", "slack", cwd=tmp_path), 2
-    )
+    args = ("simulate", ISS12, "--nominal", solved12)
+    line = assert_one_line_error(zpm_here(*args, "--formulation", "slack", cwd=tmp_path), 2)
     assert "formulation" in line
-    line = assert_one_line_error(
-        zpm("simulate", ISS12, "--nominal", solved12, "--order", "10", cwd=tmp_path), 2
-    )
+    line = assert_one_line_error(zpm_here(*args, "--order", "10", cwd=tmp_path), 2)
     assert "--order" in line
 
 
 def test_unwritable_out_exits_2_before_solving(tmp_path: Path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    proc = zpm("solve", ISS12, "--out", blocker / "sub", cwd=tmp_path)
+    proc = zpm_here("solve", ISS12, "--out", blocker / "sub", cwd=tmp_path)
     assert_one_line_error(proc, 2)
     assert "solving" not in proc.stderr
 
