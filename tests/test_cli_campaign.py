@@ -1,4 +1,5 @@
-"""End-to-end tests of ``zpm campaign``, run as a user runs it (a subprocess).
+"""End-to-end tests of ``zpm campaign``: one campaign run as a user runs it (a subprocess),
+the rules of arguments and outputs in this process (``helpers.zpm_here``).
 
 Small campaigns on 12A.1 (60 samples, one chunk: well under a second of
 flying each); argument errors are caught before the nominal is solved, and
@@ -13,7 +14,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from helpers import ISS12, assert_one_line_error, assert_png, no_temp_files, zpm
+from helpers import ISS12, assert_one_line_error, assert_png, no_temp_files, zpm, zpm_here
 
 SAMPLES = 60
 SUMMARY_KEYS = {
@@ -39,20 +40,21 @@ SUMMARY_KEYS = {
 
 
 def campaign(*args: str | Path, cwd: Path) -> tuple[int, str, str]:
-    proc = zpm("campaign", ISS12, *args, cwd=cwd)
+    """``zpm campaign iss-12a1-yaw90 ARGS`` in this process (the rules are the library's)."""
+    proc = zpm_here("campaign", ISS12, *args, cwd=cwd)
     return proc.returncode, proc.stdout, proc.stderr
 
 
 @pytest.fixture(scope="module")
 def attitude_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
-    """``zpm campaign iss-12a1-yaw90 --factor attitude --samples 60 --out DIR``: (DIR, stdout)."""
+    """``zpm campaign iss-12a1-yaw90 --factor attitude --samples 60 --out DIR``: (DIR, stdout),
+    run as a user runs it (a subprocess)."""
     root = tmp_path_factory.mktemp("campaign")
     out = root / "attitude"
-    code, stdout, stderr = campaign(
-        "--factor", "attitude", "--samples", str(SAMPLES), "--out", out, cwd=root
-    )
-    assert code == 0, stderr
-    return out, stdout
+    proc = zpm("campaign", ISS12, "--factor", "attitude", "--samples", str(SAMPLES), "--out", out,
+               cwd=root)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    return out, proc.stdout
 
 
 def copy_of(run: tuple[Path, str], tmp_path: Path) -> Path:
@@ -146,7 +148,7 @@ def test_existing_store_is_refused_without_resume_or_force(
 ) -> None:
     out, _ = attitude_run
     before = (out / "campaign.json").read_bytes()
-    proc = zpm("campaign", ISS12, "--factor", "attitude", "--out", out, cwd=tmp_path)
+    proc = zpm_here("campaign", ISS12, "--factor", "attitude", "--out", out, cwd=tmp_path)
     line = assert_one_line_error(proc, 2)
     assert "--resume" in line and "--force" in line
     assert "solving" not in proc.stderr  # refused before any work
@@ -180,7 +182,9 @@ def test_force_keeps_a_store_with_foreign_files(
 ) -> None:
     out = copy_of(attitude_run, tmp_path)
     (out / "store" / "mine.txt").write_text("mine")
-    proc = zpm("campaign", ISS12, "--factor", "attitude", "--out", out, "--force", cwd=tmp_path)
+    proc = zpm_here(
+        "campaign", ISS12, "--factor", "attitude", "--out", out, "--force", cwd=tmp_path
+    )
     line = assert_one_line_error(proc, 2)
     assert "mine.txt" in line and "solving" not in proc.stderr
     assert (out / "store" / "mine.txt").is_file() and (out / "campaign.json").is_file()
@@ -227,7 +231,7 @@ def test_unreachable_scheduler_exits_2_and_force_keeps_the_old_results(
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str], expected: str) -> None:
-    proc = zpm("campaign", ISS12, *args, "--out", tmp_path / "c", cwd=tmp_path)
+    proc = zpm_here("campaign", ISS12, *args, "--out", tmp_path / "c", cwd=tmp_path)
     line = assert_one_line_error(proc, 2)
     assert expected in line, line
     assert "solving" not in proc.stderr

@@ -18,7 +18,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import pytest
-from helpers import assert_one_line_error, zpm
+from helpers import assert_one_line_error, zpm_here
 
 import zpm as api
 from zpm import errors, scenario
@@ -277,7 +277,7 @@ def test_the_cli_refuses_a_tampered_nominal_with_exit_2(
     else:
         _write(nominal12_s, folder, edit)  # type: ignore[arg-type]
     out = tmp_path / "flight"
-    proc = zpm(
+    proc = zpm_here(
         "simulate", ISS12, "--guidance", "bounded", "--nominal", folder, "--out", out,
         cwd=tmp_path,
     )  # fmt: skip

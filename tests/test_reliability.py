@@ -2,7 +2,9 @@
 bounded run times and exit codes, clean stderr.
 
 Most tests run ``zpm`` as a user does (a subprocess, killed with SIGKILL where a kill
-is the point); every test ends within 60 s.
+is the point); the refusals of absurd scenario scales, options and campaign sizes,
+rules of the library, run in this process (``helpers.zpm_here``, stopped after 60 s
+like the subprocesses); every test ends within 60 s.
 """
 
 from __future__ import annotations
@@ -23,7 +25,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import ISS12, assert_clean_stderr, assert_one_line_error, command_env, zpm
+from helpers import (
+    ISS12,
+    assert_clean_stderr,
+    assert_one_line_error,
+    command_env,
+    zpm,
+    zpm_here,
+)
 
 from zpm.campaign.store import UPDATES_NAME, ChunkStore, compare_updates
 
@@ -360,7 +369,7 @@ def _scenario_with(tmp_path: Path, old: str, new: str) -> Path:
 )
 def test_absurd_scenario_scales_are_refused(tmp_path: Path, old: str, new: str, field: str) -> None:
     path = _scenario_with(tmp_path, old, new)
-    proc = zpm("simulate", path, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
+    proc = zpm_here("simulate", path, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
     assert f"{field}: " in assert_one_line_error(proc, 2)
     assert not (tmp_path / "out").exists()
 
@@ -425,7 +434,7 @@ def test_absurd_scenario_scales_are_refused(tmp_path: Path, old: str, new: str, 
 def test_absurd_options_are_refused_naming_the_field(
     tmp_path: Path, args: list[str], field: str
 ) -> None:
-    proc = zpm(*args, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
+    proc = zpm_here(*args, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
     message = assert_one_line_error(proc, 2)
     assert f"zpm: error: {field}: " in message and "--" not in message.split(":", 2)[2][:40]
     assert not (tmp_path / "out").exists()
@@ -635,7 +644,7 @@ def test_an_absurd_campaign_is_refused_unless_forced(
 ) -> None:
     from zpm.campaign.budget import check_budget
 
-    proc = zpm(*extra, "--workers", "2", "--out", tmp_path / "c", cwd=tmp_path, timeout=60)
+    proc = zpm_here(*extra, "--workers", "2", "--out", tmp_path / "c", cwd=tmp_path, timeout=60)
     assert expected in assert_one_line_error(proc, 2)
     assert not (tmp_path / "c").exists()
     check_budget(999_999_999, "reopt", 6, 2, 5000, force=True)  # --force accepts it

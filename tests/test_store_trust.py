@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import ISS12, assert_one_line_error, zpm
+from helpers import ISS12, assert_one_line_error, zpm, zpm_here
 
 from zpm import errors
 from zpm.campaign.evaluate import CampaignContext, evaluate
@@ -359,7 +359,7 @@ def test_a_resume_flies_the_stored_numbers_not_the_rebuilt_ones(
 def test_crafted_stores_are_refused_on_the_command_line(tmp_path: Path) -> None:
     args = ("campaign", ISS12, "--factor", "attitude", "--guidance", "noc", "--samples", "10",
             "--workers", "1")  # fmt: skip
-    first = zpm(*args, "--out", tmp_path / "c", cwd=tmp_path)
+    first = zpm(*args, "--out", tmp_path / "c", cwd=tmp_path)  # as a user runs it
     assert first.returncode == 0, first.stderr
     store = tmp_path / "c" / "store"
     assert (store / UPDATES_NAME).is_file() and not (store / LEGACY_UPDATES_NAME).exists()
@@ -371,7 +371,7 @@ def test_crafted_stores_are_refused_on_the_command_line(tmp_path: Path) -> None:
     (old / "store" / UPDATES_NAME).unlink()
     (old / "store" / LEGACY_UPDATES_NAME).write_bytes(data)
     _fix_digest(old / "store", "updates_sha256", hashlib.sha256(data).hexdigest())
-    proc = zpm(*args, "--resume", "--out", old, cwd=tmp_path)
+    proc = zpm_here(*args, "--resume", "--out", old, cwd=tmp_path)
     line = assert_one_line_error(proc, 2)
     assert "store of an older zpm" in line and "pass --force to overwrite" in line
 
@@ -380,12 +380,12 @@ def test_crafted_stores_are_refused_on_the_command_line(tmp_path: Path) -> None:
     members = _members(npz / "store" / UPDATES_NAME)
     members["update0.gain"] = np.array([_Payload(marker)], dtype=object)
     _write_npz(npz / "store" / UPDATES_NAME, members)
-    proc = zpm(*args, "--resume", "--out", npz, cwd=tmp_path)
+    proc = zpm_here(*args, "--resume", "--out", npz, cwd=tmp_path)
     assert "array 'update0.gain' holds Python objects" in assert_one_line_error(proc, 2)
     assert not marker.exists()
 
     # --force replaces the old store (its updates.pkl is a store file, never read)
-    again = zpm(*args, "--force", "--out", old, cwd=tmp_path)
+    again = zpm_here(*args, "--force", "--out", old, cwd=tmp_path)
     assert again.returncode == 0, again.stderr
     assert not (old / "store" / LEGACY_UPDATES_NAME).exists()
     assert not marker.exists()
