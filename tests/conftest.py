@@ -1,11 +1,21 @@
-"""Shared fixtures: the built-in scenarios and their nominal solutions (solved once per session)."""
+"""Shared fixtures: the built-in scenarios and their nominal solutions (solved once per
+session), and one small 12A.1 study that every test of a study's outputs reads."""
 
 from __future__ import annotations
 
+import fcntl
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
 import pytest
+from helpers import STUDY12_MODES, STUDY12_SAMPLES
 
 from zpm import scenario
 from zpm.nominal import Solution, solve
+from zpm.study import StudyResult, run_study
 
 
 @pytest.fixture(scope="session")
@@ -36,3 +46,66 @@ def nominal13_z(iss13: scenario.Scenario) -> Solution:
 @pytest.fixture(scope="session")
 def nominal13_s(iss13: scenario.Scenario) -> Solution:
     return solve(iss13, "slack")
+
+
+def _run_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The temporary directory of this whole pytest run: under pytest-xdist the parent of
+    every worker's own, so that the workers share what is stored there."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+_SEP = "::"  # campaign key and column name in the stored columns' member names
+
+
+@pytest.fixture(scope="session")
+def study12(
+    iss12: scenario.Scenario,
+    request: pytest.FixtureRequest,
+    tmp_path_factory: pytest.TempPathFactory,
+) -> StudyResult:
+    """``run_study(iss12, samples=STUDY12_SAMPLES, modes=STUDY12_MODES)`` with the session's
+    slack nominal: run once per pytest run, whichever worker asks first.
+
+    The worker that ran it gets :func:`run_study`'s own result; the others read the
+    directory it wrote (``study.json``) and the columns it held in memory (stored
+    exactly, ``.npz``), never the ``samples.csv`` files the tests read back.  Tests must
+    not write into ``out_dir``; a test that resumes or replaces the study works on a copy.
+    """
+    root = _run_root(tmp_path_factory)
+    out, columns, done = root / "study12", root / "study12-columns.npz", root / "study12.done"
+    with (root / "study12.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, however this ends
+        if not done.exists():
+            shutil.rmtree(out, ignore_errors=True)  # what a worker that failed left
+            nominal: Solution = request.getfixturevalue("nominal12_s")
+            result = run_study(
+                iss12, out, samples=STUDY12_SAMPLES, modes=STUDY12_MODES, progress=False,
+                nominal=nominal,
+            )  # fmt: skip
+            np.savez(
+                columns,
+                **{
+                    f"{k}{_SEP}{c}": v
+                    for k, cols in result.columns.items()
+                    for c, v in cols.items()
+                },
+            )
+            done.write_text("")
+            return result
+    data = json.loads((out / "study.json").read_text())
+    stored: dict[str, dict[str, np.ndarray]] = {}
+    with np.load(columns, allow_pickle=False) as arrays:
+        for name in arrays.files:
+            key, column = name.split(_SEP)
+            stored.setdefault(key, {})[column] = arrays[name]
+    return StudyResult(
+        scenario=data["scenario"],
+        out_dir=out,
+        nominal=data["nominal"],
+        campaigns=data["campaigns"],
+        settings=data["settings"],
+        software=data["software"],
+        wall_time_s=data["wall_time_s"],
+        columns=stored,
+    )

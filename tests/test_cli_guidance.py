@@ -1,7 +1,9 @@
-"""End-to-end tests of guided flights, timing, guided campaigns and the study (subprocess).
+"""End-to-end tests of guided flights, timing and guided campaigns.
 
-Guidance needs the formulation-slack nominal of 12A.1 (a fast solve); the one
-study run uses a few samples per campaign.
+A guided flight, the timing and a guided campaign run as a user runs them (a
+subprocess); the rules of guidance options and nominals run in this process
+(``helpers.zpm_here``).  Guidance needs the formulation-slack nominal of 12A.1
+(a fast solve).  The study command runs end to end in tests/test_study.py.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ import json
 from pathlib import Path
 
 import pytest
-from helpers import ISS12, assert_only_error, assert_png, zpm
+from helpers import ISS12, assert_only_error, assert_png, zpm, zpm_here
 
 REALTIME = "2.23,-2.48,-2.98"
 TIMING_KEYS = {"mean_s", "std_s", "p99_s", "count"}
@@ -56,7 +58,7 @@ def test_simulate_noc_real_time_case(tmp_path: Path) -> None:
 
 def test_simulate_initial_only_mpc_one_update(tmp_path: Path) -> None:
     out = tmp_path / "mpc"
-    proc = zpm(
+    proc = zpm_here(
         "simulate",
         ISS12,
         "--guidance",
@@ -91,7 +93,7 @@ def test_simulate_initial_only_mpc_one_update(tmp_path: Path) -> None:
     ],
 )
 def test_simulate_bad_guidance_input(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
-    proc = zpm("simulate", ISS12, *args, "--out", tmp_path / "x", cwd=tmp_path)
+    proc = zpm_here("simulate", ISS12, *args, "--out", tmp_path / "x", cwd=tmp_path)
     line = assert_only_error(proc, 2)
     assert needle in line
     assert not (tmp_path / "x").exists()
@@ -99,8 +101,8 @@ def test_simulate_bad_guidance_input(tmp_path: Path, args: tuple[str, ...], need
 
 def test_simulate_guidance_refuses_zpm_nominal(tmp_path: Path) -> None:
     nominal = tmp_path / "nom"
-    assert zpm("solve", ISS12, "--out", nominal, cwd=tmp_path).returncode == 0
-    proc = zpm(
+    assert zpm_here("solve", ISS12, "--out", nominal, cwd=tmp_path).returncode == 0
+    proc = zpm_here(
         "simulate",
         ISS12,
         "--nominal",
@@ -127,7 +129,7 @@ def test_timing_writes_json_and_table(tmp_path: Path) -> None:
     assert "ratio_to_reopt_median" in data
     assert "median / reopt" in proc.stdout and "re-optimisation" in proc.stdout
     assert proc.stdout.strip().splitlines()[-1] == f"Timing: {out / 'timing.json'}"
-    again = zpm("timing", ISS12, "--cases", "1", "--out", out, cwd=tmp_path)
+    again = zpm_here("timing", ISS12, "--cases", "1", "--out", out, cwd=tmp_path)
     assert "--force" in assert_only_error(again, 2)
 
 
@@ -152,7 +154,7 @@ def test_campaign_with_noc_guidance(tmp_path: Path) -> None:
     assert data["guidance_label"] == "NOC"
     assert data["nominal"]["formulation"] == "slack"
     assert "noc guidance" in proc.stderr
-    bad = zpm(
+    bad = zpm_here(
         "campaign",
         ISS12,
         "--factor",
@@ -168,47 +170,3 @@ def test_campaign_with_noc_guidance(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert "--formulation slack" in assert_only_error(bad, 2)
-
-
-def test_study_writes_json_and_report(tmp_path: Path) -> None:
-    out = tmp_path / "study"
-    proc = zpm(
-        "study", ISS12, "--samples", "12", "--window-samples", "12", "--modes", "open,noc,mpc",
-        "--out", out, cwd=tmp_path,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
-    study = json.loads((out / "study.json").read_text())
-    assert len(study["campaigns"]) == 21
-    assert (out / "report.html").read_text().startswith("<!DOCTYPE html>")
-    assert "zpm: [1/21] attitude-open" in proc.stderr
-    assert "zpm: [21/21] bias-mpc" in proc.stderr
-    assert proc.stdout.strip().splitlines()[-1] == f"Report: {out / 'report.html'}"
-    again = zpm("study", ISS12, "--samples", "12", "--out", out, cwd=tmp_path)
-    assert "--resume" in assert_only_error(again, 2)
-
-
-def test_study_flies_every_mode_by_default_and_names_the_recommended_one(
-    tmp_path: Path,
-) -> None:
-    out = tmp_path / "study"
-    proc = zpm(
-        "study", ISS12, "--samples", "6", "--window-samples", "6", "--reopt-samples", "1",
-        "--out", out, cwd=tmp_path,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
-    study = json.loads((out / "study.json").read_text())
-    assert len(study["campaigns"]) == 56
-    modes = {s["guidance"] for s in study["campaigns"].values()}
-    assert modes == {"open", "noc", "mpc", "bounded", "reopt", "scp", "noc-thesis", "mpc-thesis"}
-    assert all(s["samples"] == 1 for s in study["campaigns"].values() if s["guidance"] == "reopt")
-    rec = study["recommended_mode"]
-    assert rec["mode"] not in ("open", "reopt")  # reopt flew fewer samples: not comparable
-    by_key = study["campaigns"]
-    worse = [
-        k.rsplit("-", 1)[0] for k, s in by_key.items() if s["guidance"] == rec["mode"]
-        and s["failures"] > by_key[k.replace(rec["mode"], "open")]["failures"]
-    ]  # fmt: skip
-    assert rec["never_worse_than_open_loop"] == (not worse)
-    html = (out / "report.html").read_text()
-    assert "Recommended guidance mode" in html and "Re-optimisation campaigns fly 1" in html
-    assert "--modes open,noc,mpc,bounded,reopt,scp,noc-thesis,mpc-thesis --reopt-samples 1" in html

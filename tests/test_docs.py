@@ -13,8 +13,8 @@ How each kind of block is checked:
   would recurse into this suite), ``dask scheduler`` / ``dask worker`` as a
   real loopback cluster.  Commands too long for the suite are run with the
   documented substitutions of :data:`SUBSTITUTIONS` (smaller ``--samples``
-  and the like) or, for ``zpm demo`` only, covered by another test
-  (:data:`COVERED_ELSEWHERE`);
+  and the like) or, for ``zpm demo`` and the README's ``zpm study``, covered by
+  another test (:data:`COVERED_ELSEWHERE`);
 * ``toml`` — parsed as a scenario; it must be a valid scenario and equal
   the built-in it shows;
 * ``text`` — output listings, not commands: not executed, but each is
@@ -121,18 +121,20 @@ LISTINGS = {
     "test_campaign_error_listing",
 }
 
-#: Commands that are run by another test because they take minutes here.
+#: Commands that are run by another test because they take minutes here (whole commands:
+#: another option makes another command, run here).
 COVERED_ELSEWHERE = {
     "zpm demo": "4-7 min: tests/test_cli.py::"
     "test_demo_writes_report_with_tables_figures_and_flights runs it with the benchmarks "
     "(make bench); tests/test_demo.py runs every demo step with a few samples",
+    "zpm study iss-12a1-yaw90": "the study's campaigns of 250 samples take minutes: "
+    "tests/test_study.py::test_the_study_command_flies_every_mode_and_names_the_recommended_one "
+    "runs this command with 4 samples each (1 for the re-optimisation), the one end-to-end "
+    "study of the suite",
 }
 
 #: Documented substitutions: (pattern in a command, replacement, why).
 SUBSTITUTIONS = [
-    (r"^(zpm study \S+)$", r"\1 --samples 4 --window-samples 4 --reopt-samples 1",
-     "the study's 49 campaigns of 250 samples take minutes; 4 samples each (1 for the "
-     "re-optimisation, ~2 s per sample) run every one"),
     (r"^(zpm timing \S+)$", r"\1 --cases 1 --repeats 1",
      "5 cases × 3 repeats take ~20 s; one of each times every method"),
     (r"--samples 100000", "--samples 40", "a 100,000-sample cluster campaign is a benchmark"),
@@ -360,7 +362,7 @@ def test_sh_block(block: Block, tmp_path: Path) -> None:
         argv = shlex.split(command)
         if argv[0] == "make":
             _check_make_target(argv)
-        elif any(command.startswith(c) for c in COVERED_ELSEWHERE):
+        elif command in COVERED_ELSEWHERE:
             continue
         else:
             proc = run(substitute(command), tmp_path)

@@ -18,33 +18,27 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import STUDY12_SAMPLES
 from matplotlib import image
 from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
-from zpm import scenario
-from zpm.nominal import Solution
 from zpm.report import study_figures as sf
 from zpm.report import study_html as sh
-from zpm.study import StudyResult, run_study
+from zpm.study import StudyResult
 
-SAMPLES = 30
+SAMPLES = STUDY12_SAMPLES
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SINGLE_GROUPS = ("attitude", "rate", "momentum", "inertia05", "inertia10", "bias")
 _SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "check_html_in_browser.py"
 
 
 @pytest.fixture(scope="module")
-def study_run(
-    iss12: scenario.Scenario, nominal12_s: Solution, tmp_path_factory: pytest.TempPathFactory
-) -> StudyResult:
-    out = tmp_path_factory.mktemp("study")
-    return run_study(
-        iss12, out, samples=SAMPLES, modes=("open", "noc", "mpc"), progress=False,
-        nominal=nominal12_s,
-    )  # fmt: skip
+def study_run(study12: StudyResult) -> StudyResult:
+    """The session's small study (tests/conftest.py): SAMPLES per campaign, open, NOC, MPC."""
+    return study12
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +48,11 @@ def study(study_run: StudyResult) -> dict[str, Any]:
 
 
 @pytest.fixture(scope="module")
-def report(study_run: StudyResult, study: dict[str, Any]) -> Path:
-    return sh.write_study_report(study, study_run.columns, study_run.out_dir / "report.html")
+def report(
+    study_run: StudyResult, study: dict[str, Any], tmp_path_factory: pytest.TempPathFactory
+) -> Path:
+    out = tmp_path_factory.mktemp("report") / "report.html"  # the study itself is shared
+    return sh.write_study_report(study, study_run.columns, out)
 
 
 @pytest.fixture(scope="module")
