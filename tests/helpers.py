@@ -15,6 +15,7 @@ import io
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -159,3 +160,47 @@ def assert_png(path: Path, min_bytes: int = 10_000) -> None:
 def no_temp_files(root: Path) -> bool:
     """No ``*.tmp`` file left anywhere under ``root`` (atomic writes cleaned up)."""
     return not [p for p in root.rglob("*") if p.name.endswith(".tmp")]
+
+
+# ---------------------------------------------------------------------------
+# processes of a real Dask cluster on the loopback interface
+
+#: The ``dask`` command installed next to this Python.
+DASK = Path(sys.executable).parent / "dask"
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_dask(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    """``dask ARGS`` in a session of its own (its nanny's and worker's children are
+    stopped with it by :func:`stop_group`), output to ``log``."""
+    with open(log, "wb") as f:
+        return subprocess.Popen(
+            [str(DASK), *args],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+
+
+def stop_group(proc: subprocess.Popen[bytes]) -> None:
+    """Stop the process group ``proc`` leads (a test started it with its own session):
+    SIGTERM, then SIGKILL, each with a bounded wait."""
+    if proc.poll() is not None:
+        return
+    for sig, wait_s in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 10.0)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue

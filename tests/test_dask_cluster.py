@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import subprocess
 import sys
 import time
 from collections.abc import Iterator
@@ -20,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import DASK, free_port, start_dask, stop_group
 
 from zpm.campaign.evaluate import COLUMNS, CampaignContext, evaluate
 from zpm.campaign.perturbations import CampaignError
@@ -27,42 +27,8 @@ from zpm.campaign.runner import build_context, run_campaign
 
 distributed = pytest.importorskip("distributed")
 
-DASK = Path(sys.executable).parent / "dask"
 SAMPLES = 60
 STARTUP_TIMEOUT_S = 60.0
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    # Own session: the worker's nanny and worker children are stopped with it.
-    with open(log, "wb") as f:
-        return subprocess.Popen(
-            [str(DASK), *args],
-            stdout=f,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-        )
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is not None:
-        return
-    for sig, wait_s in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 10.0)):
-        try:
-            os.killpg(proc.pid, sig)  # the group this test started (start_new_session)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait_s)
-            return
-        except subprocess.TimeoutExpired:
-            continue
 
 
 def _logs(paths: list[Path]) -> str:
@@ -80,10 +46,10 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, An
     if not DASK.exists():
         pytest.skip(f"no dask command next to {sys.executable}")
     tmp = tmp_path_factory.mktemp("dask")
-    port = _free_port()
+    port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     log = tmp / "scheduler.log"
-    proc = _start(
+    proc = start_dask(
         [
             "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
             "--dashboard-address", "127.0.0.1:0", "--idle-timeout", "600",
@@ -104,7 +70,7 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, An
         yield info
     finally:
         for p in reversed(info["procs"]):
-            _stop(p)
+            stop_group(p)
 
 
 def test_scheduler_without_workers_is_reported(
@@ -128,7 +94,7 @@ def test_campaign_on_dask_scheduler_and_workers(
     log = tmp / "workers.log"
     scheduler["logs"].append(log)
     scheduler["procs"].append(
-        _start(
+        start_dask(
             [
                 "worker",
                 address,

@@ -33,7 +33,6 @@ from __future__ import annotations
 import os
 import re
 import shlex
-import signal
 import socket
 import subprocess
 import sys
@@ -45,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers import free_port, stop_group
 
 from zpm import scenario
 
@@ -189,27 +189,6 @@ def run(command: str, cwd: Path, cluster: str | None = None) -> subprocess.Compl
 # a real Dask cluster, started with the documented commands
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is not None:
-        return
-    for sig, wait_s in ((signal.SIGTERM, 20.0), (signal.SIGKILL, 10.0)):
-        try:
-            os.killpg(proc.pid, sig)  # its own session, started below
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait_s)
-            return
-        except subprocess.TimeoutExpired:
-            continue
-
-
 def _dask_commands() -> tuple[str, str]:
     """The ``dask scheduler`` and ``dask worker`` commands of docs/campaigns.md."""
     found = [c for b in ALL_BLOCKS if b.path.name == "campaigns.md" and b.lang == "sh"
@@ -231,7 +210,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     distributed = pytest.importorskip("distributed")
     assert DASK.exists(), f"the dask command is not installed next to {sys.executable}"
     sched_cmd, worker_cmd = _dask_commands()
-    port = _free_port()
+    port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     tmp = tmp_path_factory.mktemp("dask")
     argvs = [
@@ -266,7 +245,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         yield address
     finally:
         for proc in reversed(procs):
-            _stop(proc)
+            stop_group(proc)
 
 
 # ---------------------------------------------------------------------------

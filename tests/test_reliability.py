@@ -26,10 +26,14 @@ from typing import Any
 import numpy as np
 import pytest
 from helpers import (
+    DASK,
     ISS12,
     assert_clean_stderr,
     assert_one_line_error,
     command_env,
+    free_port,
+    start_dask,
+    stop_group,
     zpm,
     zpm_here,
 )
@@ -535,15 +539,13 @@ def test_a_peer_sending_random_bytes_is_not_a_dask_scheduler() -> None:
 
 
 def test_a_lost_scheduler_is_one_line_and_exit_1(tmp_path: Path) -> None:
-    from test_dask_cluster import DASK, _free_port, _start, _stop
-
     if not DASK.exists():
         pytest.skip(f"no dask command next to {sys.executable}")
-    port = _free_port()
+    port = free_port()
     address = f"tcp://127.0.0.1:{port}"
-    sched = _start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+    sched = start_dask(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                    tmp_path / "scheduler.log")  # fmt: skip
-    worker = _start(["worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
+    worker = start_dask(["worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
                     tmp_path / "worker.log")  # fmt: skip
     out = tmp_path / "c"
     try:
@@ -554,8 +556,8 @@ def test_a_lost_scheduler_is_one_line_and_exit_1(tmp_path: Path) -> None:
         os.killpg(sched.pid, signal.SIGKILL)
         _, err = proc.communicate(timeout=50)
     finally:
-        _stop(worker)
-        _stop(sched)
+        stop_group(worker)
+        stop_group(sched)
     result = subprocess.CompletedProcess(proc.args, proc.returncode, "", err)
     assert_clean_stderr(err)
     assert "executor: lost the connection to" in assert_one_line_error(result, 1)

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import ISS12, assert_one_line_error, zpm, zpm_here
+from helpers import ISS12, assert_clean_stderr, assert_one_line_error, zpm, zpm_here
 
 from zpm import errors
 from zpm.campaign.evaluate import CampaignContext, evaluate
@@ -417,8 +417,6 @@ def test_a_full_disk_names_the_file_and_leaves_no_temporary(
 def test_a_full_disk_in_a_campaign_is_one_line_on_the_command_line(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from test_cli import assert_clean_stderr
-
     from zpm import cli
     from zpm.campaign import store
 
