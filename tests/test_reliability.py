@@ -2,7 +2,9 @@
 bounded run times and exit codes, clean stderr.
 
 Most tests run ``zpm`` as a user does (a subprocess, killed with SIGKILL where a kill
-is the point); every test ends within 60 s.
+is the point); the refusals of absurd scenario scales, options and campaign sizes,
+rules of the library, run in this process (``helpers.zpm_here``, stopped after 60 s
+like the subprocesses); every test ends within 60 s.
 """
 
 from __future__ import annotations
@@ -23,7 +25,18 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_cli import ISS12, assert_clean_stderr, assert_one_line_error, zpm
+from helpers import (
+    DASK,
+    ISS12,
+    assert_clean_stderr,
+    assert_one_line_error,
+    command_env,
+    free_port,
+    start_dask,
+    stop_group,
+    zpm,
+    zpm_here,
+)
 
 from zpm.campaign.identity import UPDATES_NAME, compare_updates
 from zpm.campaign.store import ChunkStore
@@ -39,7 +52,7 @@ def start(*args: str | os.PathLike[str], cwd: Path) -> subprocess.Popen[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env={**os.environ, "MPLBACKEND": "Agg"},
+        env=command_env(),
     )
 
 
@@ -361,7 +374,7 @@ def _scenario_with(tmp_path: Path, old: str, new: str) -> Path:
 )
 def test_absurd_scenario_scales_are_refused(tmp_path: Path, old: str, new: str, field: str) -> None:
     path = _scenario_with(tmp_path, old, new)
-    proc = zpm("simulate", path, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
+    proc = zpm_here("simulate", path, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
     assert f"{field}: " in assert_one_line_error(proc, 2)
     assert not (tmp_path / "out").exists()
 
@@ -426,7 +439,7 @@ def test_absurd_scenario_scales_are_refused(tmp_path: Path, old: str, new: str, 
 def test_absurd_options_are_refused_naming_the_field(
     tmp_path: Path, args: list[str], field: str
 ) -> None:
-    proc = zpm(*args, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
+    proc = zpm_here(*args, "--out", tmp_path / "out", cwd=tmp_path, timeout=60)
     message = assert_one_line_error(proc, 2)
     assert f"zpm: error: {field}: " in message and "--" not in message.split(":", 2)[2][:40]
     assert not (tmp_path / "out").exists()
@@ -527,15 +540,13 @@ def test_a_peer_sending_random_bytes_is_not_a_dask_scheduler() -> None:
 
 
 def test_a_lost_scheduler_is_one_line_and_exit_1(tmp_path: Path) -> None:
-    from test_dask_cluster import DASK, _free_port, _start, _stop
-
     if not DASK.exists():
         pytest.skip(f"no dask command next to {sys.executable}")
-    port = _free_port()
+    port = free_port()
     address = f"tcp://127.0.0.1:{port}"
-    sched = _start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+    sched = start_dask(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                    tmp_path / "scheduler.log")  # fmt: skip
-    worker = _start(["worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
+    worker = start_dask(["worker", address, "--nworkers", "1", "--nthreads", "1", "--no-dashboard"],
                     tmp_path / "worker.log")  # fmt: skip
     out = tmp_path / "c"
     try:
@@ -546,8 +557,8 @@ def test_a_lost_scheduler_is_one_line_and_exit_1(tmp_path: Path) -> None:
         os.killpg(sched.pid, signal.SIGKILL)
         _, err = proc.communicate(timeout=50)
     finally:
-        _stop(worker)
-        _stop(sched)
+        stop_group(worker)
+        stop_group(sched)
     result = subprocess.CompletedProcess(proc.args, proc.returncode, "", err)
     assert_clean_stderr(err)
     assert "executor: lost the connection to" in assert_one_line_error(result, 1)
@@ -636,7 +647,7 @@ def test_an_absurd_campaign_is_refused_unless_forced(
 ) -> None:
     from zpm.campaign.budget import check_budget
 
-    proc = zpm(*extra, "--workers", "2", "--out", tmp_path / "c", cwd=tmp_path, timeout=60)
+    proc = zpm_here(*extra, "--workers", "2", "--out", tmp_path / "c", cwd=tmp_path, timeout=60)
     assert expected in assert_one_line_error(proc, 2)
     assert not (tmp_path / "c").exists()
     check_budget(999_999_999, "reopt", 6, 2, 5000, force=True)  # --force accepts it
