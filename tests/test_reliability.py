@@ -40,6 +40,7 @@ from helpers import (
 
 from zpm.campaign.identity import UPDATES_NAME, compare_updates
 from zpm.campaign.store import ChunkStore
+from zpm.modes import GUIDANCE
 
 STORE_INPUTS = ("manifest.json", "context.npz", UPDATES_NAME)
 
@@ -639,7 +640,8 @@ def test_library_warnings_become_one_zpm_line(
     [(["campaign", ISS12, "--factor", "attitude", "--samples", "999999999"], "GB of results"),
      (["campaign", ISS12, "--factor", "attitude", "--samples", "1000000", "--guidance",
        "reopt"], "days on"),
-     (["study", ISS12, "--samples", "100000000"], "study's 49 campaigns")],
+     (["study", ISS12, "--samples", "100000000"],
+      f"study's {7 * len(GUIDANCE)} campaigns")],  # 7 factors, every mode
     ids=["size", "run-time", "study"],
 )  # fmt: skip
 def test_an_absurd_campaign_is_refused_unless_forced(
