@@ -46,7 +46,7 @@ def transcription(
     parameter and ``γ̂`` a free decision variable, ``0 ≤ γ̂ ≤ ĥ_max²``, whose
     objective term is ``ŵ γ̂``.
     """
-    fns = model.model_functions(formulation, torque_limit, peak)
+    fns = model.model_functions_cached(formulation, torque_limit, peak)  # shared with _to_solution
     is_slack = formulation == "slack"
     lower: tuple[float, ...] = (0.0,) if is_slack else (-np.inf,)
     upper: tuple[float, ...] = (0.0,)

@@ -23,20 +23,30 @@ defect and path multipliers ``Λ_k``, ``M_k`` by the covector mapping (H2):
 
 One :class:`Transcription` is built per problem structure and order ``N``
 and solved many times with different parameters (the NLP is parametric),
-cold or warm started.
+cold or warm started.  Its functions and derivatives
+(:mod:`zpm.nominal.nlp_functions`) are kept across processes by
+:mod:`zpm.nominal.cache`, keyed by :meth:`Transcription.structure`; every IPOPT
+instance (one per warm start and budget) is made from them in milliseconds.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from zpm import lgl as lgl_module
 from zpm.errors import ZpmError
 from zpm.lgl import Mesh, lgl, mesh
+from zpm.nominal import cache as nlp_cache
+from zpm.nominal import nlp_functions
+from zpm.nominal.nlp_functions import NLPFunctions
 from zpm.types import FloatArray
 
 _IPOPT_COMMON: dict[str, Any] = {
@@ -150,15 +160,18 @@ class NLPResult:
     free: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
-def node_polynomial_slopes(order: int) -> FloatArray:
-    """``ℓ'(τ_j)`` at the LGL nodes for ``ℓ(τ) = Π_i (τ − τ_i)``, which vanishes at every node.
+@lru_cache(maxsize=1)
+def _source_hash() -> str:
+    """SHA-256 of the code that turns a problem into the NLP's functions.
 
-    ``ℓ'(τ_j) = Π_{i ≠ j} (τ_j − τ_i)``.
+    This module (the rows and their bounds), :mod:`zpm.nominal.nlp_functions`
+    (the functions and derivatives) and :mod:`zpm.lgl` (nodes, weights,
+    differentiation matrices): a change to any of them is a new cache entry.
     """
-    tau = np.asarray(lgl(order).tau)
-    diff = tau[:, None] - tau[None, :]
-    np.fill_diagonal(diff, 1.0)
-    return np.prod(diff, axis=1)
+    digest = hashlib.sha256()
+    for module_file in (__file__, nlp_functions.__file__, lgl_module.__file__):
+        digest.update(Path(str(module_file)).read_bytes())
+    return digest.hexdigest()
 
 
 class Transcription:
@@ -193,90 +206,127 @@ class Transcription:
     """
 
     def __init__(
-        self, ocp: OCP, order: int | Mesh, ipopt_options: dict[str, Any] | None = None
+        self,
+        ocp: OCP,
+        order: int | Mesh,
+        ipopt_options: dict[str, Any] | None = None,
+        cache: bool = True,
     ) -> None:
         t_build = time.perf_counter()
         self.ocp = ocp
         self.mesh = order if isinstance(order, Mesh) else mesh(order)
         self.grid = lgl(self.mesh.orders[0]) if self.mesh.segments == 1 else None
-        self._n_aug = 0
         n, m, k = ocp.n_states, ocp.n_controls, self.mesh.size
+        # one non-collocated state coefficient ξ_s per segment on a mesh (augmented LGL,
+        # see the class docstring): it removes the null space of the LGL adjoint
+        self._n_aug = 0 if self.grid is not None else n * self.mesh.segments
         self._shape = (n, m, k)
-        x = ca.MX.sym("X", n, k)
-        u = ca.MX.sym("U", m, k)
-        p_in = ca.MX.sym("p", ocp.n_params - ocp.n_free)
-        v = ca.MX.sym("v", ocp.n_free)
-        p = ca.vertcat(p_in, v) if ocp.n_free else p_in  # what the node functions see
-        half_t = ca.MX.sym("half_T")  # (t_b - t_a)/2 enters as the last parameter
-
-        f_all = ocp.dynamics.map(k)(x, u, ca.repmat(p, 1, k))
-        l_all = ocp.running_cost.map(k)(x, u, ca.repmat(p, 1, k))
-        if self.grid is not None:
-            d = ca.DM(np.asarray(self.grid.diff))
-            w = ca.DM(np.asarray(self.grid.weights))
-            defects = ca.mtimes(x, d.T) - half_t * f_all  # column k is c_k of (N1)
-            parts = [ca.vec(defects)]
-            cost = half_t * ca.mtimes(l_all, w)
-        else:
-            parts = []
-            breaks = self.mesh.breaks
-            # one non-collocated state coefficient ξ_s per segment (augmented LGL, see
-            # the class docstring): it removes the null space of the LGL adjoint
-            self._n_aug = n * self.mesh.segments
-            xi = ca.MX.sym("Xi", n, self.mesh.segments)
-            for s, order_s in enumerate(self.mesh.orders):
-                a = self.mesh.offsets[s]
-                d = ca.DM(np.asarray(lgl(order_s).diff))
-                half_s = half_t * (breaks[s + 1] - breaks[s])  # h_s / 2
-                seg = (
-                    ca.mtimes(x[:, a : a + order_s + 1], d.T)
-                    + ca.mtimes(xi[:, s], ca.DM(node_polynomial_slopes(order_s)).T)
-                    - half_s * f_all[:, a : a + order_s + 1]
-                )
-                parts.append(ca.vec(seg))
-            w = ca.DM(self.mesh.weights(0.0, 2.0))  # composite weights of a horizon of length 2
-            cost = half_t * ca.mtimes(l_all, w)
-        n_defects = n * (self.mesh.order + self.mesh.segments)
-        lbg = [np.zeros(n_defects)]
-        ubg = [np.zeros(n_defects)]
-        if ocp.path is not None:
-            g_all = ocp.path.map(k)(x, u, ca.repmat(p, 1, k))
-            parts.append(ca.vec(g_all))
-            lbg.append(np.tile(np.asarray(ocp.path_lower, dtype=float), k))
-            ubg.append(np.tile(np.asarray(ocp.path_upper, dtype=float), k))
-        b0 = ocp.initial(x[:, 0], p)
-        bn = ocp.terminal(x[:, k - 1], p)
-        parts += [b0, bn]
-        lbg += [np.zeros(b0.numel()), np.zeros(bn.numel())]
-        ubg += [np.zeros(b0.numel()), np.zeros(bn.numel())]
-        self._n_b0, self._n_bn = int(b0.numel()), int(bn.numel())
-        self._n_free_g = 0
-        if ocp.n_free:
-            if ocp.free_cost is not None:
-                cost = cost + ocp.free_cost(v, p_in)
-            if ocp.free_constraint is not None:
-                fc = ocp.free_constraint(v, p_in)
-                parts.append(fc)
-                lbg.append(np.asarray(ocp.free_lower, dtype=float))
-                ubg.append(np.asarray(ocp.free_upper, dtype=float))
-                self._n_free_g = int(fc.numel())
-
-        z = ca.veccat(x, u, v) if ocp.n_free else ca.veccat(x, u)
-        if self._n_aug:
-            z = ca.veccat(x, u, xi, v) if ocp.n_free else ca.veccat(x, u, xi)
-        params = ca.vertcat(p_in, half_t)
-        self._nlp = {"x": z, "p": params, "f": cost, "g": ca.vertcat(*parts)}
-        self._lbg = np.concatenate(lbg)
-        self._ubg = np.concatenate(ubg)
+        self._layout()
         self._options = {**_IPOPT_COMMON, **(ipopt_options or {})}
+        #: whether the NLP's functions came from the cross-process cache
+        #: (:mod:`zpm.nominal.cache`) rather than being built here
+        self.from_cache = False
+        self._functions = self._load_or_build(cache)
         self._solvers: dict[tuple[bool, int | None, float | None], ca.Function] = {}
         self._solver(warm=False)
         self.build_time_s = time.perf_counter() - t_build
 
+    def _layout(self) -> None:
+        """Constraint rows and their bounds: defects, path rows, boundary rows, free rows."""
+        ocp = self.ocp
+        n, _, k = self._shape
+        n_defects = n * (self.mesh.order + self.mesh.segments)
+        lbg = [np.zeros(n_defects)]
+        ubg = [np.zeros(n_defects)]
+        if ocp.path is not None:
+            lbg.append(np.tile(np.asarray(ocp.path_lower, dtype=float), k))
+            ubg.append(np.tile(np.asarray(ocp.path_upper, dtype=float), k))
+        self._n_b0 = int(ocp.initial.numel_out(0))
+        self._n_bn = int(ocp.terminal.numel_out(0))
+        lbg += [np.zeros(self._n_b0), np.zeros(self._n_bn)]
+        ubg += [np.zeros(self._n_b0), np.zeros(self._n_bn)]
+        self._n_free_g = 0
+        if ocp.n_free and ocp.free_constraint is not None:
+            self._n_free_g = int(ocp.free_constraint.numel_out(0))
+            lbg.append(np.asarray(ocp.free_lower, dtype=float))
+            ubg.append(np.asarray(ocp.free_upper, dtype=float))
+        self._lbg = np.concatenate(lbg)
+        self._ubg = np.concatenate(ubg)
+
+    def _build(self) -> NLPFunctions:
+        """The NLP's functions, built here (:func:`zpm.nominal.nlp_functions.build`)."""
+        return nlp_functions.build(self)
+
+    def _load_or_build(self, use_cache: bool) -> NLPFunctions:
+        """The functions from the cross-process cache if it holds this structure, else built."""
+        if not use_cache:
+            return self._build()
+        description = self.structure()
+        loaded = nlp_cache.load(description)
+        if loaded is not None:
+            functions = NLPFunctions.checked(
+                loaded, self.n_decision, self.n_parameters, self._lbg.size
+            )
+            if functions is not None:
+                self.from_cache = True
+                return functions
+        functions = self._build()
+        nlp_cache.store(description, functions.as_list())
+        return functions
+
+    @property
+    def n_parameters(self) -> int:
+        """Length of the NLP's parameter vector: the problem's parameters and ``T/2``."""
+        return self.ocp.n_params - self.ocp.n_free + 1
+
+    def structure(self) -> dict[str, Any]:
+        """Everything the NLP's functions are built from (the cache key, :mod:`zpm.nominal.cache`).
+
+        The mesh, the problem's dimensions and bounds, the SHA-256 of each
+        serialized CasADi model function (its expression, constants included)
+        and of the source that turns them into the NLP (:func:`_source_hash`).
+        IPOPT's options are not in it: they are given to each solver, not built in.
+        """
+        ocp = self.ocp
+        fns = {
+            "dynamics": ocp.dynamics,
+            "running_cost": ocp.running_cost,
+            "initial": ocp.initial,
+            "terminal": ocp.terminal,
+            "path": ocp.path,
+            "free_cost": ocp.free_cost,
+            "free_constraint": ocp.free_constraint,
+        }
+        return {
+            "kind": "lgl-transcription",
+            "source": _source_hash(),
+            "mesh": {
+                "orders": [int(o) for o in self.mesh.orders],
+                "breaks": [float(b).hex() for b in self.mesh.breaks],
+            },
+            "dimensions": [ocp.n_states, ocp.n_controls, ocp.n_params, ocp.n_free],
+            "bounds": {
+                name: [float(b).hex() for b in values]
+                for name, values in (
+                    ("path_lower", ocp.path_lower),
+                    ("path_upper", ocp.path_upper),
+                    ("free_lower", ocp.free_lower),
+                    ("free_upper", ocp.free_upper),
+                )
+            },
+            "functions": {
+                name: None if fn is None else hashlib.sha256(fn.serialize().encode()).hexdigest()
+                for name, fn in fns.items()
+            },
+        }
+
     def _solver(
         self, warm: bool, max_iter: int | None = None, max_wall_time_s: float | None = None
     ) -> ca.Function:
-        """IPOPT on this NLP; one instance per (warm start, iteration cap, wall-time budget)."""
+        """IPOPT on this NLP; one instance per (warm start, iteration cap, wall-time budget).
+
+        Every instance shares the NLP's functions: a new one costs milliseconds.
+        """
         key = (warm, max_iter, max_wall_time_s)
         if key not in self._solvers:
             ipopt = {**self._options, **(_IPOPT_WARM if warm else {})}
@@ -284,9 +334,20 @@ class Transcription:
                 ipopt["max_iter"] = int(max_iter)
             if max_wall_time_s is not None:
                 ipopt["max_wall_time"] = float(max_wall_time_s)
-            opts: dict[str, Any] = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
-            opts["expand"] = True  # SX: the constraint Jacobian evaluates ~60x faster than MX
-            self._solvers[key] = ca.nlpsol("lgl_nlp", "ipopt", self._nlp, opts)
+            fns = self._functions
+            opts: dict[str, Any] = {
+                "ipopt": ipopt,
+                "print_time": False,
+                "error_on_fail": False,
+                "grad_f": fns.grad_f,
+                "jac_g": fns.jac_g,
+                "hess_lag": fns.hess_lag,
+                # the parameters' multipliers are not used; without them CasADi needs no
+                # extra gradient function (f, g, the multipliers come from IPOPT)
+                "calc_lam_p": False,
+                "no_nlp_grad": True,
+            }
+            self._solvers[key] = ca.nlpsol("lgl_nlp", "ipopt", fns.oracle, opts)
         return self._solvers[key]
 
     def solver_for(

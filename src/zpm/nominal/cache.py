@@ -1,0 +1,267 @@
+"""Cross-process cache of built CasADi functions: the NLP build of :mod:`zpm.nominal.transcription`.
+
+Building a transcription's functions (its derivatives, expanded to SX) costs
+more than a solve on the ISS problems; every new process (a command, a test
+worker, a campaign worker) used to pay it again.  This module keeps the built
+functions on disk, one file per problem structure, and loads them back in a
+fraction of the build time.
+
+* **Where.**  ``$ZPM_CACHE_DIR/nlp`` when ``ZPM_CACHE_DIR`` is set, else the
+  platform's user cache directory: ``$XDG_CACHE_HOME/zpm/nlp`` (default
+  ``~/.cache/zpm/nlp``) on Linux, ``~/Library/Caches/zpm/nlp`` on macOS,
+  ``%LOCALAPPDATA%\\zpm\\Cache\\nlp`` on Windows.  ``ZPM_CACHE_DIR=off`` turns the
+  cache off (everything is built in memory, as without it).
+* **Keyed by structure.**  The caller describes what it built from (a JSON-able
+  mapping: for a transcription its mesh, the serialized model functions, the
+  bounds and the hash of the code that builds it); this module adds what makes
+  any build stale (its own file format, the zpm and CasADi versions, the machine)
+  and names the file by the SHA-256 of the whole.  A changed problem has another
+  name, so a stale build is never found.
+* **Never wrong, never fatal.**  Each file is one JSON header line (the key, the
+  description, the payload's length and SHA-256) followed by CasADi's own
+  serialization of the functions (graphs of operations and constants, no Python,
+  no pickle).  A file whose header, length or hash does not match, or that CasADi
+  cannot read, is ignored and rebuilt; the caller also checks the loaded
+  functions' shapes.  Writes go to a temporary file renamed into place
+  (``os.replace``), so concurrent processes building the same entry each write
+  a complete file and a reader never sees a partial one.  A directory that
+  cannot be written leaves the build in memory, with one warning line per
+  directory and process.
+* **Bounded.**  Entries larger than :data:`MAX_ENTRY_BYTES` (which load no faster
+  than they build) are not written; after a write, the least recently used
+  entries are removed while the directory holds more than :data:`MAX_BYTES`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+
+from zpm import __version__
+
+#: Environment variable naming zpm's cache root (the NLP builds go in its ``nlp``
+#: directory); the value ``off`` turns the cache off.
+ENV_DIR = "ZPM_CACHE_DIR"
+#: Values of :data:`ENV_DIR` that turn the cache off.
+OFF_VALUES = frozenset({"off", "0", "no", "false", "none"})
+#: Bump when what a file holds, or how it is laid out, changes.
+FORMAT = 1
+#: The directory is pruned (least recently used first) back to 3/4 of this.
+MAX_BYTES = 256 * 2**20
+#: Larger entries are not written: reading CasADi's serialization costs about as
+#: much per byte as writing it, and beyond this size reading one takes as long as
+#: building it (measured on a loaded 2-core machine: 2.5 MB, 13A.1's ten-segment
+#: mesh, 37 ms to read against 56 ms to build; 4.9 MB, one segment of order 80,
+#: 86 ms against 66 ms).  Dense differentiation matrices of long single segments
+#: make such entries.
+MAX_ENTRY_BYTES = 4 * 2**20
+#: Suffix of the cache entries.
+SUFFIX = ".casadi"
+#: Temporary files older than this (s) are a killed writer's and are removed.
+_STALE_TMP_S = 3600.0
+_MAGIC = "zpm-casadi-cache"
+
+_log = logging.getLogger(__name__)
+_warned: set[str] = set()
+
+
+def directory() -> Path | None:
+    """The NLP cache directory, from the environment at the time of the call; ``None`` if off."""
+    value = os.environ.get(ENV_DIR, "").strip()
+    if value.lower() in OFF_VALUES:
+        return None
+    root = Path(value).expanduser() if value else _user_cache_root()
+    return root / "nlp"
+
+
+def _user_cache_root() -> Path:
+    """zpm's directory in the platform's user cache (XDG on Linux and other Unixes)."""
+    home = Path.home()
+    if sys.platform == "darwin":
+        return home / "Library" / "Caches" / "zpm"
+    if os.name == "nt":
+        local = os.environ.get("LOCALAPPDATA")
+        return (Path(local) if local else home / "AppData" / "Local") / "zpm" / "Cache"
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    # the XDG spec: a relative path is invalid and is ignored
+    base = Path(xdg) if xdg and Path(xdg).is_absolute() else home / ".cache"
+    return base / "zpm"
+
+
+def environment() -> dict[str, Any]:
+    """What makes every cached build stale when it changes."""
+    return {
+        "format": FORMAT,
+        "zpm": __version__,
+        "casadi": ca.CasadiMeta.version(),
+        "machine": platform.machine(),
+    }
+
+
+def key(description: Mapping[str, Any]) -> str:
+    """SHA-256 (hex) naming the entry of ``description`` in this environment."""
+    full = {"environment": environment(), "description": description}
+    text = json.dumps(full, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def entry_path(description: Mapping[str, Any]) -> Path | None:
+    """The file that holds (or would hold) the build of ``description``; ``None`` if off."""
+    where = directory()
+    return None if where is None else where / f"{key(description)}{SUFFIX}"
+
+
+def load(description: Mapping[str, Any]) -> list[ca.Function] | None:
+    """The functions stored for ``description``, or ``None`` (off, absent, or unusable)."""
+    path = entry_path(description)
+    if path is None:
+        return None
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    functions = _decode(data, path.stem)
+    if functions is not None:
+        try:
+            os.utime(path)  # its use, for the least-recently-used pruning
+        except OSError:
+            pass
+    return functions
+
+
+def _decode(data: bytes, expected_key: str) -> list[ca.Function] | None:
+    """The functions of one entry's bytes, or ``None`` unless every check passes."""
+    head, sep, payload = data.partition(b"\n")
+    if not sep:
+        return None
+    try:
+        header = json.loads(head)
+    except ValueError:
+        return None
+    if not (
+        isinstance(header, dict)
+        and header.get("magic") == _MAGIC
+        and header.get("format") == FORMAT
+        and header.get("key") == expected_key
+        and header.get("size") == len(payload)
+        and header.get("sha256") == hashlib.sha256(payload).hexdigest()
+    ):
+        return None
+    try:
+        functions = ca.StringDeserializer(payload.decode("ascii")).unpack()
+    except (UnicodeDecodeError, RuntimeError):
+        return None
+    if not isinstance(functions, list) or not all(isinstance(f, ca.Function) for f in functions):
+        return None
+    return functions
+
+
+def store(description: Mapping[str, Any], functions: Sequence[ca.Function]) -> Path | None:
+    """Write ``functions`` as the entry of ``description``; its path, or ``None`` if not written.
+
+    Not written when the cache is off or the entry would exceed
+    :data:`MAX_ENTRY_BYTES`.  An unwritable directory is reported once (a warning
+    line) and otherwise ignored.
+    """
+    path = entry_path(description)
+    if path is None:
+        return None
+    serializer = ca.StringSerializer()
+    serializer.pack(list(functions))
+    payload = serializer.encode().encode("ascii")
+    if len(payload) > MAX_ENTRY_BYTES:
+        return None
+    header = {
+        "magic": _MAGIC,
+        "format": FORMAT,
+        "key": path.stem,
+        "size": len(payload),
+        "sha256": hashlib.sha256(payload).hexdigest(),
+        "environment": environment(),
+        "description": description,
+    }
+    data = json.dumps(header, sort_keys=True, allow_nan=False).encode() + b"\n" + payload
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _atomic_write(path, data)
+    except OSError as err:
+        if path.is_file():  # another process wrote it meanwhile (e.g. Windows refuses the rename)
+            return path
+        _warn_once(path.parent, err)
+        return None
+    prune(path.parent)
+    return path
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _warn_once(where: Path, err: OSError) -> None:
+    if str(where) in _warned:
+        return
+    _warned.add(str(where))
+    _log.warning(
+        "zpm: cannot write the NLP cache in %s (%s); building in memory "
+        "(set %s to a writable directory, or to 'off')",
+        where,
+        err.strerror or err,
+        ENV_DIR,
+    )
+
+
+def prune(where: Path, max_bytes: int = MAX_BYTES) -> None:
+    """Remove the least recently used entries until ``where`` holds at most 3/4 of ``max_bytes``.
+
+    Only runs when the directory holds more than ``max_bytes``; also removes
+    temporary files a killed writer left behind.  Errors (a file another process
+    removed first, a read-only directory) are ignored.
+    """
+    now = time.time()
+    entries: list[tuple[float, int, Path]] = []
+    try:
+        listing = list(where.iterdir())
+    except OSError:
+        return
+    for item in listing:
+        try:
+            stat = item.stat()
+            if item.suffix == ".tmp" and now - stat.st_mtime > _STALE_TMP_S:
+                item.unlink()
+            elif item.suffix == SUFFIX:
+                entries.append((stat.st_mtime, stat.st_size, item))
+        except OSError:
+            continue
+    total = sum(size for _, size, _ in entries)
+    if total <= max_bytes:
+        return
+    for _, size, item in sorted(entries):
+        if total <= 0.75 * max_bytes:
+            break
+        try:
+            item.unlink()
+            total -= size
+        except OSError:
+            continue
