@@ -29,6 +29,7 @@ test: $(STAMP) browser
 
 bench: $(STAMP) browser
 	$(BIN)/python benchmarks/run.py
+	$(BIN)/python benchmarks/nlp_cache.py
 	$(BIN)/python benchmarks/corrections.py
 	$(BIN)/python benchmarks/mesh.py
 	$(BIN)/python benchmarks/feedback.py

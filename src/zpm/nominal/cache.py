@@ -1,10 +1,10 @@
 """Cross-process cache of built CasADi functions: the NLP build of :mod:`zpm.nominal.transcription`.
 
-Building a transcription's functions (its derivatives, expanded to SX) costs
-more than a solve on the ISS problems; every new process (a command, a test
-worker, a campaign worker) used to pay it again.  This module keeps the built
-functions on disk, one file per problem structure, and loads them back in a
-fraction of the build time.
+Every new process (a command, a test worker, a campaign worker) builds the
+NLP's functions before its first solve.  This module keeps the built functions
+on disk, one file per problem structure, and the next process loads them
+instead: measured on a loaded 2-core machine, 24 ms against a 36 ms build for
+12A.1 and 54 ms against 75 ms for 13A.1's ten-segment mesh (docs/nominal.md).
 
 * **Where.**  ``$ZPM_CACHE_DIR/nlp`` when ``ZPM_CACHE_DIR`` is set, else the
   platform's user cache directory: ``$XDG_CACHE_HOME/zpm/nlp`` (default
