@@ -18,14 +18,16 @@ or a boundary/free function of ``x_0``, ``x_K`` and ``v``.  So:
 * the cost, ``g`` and ``∇f`` are MX graphs over the mapped node functions
   (``∇f`` by CasADi's reverse mode: one direction through the map).
 
-Each block's entries go to their place in the global matrix through one
-constant sparse scatter matrix (entries that land on the same place, e.g. the
-``ξ``-free collocation diagonal and ``−(h/2) ∂f/∂x``, add up).  Nothing is
+Each block's entries reach their place in the global pattern by one gather;
+entries that land on one place (a free variable's Hessian entry from every
+node, a boundary term on a node's block) are added by one constant sparse
+product, and ``A`` is added to ``∂g_nl/∂z`` as a sparse sum.  Nothing is
 expanded over the nodes: the functions hold one copy of each node derivative,
-so they build and load in milliseconds, and they evaluate as fast as the
-fully expanded SX functions CasADi would generate, without the cost of
-generating them (differentiating the whole NLP at once needs one directional
-derivative per node and variable, because ``D`` couples every node of a segment).
+so they build in tens of milliseconds where differentiating the whole NLP at
+once (one directional derivative per node and variable, because ``D`` couples
+every node of a segment) and expanding it to SX took about a second on 12A.1.
+They evaluate about as fast as that expansion (13A.1, ten segments: the
+Jacobian 10 % faster, the Hessian 8 % slower, measured per call).
 """
 
 from __future__ import annotations
@@ -35,14 +37,16 @@ from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
+from numpy.typing import NDArray
 
 from zpm.lgl import lgl
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
-    from zpm.nominal.transcription import OCP, Transcription
+    from zpm.lgl import Mesh
+    from zpm.nominal.ocp import OCP
 
-IntArray = np.ndarray
+IntArray = NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -146,30 +150,37 @@ def _triplets(sp: ca.Sparsity) -> tuple[IntArray, IntArray]:
 
 
 class _Index:
-    """Where the decision variables and constraint rows of one transcription sit."""
+    """Where the decision variables and constraint rows of the NLP sit.
 
-    def __init__(self, tr: Transcription) -> None:
-        ocp = tr.ocp
-        n, m, k = tr._shape
+    ``z = [vec X (n·K), vec U (m·K), vec Ξ (n·S on a mesh), v]`` and
+    ``g = [defects of each segment, path rows (n_path·K), b0, bN, free rows]``,
+    the layout :class:`zpm.nominal.transcription.Transcription` reads its
+    results and bounds in (it checks the built functions' shapes against its own).
+    """
+
+    def __init__(self, ocp: OCP, grid: Mesh) -> None:
+        n, m, k = ocp.n_states, ocp.n_controls, grid.size
         self.n, self.m, self.k = n, m, k
         self.n_free = ocp.n_free
         self.n_path = ocp.n_path
-        self.n_x = tr.n_decision
-        self.n_g = int(tr._lbg.size)
-        self.mesh = tr.mesh
-        self.orders = tuple(int(o) for o in tr.mesh.orders)
-        self.offsets = tuple(tr.mesh.offsets)  # first node of each segment
-        self.single = tr.grid is not None
+        self.mesh = grid
+        self.orders = tuple(int(o) for o in grid.orders)
+        self.offsets = tuple(grid.offsets)  # first node of each segment
+        self.single = grid.segments == 1
         #: first defect row of each segment
         sizes = [n * (o + 1) for o in self.orders]
         self.defect_rows = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         self.n_defects = int(self.defect_rows[-1])
         self.path_row = self.n_defects
         self.b0_row = self.path_row + self.n_path * k
-        self.bn_row = self.b0_row + tr._n_b0
-        self.free_row = self.bn_row + tr._n_bn
+        self.bn_row = self.b0_row + int(ocp.initial.numel_out(0))
+        self.free_row = self.bn_row + int(ocp.terminal.numel_out(0))
+        n_free_rows = ocp.free_constraint.numel_out(0) if ocp.free_constraint is not None else 0
+        self.n_g = self.free_row + int(n_free_rows)
         self.xi_col = (n + m) * k
-        self.free_col = self.xi_col + tr._n_aug
+        self.free_col = self.xi_col + (0 if self.single else n * grid.segments)
+        self.n_x = self.free_col + self.n_free
+        self.n_p = ocp.n_params - ocp.n_free + 1  # the problem's parameters and T/2
 
     def node_columns(self, node: IntArray, local: IntArray) -> IntArray:
         """Columns of ``(x_k, u_k, v)`` component ``local`` (node-function order) at ``node``."""
@@ -221,9 +232,12 @@ def collocation_matrix(index: _Index) -> ca.DM:
     )
 
 
-def build(tr: Transcription) -> NLPFunctions:
-    """The oracle, gradient, Jacobian and Hessian of ``tr``'s NLP (see the module docstring)."""
-    return _Builder(tr).functions()
+def build(ocp: OCP, grid: Mesh) -> NLPFunctions:
+    """The oracle, gradient, Jacobian and Hessian of the NLP of ``ocp`` on ``grid``.
+
+    See the module docstring.
+    """
+    return _Builder(ocp, grid).functions()
 
 
 @dataclass(frozen=True)
@@ -297,18 +311,18 @@ def _node_functions(ocp: OCP) -> _NodeFunctions:
 class _Builder:
     """The MX graphs of the NLP's functions over the mapped node functions."""
 
-    def __init__(self, tr: Transcription) -> None:
-        self.ocp = tr.ocp
-        self.ix = ix = _Index(tr)
-        self.node = _node_functions(tr.ocp)
+    def __init__(self, ocp: OCP, grid: Mesh) -> None:
+        self.ocp = ocp
+        self.ix = ix = _Index(ocp, grid)
+        self.node = _node_functions(ocp)
         n, m, k = ix.n, ix.m, ix.k
         self.z = z = ca.MX.sym("x", ix.n_x)
-        self.p = p = ca.MX.sym("p", tr.n_parameters)
+        self.p = p = ca.MX.sym("p", ix.n_p)
         self.x = ca.reshape(z[: n * k], n, k)
         self.u = ca.reshape(z[n * k : (n + m) * k], m, k)
         self.v = _column(z, ix.free_col, ix.n_x)
-        self.p_in = _column(p, 0, tr.n_parameters - 1)
-        self.half_t = p[tr.n_parameters - 1]
+        self.p_in = _column(p, 0, ix.n_p - 1)
+        self.half_t = p[ix.n_p - 1]
         self.p_node = ca.vertcat(self.p_in, self.v)
         self.node_args = (self.x, self.u, ca.repmat(self.p_in, 1, k), ca.repmat(self.v, 1, k))
         self.weights = ca.DM(ix.unit_weights()).T  # 1 × K
@@ -357,9 +371,15 @@ class _Builder:
         nodes = np.arange(ix.k)[:, None]
         local = np.arange(ny)
         weighted = self.half_t * dl_all * ca.repmat(self.weights, ny, 1)  # ny × K
-        grad.add(ix.node_columns(nodes, local).ravel(), np.zeros(ny * ix.k), weighted)
+        grad.add(
+            ix.node_columns(nodes, local).ravel(), np.zeros(ny * ix.k, dtype=np.int64), weighted
+        )
         if ix.n_free:
-            grad.add(ix.free_col + np.arange(ix.n_free), np.zeros(ix.n_free), self._free_terms()[2])
+            grad.add(
+                ix.free_col + np.arange(ix.n_free),
+                np.zeros(ix.n_free, dtype=np.int64),
+                self._free_terms()[2],
+            )
         return cost, ca.densify(grad.matrix())
 
     def _rows(self, f_all: ca.MX, path_all: ca.MX) -> ca.MX:

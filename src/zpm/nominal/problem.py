@@ -264,8 +264,10 @@ def prepare_solver(
 ) -> None:
     """Build now the IPOPT instance a warm :func:`solve` of ``scenario`` with these caps uses.
 
-    Building it costs up to about a second (the SX expansion of the NLP); a
-    real-time loop calls this at set-up so that its first update does not pay it.
+    The first call in a process builds (or loads from the cache of
+    :mod:`zpm.nominal.cache`) the NLP's functions, tens of milliseconds, and each
+    new set of caps makes an IPOPT instance from them, a few milliseconds; a
+    real-time loop calls this at set-up so that its first update pays neither.
     """
     formulation = model.canonical_formulation(formulation)
     tr = _transcription_for(scenario, formulation, scenario_mesh(scenario))

@@ -47,6 +47,7 @@ from zpm.lgl import Mesh, lgl, mesh
 from zpm.nominal import cache as nlp_cache
 from zpm.nominal import nlp_functions
 from zpm.nominal.nlp_functions import NLPFunctions
+from zpm.nominal.ocp import OCP
 from zpm.types import FloatArray
 
 _IPOPT_COMMON: dict[str, Any] = {
@@ -93,38 +94,6 @@ class ConvergenceError(ZpmError, RuntimeError):
         elif message is None:
             message = f"NLP solver did not converge: {status} after {iterations} iterations"
         super().__init__(message)
-
-
-@dataclass(frozen=True)
-class OCP:
-    """Structure of a fixed-time optimal control problem (see module docstring).
-
-    ``path_lower`` / ``path_upper`` are the bounds of ``path`` (equal for an
-    equality; ``-inf`` for a one-sided inequality).
-    """
-
-    n_states: int
-    n_controls: int
-    n_params: int
-    dynamics: ca.Function
-    running_cost: ca.Function
-    initial: ca.Function
-    terminal: ca.Function
-    path: ca.Function | None = None
-    path_lower: tuple[float, ...] = ()
-    path_upper: tuple[float, ...] = ()
-    #: free static parameters ``v`` (decision variables, not functions of time):
-    #: the node functions then receive ``[p; v]``; ``free_cost(v, p)`` is added to
-    #: the objective and ``free_constraint(v, p)`` bounded by ``free_lower/upper``
-    n_free: int = 0
-    free_cost: ca.Function | None = None
-    free_constraint: ca.Function | None = None
-    free_lower: tuple[float, ...] = ()
-    free_upper: tuple[float, ...] = ()
-
-    @property
-    def n_path(self) -> int:
-        return 0 if self.path is None else int(self.path.size1_out(0))
 
 
 @dataclass(frozen=True)
@@ -255,7 +224,15 @@ class Transcription:
 
     def _build(self) -> NLPFunctions:
         """The NLP's functions, built here (:func:`zpm.nominal.nlp_functions.build`)."""
-        return nlp_functions.build(self)
+        functions = NLPFunctions.checked(
+            nlp_functions.build(self.ocp, self.mesh).as_list(),
+            self.n_decision,
+            self.n_parameters,
+            self._lbg.size,
+        )
+        if functions is None:  # the two layouts disagree: a bug, not a user error
+            raise RuntimeError("the NLP's functions do not have the transcription's shapes")
+        return functions
 
     def _load_or_build(self, use_cache: bool) -> NLPFunctions:
         """The functions from the cross-process cache if it holds this structure, else built."""
