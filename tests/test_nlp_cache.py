@@ -210,8 +210,10 @@ def test_a_changed_model_constant_never_loads_the_stale_build(
     stale = problem.transcription("inequality", 8)
     original = model.rigid_body_rhs
 
-    def stronger_gravity_gradient(x: ca.SX, u: ca.SX, j: ca.SX, jinv: ca.SX) -> ca.SX:
-        rhs = original(x, u, j, jinv)
+    def stronger_gravity_gradient(
+        x: ca.SX, u: ca.SX, j: ca.SX, jinv: ca.SX, bias: ca.SX | None = None
+    ) -> ca.SX:
+        rhs = original(x, u, j, jinv, bias)
         c2, c3 = model._dcm_columns(x[6:10])
         extra = ca.mtimes(jinv, 0.1 * ca.cross(c3, ca.mtimes(j, c3)))  # 3 ω² → 3.1 ω²
         return ca.vertcat(rhs[0:3] + extra, rhs[3:])

@@ -15,7 +15,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 import pytest
 from helpers import assert_one_line_error, zpm_here
@@ -54,8 +53,8 @@ def _nlp_defects(s: scenario.Scenario, sol: Solution, states: Any, controls: Any
     """(K, n) defect rows of the NLP's own constraint function at these node values."""
     f = sol.formulation
     tr = problem._transcription_for(s, f, sol.grid)  # the cached NLP the solve used
-    nlp = tr._nlp  # its symbolic x, p, g (private: this test checks the recomputation)
-    g = ca.Function("g", [nlp["x"], nlp["p"]], [nlp["g"]])
+    # its oracle (x, p) -> (f, g) (private: this test checks the recomputation)
+    g = tr._functions.oracle.factory("g", ["x", "p"], ["g"])
     sc = problem.scales_for(s)
     assert sol.nlp is not None
     z = np.array(sol.nlp.primal)

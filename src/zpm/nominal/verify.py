@@ -49,8 +49,9 @@ import numpy as np
 from zpm import attitude
 from zpm.lgl import lgl
 from zpm.nominal import model
+from zpm.nominal.nlp_functions import node_polynomial_slopes
 from zpm.nominal.solution import STATE_NAMES
-from zpm.nominal.transcription import ConvergenceError, node_polynomial_slopes
+from zpm.nominal.transcription import ConvergenceError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 from zpm.types import FloatArray
 
