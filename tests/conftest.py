@@ -7,6 +7,7 @@ import fcntl
 import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,28 @@ from helpers import STUDY12_MODES, STUDY12_SAMPLES
 from zpm import scenario
 from zpm.nominal import Solution, solve
 from zpm.study import StudyResult, run_study
+
+
+def _test_cache_root() -> str:
+    """The NLP cache of the suite (zpm.nominal.cache): never the user's.
+
+    One directory in the temporary directory, shared by the suite's processes
+    (xdist workers, CLI subprocesses inherit the environment) and kept between
+    runs, so only the first run builds; a fresh one if another user owns it.
+    ``ZPM_TEST_CACHE_DIR`` overrides it (``off`` to run the suite without the cache).
+    """
+    chosen = os.environ.get("ZPM_TEST_CACHE_DIR")
+    if chosen:
+        return chosen
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    root = Path(tempfile.gettempdir()) / f"zpm-test-cache-{uid}"
+    root.mkdir(mode=0o700, exist_ok=True)
+    if hasattr(os, "getuid") and root.stat().st_uid != uid:
+        return tempfile.mkdtemp(prefix="zpm-test-cache-")
+    return str(root)
+
+
+os.environ["ZPM_CACHE_DIR"] = _test_cache_root()
 
 
 @pytest.fixture(scope="session")

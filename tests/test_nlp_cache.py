@@ -202,6 +202,35 @@ def test_every_structural_change_is_another_entry(
     assert key_of(base) in keys
 
 
+def test_bound_values_and_the_lgl_numbers_are_in_the_key(
+    cache_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A path bound's value (not only its presence), the numpy version and the bits of
+    the LGL nodes the build bakes in each give another entry."""
+    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 0)
+    base = dataclasses.replace(
+        double_integrator(),
+        path=ca.Function("g", [x, u, p], [u]),
+        path_lower=(-2.0,),
+        path_upper=(2.0,),
+    )
+    first = Transcription(base, 6)
+    looser = Transcription(dataclasses.replace(base, path_upper=(3.0,)), 6)
+    unbounded = Transcription(dataclasses.replace(base, path=None, path_lower=(), path_upper=()), 6)
+    assert not first.from_cache and not looser.from_cache and not unbounded.from_cache
+    keys = {cache.key(tr.structure()) for tr in (first, looser, unbounded)}
+    assert len(keys) == 3 and len(entries(cache_dir)) == 3
+    assert Transcription(base, 6).from_cache  # the same problem again: loaded
+
+    with monkeypatch.context() as patch:
+        patch.setattr(cache.np, "__version__", "0.0-other")
+        assert cache.key(first.structure()) not in keys
+    with monkeypatch.context() as patch:  # a node moved by one ulp: another build
+        patch.setattr(transcription_module, "_lgl_digest", lambda orders: "other nodes")
+        assert cache.key(first.structure()) not in keys
+    assert cache.key(first.structure()) in keys
+
+
 def test_a_changed_model_constant_never_loads_the_stale_build(
     cache_dir: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -283,7 +312,9 @@ def _damage(path: Path, how: str, other: Path | None = None) -> None:
         "another problem's entry",
     ],
 )
-def test_a_damaged_entry_is_rebuilt_and_the_solve_is_correct(cache_dir: Path, how: str) -> None:
+def test_a_damaged_entry_is_rebuilt_and_the_solve_is_correct(
+    cache_dir: Path, how: str, caplog: pytest.LogCaptureFixture
+) -> None:
     sc = scenario.load("iss-12a1-yaw90")
     grid = mesh(10)
     reference = problem.solve(sc, "slack", mesh=grid)
@@ -297,8 +328,14 @@ def test_a_damaged_entry_is_rebuilt_and_the_solve_is_correct(cache_dir: Path, ho
     # (of order 9): there the transcription refuses the functions' shapes
     assert (cache.load(structure) is None) == (how != "another problem's entry")
     problem.transcription.cache_clear()
-    again = problem.solve(sc, "slack", mesh=grid)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger=cache.__name__):
+        again = problem.solve(sc, "slack", mesh=grid)
     assert not problem._transcription_for(sc, "slack", grid).from_cache
+    # one line says which entry, that it is rebuilt, and that nothing is lost
+    lines = [r.getMessage() for r in caplog.records if r.name == cache.__name__]
+    assert len(lines) == 1, lines
+    assert entry.name in lines[0] and "rebuilding it, nothing is lost" in lines[0]
     assert np.array_equal(again.states, reference.states)
     assert np.array_equal(again.costates, reference.costates)
     # the rebuild replaced the damaged entry
@@ -316,6 +353,48 @@ _BUILD_SCRIPT = textwrap.dedent(
     print(tr.from_cache, repr(sol.cost))
     """
 )
+
+
+_SOLVE_BOTH = textwrap.dedent(
+    """
+    import json
+    from zpm import scenario
+    from zpm.nominal import problem
+    sc = scenario.load("iss-12a1-yaw90")
+    rows = []
+    for formulation in ("slack", "inequality"):
+        sol = problem.solve(sc, formulation)
+        tr = problem._transcription_for(sc, formulation, problem.scenario_mesh(sc))
+        rows.append([tr.from_cache, sol.iterations, sol.cost])
+    print(json.dumps(rows))
+    """
+)
+
+
+def test_fresh_processes_solve_alike_with_a_cold_a_warm_and_no_cache(cache_dir: Path) -> None:
+    """What a user sees: the first solve of a fresh process (12A.1, both formulations)
+    takes the same iterations to the same cost whether the NLP was built and stored
+    (cold), loaded (warm) or built with the cache off."""
+
+    def run(root: str) -> list[list[object]]:
+        env = {**os.environ, cache.ENV_DIR: root}
+        out = subprocess.run(
+            [sys.executable, "-c", _SOLVE_BOTH],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+        assert out.returncode == 0, out.stderr
+        return list(json.loads(out.stdout.splitlines()[-1]))
+
+    cold, warm, off = run(str(cache_dir.parent)), run(str(cache_dir.parent)), run("off")
+    assert [row[0] for row in cold + warm + off] == [False, False, True, True, False, False]
+    assert len(entries(cache_dir)) == 2
+    for a, b, c in zip(cold, warm, off, strict=True):
+        assert a[1] == b[1] == c[1]  # iterations
+        for other in (b, c):
+            assert abs(float(other[2]) - float(a[2])) <= 1e-12 * abs(float(a[2]))  # type: ignore[arg-type]
 
 
 def test_concurrent_processes_building_one_entry_all_succeed(cache_dir: Path) -> None:

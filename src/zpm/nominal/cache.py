@@ -14,17 +14,20 @@ instead: measured on a loaded 2-core machine, 24 ms against a 36 ms build for
 * **Keyed by structure.**  The caller describes what it built from (a JSON-able
   mapping: for a transcription its mesh, the serialized model functions, the
   bounds and the hash of the code that builds it); this module adds what makes
-  any build stale (its own file format, the zpm and CasADi versions, the machine)
+  any build stale (its own file format, the zpm, CasADi and numpy versions, the
+  machine)
   and names the file by the SHA-256 of the whole.  A changed problem has another
   name, so a stale build is never found.
 * **Never wrong, never fatal.**  Each file is one JSON header line (the key, the
   description, the payload's length and SHA-256) followed by CasADi's own
   serialization of the functions (graphs of operations and constants, no Python,
   no pickle).  A file whose header, length or hash does not match, or that CasADi
-  cannot read, is ignored and rebuilt; the caller also checks the loaded
-  functions' shapes.  Writes go to a temporary file renamed into place
-  (``os.replace``), so concurrent processes building the same entry each write
-  a complete file and a reader never sees a partial one.  A directory that
+  cannot read, is not loaded; the caller also checks the loaded functions'
+  shapes.  Either refusal logs one warning line (the entry, why, and that it is
+  rebuilt with nothing lost) and the rebuilt functions replace the file.
+  Writes go to a temporary file renamed into place (``os.replace``), so
+  concurrent processes building the same entry each write a complete file and a
+  reader never sees a partial one.  A directory that
   cannot be written leaves the build in memory, with one warning line per
   directory and process.
 * **Bounded.**  Entries larger than :data:`MAX_ENTRY_BYTES` (which load no faster
@@ -47,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from zpm import __version__
 
@@ -105,6 +109,8 @@ def environment() -> dict[str, Any]:
         "format": FORMAT,
         "zpm": __version__,
         "casadi": ca.CasadiMeta.version(),
+        # the LGL nodes, weights and differentiation matrices are numpy's (baked in as constants)
+        "numpy": np.__version__,
         "machine": platform.machine(),
     }
 
@@ -123,48 +129,73 @@ def entry_path(description: Mapping[str, Any]) -> Path | None:
 
 
 def load(description: Mapping[str, Any]) -> list[ca.Function] | None:
-    """The functions stored for ``description``, or ``None`` (off, absent, or unusable)."""
+    """The functions stored for ``description``, or ``None`` (off, absent, or unusable).
+
+    An entry that is present but unusable (unreadable, a header, length or hash that
+    does not match, a payload CasADi cannot read) is reported by one log line
+    (:func:`report_unusable`); the caller then builds and stores anew.
+    """
     path = entry_path(description)
     if path is None:
         return None
     try:
         data = path.read_bytes()
-    except OSError:
+    except (FileNotFoundError, NotADirectoryError):  # absent: nothing to report
         return None
-    functions = _decode(data, path.stem)
-    if functions is not None:
-        try:
-            os.utime(path)  # its use, for the least-recently-used pruning
-        except OSError:
-            pass
+    except OSError as err:
+        report_unusable(path, f"cannot be read ({err.strerror or err})")
+        return None
+    functions, reason = _decode(data, path.stem)
+    if functions is None:
+        report_unusable(path, reason)
+        return None
+    try:
+        os.utime(path)  # its use, for the least-recently-used pruning
+    except OSError:
+        pass
     return functions
 
 
-def _decode(data: bytes, expected_key: str) -> list[ca.Function] | None:
-    """The functions of one entry's bytes, or ``None`` unless every check passes."""
+def report_unusable(path: Path, reason: str) -> None:
+    """One log line (warning level): the entry at ``path`` is not used, and is rebuilt.
+
+    Nothing is lost: an entry only saves build time, and the rebuilt functions
+    replace the file.
+    """
+    _log.warning(
+        "zpm: NLP cache entry %s is unusable (%s); rebuilding it, nothing is lost",
+        path.name,
+        reason,
+    )
+
+
+def _decode(data: bytes, expected_key: str) -> tuple[list[ca.Function] | None, str]:
+    """The functions of one entry's bytes and ``""``, or ``None`` and why not."""
     head, sep, payload = data.partition(b"\n")
     if not sep:
-        return None
+        return None, "no header line"
     try:
         header = json.loads(head)
     except ValueError:
-        return None
-    if not (
-        isinstance(header, dict)
-        and header.get("magic") == _MAGIC
-        and header.get("format") == FORMAT
-        and header.get("key") == expected_key
-        and header.get("size") == len(payload)
-        and header.get("sha256") == hashlib.sha256(payload).hexdigest()
-    ):
-        return None
+        return None, "header is not JSON"
+    if not isinstance(header, dict) or header.get("magic") != _MAGIC:
+        return None, "not a zpm cache file"
+    checks = (
+        ("format", FORMAT, "another cache format"),
+        ("key", expected_key, "header names another key"),
+        ("size", len(payload), "truncated or extended payload"),
+        ("sha256", hashlib.sha256(payload).hexdigest(), "payload hash mismatch"),
+    )
+    for field, expected, reason in checks:
+        if header.get(field) != expected:
+            return None, reason
     try:
         functions = ca.StringDeserializer(payload.decode("ascii")).unpack()
     except (UnicodeDecodeError, RuntimeError):
-        return None
+        return None, "CasADi cannot read the payload"
     if not isinstance(functions, list) or not all(isinstance(f, ca.Function) for f in functions):
-        return None
-    return functions
+        return None, "payload is not a list of CasADi functions"
+    return functions, ""
 
 
 def store(description: Mapping[str, Any], functions: Sequence[ca.Function]) -> Path | None:

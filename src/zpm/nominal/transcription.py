@@ -143,6 +143,17 @@ def _source_hash() -> str:
     return digest.hexdigest()
 
 
+@lru_cache(maxsize=64)
+def _lgl_digest(orders: tuple[int, ...]) -> str:
+    """SHA-256 of the LGL nodes, weights and differentiation matrices of ``orders`` (their bits)."""
+    digest = hashlib.sha256()
+    for order in orders:
+        grid = lgl(order)
+        for values in (grid.tau, grid.weights, grid.diff):
+            digest.update(np.ascontiguousarray(values, dtype="<f8").tobytes())
+    return digest.hexdigest()
+
+
 class Transcription:
     """The parametric LGL NLP of an :class:`OCP` on a mesh, with its IPOPT solvers.
 
@@ -247,6 +258,9 @@ class Transcription:
             if functions is not None:
                 self.from_cache = True
                 return functions
+            path = nlp_cache.entry_path(description)
+            if path is not None:
+                nlp_cache.report_unusable(path, "its functions do not fit this NLP's shapes")
         functions = self._build()
         nlp_cache.store(description, functions.as_list())
         return functions
@@ -259,7 +273,8 @@ class Transcription:
     def structure(self) -> dict[str, Any]:
         """Everything the NLP's functions are built from (the cache key, :mod:`zpm.nominal.cache`).
 
-        The mesh, the problem's dimensions and bounds, the SHA-256 of each
+        The mesh and the bits of its LGL nodes, weights and differentiation
+        matrices, the problem's dimensions and bounds, the SHA-256 of each
         serialized CasADi model function (its expression, constants included)
         and of the source that turns them into the NLP (:func:`_source_hash`).
         IPOPT's options are not in it: they are given to each solver, not built in.
@@ -281,6 +296,8 @@ class Transcription:
                 "orders": [int(o) for o in self.mesh.orders],
                 "breaks": [float(b).hex() for b in self.mesh.breaks],
             },
+            # the numbers the build bakes in as constants: nodes, weights, differentiation
+            "lgl": _lgl_digest(tuple(sorted({int(o) for o in self.mesh.orders}))),
             "dimensions": [ocp.n_states, ocp.n_controls, ocp.n_params, ocp.n_free],
             "bounds": {
                 name: [float(b).hex() for b in values]
