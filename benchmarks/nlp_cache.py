@@ -13,7 +13,10 @@ build or load, IPOPT's set-up and the solve, after ``import zpm`` and loading
 the scenario) and of a repeat in the same process, in wall and in CPU time (the
 process's own, which a shared machine's load disturbs less).  The three conditions are
 interleaved run by run, so a change of machine load hits them alike; medians and
-the min–max spread over ``--repeat`` runs are printed.  The wall time of the
+the min–max spread over ``--repeat`` runs are printed.  ``first-rep`` is each
+process's first solve less its repeat: what the process pays for setting up the
+NLP (build or load, IPOPT's first instance), the quantity the cache changes, and
+one a machine's load shifts less than the solve itself.  The wall time of the
 command ``zpm solve`` (imports, solve, ``nominal.json`` and three figures) is
 measured the same way, cold and warm.
 
@@ -53,6 +56,8 @@ sol = problem.solve(sc, sys.argv[2])
 repeat, repeat_cpu = time.perf_counter() - t0, time.process_time() - c0
 tr = problem._transcription_for(sc, sys.argv[2], problem.scenario_mesh(sc))
 print(json.dumps({"first_s": first, "repeat_s": repeat, "build_s": tr.build_time_s,
+                  "build_cpu_s": tr.build_cpu_s,
+                  "overhead_s": first - repeat, "overhead_cpu_s": first_cpu - repeat_cpu,
                   "first_cpu_s": first_cpu, "repeat_cpu_s": repeat_cpu,
                   "from_cache": tr.from_cache, "iterations": sol.iterations}))
 """
@@ -105,7 +110,7 @@ def bench_first_solves(name: str, formulation: str, repeat: int) -> dict[str, An
         **{
             f"{c}_{what}": _summary([r[f"{what}_s"] for r in runs[c]])
             for c in CONDITIONS
-            for what in ("first", "build", "first_cpu")
+            for what in ("first", "build", "first_cpu", "build_cpu", "overhead", "overhead_cpu")
         },
         "repeat_solve": _summary([r["repeat_s"] for c in CONDITIONS for r in runs[c]]),
         "repeat_solve_cpu": _summary([r["repeat_cpu_s"] for c in CONDITIONS for r in runs[c]]),
@@ -161,7 +166,17 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{'':18s} {'(CPU)':10s} {_fmt(row['cold_first_cpu'])} "
                 f"{_fmt(row['warm_first_cpu'])} {_fmt(row['off_first_cpu'])} "
-                f"{'':22s} {_fmt(row['repeat_solve_cpu'])}",
+                f"{_fmt(row['warm_build_cpu'])} {_fmt(row['repeat_solve_cpu'])}",
+                flush=True,
+            )
+            print(
+                f"{'':18s} {'first-rep':10s} {_fmt(row['cold_overhead'])} "
+                f"{_fmt(row['warm_overhead'])} {_fmt(row['off_overhead'])}",
+                flush=True,
+            )
+            print(
+                f"{'':18s} {'(CPU)':10s} {_fmt(row['cold_overhead_cpu'])} "
+                f"{_fmt(row['warm_overhead_cpu'])} {_fmt(row['off_overhead_cpu'])}",
                 flush=True,
             )
     if not args.quick:

@@ -3,8 +3,9 @@
 Every new process (a command, a test worker, a campaign worker) builds the
 NLP's functions before its first solve.  This module keeps the built functions
 on disk, one file per problem structure, and the next process loads them
-instead: measured on a loaded 2-core machine, 24 ms against a 36 ms build for
-12A.1 and 54 ms against 75 ms for 13A.1's ten-segment mesh (docs/nominal.md).
+instead: measured in CPU time on a loaded 2-core machine, 20 ms against a
+22–25 ms build for 12A.1 and 39–44 ms against 41–53 ms for 13A.1's ten-segment
+mesh; storing costs 15–35 ms once (docs/nominal.md, "Building the NLP").
 
 * **Where.**  ``$ZPM_CACHE_DIR/nlp`` when ``ZPM_CACHE_DIR`` is set, else the
   platform's user cache directory: ``$XDG_CACHE_HOME/zpm/nlp`` (default

@@ -192,7 +192,7 @@ class Transcription:
         ipopt_options: dict[str, Any] | None = None,
         cache: bool = True,
     ) -> None:
-        t_build = time.perf_counter()
+        t_build, cpu_build = time.perf_counter(), time.process_time()
         self.ocp = ocp
         self.mesh = order if isinstance(order, Mesh) else mesh(order)
         self.grid = lgl(self.mesh.orders[0]) if self.mesh.segments == 1 else None
@@ -209,7 +209,10 @@ class Transcription:
         self._functions = self._load_or_build(cache)
         self._solvers: dict[tuple[bool, int | None, float | None], ca.Function] = {}
         self._solver(warm=False)
+        #: wall and process CPU time (s) of building or loading the functions and the
+        #: first IPOPT instance
         self.build_time_s = time.perf_counter() - t_build
+        self.build_cpu_s = time.process_time() - cpu_build
 
     def _layout(self) -> None:
         """Constraint rows and their bounds: defects, path rows, boundary rows, free rows."""
