@@ -44,7 +44,6 @@ import logging
 import os
 import platform
 import sys
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -53,7 +52,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from zpm import __version__
+from zpm._version import __version__
+from zpm.files import atomic_write_bytes
 
 #: Environment variable naming zpm's cache root (the NLP builds go in its ``nlp``
 #: directory); the value ``off`` turns the cache off.
@@ -225,9 +225,8 @@ def store(description: Mapping[str, Any], functions: Sequence[ca.Function]) -> P
     }
     data = json.dumps(header, sort_keys=True, allow_nan=False).encode() + b"\n" + payload
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write(path, data)
-    except OSError as err:
+        atomic_write_bytes(path, data)  # zpm's one writer: a temporary file renamed into place
+    except OSError as err:  # zpm.outputs.WriteError, an OSError naming the file
         if path.is_file():  # another process wrote it meanwhile (e.g. Windows refuses the rename)
             return path
         _warn_once(path.parent, err)
@@ -236,30 +235,16 @@ def store(description: Mapping[str, Any], functions: Sequence[ca.Function]) -> P
     return path
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def _warn_once(where: Path, err: OSError) -> None:
     if str(where) in _warned:
         return
     _warned.add(str(where))
+    cause = err.__cause__ if isinstance(err.__cause__, OSError) else err
     _log.warning(
         "zpm: cannot write the NLP cache in %s (%s); building in memory "
         "(set %s to a writable directory, or to 'off')",
         where,
-        err.strerror or err,
+        cause.strerror or cause,
         ENV_DIR,
     )
 
