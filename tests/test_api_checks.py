@@ -24,6 +24,7 @@ import zpm
 from zpm import validation
 from zpm.lgl import mesh
 from zpm.nominal import Solution
+from zpm.options import ExecutorOptions, GuidanceOptions, StudySettings
 from zpm.scenario import Scenario
 from zpm.study import run_study
 
@@ -44,12 +45,20 @@ NOMINAL_Z = object()
 
 
 def _study(**kwargs: Any) -> Call:
+    """A study call; its options objects are built in the call (they check themselves)."""
+
     def call(s: Scenario, z: Solution, sl: Solution, tmp: Path) -> Any:
         args: dict[str, Any] = {"samples": 2, "modes": ("open",), "workers": 1, "nominal": sl}
         args.update(kwargs)
         if args["nominal"] is NOMINAL_Z:
             args["nominal"] = z
-        return run_study(args.pop("scenario", s), tmp / "study", progress=False, **args)
+        fields = ("samples", "window_samples", "seed", "modes", "reopt_samples")
+        study = StudySettings(**{k: args.pop(k) for k in fields if k in args})
+        guidance = GuidanceOptions(**{k: args.pop(k) for k in ("update_interval",) if k in args})
+        run = ExecutorOptions(
+            **{k: args.pop(k) for k in ("executor", "workers") if k in args}, progress=False
+        )
+        return run_study(args.pop("scenario", s), tmp / "study", study, guidance, run, **args)
 
     return call
 
@@ -251,28 +260,28 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
         "formulation:",
     ),
     # zpm.run_study: all before the nominal solve and before out_dir is created
-    ("study-samples-zero", _study(samples=0), K, "samples:"),
-    ("study-samples-bool", _study(samples=True), K, "samples:"),
-    ("study-samples-float", _study(samples=2.5), K, "samples:"),
-    ("study-window-samples-negative", _study(window_samples=-1), K, "window_samples:"),
-    ("study-window-samples-zero", _study(window_samples=0), K, "window_samples:"),
-    ("study-reopt-samples-zero", _study(reopt_samples=0), K, "reopt_samples:"),
-    ("study-reopt-samples-bool", _study(reopt_samples=False), K, "reopt_samples:"),
-    ("study-seed-negative", _study(seed=-1), K, "seed:"),
-    ("study-seed-float", _study(seed=1.5), K, "seed:"),
-    ("study-seed-bool", _study(seed=True), K, "seed:"),
-    ("study-modes-empty", _study(modes=()), K, "modes:"),
-    ("study-modes-open-not-first", _study(modes=("noc", "open")), K, "modes:"),
-    ("study-modes-twice", _study(modes=("open", "noc", "noc")), K, "modes:"),
-    ("study-modes-unknown", _study(modes=("open", "lqr")), K, "modes:"),
-    ("study-modes-text", _study(modes="open"), K, "modes:"),
-    ("study-modes-none-entry", _study(modes=("open", None)), K, "modes:"),
+    ("study-samples-zero", _study(samples=0), V, "samples:"),
+    ("study-samples-bool", _study(samples=True), V, "samples:"),
+    ("study-samples-float", _study(samples=2.5), V, "samples:"),
+    ("study-window-samples-negative", _study(window_samples=-1), V, "window_samples:"),
+    ("study-window-samples-zero", _study(window_samples=0), V, "window_samples:"),
+    ("study-reopt-samples-zero", _study(reopt_samples=0), V, "reopt_samples:"),
+    ("study-reopt-samples-bool", _study(reopt_samples=False), V, "reopt_samples:"),
+    ("study-seed-negative", _study(seed=-1), V, "seed:"),
+    ("study-seed-float", _study(seed=1.5), V, "seed:"),
+    ("study-seed-bool", _study(seed=True), V, "seed:"),
+    ("study-modes-empty", _study(modes=()), V, "modes:"),
+    ("study-modes-open-not-first", _study(modes=("noc", "open")), V, "modes:"),
+    ("study-modes-twice", _study(modes=("open", "noc", "noc")), V, "modes:"),
+    ("study-modes-unknown", _study(modes=("open", "lqr")), V, "modes:"),
+    ("study-modes-text", _study(modes="open"), V, "modes:"),
+    ("study-modes-none-entry", _study(modes=("open", None)), V, "modes:"),
     ("study-update-interval-7", _study(update_interval=7.0), K, "update_interval:"),
     ("study-update-interval-tiny", _study(update_interval=1e-9), K, "update_interval:"),
-    ("study-update-interval-negative", _study(update_interval=-1.0), K, "update_interval:"),
-    ("study-executor-unknown", _study(executor="threads"), K, "executor:"),
-    ("study-workers-zero", _study(workers=0), K, "workers:"),
-    ("study-workers-bool", _study(workers=True), K, "workers:"),
+    ("study-update-interval-negative", _study(update_interval=-1.0), V, "update_interval:"),
+    ("study-executor-unknown", _study(executor="threads"), V, "executor:"),
+    ("study-workers-zero", _study(workers=0), V, "workers:"),
+    ("study-workers-bool", _study(workers=True), V, "workers:"),
     ("study-nominal-z-guided", _study(modes=("open", "noc"), nominal=NOMINAL_Z), K, "nominal:"),
     ("study-nominal-text", _study(nominal="nominal.json"), K, "nominal:"),
     ("study-scenario-none", _study(scenario=None), K, "scenario:"),
@@ -353,7 +362,7 @@ def test_a_study_into_a_file_is_refused_before_anything_is_written(
     target = tmp_path / "study"
     target.write_text("not a directory")
     with pytest.raises(zpm.CampaignError, match=r"^out_dir: .* is not a directory$"):
-        run_study(iss12, target, samples=2, modes=("open",), nominal=nominal12_s, progress=False)
+        run_study(iss12, target, StudySettings(2, modes=("open",)), nominal=nominal12_s)
     assert target.read_text() == "not a directory" and sorted(tmp_path.iterdir()) == [target]
 
 

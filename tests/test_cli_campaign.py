@@ -81,7 +81,7 @@ def test_campaign_writes_summary_samples_and_figure(attitude_run: tuple[Path, st
         "attitude_deg": "deg"
     }
     assert data["guidance"] == "open" and data["guidance_label"] == "open loop"
-    assert data["nominal"]["formulation"] == "inequality"
+    assert data["nominal"]["formulation"] == "slack"  # the nominal the guided modes fly
     assert "window" not in data
     limit = data["tolerance_limit"]["attitude_deg"]
     assert limit["unit"] == "deg" and isinstance(limit["bounded"], bool)

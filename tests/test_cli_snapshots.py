@@ -56,6 +56,12 @@ RENAMES: tuple[tuple[str, str], ...] = (
         "the benchmark), scp (sequential convex re-planning about the plan in flight, hard "
         "cap below h_sat), noc-thesis / mpc-thesis",
     ),
+    # the --guidance help is written from the mode registry (zpm.modes), one entry a mode
+    (
+        "noc-thesis / mpc-thesis (the thesis's exact laws, reference variants)",
+        "noc-thesis (the thesis's exact NOC law, a reference variant), mpc-thesis (the "
+        "thesis's exact MPC law, a reference variant)",
+    ),
     ("reopt, noc-thesis, mpc-thesis", "reopt, scp, noc-thesis, mpc-thesis"),
     ("bounded,reopt,noc-thesis", "bounded,reopt,scp,noc-thesis"),
     (
@@ -67,6 +73,26 @@ RENAMES: tuple[tuple[str, str], ...] = (
         "(one NLP solve per sample and update). [default: 10; x>=1]",
         "(one capped NLP solve per sample and update, sample by sample). "
         "Default: the campaign's own count. [x>=1]",
+    ),
+    # campaign and study fly a solved nominal with --nominal; a campaign's default nominal
+    # is the slack one every guided mode flies (one open-loop baseline, issue 18)
+    (
+        "momentum=3000). --formulation [inequality|slack] Formulation of the nominal flown "
+        "(solved by this run, not saved). Default: inequality open loop, slack with "
+        "--guidance other than open.",
+        "momentum=3000). --nominal DIR Fly the nominal in DIR/nominal.json (or this .json "
+        "file) written by 'zpm solve' for the same scenario, verified on load. Default: "
+        "solve the nominal first (not saved). --formulation [inequality|slack] Formulation "
+        "of the nominal flown (solved by this run, not saved; with --nominal it must "
+        "match). Default: slack, the nominal every guided mode flies, so open loop and the "
+        "guided modes are compared on the same nominal.",
+    ),
+    (
+        "[default: 25; x>=1] --full The full study:",
+        "[default: 25; x>=1] --nominal DIR Fly the formulation-slack nominal in "
+        "DIR/nominal.json (or this .json file) written by 'zpm solve SCENARIO --formulation "
+        "slack', verified on load; every mode, open loop included, flies it. Default: solve "
+        "it first (not saved). --full The full study:",
     ),
 )
 

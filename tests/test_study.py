@@ -9,7 +9,11 @@ import pytest
 
 from zpm import scenario
 from zpm.nominal import Solution
+from zpm.options import ExecutorOptions, StudySettings
 from zpm.study import run_study, study_plan, summary_table
+
+QUIET = ExecutorOptions(progress=False)
+TEN_OPEN = StudySettings(10, modes=("open",))
 
 
 def test_plan_covers_factors_modes_and_model_errors(iss12: scenario.Scenario) -> None:
@@ -26,8 +30,9 @@ def test_small_study_writes_every_number(
     iss12: scenario.Scenario, nominal12_s: Solution, tmp_path: Path
 ) -> None:
     res = run_study(
-        iss12, tmp_path, samples=24, modes=("open", "noc"), progress=False, nominal=nominal12_s
-    )
+        iss12, tmp_path, StudySettings(24, modes=("open", "noc")), executor=QUIET,
+        nominal=nominal12_s,
+    )  # fmt: skip
     data = json.loads((tmp_path / "study.json").read_text())
     assert set(data["campaigns"]) == {c.key for c in study_plan(iss12, ("open", "noc"))}
     for key, summary in data["campaigns"].items():
@@ -51,16 +56,8 @@ def test_small_study_writes_every_number(
 def test_study_resumes_without_recomputing(
     iss12: scenario.Scenario, nominal12_s: Solution, tmp_path: Path
 ) -> None:
-    run_study(iss12, tmp_path, samples=10, modes=("open",), progress=False, nominal=nominal12_s)
+    run_study(iss12, tmp_path, TEN_OPEN, executor=QUIET, nominal=nominal12_s)
     with pytest.raises(Exception, match="resume"):
-        run_study(iss12, tmp_path, samples=10, modes=("open",), progress=False, nominal=nominal12_s)
-    again = run_study(
-        iss12,
-        tmp_path,
-        samples=10,
-        modes=("open",),
-        progress=False,
-        nominal=nominal12_s,
-        resume=True,
-    )
+        run_study(iss12, tmp_path, TEN_OPEN, executor=QUIET, nominal=nominal12_s)
+    again = run_study(iss12, tmp_path, TEN_OPEN, executor=QUIET, nominal=nominal12_s, resume=True)
     assert all(c["chunks_computed"] == 0 for c in again.campaigns.values())

@@ -17,6 +17,7 @@ from zpm import cli, scenario
 from zpm.campaign import budget
 from zpm.campaign.perturbations import CampaignError
 from zpm.cli.study import duration, study_cmd
+from zpm.options import StudySettings
 from zpm.report import study_html
 from zpm.study import (
     DEFAULT_REOPT_SAMPLES,
@@ -53,9 +54,11 @@ def default_estimate(
 
 
 def test_the_library_and_the_command_line_share_the_default_counts() -> None:
-    params = inspect.signature(run_study).parameters
-    assert params["samples"].default == REFERENCE_SAMPLES == 250
-    assert params["reopt_samples"].default == DEFAULT_REOPT_SAMPLES == 25
+    defaults = StudySettings()  # zpm.run_study's settings unless told otherwise
+    assert inspect.signature(run_study).parameters["settings"].default is None
+    assert defaults.samples == REFERENCE_SAMPLES == 250
+    assert defaults.reopt_samples == DEFAULT_REOPT_SAMPLES == 25
+    assert defaults.modes == tuple(GUIDANCE_MODES)
     options = {p.name: p for p in study_cmd.params}
     assert options["samples"].default == REFERENCE_SAMPLES
     assert options["reopt_samples"].default == DEFAULT_REOPT_SAMPLES
@@ -142,8 +145,10 @@ def stand_ins(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str
         calls.append(("solve", capsys.readouterr().err))
         return "nominal"
 
-    def run_study_report(s: Any, sol: Any, out_dir: Path, **kwargs: Any) -> tuple[Path, str]:
-        calls.append(("study", kwargs))
+    def run_study_report(
+        s: Any, sol: Any, out_dir: Path, settings: StudySettings, *args: Any, **kwargs: Any
+    ) -> tuple[Path, str]:
+        calls.append(("study", settings.to_json()))
         return out_dir / "report.html", "headline"
 
     monkeypatch.setattr("zpm.cli.study.solve", solve)
@@ -215,9 +220,10 @@ def test_the_report_reproduces_a_full_study() -> None:
         "scenario": ISS12,
         "settings": {"samples": 250, "seed": 0, "modes": list(GUIDANCE_MODES)},
     }
-    assert study_html.reproduce_command(study).endswith(" --full")
+    words = study_html.reproduce_command(study).split()
+    assert "--full" in words and "--reopt-samples" not in words
     study["settings"]["reopt_samples"] = 25
-    assert study_html.reproduce_command(study).endswith(" --reopt-samples 25")
+    assert " --reopt-samples 25 " in study_html.reproduce_command(study)
 
 
 def test_the_documented_estimates_are_the_models() -> None:

@@ -26,6 +26,7 @@ from matplotlib.patches import Rectangle
 
 from zpm import scenario
 from zpm.nominal import Solution
+from zpm.options import ExecutorOptions, StudySettings
 from zpm.report import study_figures as sf
 from zpm.report import study_html as sh
 from zpm.study import StudyResult, run_study
@@ -42,8 +43,8 @@ def study_run(
 ) -> StudyResult:
     out = tmp_path_factory.mktemp("study")
     return run_study(
-        iss12, out, samples=SAMPLES, modes=("open", "noc", "mpc"), progress=False,
-        nominal=nominal12_s,
+        iss12, out, StudySettings(SAMPLES, modes=("open", "noc", "mpc")),
+        executor=ExecutorOptions(progress=False), nominal=nominal12_s,
     )  # fmt: skip
 
 
@@ -234,7 +235,10 @@ def test_report_marks_not_bounded_and_touching_windows(
 
 
 def test_report_says_how_to_reproduce_and_with_what(page: str, study: dict[str, Any]) -> None:
-    command = f"zpm study iss-12a1-yaw90 --samples {SAMPLES} --window-samples {SAMPLES} --seed 0"
+    command = (
+        f"zpm study iss-12a1-yaw90 --samples {SAMPLES} --window-samples {SAMPLES} --seed 0 "
+        "--modes open,noc,mpc --reopt-samples 25 --update-interval 1000.0"
+    )
     assert sh.reproduce_command(study) == command
     assert command in page
     for package, version in study["software"].items():
@@ -257,8 +261,17 @@ def test_reproduce_command_uses_a_scenario_file_and_the_window_samples() -> None
             "seed": 7,
         },
     }
+    # settings a study.json does not record are written as they were then: no cap on
+    # re-optimisation (--full), today's defaults otherwise
     assert sh.reproduce_command(study) == (
-        "zpm study 'my scenarios/custom.toml' --samples 250 --window-samples 400 --seed 7"
+        "zpm study 'my scenarios/custom.toml' --samples 250 --window-samples 400 --seed 7 "
+        "--modes open,noc,mpc,bounded,reopt,scp,noc-thesis,mpc-thesis --full "
+        "--update-interval 1000.0"
+    )
+    study["settings"].update({"modes": ["open", "bounded"], "reopt_samples": None})
+    study["settings"]["update_interval_s"] = None  # one update at t0
+    assert sh.reproduce_command(study).endswith(
+        "--seed 7 --modes open,bounded --full --update-interval initial"
     )
 
 

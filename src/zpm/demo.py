@@ -31,6 +31,7 @@ import numpy as np
 from zpm import scenario
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 from zpm.nominal.model import FORMULATIONS
+from zpm.options import GuidanceOptions, StudySettings
 from zpm.workflow import (
     Progress,
     fly_nominal,
@@ -495,18 +496,18 @@ def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
     studies: list[tuple[str, Path]] = []
     for sc in plan.scenarios:
         sc_sol, _ = solutions[(sc.name, GUIDED_FORMULATION)]
-        report, head = run_study_report(
-            sc,
-            sc_sol,
-            plan.study_dir(sc),
+        study = StudySettings(
             samples=settings.study_samples,
             window_samples=settings.study_window_samples,
             seed=settings.study_seed,
-            update_interval=DEFAULT_UPDATE_INTERVAL_S,
-            modes=settings.study_modes,
-            progress=progress,
-            step=tag(),
+            modes=tuple(settings.study_modes),
+            reopt_samples=None,
         )
+        prefix = tag()
+        report, head = run_study_report(
+            sc, sc_sol, plan.study_dir(sc), study, GuidanceOptions(),
+            progress=lambda line, prefix=prefix: progress(prefix + line),  # type: ignore[misc]
+        )  # fmt: skip
         links.append(StudyLink(sc.name, report, head))
         studies.append((sc.name, report))
     index = write_combined_index(

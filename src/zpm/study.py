@@ -25,20 +25,28 @@ import platform
 import shutil
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from zpm import __version__, errors
+from zpm import modes as registry
 from zpm.campaign.perturbations import CampaignError
 from zpm.campaign.runner import CampaignResult, build_context, run_campaign
 from zpm.campaign.store import atomic_write
 from zpm.locking import output_lock
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
+from zpm.modes import GUIDANCE, OPEN
 from zpm.nominal import Solution, solve
 from zpm.nominal.check import check_nominal_for
+from zpm.options import (
+    DEFAULT_REOPT_SAMPLES,
+    REFERENCE_SAMPLES,
+    ExecutorOptions,
+    GuidanceOptions,
+    StudySettings,
+)
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
@@ -47,18 +55,6 @@ if TYPE_CHECKING:
 #: The study's modes: every guidance mode, open loop first (the reference every mode
 #: is judged against); re-optimisation campaigns fly ``reopt_samples`` samples.
 GUIDANCE_MODES = GUIDANCE
-#: Samples per campaign (every mode but re-optimisation): the count of the studies in
-#: docs/corrections.md.
-REFERENCE_SAMPLES = 250
-#: Samples per re-optimisation campaign of the default study: its first 25.  It
-#: flies one capped NLP solve per sample and update, sample by sample, and is the
-#: study's dearest mode: measured 3.1 s of CPU per 12A.1 sample and 5.5 s per 13A.1
-#: sample on the loaded development machine, estimated 1.35 s and 2.7 s on a quiet one
-#: (:mod:`zpm.campaign.budget`).  At 25 the default study is estimated at about 5 min
-#: on 12A.1 and 10 on 13A.1 on 2 cores; at the full count (``None``, ``zpm study
-#: --full``) at about 23 and 47 min.  A study with fewer says so in its report, and its
-#: re-optimisation is then no candidate for the recommended mode.
-DEFAULT_REOPT_SAMPLES: int | None = 25
 
 
 @dataclass(frozen=True)
@@ -77,7 +73,7 @@ STUDY_JSON = "study.json"
 STUDY_REPORT = "report.html"
 
 
-def study_plan(scenario: Scenario, modes: tuple[str, ...] = GUIDANCE_MODES) -> list[CampaignSpec]:
+def study_plan(scenario: Scenario, modes: Sequence[str] = GUIDANCE_MODES) -> list[CampaignSpec]:
     """The campaigns of the study, in the order they run."""
     plan: list[CampaignSpec] = []
     c = scenario.campaign
@@ -114,14 +110,14 @@ def campaign_samples(
     campaigns at most ``reopt_samples`` (``None``: as many as the others).
     """
     n = (window_samples or samples) if spec.factor == "window" else samples
-    if spec.guidance == "reopt" and reopt_samples is not None:
+    if registry.get(spec.guidance).per_sample and reopt_samples is not None:
         n = min(n, int(reopt_samples))
     return int(n)
 
 
 def planned_campaigns(
     scenario: Scenario,
-    modes: tuple[str, ...] = GUIDANCE_MODES,
+    modes: Sequence[str] = GUIDANCE_MODES,
     samples: int = REFERENCE_SAMPLES,
     window_samples: int | None = None,
     reopt_samples: int | None = DEFAULT_REOPT_SAMPLES,
@@ -166,7 +162,7 @@ def summary_table(campaigns: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         row = {
             "campaign": key,
             "factor": s["factor"],
-            "guidance": s.get("guidance", "open"),
+            "guidance": s.get("guidance", OPEN),
             "samples": s["samples"],
             "failures": s["failures"],
             "failure_fraction": s["failure_fraction"],
@@ -201,14 +197,14 @@ def recommended_mode(campaigns: dict[str, dict[str, Any]]) -> dict[str, Any] | N
     by_mode: dict[str, dict[str, dict[str, Any]]] = {}
     for s in campaigns.values():
         group = str(s.get("label") or s["factor"])
-        by_mode.setdefault(str(s.get("guidance", "open")), {})[group] = s
-    open_loop = by_mode.get("open")
+        by_mode.setdefault(str(s.get("guidance", OPEN)), {})[group] = s
+    open_loop = by_mode.get(OPEN)
     if not open_loop:
         return None
     best: tuple[Any, ...] | None = None
     choice: dict[str, Any] | None = None
     for mode, runs in by_mode.items():
-        if mode == "open" or set(runs) != set(open_loop):
+        if mode == OPEN or set(runs) != set(open_loop):
             continue
         if any(runs[k]["samples"] != open_loop[k]["samples"] for k in runs):
             continue
@@ -244,47 +240,49 @@ def software_versions() -> dict[str, str]:
 
 def check_study_arguments(
     scenario: object,
-    samples: object = REFERENCE_SAMPLES,
-    window_samples: object = None,
-    seed: object = 0,
-    modes: object = GUIDANCE_MODES,
-    update_interval: object = DEFAULT_UPDATE_INTERVAL_S,
-    reopt_samples: object = DEFAULT_REOPT_SAMPLES,
-    executor: object = "local",
-    workers: object = None,
+    settings: object = None,
+    guidance: object = None,
+    executor: object = None,
     nominal: object = None,
-) -> tuple[str, ...]:
-    """:func:`run_study`'s arguments checked, as the command line checks them; the modes.
+) -> tuple[StudySettings, GuidanceOptions, ExecutorOptions]:
+    """:func:`run_study`'s arguments checked, as the command line checks them.
 
-    The sample counts (``samples``, ``window_samples``, ``reopt_samples``: integers
-    from 1 to :data:`zpm.campaign.store.MAX_SAMPLES`), ``seed`` (an integer >= 0),
-    ``modes`` (:func:`zpm.validation.check_modes`: distinct, known, open first),
-    ``update_interval`` (:func:`zpm.validation.check_update_interval` on the scenario's
-    command interval), ``executor`` and ``workers``, and a given ``nominal`` (a
-    formulation-S solution when any mode is guided).  Raises :class:`CampaignError`.
+    ``settings`` a :class:`~zpm.options.StudySettings` (sample counts, seed, modes:
+    checked when built), ``guidance`` a :class:`~zpm.options.GuidanceOptions` (its
+    update interval, checked here on the scenario's command interval), ``executor``
+    an :class:`~zpm.options.ExecutorOptions`; ``None``: the defaults.  A given
+    ``nominal`` must be a formulation-S solution when any mode is guided.  Raises
+    :class:`CampaignError`.
     """
     from zpm import validation
-    from zpm.campaign.runner import campaign_errors, check_executor_options
-    from zpm.campaign.store import check_sample_count
+    from zpm.campaign.runner import campaign_errors
 
     with campaign_errors():
         s = validation.check_scenario(scenario)
-        check_executor_options(samples, executor, workers)
-        for name, n in (("window_samples", window_samples), ("reopt_samples", reopt_samples)):
-            if n is not None:
-                check_sample_count(n, name)
-        validation.check_seed(seed)
-        checked = validation.check_modes(modes)
-        validation.check_update_interval(update_interval, s.command_interval, s.duration)
+        study = _options(settings, StudySettings, "settings")
+        flown = _options(guidance, GuidanceOptions, "guidance")
+        run = _options(executor, ExecutorOptions, "executor")
+        flown.check_for(s.command_interval, s.duration)
         if nominal is not None:
             sol = validation.check_nominal(nominal)
-            guided = [m for m in checked if m != "open"]
+            guided = [m for m in study.modes if registry.get(m).needs_slack]
             if guided and sol.formulation != "slack":
                 raise CampaignError(
                     f"nominal: modes {', '.join(guided)} correct a formulation-S nominal, "
                     f"got formulation {sol.formulation!r}; solve it with formulation 'slack'"
                 )
-    return checked
+    return study, flown, run
+
+
+_T = TypeVar("_T")
+
+
+def _options(value: object, kind: type[_T], name: str) -> _T:
+    if value is None:
+        return kind()
+    if not isinstance(value, kind):
+        raise CampaignError(f"{name}: expected a zpm.options.{kind.__name__}, got {value!r}")
+    return value
 
 
 def _checked_out_dir(out_dir: object) -> Path:
@@ -302,74 +300,88 @@ def _checked_out_dir(out_dir: object) -> Path:
 def run_study(
     scenario: Scenario,
     out_dir: str | Path,
-    samples: int = REFERENCE_SAMPLES,
-    window_samples: int | None = None,
-    seed: int = 0,
-    modes: tuple[str, ...] = GUIDANCE_MODES,
-    update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
-    reopt_samples: int | None = DEFAULT_REOPT_SAMPLES,
-    executor: str = "local",
-    workers: int | None = None,
+    settings: StudySettings | None = None,
+    guidance: GuidanceOptions | None = None,
+    executor: ExecutorOptions | None = None,
+    *,
     resume: bool = False,
-    progress: bool | None = None,
     on_campaign: Callable[[int, int, CampaignSpec], None] | None = None,
     nominal: Solution | None = None,
 ) -> StudyResult:
     """Run the study of ``scenario`` into ``out_dir`` (see module docstring).
 
-    ``samples`` per campaign (window campaigns: ``window_samples``, default
-    the same); ``seed`` is shared by all campaigns (each factor draws its own
-    stream, docs/method.md §8).  ``resume`` continues every campaign's store.
-    ``on_campaign(i, n, spec)`` is called before each campaign (progress).
-    Re-optimisation campaigns fly their first ``reopt_samples`` samples
-    (default :data:`DEFAULT_REOPT_SAMPLES`; ``None``: as many as the others,
-    the full study); the report says so.  :func:`planned_campaigns` lists the
-    campaigns with their counts and :func:`zpm.campaign.budget.estimate_study`
-    their run time.  ``out_dir`` is locked for the whole study
-    (:mod:`zpm.locking`).
+    ``settings`` (:class:`~zpm.options.StudySettings`): ``samples`` per campaign
+    (window campaigns: ``window_samples``, default the same); ``seed`` shared by all
+    campaigns (each factor draws its own stream, docs/method.md §8); the ``modes``;
+    re-optimisation campaigns fly their first ``reopt_samples`` samples (default
+    :data:`DEFAULT_REOPT_SAMPLES`; ``None``: as many as the others, the full study),
+    and the report says so.  ``guidance`` (:class:`~zpm.options.GuidanceOptions`):
+    the update interval every guided mode uses.  ``executor``
+    (:class:`~zpm.options.ExecutorOptions`): how each campaign runs.  ``resume``
+    continues every campaign's store.  ``on_campaign(i, n, spec)`` is called before
+    each campaign (progress).  ``nominal``: the formulation-S nominal every mode,
+    open loop included, flies (default: solved here).  :func:`planned_campaigns`
+    lists the campaigns with their counts and
+    :func:`zpm.campaign.budget.estimate_study` their run time.  ``out_dir`` is
+    locked for the whole study (:mod:`zpm.locking`).
 
     Every argument is checked before the nominal is solved and before ``out_dir``
     is created (:func:`check_study_arguments`): a refused study raises
     :class:`~zpm.campaign.perturbations.CampaignError` naming the argument and
     leaves nothing behind.
     """
-    modes = check_study_arguments(
-        scenario, samples, window_samples, seed, modes, update_interval, reopt_samples,
-        executor, workers, nominal,
-    )  # fmt: skip
+    study, flown, run = check_study_arguments(scenario, settings, guidance, executor, nominal)
     out = _checked_out_dir(out_dir)
     if nominal is not None:  # before any directory or campaign (zpm.nominal.check)
-        guided = any(m != "open" for m in modes)
+        guided = any(registry.get(m).needs_slack for m in study.modes)
         check_nominal_for(scenario, nominal, formulation="slack" if guided else None)
     out.mkdir(parents=True, exist_ok=True)
     with output_lock(out):
-        return _run_study(
-            scenario, out, samples, window_samples, seed, modes, update_interval, executor,
-            workers, resume, progress, on_campaign, nominal, reopt_samples,
-        )  # fmt: skip
+        return _run_study(scenario, out, _Run(study, flown, run, resume, on_campaign), nominal)
 
 
-def _run_study(
-    scenario: Scenario,
-    out: Path,
-    samples: int,
-    window_samples: int | None,
-    seed: int,
-    modes: tuple[str, ...],
-    update_interval: float | None,
-    executor: str,
-    workers: int | None,
-    resume: bool,
-    progress: bool | None,
-    on_campaign: Callable[[int, int, CampaignSpec], None] | None,
-    nominal: Solution | None,
-    reopt_samples: int | None,
-) -> StudyResult:
+@dataclass(frozen=True)
+class _Run:
+    """What one study run is told: its settings, guidance, executor, resume and progress."""
+
+    settings: StudySettings
+    guidance: GuidanceOptions
+    executor: ExecutorOptions
+    resume: bool
+    on_campaign: Callable[[int, int, CampaignSpec], None] | None
+
+
+def study_settings_json(
+    scenario: Scenario, settings: StudySettings, guidance: GuidanceOptions, run: ExecutorOptions
+) -> dict[str, Any]:
+    """``study.json``'s ``settings``: the declared options (:mod:`zpm.options`) and the
+    scenario's command interval, source, campaign ranges and units."""
+    return {
+        **settings.to_json(),
+        "update_interval_s": guidance.update_interval,
+        "command_interval_s": scenario.command_interval,
+        "executor": run.executor,
+        "workers": run.workers,
+        "scenario_source": scenario.source,
+        "campaign_ranges": {
+            k: getattr(scenario.campaign, k) for k in scenario.campaign.__dataclass_fields__
+        },
+        "units": {
+            "momentum": scenario.units.momentum,
+            "torque": scenario.units.torque,
+            "attitude": "deg",
+            "rate": "mdeg/s",
+        },
+    }
+
+
+def _run_study(scenario: Scenario, out: Path, run: _Run, nominal: Solution | None) -> StudyResult:
     started = time.perf_counter()
     t0 = time.perf_counter()
     nom = nominal if nominal is not None else solve(scenario, "slack")
     nominal_time = nom.solve_time_s if nominal is not None else time.perf_counter() - t0
-    plan = study_plan(scenario, modes)
+    st = run.settings
+    plan = study_plan(scenario, st.modes)
     result = StudyResult(
         scenario=scenario.name,
         out_dir=out,
@@ -383,55 +395,32 @@ def _run_study(
             "iterations": nom.iterations,
             "solve_time_s": nominal_time,
         },
-        settings={
-            "samples": samples,
-            "window_samples": window_samples or samples,
-            "seed": seed,
-            "modes": list(modes),
-            "reopt_samples": reopt_samples,
-            "update_interval_s": update_interval,
-            "command_interval_s": scenario.command_interval,
-            "executor": executor,
-            "workers": workers,
-            "scenario_source": scenario.source,
-            "campaign_ranges": {
-                k: getattr(scenario.campaign, k) for k in scenario.campaign.__dataclass_fields__
-            },
-            "units": {
-                "momentum": scenario.units.momentum,
-                "torque": scenario.units.torque,
-                "attitude": "deg",
-                "rate": "mdeg/s",
-            },
-        },
+        settings=study_settings_json(scenario, st, run.guidance, run.executor),
         software=software_versions(),
     )
     prepared: dict[tuple[Any, ...], Any] = {}  # each mode's set-up, shared by its factors
+    ex = run.executor
     for i, spec in enumerate(plan):
-        if on_campaign is not None:
-            on_campaign(i, len(plan), spec)
+        if run.on_campaign is not None:
+            run.on_campaign(i, len(plan), spec)
         ctx = build_context(
             scenario,
             nom,
             spec.factor,
-            seed,
+            st.seed,
             ranges=spec.ranges,
             guidance=spec.guidance,
-            update_interval=update_interval,
+            update_interval=run.guidance.update_interval,
             prepared=prepared,
         )
-        n = campaign_samples(spec, samples, window_samples, reopt_samples)
+        n = campaign_samples(spec, st.samples, st.window_samples, st.reopt_samples)
         res: CampaignResult = run_campaign(
-            ctx,
-            n,
-            out / spec.key,
-            executor=executor,
-            workers=workers,
-            resume=resume,
-            progress=progress,
-        )
+            ctx, n, out / spec.key, ex.executor, ex.workers, ex.scheduler, ex.chunk_size,
+            run.resume, ex.progress, connect_timeout_s=ex.connect_timeout_s,
+        )  # fmt: skip
         summary = dict(res.summary)
         summary["guidance"] = spec.guidance
+        summary["nominal"] = {"formulation": nom.formulation, "order": nom.order}
         summary["label"] = spec.label
         result.campaigns[spec.key] = summary
         result.columns[spec.key] = res.columns

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from zpm.errors import ZpmError
-from zpm.modes import GUIDANCE, LINEAR_LAWS
+from zpm.modes import GUIDANCE, LINEAR_LAWS, OPEN
 from zpm.scenario.checks import NODES_RANGE, QUATERNION_NORM_TOL, ScenarioError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -305,7 +305,7 @@ def check_modes(value: object) -> tuple[str, ...]:
     if isinstance(value, Sequence) and not isinstance(value, str | bytes):
         modes = tuple(value)
     known = all(isinstance(m, str) and m in GUIDANCE for m in modes)
-    if not (known and modes and modes[0] == "open" and len(set(modes)) == len(modes)):
+    if not (known and modes and modes[0] == OPEN and len(set(modes)) == len(modes)):
         raise ValidationError(
             f"modes: expected distinct modes from {', '.join(GUIDANCE)}, open first; "
             f"got {_shown(value, 90)}"

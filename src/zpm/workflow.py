@@ -13,16 +13,18 @@ The numerical stack is imported inside the steps, so that importing this module 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from zpm import modes
 from zpm.errors import ZpmError
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, OPEN
 
 if TYPE_CHECKING:
     from zpm.campaign.runner import CampaignResult
     from zpm.nominal import Solution
+    from zpm.options import ExecutorOptions, GuidanceOptions, StudySettings
     from zpm.report import CampaignFiles, Perturbation
     from zpm.scenario import Scenario
     from zpm.simulate import SimulationResult
@@ -201,7 +203,7 @@ def run_one_campaign(
     replace: bool = False,
     bar: bool | None = None,
     connect_timeout_s: float | None = None,
-    guidance: str = "open",
+    guidance: str = OPEN,
     update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
     progress: Progress = _quiet,
     step: str = "",
@@ -237,7 +239,7 @@ def run_one_campaign(
     interval = s.command_interval if command_interval is None else command_interval
     mode = (
         "open loop"
-        if guidance == "open"
+        if not modes.get(guidance).corrects
         else f"{guidance} guidance, updates {describe_updates(update_interval)}"
     )
     progress(
@@ -324,18 +326,12 @@ def run_study_report(
     s: Scenario,
     sol: Solution,
     out_dir: Path,
+    settings: StudySettings,
+    guidance: GuidanceOptions,
+    executor: ExecutorOptions | None = None,
     *,
-    samples: int,
-    window_samples: int | None,
-    seed: int,
-    update_interval: float | None,
-    modes: Sequence[str],
-    executor: str = "local",
-    workers: int | None = None,
     resume: bool = False,
-    reopt_samples: int | None = None,
     progress: Progress = _quiet,
-    step: str = "",
 ) -> tuple[Path, str]:
     """:func:`zpm.study.run_study` and its HTML report; ``(report path, headline)``.
 
@@ -345,28 +341,19 @@ def run_study_report(
     from zpm.study import STUDY_REPORT, run_study
 
     def on_campaign(i: int, n: int, spec: Any) -> None:
-        progress(f"{step}[{i + 1}/{n}] {spec.key}")
+        progress(f"[{i + 1}/{n}] {spec.key}")
 
+    window = settings.window_samples
     progress(
-        f"{step}study {s.name}: {samples} samples per campaign"
-        + (f", {window_samples} per window campaign" if window_samples else "")
-        + f", seed {seed}, {'/'.join(modes)}, updates {describe_updates(update_interval)}"
+        f"study {s.name}: {settings.samples} samples per campaign"
+        + (f", {window} per window campaign" if window else "")
+        + f", seed {settings.seed}, {'/'.join(settings.modes)}, updates "
+        + describe_updates(guidance.update_interval)
     )
     result = run_study(
-        s,
-        out_dir,
-        samples=samples,
-        window_samples=window_samples,
-        seed=seed,
-        update_interval=update_interval,
-        executor=executor,
-        workers=workers,
-        resume=resume,
-        on_campaign=on_campaign,
+        s, out_dir, settings, guidance, executor, resume=resume, on_campaign=on_campaign,
         nominal=sol,
-        modes=tuple(modes),
-        reopt_samples=reopt_samples,
-    )
+    )  # fmt: skip
     study = result.to_json()
     report = write_study_report(study, result.columns, out_dir / STUDY_REPORT)
     progress(f"  {headline(study)} ({result.wall_time_s:.1f} s)")

@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING
 from zpm import errors
 from zpm.campaign.evaluate import COLUMNS
 from zpm.campaign.perturbations import CampaignError
-from zpm.modes import GUIDANCE
+from zpm.modes import GUIDANCE, OPEN, REGISTRY, Mode
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
@@ -78,9 +78,6 @@ BYTES_PER_SAMPLE = 8 * len(COLUMNS) + 20 * len(COLUMNS)
 #: Batched flight: fixed cost of a chunk per RK4 step, and cost per sample per step.
 CHUNK_STEP_S = 1.0e-3
 SAMPLE_STEP_S = 0.7e-6
-BATCHED_MODES = ("open", "noc", "mpc", "noc-thesis", "mpc-thesis")
-#: Batched flights with a convex solve per sample and update.
-SOLVED_MODES = ("bounded", "scp")
 #: Linear laws: the prediction of keeping the commands, per sample, update and RK4 step
 #: (a study's average over its factors; the thesis laws fly every plan and predict nothing).
 PREDICTION_STEP_S = {"noc": 2.1e-6, "mpc": 0.35e-6}
@@ -89,6 +86,9 @@ BOUNDED_UPDATE_S = 0.010
 #: Sequential convex re-planning: per sample and update, its convex subproblems (each
 #: about 1.4 bound-aware solves: one at most updates, up to 8 on large errors).
 SCP_UPDATE_S = 0.015
+#: A solved mode's (:attr:`zpm.modes.Mode.solved`) cost per sample and update; one not
+#: listed is priced as the dearer.
+SOLVED_UPDATE_S = {"bounded": BOUNDED_UPDATE_S, "scp": SCP_UPDATE_S}
 #: Re-optimisation: its adaptive single-run flight per held command, and one update
 #: (correction, capped IPOPT solve, the plan's commands), per sample.  Measured about
 #: the same per update on 12A.1 (25 nodes) and 13A.1 (101): the capped solves are
@@ -122,34 +122,44 @@ class Workload:
     commands: int
     nodes: int
 
+    def _mode(self) -> Mode | None:
+        return REGISTRY.get(self.guidance)
+
+    def _batched(self) -> bool:
+        """Flown batched (open loop, the linear laws, the solved modes); an unknown mode
+        is priced as re-optimisation, the dearest."""
+        mode = self._mode()
+        return mode is not None and mode.batched
+
     def sample_s(self) -> float:
         """Seconds per sample, excluding its chunk's fixed cost (a mode the model does not
         know is priced as re-optimisation, the dearest)."""
         flight = self.steps * SAMPLE_STEP_S
-        g = self.guidance
-        if g in BATCHED_MODES:
-            return flight + self.updates * self.steps * PREDICTION_STEP_S.get(g, 0.0)
-        if g == "bounded":
-            return flight + self.updates * BOUNDED_UPDATE_S
-        if g == "scp":
-            return flight + self.updates * SCP_UPDATE_S
-        return self.commands * REOPT_COMMAND_S + max(self.updates, 1) * REOPT_UPDATE_S
+        mode = self._mode()
+        if mode is None or not mode.batched:
+            return self.commands * REOPT_COMMAND_S + max(self.updates, 1) * REOPT_UPDATE_S
+        if mode.solved:
+            dearest = max(SOLVED_UPDATE_S.values())
+            return flight + self.updates * SOLVED_UPDATE_S.get(mode.name, dearest)
+        if mode.law is None or mode.thesis:  # open loop; the thesis laws predict nothing
+            return flight
+        return flight + self.updates * self.steps * PREDICTION_STEP_S.get(mode.law, 0.0)
 
     def chunk_s(self) -> float:
         """Fixed seconds per chunk (batched flights; reopt flies sample by sample)."""
-        batched = self.guidance in (*BATCHED_MODES, *SOLVED_MODES)
-        return self.steps * CHUNK_STEP_S if batched else 0.0
+        return self.steps * CHUNK_STEP_S if self._batched() else 0.0
 
     def worker_s(self) -> float:
         """Seconds each worker process spends once per campaign before its first sample."""
-        return 0.0 if self.guidance in (*BATCHED_MODES, *SOLVED_MODES) else REOPT_SOLVER_BUILD_S
+        return 0.0 if self._batched() else REOPT_SOLVER_BUILD_S
 
     def setup_s(self) -> float:
         """The mode's set-up (once per study): gains or grids; reopt's expected flight too."""
-        if self.guidance == "open":
+        mode = self._mode()
+        if mode is not None and not mode.corrects:
             return 0.0
         setup = max(self.updates, 1) * SETUP_UPDATE_S
-        if self.guidance not in (*BATCHED_MODES, *SOLVED_MODES):
+        if not self._batched():
             setup += self.commands * REOPT_COMMAND_S  # the expected flight, an adaptive run
         return setup
 
@@ -263,7 +273,8 @@ def _refuse(
 
 def guidance_updates(duration: float, guidance: str, update_interval: float | None) -> int:
     """How many guidance updates a flight of ``duration`` has (0 open loop, 1 at t0 only)."""
-    if guidance == "open":
+    mode = REGISTRY.get(guidance)
+    if mode is not None and not mode.corrects:
         return 0
     if update_interval is None:
         return 1
@@ -357,7 +368,7 @@ def estimate_study(
         if executor == "dask" and _rounds(samples, n_workers, chunk)[0] > 1:
             seconds += DASK_START_S
         campaigns.append(CampaignEstimate(key, guidance, int(samples), seconds))
-    nodes = next(iter(works.values())).nodes if works else workload(s, "open", None).nodes
+    nodes = next(iter(works.values())).nodes if works else workload(s, OPEN, None).nodes
     return StudyEstimate(
         campaigns=tuple(campaigns),
         nominal_s=NOMINAL_S + NOMINAL_NODE_S * nodes,
@@ -375,7 +386,7 @@ def check_study_budget(
     executor: str,
     workers: int | None,
     force: bool,
-    modes: tuple[str, ...] = GUIDANCE,
+    modes: Sequence[str] = GUIDANCE,
     reopt_samples: int | None = None,
 ) -> StudyEstimate:
     """:func:`check_budget` of a whole study (:func:`zpm.study.run_study` holds all its

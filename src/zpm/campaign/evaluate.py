@@ -115,7 +115,7 @@ def _fly_reoptimised(
             scenario, nominal, fallback, max_iter=reopt.DEFAULT_MAX_ITER, time_budget_s=None
         )
         flight = fly_guided(
-            scenario, nominal, "reopt", ctx.update_interval_s, x0=x, plant=plant,
+            scenario, nominal, ctx.guidance, ctx.update_interval_s, x0=x, plant=plant,
             reoptimiser=law, reference=reference,
         )  # fmt: skip
         rows.append(flight.flight)
@@ -152,7 +152,7 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
     x0[:, OMEGA] += p.rate
     x0[:, MOMENTUM] += p.momentum
     j_plant = ctx.inertia[None, :, :] + p.inertia_error  # realisable: sample() checks each
-    if ctx.guidance == "reopt":
+    if ctx.reopt_problem is not None:  # a mode flown sample by sample (zpm.modes)
         res = _fly_reoptimised(ctx, x0, j_plant, p.bias_torque)
     else:
         res = simulate_batch(

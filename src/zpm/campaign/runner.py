@@ -33,7 +33,6 @@ worker (≤ 1000 samples each); no histories are kept anywhere.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import math
 import os
@@ -46,7 +45,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from zpm import control, errors, validation
+from zpm import control, errors, modes, validation
 from zpm.campaign import analysis
 from zpm.campaign.evaluate import COLUMNS, MAGNITUDE, CampaignContext, evaluate
 from zpm.campaign.executors import (
@@ -60,6 +59,7 @@ from zpm.campaign.executors import (
     run_pool,
 )
 from zpm.campaign.perturbations import FACTORS, RANGE_UNITS, CampaignError, validate_ranges
+from zpm.campaign.setup import guidance_setup
 from zpm.campaign.store import (
     ChunkStore,
     atomic_write,
@@ -67,7 +67,8 @@ from zpm.campaign.store import (
     missing_ranges,
 )
 from zpm.locking import OutputLockedError, output_lock
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, LINEAR_LAWS, THESIS_MODES
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, OPEN
+from zpm.options import ExecutorOptions
 from zpm.simulate import DEFAULT_BATCH_STEP_S, Target
 from zpm.types import FloatArray
 
@@ -145,7 +146,7 @@ def build_context(
     ranges: dict[str, float] | None = None,
     command_interval: float | None = None,
     step_s: float = DEFAULT_BATCH_STEP_S,
-    guidance: str = "open",
+    guidance: str = OPEN,
     update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
     prepared: dict[tuple[Any, ...], Any] | None = None,
 ) -> CampaignContext:
@@ -192,7 +193,7 @@ def build_context(
     if prepared is not None and key in prepared:
         updates, reopt = prepared[key]
     else:
-        updates, reopt = _guidance(
+        updates, reopt = guidance_setup(
             scenario, nominal, guidance, update_interval, float(interval), float(step_s)
         )
         if prepared is not None:
@@ -219,91 +220,11 @@ def build_context(
         ),
         step_s=float(step_s),
         guidance=guidance,
-        update_interval_s=None if guidance == "open" else update_interval,
+        update_interval_s=update_interval if modes.get(guidance).corrects else None,
         updates=updates,
         torque_max=scenario.torque_max,
         reopt_problem=reopt,
     )
-
-
-def _guidance(
-    scenario: Scenario,
-    nominal: Solution,
-    guidance: str,
-    update_interval: float | None,
-    command_interval: float,
-    step_s: float = DEFAULT_BATCH_STEP_S,
-) -> tuple[tuple[Any, ...], tuple[Any, ...] | None]:
-    """Batch updates (linear laws: precomputed gains; bounded, scp: per-sample solves) or reopt."""
-    if guidance not in GUIDANCE:
-        raise CampaignError(
-            f"guidance: unknown mode {guidance!r}; use one of {', '.join(GUIDANCE)}"
-        )
-    if guidance == "open":
-        return (), None
-    if getattr(nominal, "formulation", None) != "slack":
-        raise CampaignError(
-            f"formulation: guidance {guidance!r} corrects a formulation-S nominal; "
-            "solve the nominal with formulation 'slack'"
-        )
-    from zpm.correction.bounded import BoundedBatchUpdate, BoundedCorrector
-    from zpm.correction.corrector import PLAN_MARGIN, Corrector
-    from zpm.correction.guidance import update_schedule
-    from zpm.correction.laws import CorrectionError
-    from zpm.correction.reference import expected_flight
-
-    with campaign_errors():
-        validation.check_update_interval(update_interval, command_interval, scenario.duration)
-    try:
-        schedule = update_schedule(scenario.t0, scenario.tf, update_interval)
-    except CorrectionError as err:
-        raise CampaignError(f"update_interval: {err}") from None
-    step = command_interval
-    times = scenario.t0 + step * np.arange(int(np.ceil((scenario.tf - scenario.t0) / step - 1e-9)))
-    reference = None
-    if guidance not in THESIS_MODES:
-        nominal_cmds = control.nominal_commands(nominal, scenario.inertia, scenario.kd, step)
-        # reopt flies each sample with the adaptive single run: its reference is that run's
-        reference = expected_flight(
-            scenario, nominal_cmds, schedule, None if guidance == "reopt" else step_s
-        )
-    # campaigns give the convex solves no clock: a sample must not depend on the load
-    if guidance == "reopt":  # the fallback correction, its grids built once for every worker
-        fallback = BoundedCorrector(nominal, scenario, time_limit_s=None)
-        fallback.prepare(schedule)
-        return (), (scenario, nominal, fallback, reference)
-    updates: list[Any] = []
-    if guidance == "scp":  # per-sample re-planning, an iteration cap and no clock
-        from zpm.correction.scp import PlanMemory, ScpBatchUpdate, ScpPlanner
-
-        planner = ScpPlanner(nominal, scenario, time_budget_s=None)
-        planner.prepare(schedule)  # stored with the context: every worker flies these
-        memory = PlanMemory()
-        assert reference is not None
-        for i, (t_c, ref) in enumerate(zip(schedule, reference, strict=True)):
-            updates.append(
-                ScpBatchUpdate(
-                    float(t_c), planner, ref, times[times >= t_c - 1e-9], memory, first=i == 0
-                )
-            )
-        return tuple(updates), None
-    if guidance == "bounded":
-        bounded = BoundedCorrector(nominal, scenario, time_limit_s=None)
-        bounded.prepare(schedule)  # stored with the context: every worker flies these grids
-        assert reference is not None
-        for t_c, ref in zip(schedule, reference, strict=True):
-            updates.append(BoundedBatchUpdate(float(t_c), bounded, ref, times[times >= t_c - 1e-9]))
-        return tuple(updates), None
-    corrector = Corrector(nominal, scenario, LINEAR_LAWS[guidance])
-    for i, t_c in enumerate(schedule):
-        try:
-            ref = None if reference is None else reference[i]
-            cmap = corrector.gain(float(t_c), times[times >= t_c - 1e-9], ref).command_map
-        except CorrectionError as err:
-            raise CampaignError(f"guidance: {err}") from None
-        margin = None if guidance in THESIS_MODES else PLAN_MARGIN[LINEAR_LAWS[guidance]]
-        updates.append(dataclasses.replace(cmap, plan_margin=margin))
-    return tuple(updates), None
 
 
 # ---------------------------------------------------------------------------
@@ -345,6 +266,16 @@ def check_executor_options(
     """The arguments of :func:`run_campaign` that need no context: the sample count and
     how the campaign is run (executor, workers, scheduler, chunk size); CampaignError."""
     check_sample_count(samples)
+    check_executor(executor, workers, scheduler, chunk_size)
+
+
+def check_executor(
+    executor: object = "local",
+    workers: object = None,
+    scheduler: object = None,
+    chunk_size: object = None,
+) -> None:
+    """How a campaign is run (executor, workers, scheduler, chunk size); CampaignError."""
     if executor not in EXECUTORS:
         raise CampaignError(
             f"executor: unknown executor {executor!r}; use one of {', '.join(EXECUTORS)}"
@@ -380,14 +311,14 @@ def check_connect_timeout(seconds: object) -> None:
         )
 
 
-def default_chunk_size(samples: int, workers: int, guidance: str = "open") -> int:
+def default_chunk_size(samples: int, workers: int, guidance: str = OPEN) -> int:
     """About :data:`CHUNKS_PER_WORKER` chunks per worker, clipped to [MIN_CHUNK, MAX_CHUNK].
 
     Re-optimisation flies sample by sample (seconds each, no batching to
     gain): about :data:`REOPT_CHUNKS_PER_WORKER` chunks per worker, so every
     worker has work and a resume loses little.
     """
-    if guidance == "reopt":
+    if modes.get(guidance).per_sample:
         size = math.ceil(samples / (REOPT_CHUNKS_PER_WORKER * max(workers, 1)))
         return int(min(max(size, 1), MIN_CHUNK))
     size = math.ceil(samples / (CHUNKS_PER_WORKER * max(workers, 1)))
@@ -456,6 +387,8 @@ def write_csv(path: Path, columns: dict[str, FloatArray], chunks: Sequence[Chunk
 # the campaign
 
 
+# 10 parameters: the documented public call (docs/campaigns.md); the six that say how it
+# runs are checked here and travel on as one zpm.options.ExecutorOptions.
 def run_campaign(
     ctx: CampaignContext,
     samples: int,
@@ -507,10 +440,11 @@ def run_campaign(
     try:
         # One writer per directory, from the store check to the last write (zpm.locking).
         with output_lock(out):
-            return _run_locked(
-                ctx, n, out, executor, workers, scheduler, chunk_size, resume, progress,
-                connect_timeout_s, t_start,
-            )  # fmt: skip
+            with campaign_errors():
+                options = ExecutorOptions(
+                    executor, workers, scheduler, chunk_size, connect_timeout_s, progress
+                )
+            return _run_locked(ctx, n, out, options, bool(resume), t_start)
     except OutputLockedError as err:
         raise CampaignError(str(err)) from None
     except BaseException:
@@ -524,15 +458,12 @@ def _run_locked(
     ctx: CampaignContext,
     n: int,
     out: Path,
-    executor: str,
-    workers: int | None,
-    scheduler: str | None,
-    chunk_size: int | None,
+    options: ExecutorOptions,
     resume: bool,
-    progress: bool | None,
-    connect_timeout_s: float,
     t_start: float,
 ) -> CampaignResult:
+    executor, workers, scheduler = options.executor, options.workers, options.scheduler
+    chunk_size, progress = options.chunk_size, options.progress
     store = ChunkStore.open(out / STORE_DIR, ctx, n, bool(resume))
     ctx = store.context(ctx)  # resuming: fly exactly the numbers the first run flew
     finished, discarded = store.finished()
@@ -548,7 +479,7 @@ def _run_locked(
         else:
             stack.enter_context(quiet_dask_logs())
             client, n_workers = stack.enter_context(
-                dask_client(scheduler, workers, connect_timeout_s)
+                dask_client(scheduler, workers, options.connect_timeout_s)
             )
         size = (
             int(chunk_size)

@@ -5,16 +5,20 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
+from zpm import modes
 from zpm.campaign.perturbations import FACTORS, CampaignError
 from zpm.cli.common import (
     InputError,
+    check_guided_nominal,
     check_intervals,
     check_step,
     guided_formulation,
     input_errors,
+    load_nominal,
     load_scenario,
     output_dir,
     progress,
@@ -33,6 +37,7 @@ from zpm.cli.options import (
     force_option,
     formulation_option,
     guidance_option,
+    nominal_option,
     order_option,
     out_option,
     resume_option,
@@ -41,6 +46,9 @@ from zpm.cli.options import (
     update_interval_option,
     workers_option,
 )
+
+if TYPE_CHECKING:
+    from zpm.nominal import Solution
 
 
 def campaign_ranges(factor: str, items: Sequence[tuple[str, float]]) -> dict[str, float]:
@@ -103,9 +111,14 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     "(scenario torque unit, ISS ft*lbf; bias). Default: the scenario's [campaign] ranges "
     "(docs/method.md §8 references: attitude_deg=4, rate_mdeg_s=7, momentum=3000).",
 )
+@nominal_option(
+    "Fly the nominal in DIR/nominal.json (or this .json file) written by 'zpm solve' for "
+    "the same scenario, verified on load. Default: solve the nominal first (not saved)."
+)
 @formulation_option(
-    "Formulation of the nominal flown (solved by this run, not saved). Default: inequality "
-    "open loop, slack with --guidance other than open."
+    "Formulation of the nominal flown (solved by this run, not saved; with --nominal it "
+    "must match). Default: slack, the nominal every guided mode flies, so open loop and "
+    "the guided modes are compared on the same nominal."
 )
 @guidance_option(
     GUIDANCE_HELP + " NOC and MPC fly every sample batched through precomputed gains; "
@@ -168,6 +181,7 @@ def campaign_cmd(
     samples: int,
     seed: int,
     range_items: tuple[tuple[str, float], ...],
+    nominal_path: Path | None,
     formulation: str | None,
     guidance: str,
     update_interval: float | None,
@@ -218,9 +232,16 @@ def campaign_cmd(
             "--resume continues the stored campaign, --force replaces it; pass only one"
         )
     s = load_scenario(scenario_ref)
-    form = guided_formulation(guidance, formulation) or "inequality"
+    form = guided_formulation(guidance, formulation) or "slack"
+    sol: Solution | None = None
+    if nominal_path is not None:
+        if order is not None:
+            raise click.UsageError("--order applies only when solving; drop it with --nominal")
+        sol, file = load_nominal(nominal_path, s, formulation)
+        check_guided_nominal(guidance, sol, file)
+        progress(f"nominal: {file} ({sol.formulation}, N = {sol.order})")
     ranges = campaign_ranges(factor, range_items)
-    check_intervals(s, command_interval, update_interval, guided=guidance != "open")
+    check_intervals(s, command_interval, update_interval, guided=modes.get(guidance).corrects)
     check_step(s, step_s)
     with input_errors(CampaignError):
         check_executor_options(samples, executor, workers, scheduler, chunk_size)
@@ -232,7 +253,8 @@ def campaign_cmd(
     with output_dir(out_dir, (), force=True), input_errors(CampaignError):
         recover_replaced(out_dir)
         _refuse_existing_campaign(out_dir, resume, force)
-        sol = solve(s, form, order)
+        if sol is None:
+            sol = solve(s, form, order)
         _, files = run_one_campaign(
             s,
             sol,

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from zpm import errors, scenario
+from zpm import errors, modes, scenario
 from zpm.scenario import Scenario, ScenarioError
 
 if TYPE_CHECKING:
@@ -208,7 +208,7 @@ def default_dir(s: Scenario, formulation: str, suffix: str = "") -> Path:
 
 def guided_formulation(guidance: str, formulation: str | None) -> str | None:
     """The formulation to solve: slack by default with guidance; refuse Z with guidance."""
-    if guidance == "open":
+    if not modes.get(guidance).needs_slack:
         return formulation
     if formulation is not None and formulation != "slack":
         raise InputError(
@@ -219,7 +219,7 @@ def guided_formulation(guidance: str, formulation: str | None) -> str | None:
 
 
 def check_guided_nominal(guidance: str, sol: Solution, file: Path) -> None:
-    if guidance != "open" and sol.formulation != "slack":
+    if modes.get(guidance).needs_slack and sol.formulation != "slack":
         raise InputError(
             f"{file}: nominal has formulation {sol.formulation!r}, but --guidance {guidance} "
             "needs a formulation-slack nominal; solve one with 'zpm solve SCENARIO "

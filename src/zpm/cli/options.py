@@ -15,8 +15,9 @@ from typing import Any, TypeVar
 
 import click
 
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, OPEN, described
 from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS
+from zpm.options import Options
 from zpm.scenario import NODES_RANGE
 
 DEFAULT_OUT_ROOT = Path("zpm-out")
@@ -161,13 +162,9 @@ FORMULATION = Formulation()
 
 GUIDANCE_MODES = GUIDANCE
 GUIDANCE_HELP = (
-    "Closed-loop guidance (docs/corrections.md): open (nominal commands only), noc "
-    "(neighboring optimal control corrections), mpc (linear MPC corrections), bounded "
-    "(bound-aware convex correction with model-error estimation, the recommended mode), "
-    "reopt (warm-started re-optimisation, the benchmark), scp (sequential convex re-planning "
-    "about the plan in flight, hard cap below h_sat), noc-thesis / mpc-thesis (the "
-    "thesis's exact laws, reference variants). Anything but open needs a formulation-slack "
-    "nominal (the default then)."
+    "Closed-loop guidance (docs/corrections.md): "
+    + ", ".join(described(m) for m in GUIDANCE)
+    + f". Anything but {OPEN} needs a formulation-slack nominal (the default then)."
 )
 UPDATE_HELP = (
     "Seconds between guidance updates from t0 (> 0), or 'initial' for one update at t0 only. "
@@ -218,6 +215,29 @@ def resume_option(help_text: str) -> Callable[[_F], _F]:
     return click.option("--resume", is_flag=True, help=help_text)
 
 
+def declared_option(
+    kind: type[Options], name: str, value_type: Any = None, metavar: str = "N", **extra: Any
+) -> Callable[[_F], _F]:
+    """The option of ``kind``'s field ``name`` as declared (:mod:`zpm.options`): its flag,
+    its default (shown unless ``None``) and its doc as the help (``{modes}``: the
+    registered guidance modes)."""
+    decl = kind.declaration(name)
+    default = next(d for n, _, d in kind.declarations() if n == name)
+    assert decl.flag is not None
+    if isinstance(default, tuple):
+        default = ",".join(default)
+    shown: dict[str, Any] = {} if default is None else {"default": default, "show_default": True}
+    text = decl.doc.replace("{modes}", ", ".join(GUIDANCE))
+    return click.option(decl.flag, type=value_type, metavar=metavar, help=text, **shown, **extra)
+
+
+def nominal_option(help_text: str) -> Callable[[_F], _F]:
+    """``--nominal DIR``: a solved nominal.json (or that file), verified on load."""
+    return click.option(
+        "--nominal", "nominal_path", type=click.Path(path_type=Path), metavar="DIR", help=help_text
+    )
+
+
 def formulation_option(help_text: str, default: str | None = None) -> Callable[[_F], _F]:
     """``--formulation``; a ``default`` other than None is shown in the help."""
     return click.option(
@@ -265,8 +285,24 @@ def _with_default(
     )
 
 
+class ModeChoice(click.Choice):
+    """A guidance mode: the choices are the registry's (zpm.modes), read when used, so a
+    registered mode is a choice of every command."""
+
+    def __init__(self) -> None:
+        super().__init__(())
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        return tuple(GUIDANCE)
+
+    @choices.setter
+    def choices(self, _: object) -> None:
+        pass
+
+
 def guidance_option(help_text: str = GUIDANCE_HELP) -> Callable[[_F], _F]:
-    return _with_default("--guidance", click.Choice(GUIDANCE_MODES), "open", help_text)
+    return _with_default("--guidance", ModeChoice(), OPEN, help_text)
 
 
 def update_interval_option(help_text: str = UPDATE_HELP) -> Callable[[_F], _F]:

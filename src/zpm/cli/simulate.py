@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 import click
 
+from zpm import modes
 from zpm.cli.common import (
     check_guided_nominal,
     check_intervals,
@@ -162,9 +163,9 @@ def simulate_cmd(
         rate_mdeg_s=perturb_rate or (0.0, 0.0, 0.0),
         momentum=perturb_momentum or (0.0, 0.0, 0.0),
     )
-    check_intervals(s, command_interval, update_interval, guided=guidance != "open")
+    guided = modes.get(guidance).corrects
+    check_intervals(s, command_interval, update_interval, guided=guided)
     check_perturbation(s, perturbation)
-    guided = guidance != "open"
     suffix = f"-flight-{guidance}" if guided else "-flight"
     out_dir = out if out is not None else default_dir(s, form, suffix)
     with output_dir(out_dir, flight_paths(out_dir, guided=guided), force):

@@ -9,11 +9,13 @@ from typing import TYPE_CHECKING
 
 import click
 
+from zpm import modes as modes_registry
 from zpm.campaign.perturbations import CampaignError
 from zpm.cli.common import (
     InputError,
     check_intervals,
     input_errors,
+    load_nominal,
     load_scenario,
     output_dir,
     progress,
@@ -23,17 +25,16 @@ from zpm.cli.options import (
     DEFAULT_OUT_ROOT,
     GUIDANCE_MODES,
     SCENARIO_ARGUMENT,
-    count_option,
+    declared_option,
     executor_option,
     force_option,
+    nominal_option,
     out_option,
     resume_option,
-    seed_option,
     update_interval_option,
     workers_option,
 )
-from zpm.modes import GUIDANCE
-from zpm.study import DEFAULT_REOPT_SAMPLES, REFERENCE_SAMPLES
+from zpm.options import ExecutorOptions, GuidanceOptions, StudySettings
 
 if TYPE_CHECKING:
     from zpm.campaign.budget import StudyEstimate
@@ -42,33 +43,18 @@ if TYPE_CHECKING:
 @click.command("study")
 @SCENARIO_ARGUMENT
 @out_option("Output directory. Default: zpm-out/<scenario>-study.")
-@click.option(
-    "--samples",
-    type=click.IntRange(min=1),
-    default=REFERENCE_SAMPLES,
-    show_default=True,
-    metavar="N",
-    help="Samples per campaign (re-optimisation: see --reopt-samples).",
-)
-@count_option("--window-samples", "Samples per window campaign. Default: --samples.")
-@seed_option("Seed shared by every campaign (each factor draws its own stream).")
+@declared_option(StudySettings, "samples", click.IntRange(min=1))
+@declared_option(StudySettings, "window_samples", click.IntRange(min=1))
+@declared_option(StudySettings, "seed", click.IntRange(min=0), metavar="S")
 @update_interval_option("Seconds between NOC/MPC updates from t0 (> 0), or 'initial' (t0 only).")
 @executor_option("local: a process pool; dask: a local Dask cluster.")
 @workers_option("Worker processes.")
-@click.option(
-    "--modes",
-    default=",".join(GUIDANCE),
-    show_default=True,
-    metavar="M,M,...",
-    help="Guidance modes to fly, comma-separated, open first: any of "
-    + ", ".join(GUIDANCE_MODES)
-    + ". study.json names the recommended one.",
-)
-@count_option(
-    "--reopt-samples",
-    "Samples per re-optimisation campaign, the first ones of each (one capped NLP solve "
-    "per sample and update, sample by sample: the study's dearest mode).",
-    default=DEFAULT_REOPT_SAMPLES,
+@declared_option(StudySettings, "modes", metavar="M,M,...")
+@declared_option(StudySettings, "reopt_samples", click.IntRange(min=1))
+@nominal_option(
+    "Fly the formulation-slack nominal in DIR/nominal.json (or this .json file) written by "
+    "'zpm solve SCENARIO --formulation slack', verified on load; every mode, open loop "
+    "included, flies it. Default: solve it first (not saved)."
 )
 @click.option(
     "--full",
@@ -93,6 +79,7 @@ def study_cmd(
     workers: int | None,
     modes: str,
     reopt_samples: int | None,
+    nominal_path: Path | None,
     full: bool,
     resume: bool,
     force: bool,
@@ -139,17 +126,28 @@ def study_cmd(
             f"got {modes!r}"
         ) from err
     s = load_scenario(scenario_ref)
+    sol = None
+    if nominal_path is not None:  # verified before any work (zpm.nominal.check)
+        sol, file = load_nominal(nominal_path, s, None)
+        guided = [m for m in mode_list if modes_registry.get(m).needs_slack]
+        if guided and sol.formulation != "slack":
+            raise InputError(
+                f"{file}: nominal has formulation {sol.formulation!r}, but modes "
+                f"{', '.join(guided)} correct a formulation-slack nominal; solve one with "
+                "'zpm solve SCENARIO --formulation slack' or omit --nominal"
+            )
+        progress(f"nominal: {file} ({sol.formulation}, N = {sol.order})")
     with input_errors(CampaignError):
         for name, n in (("samples", samples), ("window-samples", window_samples)):
             if n is not None:
                 check_sample_count(n, name)
     check_intervals(s, None, update_interval, guided=True)
-    with input_errors(CampaignError):
+    with input_errors(CampaignError, ValidationError):
         # every argument of the library's study, as zpm.study.run_study checks them
-        check_study_arguments(
-            s, samples, window_samples, seed, mode_list, update_interval, reopt,
-            executor, workers,
-        )  # fmt: skip
+        settings = StudySettings(samples, window_samples, seed, mode_list, reopt)
+        guidance = GuidanceOptions(update_interval=update_interval)
+        run = ExecutorOptions(executor, workers)
+        check_study_arguments(s, settings, guidance, run, sol)
         est = check_study_budget(
             s, samples, window_samples, update_interval, executor, workers, force, mode_list,
             reopt_samples=reopt,
@@ -165,21 +163,10 @@ def study_cmd(
             progress(line)
         if force:
             clear_study(s, out_dir)
-        sol = solve(s, "slack", None)
+        if sol is None:
+            sol = solve(s, "slack", None)
         report, _ = run_study_report(
-            s,
-            sol,
-            out_dir,
-            samples=samples,
-            window_samples=window_samples,
-            seed=seed,
-            update_interval=update_interval,
-            executor=executor,
-            workers=workers,
-            resume=resume,
-            modes=mode_list,
-            reopt_samples=reopt,
-            progress=progress,
+            s, sol, out_dir, settings, guidance, run, resume=resume, progress=progress
         )
     click.echo(f"Study: {out_dir / STUDY_JSON}")
     click.echo(f"Report: {report}")
@@ -200,7 +187,11 @@ def plan_lines(
     for mode, (counts, seconds) in modes.items():
         what = ", ".join(f"{k} x {n} samples" for n, k in Counter(counts).items())
         note = ""
-        if mode == "reopt" and reopt_samples is not None and reopt_samples < samples:
+        if (
+            modes_registry.get(mode).per_sample
+            and reopt_samples is not None
+            and reopt_samples < samples
+        ):
             note = f" (the first {reopt_samples} of each campaign; --full flies all)"
         lines.append(f"  {mode:<{width}}  {what}, ~{duration(seconds)}{note}")
     lines.append(

@@ -38,6 +38,8 @@ from urllib.parse import quote
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from zpm.modes import OPEN, REGISTRY
+from zpm.options import StudySettings, study_command
 from zpm.report import study_figures as sf
 from zpm.report.files import atomic_write_text
 
@@ -247,11 +249,11 @@ def _window_sentences(study: Mapping[str, Any]) -> list[str]:
         "Uncertainty window (largest-area failure-free box [0, a] × [0, r] of attitude-error "
         "and rate-error magnitudes): " + "; ".join(parts) + "."
     ]
-    base = windows.get("open")
+    base = windows.get(OPEN)
     if base is None:
         return out
     for mode, w in windows.items():
-        if mode == "open":
+        if mode == OPEN:
             continue
         wide_a = _ratio(float(w["attitude_deg"]), float(base["attitude_deg"]))
         wide_r = _ratio(float(w["rate_mdeg_s"]), float(base["rate_mdeg_s"]))
@@ -298,8 +300,8 @@ def _factor_sentence(
     sampled = _range_text(study, factor, first.get("ranges") or {})
     head = f"{prefix}{label}" if prefix else f"{label[0].upper()}{label[1:]}"
     sentence = f"{head} ({sampled}): {detail}."
-    open_summary = campaigns.get("open")
-    corrected = {m: s for m, s in campaigns.items() if m != "open"}
+    open_summary = campaigns.get(OPEN)
+    corrected = {m: s for m, s in campaigns.items() if m != OPEN}
     if open_summary is None or not corrected:
         return sentence
     base = int(open_summary["failures"])
@@ -384,24 +386,20 @@ def headline(study: Mapping[str, Any]) -> str:
 # reproduce
 
 
+def _per_sample(mode: object) -> bool:
+    """A mode flown sample by sample (re-optimisation), capped by ``reopt_samples``."""
+    known = REGISTRY.get(str(mode))
+    return known is not None and known.per_sample
+
+
 def reproduce_command(study: Mapping[str, Any]) -> str:
-    """``zpm study <scenario> --samples N --window-samples M --seed S`` for this study."""
+    """``zpm study <scenario> --samples N ...``: every setting of this study's
+    ``study.json`` written out (:func:`zpm.options.study_command`), so that the command,
+    run as printed, re-creates the same settings."""
     settings = study.get("settings", {})
     source = str(settings.get("scenario_source") or "")
     scenario = source if source and not source.startswith("builtin:") else str(study["scenario"])
-    samples = settings.get("samples")
-    window = settings.get("window_samples") or samples
-    command = (
-        f"zpm study {shlex.quote(scenario)} --samples {samples} "
-        f"--window-samples {window} --seed {settings.get('seed', 0)}"
-    )
-    modes = [str(m) for m in settings.get("modes", [])]
-    if modes and modes != ["open", "noc", "mpc"]:
-        command += f" --modes {','.join(modes)}"
-        if "reopt" in modes:  # None: re-optimisation flew the full count (zpm study --full)
-            n_reopt = settings.get("reopt_samples")
-            command += " --full" if n_reopt is None else f" --reopt-samples {n_reopt}"
-    return command
+    return shlex.join(study_command(scenario, settings))
 
 
 def _recommended_html(study: Mapping[str, Any]) -> str:
@@ -427,7 +425,7 @@ def _recommended_html(study: Mapping[str, Any]) -> str:
     settings = study.get("settings", {})
     n_reopt = settings.get("reopt_samples")
     fewer = n_reopt is not None and int(n_reopt) < int(settings.get("samples", n_reopt + 1))
-    if "reopt" in settings.get("modes", []) and fewer:
+    if any(_per_sample(m) for m in settings.get("modes", [])) and fewer:
         parts.append(
             f"<p>Re-optimisation campaigns fly {int(n_reopt)} sample"
             f"{'' if int(n_reopt) == 1 else 's'} each "
@@ -676,7 +674,7 @@ def render_study_report(
     notes = []
     if update is not None and float(update) != 1000.0:
         notes.append(f"correction update interval {_num(update)} s")
-    if list(settings.get("modes", [])) not in ([], ["open", "noc", "mpc"]):
+    if list(settings.get("modes", [])) not in ([], list(StudySettings().modes)):
         notes.append(f"modes {', '.join(settings.get('modes', []))}")
     note = (
         f"<p>This study also used non-default settings ({_e('; '.join(notes))}): see the "

@@ -1,0 +1,342 @@
+"""Single-flight guidance updates: each mode's updater (docs/method.md §7.4).
+
+The single-flight factories of :data:`zpm.modes.REGISTRY`
+(:attr:`zpm.modes.Mode.single`) live here: each takes a :class:`FlightSetup` and
+returns an :class:`Updater`, whose ``update(t_c, x, times, reference, estimate, keep)``
+gives the :class:`Update` record and the commands to fly from ``t_c`` (``None``: the
+previous commands stay).  :func:`zpm.correction.guidance.fly_guided` flies them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from zpm.control import Commands
+from zpm.correction.bounded import BoundedCorrector
+from zpm.correction.corrector import (
+    PLAN_MARGIN,
+    Correction,
+    Corrector,
+    plan_accepted,
+    reference_state,
+)
+from zpm.correction.estimate import ModelError
+from zpm.correction.reopt import Reoptimiser
+from zpm.correction.scp import ScpFlight, ScpPlanner
+from zpm.modes import Mode
+from zpm.nominal import Solution
+from zpm.simulate import Target, keep_peak, plan_rescued
+from zpm.state import MOMENTUM, OMEGA, QUATERNION
+from zpm.types import FloatArray
+
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class Update:
+    """One guidance update: when, what it cost, what it produced.
+
+    ``compute_time_s`` is the update's wall time: the correction, its commands
+    and, for a linear plan the plan check refuses, the prediction of keeping the
+    commands (:func:`zpm.simulate.keep_peak`).  ``planned_peak`` is the largest
+    ``|h|`` of the plan at its nodes (momentum unit; ``None`` when nothing was
+    planned), ``flown_peak`` the largest ``|h|`` flown from this update to
+    the next; ``estimate`` the model error the plan used (``bounded``,
+    ``reopt``'s correction); ``fallback`` is true when a re-optimisation
+    did not converge in its budget and the correction's plan flew instead
+    (``scp``: when an earlier iterate flew because the latest failed its checks).
+    """
+
+    time_s: float
+    compute_time_s: float
+    ok: bool
+    message: str
+    correction: Correction | Solution | None
+    planned_peak: float | None = None
+    flown_peak: float | None = None
+    estimate: ModelError | None = None
+    fallback: bool = False
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "time_s": self.time_s,
+            "ok": self.ok,
+            "fallback": self.fallback,
+            "message": self.message,
+            "compute_time_s": self.compute_time_s,
+            "planned_peak_momentum": self.planned_peak,
+            "flown_peak_momentum": self.flown_peak,
+        }
+        if self.estimate is not None:
+            out["estimate"] = {
+                "delta_inertia": self.estimate.delta_inertia[0].tolist(),
+                "bias_torque": self.estimate.bias_torque[0].tolist(),
+                "trusted": bool(self.estimate.trusted[0]),
+                "windows": int(self.estimate.windows),
+                "condition": float(self.estimate.condition[0]),
+            }
+        return out
+
+
+@dataclass(frozen=True)
+class FlightSetup:
+    """What a mode's single-flight factory (:attr:`zpm.modes.Mode.single`) is built from.
+
+    ``q``, ``r``, ``solver``: the linear laws' weights and TPBVP solver; ``gains``
+    precomputed gains of a linear law; ``bounded``, ``reoptimiser``, ``scp`` a
+    configured law to use instead of a fresh one; ``schedule`` the update times.
+    """
+
+    mode: Mode
+    nominal: Solution
+    scenario: Scenario
+    schedule: FloatArray
+    q: ArrayLike | None = None
+    r: ArrayLike | None = None
+    solver: str = "fast"
+    gains: dict[float, Any] | None = None
+    bounded: BoundedCorrector | None = None
+    reoptimiser: Reoptimiser | None = None
+    scp: ScpPlanner | None = None
+
+
+class Updater(Protocol):
+    """One mode's single-flight updates: the plan from ``x`` at ``t_c`` and its commands."""
+
+    def update(
+        self,
+        t_c: float,
+        x: FloatArray,
+        times: FloatArray,
+        reference: FloatArray | None,
+        estimate: ModelError | None,
+        keep: KeepPrediction,
+    ) -> tuple[Update, Commands | None]: ...
+
+
+@dataclass(frozen=True)
+class _LinearUpdater:
+    """``noc`` / ``mpc`` (and the thesis laws): a linear correction, its plan checked."""
+
+    law: Corrector
+    scenario: Scenario
+    margin: float | None
+    gains: dict[float, Any] | None
+
+    def update(
+        self,
+        t_c: float,
+        x: FloatArray,
+        times: FloatArray,
+        reference: FloatArray | None,
+        estimate: ModelError | None,
+        keep: KeepPrediction,
+    ) -> tuple[Update, Commands | None]:
+        started = time.perf_counter()
+        scenario, gains = self.scenario, self.gains
+        h_meas = float(np.linalg.norm(x[MOMENTUM]))
+        if gains is not None and t_c in gains:
+            cmap = gains[t_c].command_map  # flight-software mode: one matrix–vector product
+            if reference is not None:  # measured against the expected flight, as below
+                x_ref = reference_state(reference, float(scenario.h_max))
+                cmap = dataclasses.replace(cmap, x_star_c=x_ref)
+            new = cmap.for_state(x)
+            peak = float(cmap.planned_peaks(x[None])[0])
+            linear: Correction | None = None
+        else:
+            linear = self.law.correct(t_c, x, reference=reference)
+            new = linear.commands(times, scenario.inertia, scenario.kd)
+            peak = float(np.linalg.norm(linear.states[:, MOMENTUM], axis=1).max())
+        msg = "ok"
+        if self.margin is not None and not plan_accepted(
+            peak, h_meas, scenario.h_max, scenario.h_sat, self.margin
+        ):
+            kept = keep.peak()
+            if not plan_rescued(peak, kept, float(scenario.h_sat)):
+                elapsed = time.perf_counter() - started
+                refused = _refused(peak, scenario, kept)
+                return Update(t_c, elapsed, False, refused, linear, peak), None
+            msg = (
+                f"ok, plan above the plan limit flown: planned peak |h| {peak:.6g}; keeping "
+                "the commands is predicted to saturate the CMGs"
+            )
+        return Update(t_c, time.perf_counter() - started, True, msg, linear, peak), new
+
+
+def linear_updater(setup: FlightSetup) -> _LinearUpdater:
+    """A linear law's updates (``noc``, ``mpc``, the thesis laws)."""
+    mode = setup.mode
+    assert mode.law is not None
+    law = Corrector(
+        setup.nominal, setup.scenario, mode.law, q=setup.q, r=setup.r, solver=setup.solver
+    )
+    margin = None if mode.thesis else PLAN_MARGIN[mode.law]
+    return _LinearUpdater(law, setup.scenario, margin, setup.gains)
+
+
+@dataclass(frozen=True)
+class _BoundedUpdater:
+    """``bounded``: the bound-aware convex correction, fed the model-error estimate."""
+
+    law: BoundedCorrector
+    scenario: Scenario
+
+    def update(
+        self,
+        t_c: float,
+        x: FloatArray,
+        times: FloatArray,
+        reference: FloatArray | None,
+        estimate: ModelError | None,
+        keep: KeepPrediction,
+    ) -> tuple[Update, Commands | None]:
+        scenario = self.scenario
+        plan = self.law.correct(t_c, x, reference=reference, error=estimate)
+        corr = plan.correction
+        new = corr.commands(times, scenario.inertia, scenario.kd)
+        msg = "ok"
+        if plan.excess > 1e-6 * float(scenario.h_max):
+            msg = f"ok, plan above h_max (soft bound): planned peak {plan.planned_peak:.6g}"
+        return (
+            Update(t_c, corr.compute_time_s, True, msg, corr, plan.planned_peak, None, estimate),
+            new,
+        )
+
+
+def bounded_updater(setup: FlightSetup) -> _BoundedUpdater:
+    """The bound-aware correction's updates (a configured corrector, or a fresh one)."""
+    law = setup.bounded or BoundedCorrector(setup.nominal, setup.scenario)
+    return _BoundedUpdater(law, setup.scenario)
+
+
+@dataclass(frozen=True)
+class _ReoptUpdater:
+    """``reopt``: the re-optimised plan, else the correction's, else none."""
+
+    law: Reoptimiser
+    scenario: Scenario
+
+    def update(
+        self,
+        t_c: float,
+        x: FloatArray,
+        times: FloatArray,
+        reference: FloatArray | None,
+        estimate: ModelError | None,
+        keep: KeepPrediction,
+    ) -> tuple[Update, Commands | None]:
+        scenario = self.scenario
+        out = self.law.update(t_c, x, reference=reference, estimate=estimate)
+        if isinstance(out.plan, Solution):
+            sol = out.plan
+            new = _commands_from(times, sol.state_at(times), sol.control_at(times), scenario)
+            return Update(t_c, out.compute_time_s, True, "ok", sol, out.planned_peak), new
+        if out.plan is None:
+            msg = (
+                f"re-optimisation failed ({out.reason}) and so did the correction "
+                f"({out.correction_message}); previous commands kept"
+            )
+            return Update(t_c, out.compute_time_s, False, msg, None, None, None, estimate), None
+        corr = out.plan.correction
+        msg = f"re-optimisation not flown ({out.reason}); bound-aware correction flown"
+        return (
+            Update(
+                t_c, out.compute_time_s, True, msg, corr, out.planned_peak, None, estimate, True
+            ),
+            corr.commands(times, scenario.inertia, scenario.kd),
+        )
+
+
+def reopt_updater(setup: FlightSetup) -> _ReoptUpdater:
+    """Re-optimisation's updates; its capped IPOPT instance is built here (set-up)."""
+    law = setup.reoptimiser
+    if law is None:
+        corrector = setup.bounded or BoundedCorrector(setup.nominal, setup.scenario)
+        law = Reoptimiser(setup.scenario, setup.nominal, corrector)
+    law.prepare()  # set-up, not an update: the capped IPOPT instance
+    return _ReoptUpdater(law, setup.scenario)
+
+
+@dataclass(frozen=True)
+class _ScpUpdater:
+    """``scp``: the best verified iterate flies, else the previous commands stay."""
+
+    law: ScpFlight
+    scenario: Scenario
+
+    def update(
+        self,
+        t_c: float,
+        x: FloatArray,
+        times: FloatArray,
+        reference: FloatArray | None,
+        estimate: ModelError | None,
+        keep: KeepPrediction,
+    ) -> tuple[Update, Commands | None]:
+        plan = self.law.update(t_c, x, reference=reference, estimate=estimate)
+        corr = plan.correction
+        if corr is None:
+            return (
+                Update(t_c, plan.compute_time_s, False, plan.message, None, None, None, estimate),
+                None,
+            )
+        update = Update(
+            t_c, plan.compute_time_s, True, plan.message, corr, plan.planned_peak, None,
+            estimate, plan.fallback,
+        )  # fmt: skip
+        return update, corr.commands(times, self.scenario.inertia, self.scenario.kd)
+
+
+def scp_updater(setup: FlightSetup) -> _ScpUpdater:
+    """Sequential convex re-planning's updates; the subproblems' patterns built here."""
+    law = ScpFlight(
+        setup.scp if setup.scp is not None else ScpPlanner(setup.nominal, setup.scenario)
+    )
+    law.planner.prepare(setup.schedule)  # set-up, not an update: the subproblems' patterns
+    return _ScpUpdater(law, setup.scenario)
+
+
+def _refused(peak: float, scenario: Scenario, kept: float | None = None) -> str:
+    keep = "" if kept is None else f" (keeping them predicted to peak at {kept:.6g})"
+    return (
+        f"plan refused: planned peak |h| {peak:.6g} beyond the plan limit above h_max "
+        f"{float(scenario.h_max):.6g}; previous commands kept{keep}"
+    )
+
+
+@dataclass(frozen=True)
+class KeepPrediction:
+    """What keeping the commands in force to ``t_stop`` would fly (the guidance's model)."""
+
+    commands: Commands
+    x: FloatArray
+    t_c: float
+    t_stop: float
+    scenario: Scenario
+    target: Target
+
+    def peak(self) -> float:
+        """Predicted peak ``|h|`` (:func:`zpm.simulate.keep_peak`, as campaigns do)."""
+        s, c = self.scenario, self.commands
+        return float(
+            keep_peak(
+                c, c.quaternions[None], c.rates[None], self.x[None], self.t_c, self.t_stop,
+                s.inertia, s.orbit_rate, s.h_sat, s.kp, s.kd, self.target,
+                torque_max=s.torque_max,
+            )[0]
+        )  # fmt: skip
+
+
+def _commands_from(times: FloatArray, x: FloatArray, u: FloatArray, scenario: Scenario) -> Commands:
+    from zpm.control import feedforward_commands
+
+    return feedforward_commands(
+        times, x[:, QUATERNION], x[:, OMEGA], u[:, 0:3], scenario.inertia, scenario.kd
+    )

@@ -1,0 +1,304 @@
+"""Run settings, each declared once: options objects that validate on construction.
+
+Every field of :class:`ExecutorOptions`, :class:`GuidanceOptions` and
+:class:`StudySettings` is declared with :func:`setting`: its type (the annotation),
+default, unit and one-line doc.  The same declaration gives
+
+* the command line's option (:func:`click_option`: flag, default, ``--help`` text),
+* the settings written to ``study.json`` / ``campaign.json`` (:meth:`Options.to_json`,
+  read back by :meth:`Options.from_json`),
+* the command that re-creates them (:meth:`Options.cli_args`, the study report's
+  "how to reproduce").
+
+An object is checked when it is built (:mod:`zpm.validation`): a bad field raises
+:class:`~zpm.validation.ValidationError` naming it; the layers pass the objects on
+and check nothing again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, TypeVar
+
+from zpm import modes, validation
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, OPEN
+
+_O = TypeVar("_O", bound="Options")
+
+#: Samples per campaign (every mode but re-optimisation): the count of the studies in
+#: docs/corrections.md.
+REFERENCE_SAMPLES = 250
+#: Samples per re-optimisation campaign of the default study: its first 25.  It
+#: flies one capped NLP solve per sample and update, sample by sample, and is the
+#: study's dearest mode: measured 3.1 s of CPU per 12A.1 sample and 5.5 s per 13A.1
+#: sample on the loaded development machine, estimated 1.35 s and 2.7 s on a quiet one
+#: (:mod:`zpm.campaign.budget`).  At 25 the default study is estimated at about 5 min
+#: on 12A.1 and 10 on 13A.1 on 2 cores; at the full count (``None``, ``zpm study
+#: --full``) at about 23 and 47 min.  A study with fewer says so in its report, and its
+#: re-optimisation is then no candidate for the recommended mode.
+DEFAULT_REOPT_SAMPLES: int | None = 25
+
+#: A setting's command-line words from its value (``[]``: nothing to write).
+ToCli = Callable[[str, Any], list[str]]
+
+
+def _plain(flag: str, value: Any) -> list[str]:
+    return [] if value is None else [flag, str(value)]
+
+
+def _joined(flag: str, value: Any) -> list[str]:
+    return [flag, ",".join(str(v) for v in value)]
+
+
+def _interval(flag: str, value: Any) -> list[str]:
+    return [flag, "initial" if value is None else repr(float(value))]
+
+
+def _full_or(flag: str, value: Any) -> list[str]:
+    return ["--full"] if value is None else [flag, str(value)]
+
+
+@dataclass(frozen=True)
+class Declared:
+    """One setting's declaration (the dataclass field's metadata)."""
+
+    doc: str
+    unit: str = ""
+    flag: str | None = None  # its command-line option; None: not on the command line
+    key: str | None = None  # its JSON key (default the field name)
+    to_cli: ToCli = _plain
+    metavar: str | None = None
+    absent: Any = None  # what a record without the key meant
+    absent_given: bool = False  # False: the default
+
+
+def setting(
+    default: Any,
+    doc: str,
+    unit: str = "",
+    flag: str | None = None,
+    key: str | None = None,
+    to_cli: ToCli = _plain,
+    metavar: str | None = None,
+    absent: Any = None,
+    absent_given: bool = False,
+) -> Any:
+    """A declared field: ``default``, a one-line ``doc``, its ``unit``, its CLI ``flag``."""
+    declared = Declared(doc, unit, flag, key, to_cli, metavar, absent, absent_given)
+    return field(default=default, metadata={"zpm": declared})
+
+
+@dataclass(frozen=True)
+class Options:
+    """Base of the options objects: declarations, JSON and command line."""
+
+    error_prefix: ClassVar[str] = ""
+
+    @classmethod
+    def declarations(cls) -> list[tuple[str, Declared, Any]]:
+        """``(field name, declaration, default)`` of every declared field, in order."""
+        return [
+            (f.name, f.metadata["zpm"], f.default)
+            for f in dataclasses.fields(cls)
+            if "zpm" in f.metadata
+        ]
+
+    @classmethod
+    def declaration(cls, name: str) -> Declared:
+        return next(d for n, d, _ in cls.declarations() if n == name)
+
+    def to_json(self) -> dict[str, Any]:
+        """The settings as JSON values, under their declared keys."""
+        out: dict[str, Any] = {}
+        for name, decl, _ in self.declarations():
+            value = getattr(self, name)
+            out[decl.key or name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def from_json(cls: type[_O], data: Mapping[str, Any]) -> _O:
+        """The object whose :meth:`to_json` is ``data`` (keys it lacks: the defaults)."""
+        kwargs: dict[str, Any] = {}
+        for name, decl, default in cls.declarations():
+            key = decl.key or name
+            if key in data:
+                value = data[key]
+                kwargs[name] = tuple(value) if isinstance(default, tuple) else value
+        return cls(**kwargs)
+
+    def cli_args(self) -> list[str]:
+        """Every command-line setting written out (defaults too: the command does not
+        depend on the defaults of the version that runs it)."""
+        return self.cli_args_of(self.to_json())
+
+    @classmethod
+    def cli_args_of(cls, data: Mapping[str, Any]) -> list[str]:
+        """:meth:`cli_args` of settings read from JSON (:meth:`to_json`'s keys; a key
+        ``data`` lacks: its default), written as recorded, without checking them."""
+        words: list[str] = []
+        for name, decl, default in cls.declarations():
+            if decl.flag is not None:
+                missing = decl.absent if decl.absent_given else default
+                words += decl.to_cli(decl.flag, data.get(decl.key or name, missing))
+        return words
+
+
+def _int_or_none(value: object, name: str) -> None:
+    from zpm.campaign.store import check_sample_count
+
+    if value is not None:
+        check_sample_count(value, name)
+
+
+@dataclass(frozen=True)
+class ExecutorOptions(Options):
+    """How a campaign is run; never what it computes (docs/campaigns.md)."""
+
+    executor: str = setting(
+        "local", "local: a process pool; dask: a Dask cluster", flag="--executor"
+    )
+    workers: int | None = setting(
+        None, "worker processes (default: the CPU count)", flag="--workers"
+    )
+    scheduler: str | None = setting(None, "address of a running Dask scheduler", flag="--scheduler")
+    chunk_size: int | None = setting(
+        None, "samples per chunk (default: about two chunks per worker)", flag="--chunk-size"
+    )
+    connect_timeout_s: float = setting(
+        10.0, "how long to wait for the Dask scheduler and its first worker", "s"
+    )
+    progress: bool | None = setting(
+        None, "progress bar on stderr (None: only when stderr is a terminal)"
+    )
+
+    def __post_init__(self) -> None:
+        from zpm.campaign.runner import check_connect_timeout, check_executor
+
+        with _as_validation():
+            check_executor(self.executor, self.workers, self.scheduler, self.chunk_size)
+            check_connect_timeout(self.connect_timeout_s)
+        if self.progress is not None and not isinstance(self.progress, bool):
+            raise validation.ValidationError(
+                f"progress: must be True, False or None, got {self.progress!r}"
+            )
+
+
+@dataclass(frozen=True)
+class GuidanceOptions(Options):
+    """The guidance of a flight or campaign (docs/corrections.md)."""
+
+    mode: str = setting(OPEN, "guidance mode (zpm.modes)", flag="--guidance")
+    update_interval: float | None = setting(
+        DEFAULT_UPDATE_INTERVAL_S,
+        "seconds between guidance updates from t0; None: one update at t0",
+        "s",
+        flag="--update-interval",
+        key="update_interval_s",
+        to_cli=_interval,
+    )
+    q: Any = setting(None, "MPC state weight Q (mpc modes only)")
+    r: Any = setting(None, "MPC control weight R (mpc modes only)")
+    solver: str = setting("fast", "TPBVP solver of the linear laws")
+
+    def __post_init__(self) -> None:
+        try:
+            modes.get(self.mode)
+        except modes.ModeError as err:
+            raise validation.ValidationError(str(err)) from None
+        if self.update_interval is not None:
+            number = validation._number(self.update_interval)
+            if number is None or number <= 0.0:
+                raise validation.ValidationError(
+                    "update_interval: must be a positive number of seconds or t0 only, got "
+                    f"{self.update_interval!r}"
+                )
+        validation.check_weights_apply(self.mode, self.q, self.r)
+        validation.check_solver(self.solver, self.mode)
+
+    def check_for(self, command_interval: float, duration: float) -> float | None:
+        """The update interval against a flight's command grid (the one place it is checked:
+        :func:`zpm.validation.check_update_interval`)."""
+        return validation.check_update_interval(self.update_interval, command_interval, duration)
+
+
+@dataclass(frozen=True)
+class StudySettings(Options):
+    """What a study flies (docs/campaigns.md "Studies"); its guidance and executor apart."""
+
+    samples: int = setting(
+        REFERENCE_SAMPLES,
+        "Samples per campaign (re-optimisation: see --reopt-samples).",
+        flag="--samples",
+    )
+    window_samples: int | None = setting(
+        None, "Samples per window campaign. Default: --samples.", flag="--window-samples"
+    )
+    seed: int = setting(
+        0, "Seed shared by every campaign (each factor draws its own stream).", flag="--seed"
+    )
+    modes: tuple[str, ...] = setting(
+        tuple(GUIDANCE),
+        "Guidance modes to fly, comma-separated, open first: any of {modes}. study.json names "
+        "the recommended one.",
+        flag="--modes",
+        to_cli=_joined,
+    )
+    reopt_samples: int | None = setting(
+        DEFAULT_REOPT_SAMPLES,
+        "Samples per re-optimisation campaign, the first ones of each (one capped NLP solve "
+        "per sample and update, sample by sample: the study's dearest mode).",
+        flag="--reopt-samples",
+        to_cli=_full_or,
+        absent_given=True,  # absent: studies before the cap flew re-optimisation at full count
+    )
+
+    def __post_init__(self) -> None:
+        with _as_validation():
+            _int_or_none(self.samples, "samples")
+            _int_or_none(self.window_samples, "window_samples")
+            _int_or_none(self.reopt_samples, "reopt_samples")
+        validation.check_seed(self.seed)
+        object.__setattr__(self, "modes", validation.check_modes(self.modes))
+
+    def to_json(self) -> dict[str, Any]:
+        out = super().to_json()
+        out["window_samples"] = self.window_samples or self.samples
+        return out
+
+
+@contextlib.contextmanager
+def _as_validation() -> Iterator[None]:
+    """A campaign check's :class:`~zpm.campaign.perturbations.CampaignError` raised as the
+    :class:`~zpm.validation.ValidationError` of the options object (same message)."""
+    from zpm.campaign.perturbations import CampaignError
+
+    try:
+        yield
+    except CampaignError as err:
+        raise validation.ValidationError(str(err)) from None
+
+
+def study_command(scenario: str, settings: Mapping[str, Any]) -> list[str]:
+    """``zpm study SCENARIO ...``: the command that re-creates a study's ``settings``
+    (``study.json``'s: :class:`StudySettings` and the guidance's update interval)."""
+    decl = GuidanceOptions.declaration("update_interval")
+    assert decl.flag is not None and decl.key is not None
+    interval = settings.get(decl.key, DEFAULT_UPDATE_INTERVAL_S)
+    words = ["zpm", "study", scenario, *StudySettings.cli_args_of(settings)]
+    return words + decl.to_cli(decl.flag, interval)
+
+
+__all__ = [
+    "DEFAULT_REOPT_SAMPLES",
+    "REFERENCE_SAMPLES",
+    "Declared",
+    "ExecutorOptions",
+    "GuidanceOptions",
+    "Options",
+    "StudySettings",
+    "setting",
+    "study_command",
+]
