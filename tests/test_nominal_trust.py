@@ -306,8 +306,10 @@ def test_the_library_refuses_another_scenarios_nominal_at_the_entry(
     def never(*_: object, **__: object) -> None:
         raise AssertionError("work started before the nominal was checked")
 
-    monkeypatch.setattr("zpm.simulate.simulate", never)
+    # guidance first: importing it (and zpm.correction.reference) after zpm.simulate is
+    # patched would leave `never` in reference for every later test of the process
     monkeypatch.setattr("zpm.correction.guidance.simulate", never)
+    monkeypatch.setattr("zpm.simulate.simulate", never)
     other = "solves scenario 'iss-12a1-yaw90', not 'iss-13a1-recovery'"
     _refused_quickly(lambda: api.fly(iss13, nominal12_s), NominalError, other)
     _refused_quickly(lambda: api.fly_guided(iss13, nominal12_s), NominalError, other)
