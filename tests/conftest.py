@@ -16,6 +16,7 @@ from helpers import STUDY12_MODES, STUDY12_SAMPLES
 
 from zpm import scenario
 from zpm.nominal import Solution, solve
+from zpm.options import ExecutorOptions, StudySettings
 from zpm.study import StudyResult, run_study
 
 
@@ -87,7 +88,7 @@ def study12(
     request: pytest.FixtureRequest,
     tmp_path_factory: pytest.TempPathFactory,
 ) -> StudyResult:
-    """``run_study(iss12, samples=STUDY12_SAMPLES, modes=STUDY12_MODES)`` with the session's
+    """``run_study(iss12, StudySettings(STUDY12_SAMPLES, modes=STUDY12_MODES))`` with the session's
     slack nominal: run once per pytest run, whichever worker asks first.
 
     The worker that ran it gets :func:`run_study`'s own result; the others read the
@@ -103,7 +104,8 @@ def study12(
             shutil.rmtree(out, ignore_errors=True)  # what a worker that failed left
             nominal: Solution = request.getfixturevalue("nominal12_s")
             result = run_study(
-                iss12, out, samples=STUDY12_SAMPLES, modes=STUDY12_MODES, progress=False,
+                iss12, out, StudySettings(STUDY12_SAMPLES, modes=STUDY12_MODES),
+                executor=ExecutorOptions(progress=False),
                 nominal=nominal,
             )  # fmt: skip
             np.savez(

@@ -17,11 +17,15 @@ from helpers import ISS12, STUDY12_MODES, STUDY12_SAMPLES, assert_only_error, zp
 
 from zpm import scenario
 from zpm.nominal import Solution
+from zpm.options import ExecutorOptions, StudySettings
 from zpm.study import StudyResult, run_study, study_plan, summary_table
 
 #: The README's ``zpm study iss-12a1-yaw90`` with a few samples (tests/test_docs.py
 #: counts it as run here): 4 per campaign, 1 for the re-optimisation (~2 s a sample).
 README_STUDY = ("--samples", "4", "--window-samples", "4", "--reopt-samples", "1")
+
+QUIET = ExecutorOptions(progress=False)
+TEN_OPEN = StudySettings(10, modes=("open",))
 
 
 def test_plan_covers_factors_modes_and_model_errors(iss12: scenario.Scenario) -> None:
@@ -60,12 +64,10 @@ def test_study_resumes_without_recomputing(
 ) -> None:
     out = tmp_path / "study"
     shutil.copytree(study12.out_dir, out)  # the session's study stays as it is
+    settings = StudySettings(STUDY12_SAMPLES, modes=STUDY12_MODES)
 
     def study(resume: bool = False) -> StudyResult:
-        return run_study(
-            iss12, out, samples=STUDY12_SAMPLES, modes=STUDY12_MODES, progress=False,
-            nominal=nominal12_s, resume=resume,
-        )  # fmt: skip
+        return run_study(iss12, out, settings, executor=QUIET, nominal=nominal12_s, resume=resume)
 
     with pytest.raises(Exception, match="resume"):
         study()
