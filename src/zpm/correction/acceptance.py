@@ -34,6 +34,25 @@ from zpm.types import FloatArray
 PLAN_MARGIN = {"noc": 0.1, "mpc": 0.5}
 
 
+def below_capacity(planned_peak: ArrayLike, h_sat: float) -> NDArray[np.bool_]:
+    """Whether plans may fly at all: their own planned peak ``|h|`` stays below ``h_sat``.
+
+    The rule of every mode (docs/method.md §7.4): a plan that itself asks for the CMGs'
+    whole capacity is refused, whatever the law, the rescue or the bound it was planned
+    with, and the commands in force stay.  ``NaN`` (nothing planned) passes.
+    """
+    peak = np.asarray(planned_peak, dtype=float)
+    return np.asarray(~(peak >= float(h_sat)), dtype=bool)
+
+
+def capacity_refusal(planned_peak: float, h_sat: float) -> str:
+    """The message of a plan :func:`below_capacity` refuses."""
+    return (
+        f"plan refused: planned peak |h| {planned_peak:.6g} reaches h_sat = {h_sat:g} "
+        "(no plan above capacity is flown); previous commands kept"
+    )
+
+
 def plan_accepted(
     planned_peak: ArrayLike,
     measured_momentum: ArrayLike,

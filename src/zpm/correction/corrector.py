@@ -502,8 +502,10 @@ class CommandGain:
         q = self.q_nominal[None] + inc[:, : 4 * m].reshape(s, m, 4)
         q /= np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)[..., None]
         w = self.w_nominal[None] + inc[:, 4 * m :].reshape(s, m, 3)
-        if self.plan_margin is None:
-            return q, w
+        if self.plan_margin is None:  # the thesis laws: no plan check but capacity
+            if self.h_nodes is None or self.h_gain is None:
+                return q, w
+            return BatchCommands(q, w, None, self.planned_peaks(states))
         h_meas = np.sqrt(np.einsum("sj,sj->s", states[:, MOMENTUM], states[:, MOMENTUM]))
         peaks = self.planned_peaks(states)
         accepted = plan_accepted(peaks, h_meas, self.h_max, self.h_sat, self.plan_margin)

@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike
 
 from zpm import modes
 from zpm.control import Commands, command_times, nominal_commands
+from zpm.correction.acceptance import below_capacity, capacity_refusal
 from zpm.correction.bounded import BoundedCorrector
 from zpm.correction.estimate import DEFAULT_WINDOW_S, ModelError, estimate_flight
 from zpm.correction.laws import CorrectionError
@@ -299,10 +300,18 @@ def _update(
     started = time.perf_counter()
     times = np.concatenate([[t_c], grid[grid > t_c + 1e-9]])
     try:
-        return law.update(t_c, x, times, reference, estimate, keep)
+        update, commands = law.update(t_c, x, times, reference, estimate, keep)
     except (CorrectionError, ConvergenceError, ValueError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         return Update(t_c, time.perf_counter() - started, False, msg, None), None
+    h_sat = float(keep.scenario.h_sat)
+    if commands is not None and update.planned_peak is not None:
+        if not below_capacity(update.planned_peak, h_sat):
+            refused = dataclasses.replace(
+                update, ok=False, message=capacity_refusal(update.planned_peak, h_sat)
+            )
+            return refused, None
+    return update, commands
 
 
 def _join(pieces: list[SimulationResult], target: Target, interval: float) -> SimulationResult:

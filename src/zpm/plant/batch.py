@@ -7,6 +7,7 @@ what campaigns and the oracle fly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -87,6 +88,22 @@ class BatchCommands:
     #: these commands with the samples whose plans fly after all accepted
     #: (:func:`zpm.correction.acceptance.rescue_refused`); None: refused stays refused
     rescue: Rescue | None = None
+
+
+def _below_capacity(out: BatchCommands, h_sat: float) -> BatchCommands:
+    """``out`` with every plan whose own peak reaches ``h_sat`` refused (docs/method.md §7.4).
+
+    The rule of every mode, after the guidance's own checks and rescue: no plan above
+    the CMGs' capacity flies (:func:`zpm.correction.acceptance.below_capacity` is the
+    single flight's).  A refused sample keeps its commands and is counted.
+    """
+    if out.planned_peak is None:
+        return out
+    over = np.asarray(out.planned_peak, dtype=float) >= float(h_sat)
+    if not over.any():
+        return out
+    base = np.ones(over.shape, dtype=bool) if out.accepted is None else out.accepted
+    return dataclasses.replace(out, accepted=base & ~over, rescue=None)
 
 
 class Rescue(Protocol):
@@ -376,6 +393,7 @@ def simulate_batch(
                         target, max_step, torque_max,
                     )  # fmt: skip
                     out = out.rescue(out, kept)
+            out = _below_capacity(out, h_sat)
             if out.accepted is None:
                 per_q[:, k_cmd:] = out.quaternions
                 per_w[:, k_cmd:] = out.rates
