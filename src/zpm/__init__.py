@@ -72,6 +72,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "OutputLockedError": ("zpm.locking", "OutputLockedError"),
     "WriteError": ("zpm.outputs", "WriteError"),
     "SensorError": ("zpm.sensors", "SensorError"),
+    "ModeError": ("zpm.modes", "ModeError"),
 }
 
 __all__ = [
@@ -109,6 +110,7 @@ __all__ = [
     "OutputLockedError",
     "WriteError",
     "SensorError",
+    "ModeError",
 ]
 
 if TYPE_CHECKING:
@@ -120,6 +122,7 @@ if TYPE_CHECKING:
     from zpm.dynamics import PlantModel
     from zpm.errors import ZpmError
     from zpm.locking import OutputLockedError
+    from zpm.modes import ModeError
     from zpm.nominal.problem import solve
     from zpm.nominal.solution import NominalError, Solution
     from zpm.nominal.transcription import ConvergenceError
