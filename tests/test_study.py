@@ -16,6 +16,7 @@ import pytest
 from helpers import ISS12, STUDY12_MODES, STUDY12_SAMPLES, assert_only_error, zpm, zpm_here
 
 from zpm import scenario
+from zpm.modes import RECOMMENDED
 from zpm.nominal import Solution
 from zpm.options import ExecutorOptions, StudySettings
 from zpm.study import StudyResult, run_study, study_plan, summary_table
@@ -100,9 +101,11 @@ def test_the_study_command_flies_every_mode_and_names_the_recommended_one(
         and s["failures"] > by_key[k.replace(rec["mode"], "open")]["failures"]
     ]  # fmt: skip
     assert rec["never_worse_than_open_loop"] == (not worse)
+    assert rec["declared"] == RECOMMENDED and rec["agrees"] == (rec["mode"] == RECOMMENDED)
     html = (out / "report.html").read_text()
     assert html.startswith("<!DOCTYPE html>")
     assert "Recommended guidance mode" in html and "Re-optimisation campaigns fly 1" in html
+    assert "zpm.modes.RECOMMENDED</code>); this study " in html
     assert "--modes open,noc,mpc,bounded,reopt,scp,noc-thesis,mpc-thesis --reopt-samples 1" in html
     # a second run into the same directory is refused (a rule of the library: in-process)
     again = zpm_here("study", ISS12, "--samples", "4", "--out", out, cwd=tmp_path)

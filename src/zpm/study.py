@@ -149,7 +149,7 @@ class StudyResult:
             "nominal": self.nominal,
             "campaigns": self.campaigns,
             "summary": summary_table(self.campaigns),
-            "recommended_mode": recommended_mode(self.campaigns),
+            "recommended_mode": _with_declared(recommended_mode(self.campaigns)),
             "settings": self.settings,
             "software": self.software,
             "wall_time_s": self.wall_time_s,
@@ -227,6 +227,18 @@ def recommended_mode(campaigns: dict[str, dict[str, Any]]) -> dict[str, Any] | N
                 "worse_than_open_loop_in": sorted(worse),
             }
     return choice
+
+
+def _with_declared(choice: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The study's own choice, with the declared :data:`zpm.modes.RECOMMENDED` and
+    whether the two agree (``None`` when the study flew too few modes to choose)."""
+    if choice is None:
+        return None
+    return {
+        **choice,
+        "declared": registry.RECOMMENDED,
+        "agrees": choice["mode"] == registry.RECOMMENDED,
+    }
 
 
 def software_versions() -> dict[str, str]:

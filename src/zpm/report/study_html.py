@@ -422,6 +422,13 @@ def _recommended_html(study: Mapping[str, Any]) -> str:
             "(whose draws go past every tolerance on purpose), then the largest window "
             "area.</p>"
         )
+        declared = rec.get("declared")
+        if declared:
+            verdict = "agrees" if rec.get("agrees") else "does not agree"
+            parts.append(
+                f'<p id="declared">zpm recommends <strong>{_e(_mode_label(str(declared)))}'
+                f"</strong> (<code>zpm.modes.RECOMMENDED</code>); this study {verdict}.</p>"
+            )
     settings = study.get("settings", {})
     n_reopt = settings.get("reopt_samples")
     fewer = n_reopt is not None and int(n_reopt) < int(settings.get("samples", n_reopt + 1))
