@@ -8,6 +8,9 @@ made independently from the same arrays.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -100,3 +103,36 @@ def test_bad_arguments(iss12: Scenario, nominal12_z: Solution) -> None:
         campaign_oracle.ask(iss12, nominal12_z, ctx, [0], workers=0)
     with pytest.raises(ValueError, match="^failed_by_mode:"):
         campaign_oracle.oracle_summary({}, _verdicts([], []))
+
+
+def test_study_oracle_entries(iss12: Scenario, nominal12_s: Solution, tmp_path: Path) -> None:
+    """``run_study(..., StudySettings(oracle=True))``: one entry per campaign group, keyed as
+    the campaigns, each consistent with the study's own failure counts; the report shows
+    them and the reproduce command keeps --oracle."""
+    from zpm.options import ExecutorOptions, StudySettings
+    from zpm.report.study_html import render_study_report
+    from zpm.study import run_study
+
+    settings = StudySettings(4, modes=("open", "bounded"), oracle=True)
+    res = run_study(
+        iss12, tmp_path / "s", settings, executor=ExecutorOptions(workers=1, progress=False),
+        nominal=nominal12_s,
+    )  # fmt: skip
+    data = json.loads((tmp_path / "s" / "study.json").read_text())
+    groups = {k.rsplit("-", 1)[0] for k in data["campaigns"]}
+    assert set(data["oracle"]) == groups
+    for group, entry in data["oracle"].items():
+        fails = {m: data["campaigns"][f"{group}-{m}"]["failures"] for m in ("open", "bounded")}
+        flags = [np.asarray(res.columns[f"{group}-{m}"]["saturated"]) > 0 for m in fails]
+        every = int(np.sum(np.logical_and(*flags)))
+        assert entry["samples"] == 4 and entry["asked_for"] == "every mode"  # scp not flown
+        assert entry["asked"] == every  # the samples both modes fail
+        assert entry["unrecoverable"] <= min(fails.values())
+        assert entry["unrecoverable"] == entry["proved"] + entry["undecided"]
+        assert entry["misses"] == 0  # only samples every mode fails were asked
+        assert len(entry["verdicts"]) == every
+        assert ("window" in entry) == (group == "window")
+    assert data["settings"]["oracle"] is True
+    page = render_study_report(data, res.columns)
+    assert 'id="oracle"' in page and "unrecoverable" in page
+    assert "--oracle" in page  # the reproduce command

@@ -57,6 +57,10 @@ def _interval(flag: str, value: Any) -> list[str]:
     return [flag, "initial" if value is None else repr(float(value))]
 
 
+def _flag(flag: str, value: Any) -> list[str]:
+    return [flag] if value else []
+
+
 def _full_or(flag: str, value: Any) -> list[str]:
     return ["--full"] if value is None else [flag, str(value)]
 
@@ -254,6 +258,14 @@ class StudySettings(Options):
         to_cli=_full_or,
         absent_given=True,  # absent: studies before the cap flew re-optimisation at full count
     )
+    oracle: bool = setting(
+        False,
+        "Also ask the recoverability oracle (docs/method.md §11) about every sample the "
+        "recommended mode fails: study.json gains 'oracle', the report the unrecoverable "
+        "counts.",
+        flag="--oracle",
+        to_cli=_flag,
+    )
 
     def __post_init__(self) -> None:
         with _as_validation():
@@ -262,6 +274,8 @@ class StudySettings(Options):
             _int_or_none(self.reopt_samples, "reopt_samples")
         validation.check_seed(self.seed)
         object.__setattr__(self, "modes", validation.check_modes(self.modes))
+        if not isinstance(self.oracle, bool):
+            raise validation.ValidationError(f"oracle: must be True or False, got {self.oracle!r}")
 
     def to_json(self) -> dict[str, Any]:
         out = super().to_json()

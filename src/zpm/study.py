@@ -142,8 +142,11 @@ class StudyResult:
     software: dict[str, str] = field(default_factory=dict)
     wall_time_s: float = 0.0
     columns: dict[str, dict[str, Any]] = field(default_factory=dict, repr=False)
+    #: per campaign group, the oracle's counts (``--oracle``; zpm.campaign.oracle)
+    oracle: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
+        extra = {} if self.oracle is None else {"oracle": self.oracle}
         return {
             "scenario": self.scenario,
             "nominal": self.nominal,
@@ -153,6 +156,7 @@ class StudyResult:
             "settings": self.settings,
             "software": self.software,
             "wall_time_s": self.wall_time_s,
+            **extra,
         }
 
 
@@ -437,6 +441,15 @@ def _run_study(scenario: Scenario, out: Path, run: _Run, nominal: Solution | Non
         summary["label"] = spec.label
         result.campaigns[spec.key] = summary
         result.columns[spec.key] = res.columns
+    if st.oracle:  # docs/method.md §11: which failed samples could still be saved
+        from zpm.campaign.oracle import study_oracle
+
+        oracle_started = time.perf_counter()
+        result.oracle = study_oracle(
+            scenario, nom, plan, result.columns, st.seed, registry.RECOMMENDED,
+            workers=ex.workers or os.cpu_count() or 1,
+        )  # fmt: skip
+        result.settings["oracle_wall_time_s"] = time.perf_counter() - oracle_started
     result.wall_time_s = time.perf_counter() - started
     text = json.dumps(result.to_json(), indent=1, default=_jsonable)
     atomic_write(out / STUDY_JSON, lambda f: f.write(text), text=True)

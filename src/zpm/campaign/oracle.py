@@ -18,7 +18,7 @@ Only the samples a flight failed need the question: a flown sample is recoverabl
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -160,7 +160,7 @@ def recoverable_column(flown: ArrayLike, verdicts: OracleVerdicts) -> FloatArray
 
 
 def oracle_summary(
-    failed_by_mode: dict[str, ArrayLike],
+    failed_by_mode: Mapping[str, ArrayLike],
     verdicts: OracleVerdicts,
     window_axes: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> dict[str, Any]:
@@ -207,9 +207,74 @@ def oracle_summary(
 
 
 def failed_samples(
-    failed_by_mode: dict[str, ArrayLike], modes: Sequence[str] | None = None
+    failed_by_mode: Mapping[str, ArrayLike], modes: Sequence[str] | None = None
 ) -> NDArray[np.int64]:
     """Indices of the samples every mode of ``modes`` (default: all) fails."""
     names = list(failed_by_mode) if modes is None else list(modes)
     rows = [np.asarray(failed_by_mode[m], dtype=bool).reshape(-1) for m in names]
     return np.flatnonzero(np.logical_and.reduce(rows)).astype(np.int64)
+
+
+def study_oracle(
+    scenario: Scenario,
+    nominal: Solution,
+    plan: Sequence[Any],
+    columns: dict[str, dict[str, Any]],
+    seed: int,
+    recommended: str | None,
+    *,
+    workers: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The oracle's entry of every campaign group of a study (``study.json`` ``oracle``).
+
+    ``plan`` are the study's :class:`~zpm.study.CampaignSpec` (key ``<group>-<mode>``),
+    ``columns`` each campaign's per-sample table.  Per group (``attitude``, …,
+    ``inertia05``, ``inertia10``, ``bias``), the modes flown at the group's full sample
+    count decide which samples fail; the oracle is asked about the samples the
+    ``recommended`` mode fails (every mode's failures when it was not flown), which
+    holds every sample all modes fail, so :func:`oracle_summary` can count both the
+    unrecoverable samples and the oracle's misses.  The window group also gets the
+    oracle's window.
+    """
+    from zpm.campaign.runner import build_context
+    from zpm.modes import OPEN
+
+    groups: dict[str, list[Any]] = {}
+    for spec in plan:
+        groups.setdefault(spec.key[: -len(spec.guidance) - 1], []).append(spec)
+    out: dict[str, Any] = {}
+    for group, specs in groups.items():
+        tables = {s.guidance: columns[s.key] for s in specs if s.key in columns}
+        n = max(len(t["index"]) for t in tables.values())
+        failed: dict[str, NDArray[np.bool_]] = {}
+        for mode, table in tables.items():
+            if len(table["index"]) != n:
+                continue  # flown on fewer samples (re-optimisation): not every sample's verdict
+            flags = np.zeros(n, dtype=bool)
+            flags[np.asarray(table["index"], dtype=np.int64)] = np.asarray(table["saturated"]) > 0
+            failed[mode] = flags
+        asking = recommended if recommended in failed else None
+        indices = (
+            failed[asking] if asking is not None else np.logical_and.reduce(list(failed.values()))
+        )
+        spec = specs[0]
+        ctx = build_context(scenario, nominal, spec.factor, seed, ranges=spec.ranges, guidance=OPEN)
+        todo = np.flatnonzero(indices)
+        if progress is not None:
+            progress(f"oracle {group}: {todo.size} of {n} samples to decide")
+        verdicts = ask(scenario, nominal, ctx, todo, workers=workers)
+        axes = None
+        if spec.factor == "window":
+            table = tables[next(iter(failed))]
+            order = np.argsort(np.asarray(table["index"], dtype=np.int64))
+            axes = (
+                np.asarray(table["attitude_deg"])[order],
+                np.asarray(table["rate_mdeg_s"])[order],
+            )
+        entry = oracle_summary(failed, verdicts, axes)
+        entry["asked_for"] = asking or "every mode"
+        entry["modes"] = sorted(failed)
+        entry["verdicts"] = verdicts.to_json()
+        out[group] = entry
+    return out

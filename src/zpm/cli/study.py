@@ -51,6 +51,7 @@ if TYPE_CHECKING:
 @workers_option("Worker processes.")
 @declared_option(StudySettings, "modes", metavar="M,M,...")
 @declared_option(StudySettings, "reopt_samples", click.IntRange(min=1))
+@declared_option(StudySettings, "oracle", is_flag=True)
 @nominal_option(
     "Fly the formulation-slack nominal in DIR/nominal.json (or this .json file) written by "
     "'zpm solve SCENARIO --formulation slack', verified on load; every mode, open loop "
@@ -79,6 +80,7 @@ def study_cmd(
     workers: int | None,
     modes: str,
     reopt_samples: int | None,
+    oracle: bool,
     nominal_path: Path | None,
     full: bool,
     resume: bool,
@@ -144,7 +146,7 @@ def study_cmd(
     check_intervals(s, None, update_interval, guided=True)
     with input_errors(CampaignError, ValidationError):
         # every argument of the library's study, as zpm.study.run_study checks them
-        settings = StudySettings(samples, window_samples, seed, mode_list, reopt)
+        settings = StudySettings(samples, window_samples, seed, mode_list, reopt, oracle)
         guidance = GuidanceOptions(update_interval=update_interval)
         run = ExecutorOptions(executor, workers)
         check_study_arguments(s, settings, guidance, run, sol)

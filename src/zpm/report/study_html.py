@@ -42,6 +42,7 @@ from zpm.files import atomic_write_text
 from zpm.modes import OPEN, REGISTRY
 from zpm.options import StudySettings, study_command
 from zpm.report import study_figures as sf
+from zpm.report.oracle_html import oracle_html
 
 __all__ = [
     "REPORT_NAME",
@@ -712,6 +713,7 @@ Window: the largest-area box [0, a] × [0, r] of attitude-error magnitude × rat
 magnitude with no failure inside.</p>
 {_summary_table(study)}
 {_recommended_html(study)}
+{oracle_html(study, _mode_label)}
 
 <h3>Every campaign</h3>
 {_campaign_table(study)}
