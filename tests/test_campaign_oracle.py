@@ -136,3 +136,37 @@ def test_study_oracle_entries(iss12: Scenario, nominal12_s: Solution, tmp_path: 
     page = render_study_report(data, res.columns)
     assert 'id="oracle"' in page and "unrecoverable" in page
     assert "--oracle" in page  # the reproduce command
+
+
+def test_campaign_command_oracle(tmp_path: Path) -> None:
+    """``zpm campaign ... --oracle``: oracle.csv has a 'recoverable' value for every sample
+    (1 where the flight did not fail), campaign.json the unrecoverable count, and a
+    start past saturation is proved unrecoverable."""
+    import csv
+
+    from helpers import ISS12, zpm_here
+
+    s12 = zpm.load_scenario(ISS12)
+    out = tmp_path / "c"
+    proc = zpm_here(
+        "campaign", ISS12, "--factor", "momentum", "--range", "momentum=12000", "--samples",
+        "6", "--workers", "1", "--oracle", "--out", out, cwd=tmp_path, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "campaign.json").read_text())
+    rows = list(csv.DictReader((out / "oracle.csv").open()))
+    samples = list(csv.DictReader((out / "samples.csv").open()))
+    assert [int(r["index"]) for r in rows] == list(range(6))
+    for row, flown in zip(rows, samples, strict=True):
+        if flown["saturated"] == "0":
+            assert row["recoverable"] == "1" and row["reason"] == ""
+        else:
+            assert row["recoverable"] in ("1", "0", "nan") and row["reason"]
+        d_h = [float(flown[f"d_momentum_{a}"]) for a in "xyz"]
+        h0 = float(np.linalg.norm(np.asarray(s12.initial.momentum) + d_h))
+        if h0 >= s12.h_sat:  # saturated at t0: a proof, with no solve
+            assert row["recoverable"] == "0" and row["solves"] == "0", row
+    not_found = sum(r["recoverable"] != "1" for r in rows)
+    assert data["unrecoverable"] == not_found == data["oracle"]["unrecoverable"]
+    assert data["unrecoverable"] <= data["failures"]
+    assert "Oracle (docs/method.md §11)" in proc.stdout

@@ -13,6 +13,9 @@ The numerical stack is imported inside the steps, so that importing this module 
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -208,8 +211,13 @@ def run_one_campaign(
     update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
     progress: Progress = _quiet,
     step: str = "",
+    oracle: bool = False,
 ) -> tuple[CampaignResult, CampaignFiles]:
     """Build the context, run the campaign into ``out_dir``, write its figure and JSON.
+
+    With ``oracle`` every failed sample is then put to the recoverability oracle
+    (:func:`zpm.campaign.oracle.campaign_oracle`: ``oracle.csv``, and ``unrecoverable``
+    in ``campaign.json``).
 
     With ``replace`` the previous campaign outputs of ``out_dir`` are moved aside and
     deleted only once the new store is written (:func:`zpm.campaign.store.replacing`).
@@ -271,6 +279,19 @@ def run_one_campaign(
         f"chunks: {result.chunks_computed} computed, {result.chunks_reused} reused; "
         f"{result.wall_time_s:.2f} s"
     )
+    if oracle:
+        from zpm.campaign.oracle import campaign_oracle
+
+        failed = int((result.columns["saturated"] > 0).sum())
+        progress(f"  oracle: {failed:,} failed samples to decide (docs/method.md §11)")
+        found = campaign_oracle(
+            out_dir, s, sol, ctx, result.columns, workers=workers or os.cpu_count() or 1
+        )
+        files = dataclasses.replace(files, summary=json.loads(files.json.read_text()))
+        progress(
+            f"  oracle: {found['unrecoverable']:,} unrecoverable ({found['proved']} proved, "
+            f"{found['undecided']} undecided); {found['total_wall_time_s']:.1f} s"
+        )
     return result, files
 
 

@@ -18,6 +18,7 @@ Only the samples a flight failed need the question: a flown sample is recoverabl
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -278,3 +279,60 @@ def study_oracle(
         entry["verdicts"] = verdicts.to_json()
         out[group] = entry
     return out
+
+
+#: The oracle's per-sample file of a campaign run with ``--oracle``, beside samples.csv.
+ORACLE_CSV = "oracle.csv"
+
+
+def campaign_oracle(
+    out_dir: str | os.PathLike[str],
+    scenario: Scenario,
+    nominal: Solution,
+    ctx: CampaignContext,
+    columns: Mapping[str, Any],
+    *,
+    workers: int = 1,
+) -> dict[str, Any]:
+    """Ask the oracle about every failed sample of a finished campaign, and write it down.
+
+    ``out_dir/oracle.csv`` gets one row per sample: ``index``, ``recoverable`` (1, 0 or
+    nan, see the module docstring), and for the samples asked the oracle's ``solves``,
+    ``wall_time_s`` and ``reason``.  ``campaign.json`` gains ``unrecoverable`` (failed
+    samples the oracle found no plan for) and ``oracle`` (:func:`oracle_summary`'s
+    counts).  Returns that summary.
+    """
+    import json
+    from pathlib import Path
+
+    from zpm.files import atomic_write_text
+
+    out = Path(out_dir)
+    index = np.asarray(columns["index"], dtype=np.int64)
+    n = int(index.size)
+    failed = np.zeros(n, dtype=bool)
+    failed[index] = np.asarray(columns["saturated"]) > 0
+    verdicts = ask(scenario, nominal, ctx, np.flatnonzero(failed), workers=workers)
+    col = recoverable_column(~failed, verdicts)
+    asked = {int(i): k for k, i in enumerate(verdicts.index)}
+    lines = ["index,recoverable,solves,wall_time_s,reason"]
+    for i in range(n):
+        value = "nan" if np.isnan(col[i]) else str(int(col[i]))
+        if i in asked:
+            k = asked[i]
+            reason = verdicts.reasons[k].replace('"', "'")
+            lines.append(
+                f'{i},{value},{int(verdicts.solves[k])},{float(verdicts.wall_time_s[k])!r},"{reason}"'
+            )
+        else:
+            lines.append(f"{i},{value},,,")
+    atomic_write_text(out / ORACLE_CSV, "\n".join(lines) + "\n")
+    summary = oracle_summary({ctx.guidance: failed}, verdicts)
+    summary.pop("miss_indices")
+    summary.pop("misses")  # one mode: every sample asked is one it fails
+    path = out / "campaign.json"
+    data = json.loads(path.read_text())
+    data["unrecoverable"] = summary["unrecoverable"]
+    data["oracle"] = {**summary, "file": ORACLE_CSV}
+    atomic_write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+    return summary

@@ -175,6 +175,13 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     default=None,
     help="Progress bar on stderr. Default: only when stderr is a terminal.",
 )
+@click.option(
+    "--oracle",
+    is_flag=True,
+    help="Then ask the recoverability oracle (docs/method.md §11) about every failed "
+    "sample: DIR/oracle.csv (column 'recoverable' per sample) and 'unrecoverable' in "
+    "campaign.json.",
+)
 def campaign_cmd(
     scenario_ref: str,
     factor: str,
@@ -197,6 +204,7 @@ def campaign_cmd(
     resume: bool,
     force: bool,
     bar: bool | None,
+    oracle: bool,
 ) -> None:
     """Monte Carlo robustness campaign of SCENARIO's nominal (method.md §8), open loop or guided.
 
@@ -276,6 +284,7 @@ def campaign_cmd(
             connect_timeout_s=connect_timeout_s,
             guidance=guidance,
             update_interval=update_interval,
+            oracle=oracle,
         )
     click.echo(describe_campaign(files.summary))
     click.echo(f"Campaign: {files.json}")

@@ -330,6 +330,14 @@ def describe_campaign(summary: Mapping[str, Any]) -> str:
         f"Wall time {float(summary['wall_time_s']):.2f} s ({computed} chunk"
         f"{'' if computed == 1 else 's'} computed, {reused} reused from the store)."
     )
+    oracle = summary.get("oracle")
+    if isinstance(oracle, Mapping):
+        out.append(
+            f"Oracle (docs/method.md §11): {int(oracle['unrecoverable'])} of the "
+            f"{int(summary['failures'])} failed samples unrecoverable "
+            f"({int(oracle['proved'])} proved, {int(oracle['undecided'])} undecided), "
+            f"the others could have been flown ({oracle.get('file', 'oracle.csv')})."
+        )
     return " ".join(out)
 
 
@@ -355,6 +363,7 @@ def campaign_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
         out / CAMPAIGN_JSON,
         out / CAMPAIGN_SAMPLES,
         out / CAMPAIGN_STORE,
+        out / "oracle.csv",  # zpm.campaign.oracle.ORACLE_CSV (--oracle)
         *(out / name for name in figures.CAMPAIGN_FIGURES.values()),
     ]
 
