@@ -15,6 +15,7 @@ from zpm.campaign.budget import (
     check_study_budget,
     guidance_updates,
 )
+from zpm.campaign.checks import MAX_CONNECT_TIMEOUT_S, check_connect_timeout
 from zpm.campaign.perturbations import CampaignError
 from zpm.campaign.replacement import (
     REPLACED_PREFIX,
@@ -22,11 +23,7 @@ from zpm.campaign.replacement import (
     recover_replaced,
     replacing,
 )
-from zpm.campaign.runner import (
-    MAX_CONNECT_TIMEOUT_S,
-    check_connect_timeout,
-    check_executor_options,
-)
+from zpm.campaign.runner import check_executor_options
 from zpm.campaign.store import MAX_SAMPLES, check_sample_count, is_store_entry
 
 

@@ -179,7 +179,7 @@ class ExecutorOptions(Options):
     )
 
     def __post_init__(self) -> None:
-        from zpm.campaign.runner import check_connect_timeout, check_executor
+        from zpm.campaign.checks import check_connect_timeout, check_executor
 
         with _as_validation():
             check_executor(self.executor, self.workers, self.scheduler, self.chunk_size)

@@ -47,6 +47,10 @@ import numpy as np
 
 from zpm import control, errors, modes, validation
 from zpm.campaign import analysis
+from zpm.campaign.checks import (
+    check_connect_timeout,
+    check_executor,
+)
 from zpm.campaign.evaluate import COLUMNS, MAGNITUDE, CampaignContext, evaluate
 from zpm.campaign.executors import (
     DEFAULT_DASK_WORKERS,
@@ -74,7 +78,6 @@ if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
 
-EXECUTORS = ("local", "dask")
 #: Default chunking: about this many chunks per worker (load balance, resume
 #: granularity, progress), but never fewer than MIN_CHUNK nor more than
 #: MAX_CHUNK samples per chunk.  A chunk costs a fixed ~0.3 s (the RK4 steps
@@ -89,8 +92,6 @@ MAX_CHUNK = 5000
 CSV_BLOCK = 1000
 #: How long to wait for a Dask scheduler (and for its first worker), s.
 SCHEDULER_TIMEOUT_S = 10.0
-#: Longest accepted wait for a scheduler, s (an hour; a longer one is a typo, not a wait).
-MAX_CONNECT_TIMEOUT_S = 3600.0
 
 STORE_DIR = "store"
 SUMMARY_NAME = "campaign.json"
@@ -230,16 +231,6 @@ def build_context(
 # argument checks and chunking
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
-
-
-def _is_real(value: object) -> bool:
-    return (_is_int(value) or isinstance(value, float | np.floating)) and math.isfinite(
-        float(value)  # type: ignore[arg-type]
-    )
-
-
 def _check_arguments(
     ctx: object,
     samples: object,
@@ -266,48 +257,6 @@ def check_executor_options(
     how the campaign is run (executor, workers, scheduler, chunk size); CampaignError."""
     check_sample_count(samples)
     check_executor(executor, workers, scheduler, chunk_size)
-
-
-def check_executor(
-    executor: object = "local",
-    workers: object = None,
-    scheduler: object = None,
-    chunk_size: object = None,
-) -> None:
-    """How a campaign is run (executor, workers, scheduler, chunk size); CampaignError."""
-    if executor not in EXECUTORS:
-        raise CampaignError(
-            f"executor: unknown executor {executor!r}; use one of {', '.join(EXECUTORS)}"
-        )
-    if workers is not None and (not _is_int(workers) or int(workers) < 1):  # type: ignore[call-overload]
-        raise CampaignError(f"workers: must be an integer >= 1, got {workers!r}")
-    if chunk_size is not None and (not _is_int(chunk_size) or int(chunk_size) < 1):  # type: ignore[call-overload]
-        raise CampaignError(f"chunk_size: must be an integer >= 1, got {chunk_size!r}")
-    if scheduler is not None:
-        if executor != "dask":
-            raise CampaignError(
-                "scheduler: only the dask executor uses a scheduler",
-                reason=errors.SCHEDULER_NEEDS_DASK,
-            )
-        if not isinstance(scheduler, str) or not scheduler.strip():
-            raise CampaignError(
-                f"scheduler: give an address such as tcp://HOST:8786, got {scheduler!r}"
-            )
-        if workers is not None:
-            raise CampaignError(
-                "workers: a scheduler's workers are started with `dask worker`",
-                reason=errors.WORKERS_WITH_SCHEDULER,
-            )
-
-
-def check_connect_timeout(seconds: object) -> None:
-    """A Dask connect timeout must be a number of seconds in (0, MAX_CONNECT_TIMEOUT_S]."""
-    if not _is_real(seconds) or not 0.0 < seconds <= MAX_CONNECT_TIMEOUT_S:  # type: ignore[operator]
-        shown = f"{seconds:g}" if _is_real(seconds) else repr(seconds)
-        raise CampaignError(
-            f"connect_timeout: must be a number of seconds in (0, {MAX_CONNECT_TIMEOUT_S:g}], "
-            f"got {shown}"
-        )
 
 
 def default_chunk_size(samples: int, workers: int, guidance: str = OPEN) -> int:
