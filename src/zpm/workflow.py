@@ -359,7 +359,8 @@ def run_study_report(
 
     One progress line per campaign.
     """
-    from zpm.report.study_html import headline, write_study_report
+    from zpm.report.study_html import write_study_report
+    from zpm.report.study_text import headline
     from zpm.study import STUDY_REPORT, run_study
 
     def on_campaign(i: int, n: int, spec: Any) -> None:
