@@ -129,7 +129,8 @@ def test_unperturbed_flight_with_frequent_updates_is_the_open_loop_flight(
     iss12: scenario.Scenario, nominal12_s: Solution
 ) -> None:
     """The PD loop's tracking lag is not re-planned: no error, no correction, however often
-    the guidance updates (the thesis variant, measured against the nominal, saturates)."""
+    the guidance updates.  The thesis variant, measured against the nominal, plans above
+    capacity (it once flew those plans and saturated); those plans are refused now."""
     open_loop = fly(iss12, nominal12_s)
     for mode in ("noc", "mpc", "bounded"):
         g = fly_guided(iss12, nominal12_s, mode, 500.0)
@@ -138,7 +139,11 @@ def test_unperturbed_flight_with_frequent_updates_is_the_open_loop_flight(
         assert g.flight.rate_error_mdeg_s < 1.0
         assert g.flight.peak_momentum == pytest.approx(open_loop.peak_momentum, rel=2e-3)
     thesis = fly_guided(iss12, nominal12_s, "noc-thesis", 100.0)
-    assert thesis.flight.saturated
+    over = [
+        u for u in thesis.updates if u.planned_peak is not None and u.planned_peak >= iss12.h_sat
+    ]
+    assert over and all(not u.ok and "reaches h_sat" in u.message for u in over)
+    assert not thesis.flight.saturated
 
 
 def test_estimator_recovers_a_known_inertia_error_and_bias(

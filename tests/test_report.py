@@ -469,7 +469,8 @@ def test_write_campaign_adds_units_and_the_figure(
     assert data["files"]["figures"] == {"window" if factor == "window" else "peak_momentum": figure}
     assert_png(tmp_path / figure)
     assert [p.name for p in report.campaign_paths(tmp_path)] == [
-        "campaign.json", "samples.csv", "store", "peak-momentum.png", "window.png",
+        "campaign.json", "samples.csv", "store", "oracle.csv", "peak-momentum.png",
+        "window.png",
     ]  # fmt: skip
     unit = {"attitude": "deg", "momentum": "ft*lbf*s", "window": "deg"}[factor]
     first = next(iter(data["tolerance_limit"].values()))
