@@ -97,11 +97,11 @@ def test_summary_counts() -> None:
 
 def test_bad_arguments(iss12: Scenario, nominal12_z: Solution) -> None:
     ctx = build_context(iss12, nominal12_z, "attitude", 0)
-    with pytest.raises(ValueError, match="^indices:"):
+    with pytest.raises(zpm.CampaignError, match="^indices:"):
         campaign_oracle.ask(iss12, nominal12_z, ctx, [-1])
-    with pytest.raises(ValueError, match="^workers:"):
+    with pytest.raises(zpm.CampaignError, match="^workers:"):
         campaign_oracle.ask(iss12, nominal12_z, ctx, [0], workers=0)
-    with pytest.raises(ValueError, match="^failed_by_mode:"):
+    with pytest.raises(zpm.CampaignError, match="^failed_by_mode:"):
         campaign_oracle.oracle_summary({}, _verdicts([], []))
 
 

@@ -29,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from zpm.campaign.analysis import uncertainty_window
 from zpm.campaign.evaluate import CampaignContext, initial_states
 from zpm.campaign.executors import run_in_process, run_pool
-from zpm.campaign.perturbations import sample
+from zpm.campaign.perturbations import CampaignError, sample
 from zpm.dynamics import PlantModel
 from zpm.nominal.solution import Solution
 from zpm.oracle import DEFAULT_MARGIN, recoverable
@@ -120,9 +120,9 @@ def ask(
     """
     idx = np.unique(np.asarray(indices, dtype=np.int64).reshape(-1))
     if idx.size and (idx[0] < 0):
-        raise ValueError(f"indices: sample indices must be >= 0, got {int(idx[0])}")
+        raise CampaignError(f"indices: sample indices must be >= 0, got {int(idx[0])}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers: must be a positive integer, got {workers!r}")
+        raise CampaignError(f"workers: must be a positive integer, got {workers!r}")
     task = functools.partial(_ask_one, scenario, nominal, float(margin))
     chunks = [(int(i), int(i) + 1) for i in idx]
     runs = (
@@ -179,7 +179,7 @@ def oracle_summary(
       "unrecoverable" as the failure.
     """
     if not failed_by_mode:
-        raise ValueError("failed_by_mode: give at least one mode's failures")
+        raise CampaignError("failed_by_mode: give at least one mode's failures")
     failed = np.array([np.asarray(f, dtype=bool).reshape(-1) for f in failed_by_mode.values()])
     n = failed.shape[1]
     flown_by_some = ~failed.all(axis=0)
