@@ -106,9 +106,14 @@ def test_a_permutation_still_makes_the_weights() -> None:
 
 
 @pytest.fixture(scope="module")
-def ctx(iss12: Any, nominal12_s: Any) -> CampaignContext:
+def ctx(iss12: Any) -> CampaignContext:
+    """The campaign from a nominal solved here, as the other processes solve theirs (the
+    session's shared nominal fixture passes through many tests before this one: with
+    it, the comparison failed in some orders of the suite and passed alone)."""
+    from zpm.nominal import solve
+
     return build_context(
-        iss12, nominal12_s, "window", 0, guidance="reopt", update_interval=INTERVAL_S
+        iss12, solve(iss12, "slack"), "window", 0, guidance="reopt", update_interval=INTERVAL_S
     )
 
 
