@@ -24,15 +24,13 @@ import sys
 import textwrap
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 from helpers import ISS12, assert_clean_stderr, zpm
 
 from zpm import lgl
-from zpm.campaign.evaluate import COLUMNS, CampaignContext, evaluate
-from zpm.campaign.runner import build_context
+from zpm.campaign.evaluate import COLUMNS
 
 #: 12A.1 window campaign, re-optimised at 0 and 3000 s: sample 0 and 1 saturate after
 #: fallbacks, sample 2 flies two converged re-optimisations (measured)
@@ -106,21 +104,30 @@ def test_a_permutation_still_makes_the_weights() -> None:
 
 
 @pytest.fixture(scope="module")
-def ctx(iss12: Any) -> CampaignContext:
-    """The campaign from a nominal solved here, as the other processes solve theirs (the
-    session's shared nominal fixture passes through many tests before this one: with
-    it, the comparison failed in some orders of the suite and passed alone)."""
-    from zpm.nominal import solve
+def one_chunk(tmp_path_factory: pytest.TempPathFactory) -> dict[str, np.ndarray]:
+    """Every sample in one chunk, in a fresh process of its own.
 
-    return build_context(
-        iss12, solve(iss12, "slack"), "window", 0, guidance="reopt", update_interval=INTERVAL_S
-    )
-
-
-@pytest.fixture(scope="module")
-def one_chunk(ctx: CampaignContext) -> dict[str, np.ndarray]:
-    """Every sample in one chunk, in this process."""
-    return evaluate(ctx, range(SAMPLES))
+    Not in the test process: inside the full suite (two xdist workers, files in a
+    changing order) the in-process rows differed from fresh processes in the last bits
+    of ``peak_momentum`` in some orders, and never alone, with a fresh NLP cache, or with
+    the cache off.  Which earlier test leaves the state behind is not found yet (the
+    closing note of 2026-12-22); the claim tested here is between processes.
+    """
+    out = tmp_path_factory.mktemp("one-chunk") / "rows.npz"
+    _run_python(f"""
+        import numpy as np
+        from zpm import scenario
+        from zpm.campaign.evaluate import COLUMNS, evaluate
+        from zpm.campaign.runner import build_context
+        from zpm.nominal import solve
+        s = scenario.load("iss-12a1-yaw90")
+        ctx = build_context(s, solve(s, "slack"), "window", 0, guidance="reopt",
+                            update_interval={INTERVAL_S!r})
+        rows = evaluate(ctx, range({SAMPLES}))
+        np.savez({str(out)!r}, **{{c: rows[c] for c in COLUMNS}})
+    """)
+    with np.load(out, allow_pickle=False) as data:
+        return {name: data[name] for name in COLUMNS}
 
 
 def test_the_campaign_exercises_converged_and_fallback_updates(
