@@ -240,11 +240,8 @@ for _mode in (
 ):  # fmt: skip
     register(_mode)
 
-#: The recommended mode: the default of :func:`zpm.correction.guidance.fly_guided` and
-#: of the command line's guided runs; the docs name it (docs/corrections.md), and every
-#: study says whether its own numbers agree (``study.json`` ``recommended_mode``).  SCP
-#: re-plans about where the vehicle is, not about the nominal: it fails the fewest
-#: samples of every study measured (docs/experiments/2026-12-22-recommended-mode.md).
+#: The recommended mode, default of guided flights: it fails the fewest samples of every study.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#recommended.
 RECOMMENDED = "scp"
 #: The open-loop mode every guided mode is judged against.
 OPEN = "open"

@@ -31,14 +31,8 @@ _O = TypeVar("_O", bound="Options")
 #: Samples per campaign (every mode but re-optimisation): the count of the studies in
 #: docs/corrections.md.
 REFERENCE_SAMPLES = 250
-#: Samples per re-optimisation campaign of the default study: its first 25.  It
-#: flies one capped NLP solve per sample and update, sample by sample, and is the
-#: study's dearest mode: measured 3.1 s of CPU per 12A.1 sample and 5.5 s per 13A.1
-#: sample on the loaded development machine, estimated 1.35 s and 2.7 s on a quiet one
-#: (:mod:`zpm.campaign.budget`).  At 25 the default study is estimated at about 5 min
-#: on 12A.1 and 10 on 13A.1 on 2 cores; at the full count (``None``, ``zpm study
-#: --full``) at about 23 and 47 min.  A study with fewer says so in its report, and its
-#: re-optimisation is then no candidate for the recommended mode.
+#: Samples per re-optimisation campaign of the default study (its dearest mode); None: all.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_reopt_samples.
 DEFAULT_REOPT_SAMPLES: int | None = 25
 
 #: A setting's command-line words from its value (``[]``: nothing to write).

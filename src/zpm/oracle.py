@@ -51,20 +51,16 @@ from zpm.types import FloatArray
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
-#: Margin ``m`` of the bound ``h_o = (1 − m) h_sat`` imposed at the nodes: the flown peak
-#: exceeds the nodes' by the interpolation between them and the PD loop's lag (measured at
-#: m = 0.03 on the window samples, seed 0, 60 each: up to 1.4 % of h_sat on 13A.1, 2.1 % on
-#: 12A.1).
+#: Margin ``m`` of the node bound ``(1 − m) h_sat``: flights peak up to ~2 % above the nodes.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_margin.
 DEFAULT_MARGIN = 0.03
 #: Most NLP solves of one call (direct, continuation steps, re-plans), so a call ends.
 DEFAULT_MAX_SOLVES = 40
-#: IPOPT iterations of the direct solve: the converging direct solves of the window samples
-#: take 8–56 iterations on 13A.1, 5–26 on 12A.1; a capped solve that fails costs a
-#: continuation, not a verdict.
+#: IPOPT iterations of the direct solve: converging solves need well under this.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#direct_max_iter.
 DIRECT_MAX_ITER = 150
-#: IPOPT iterations of one continuation step, warm from the last: the converging steps
-#: of the plans found (12A.1 window samples at up to 30° and 25 mdeg/s) took 1–51; a
-#: step that needs more is halved instead (a failed step costs the whole cap).
+#: IPOPT iterations of one continuation step; a step that needs more is halved instead.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#step_max_iter.
 STEP_MAX_ITER = 60
 #: Smallest continuation step (of λ, or of the bound's walk) before a walk is stalled.
 MIN_STEP = 1.0 / 32.0
@@ -72,11 +68,8 @@ MIN_STEP = 1.0 / 32.0
 FIRST_STEP = 0.25
 #: The relaxed bound of the last stage, a multiple of h_sat (the walk then tightens it).
 RELAXED_BOUND = 2.0
-#: Final tolerances of a flight that "ends on target".  The attitude hold after t_f
-#: nulls a residual angle θ with about J ω_n θ of CMG momentum and a residual rate δω
-#: with |J δω|: 0.1° and 1 mdeg/s each cost at most 7.5 % of h_sat on the ISS
-#: (J ≤ 5.4e7 slug·ft², ω_n = 0.0113 rad/s).  The flown oracle plans of the same window
-#: samples end within 0.004°, 0.58 mdeg/s and 0.03 h_sat.
+#: Final attitude tolerance (deg) of a flight that ends on target: its hold costs ≤ 7.5 % h_sat.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#final_attitude_tol_deg.
 FINAL_ATTITUDE_TOL_DEG = 0.1
 FINAL_RATE_TOL_MDEG_S = 1.0
 #: ``|h(t_f) − h_f| ≤`` this fraction of h_sat: the hold starts with most of its capacity.

@@ -89,10 +89,8 @@ SCP_UPDATE_S = 0.015
 #: A solved mode's (:attr:`zpm.modes.Mode.solved`) cost per sample and update; one not
 #: listed is priced as the dearer.
 SOLVED_UPDATE_S = {"bounded": BOUNDED_UPDATE_S, "scp": SCP_UPDATE_S}
-#: Re-optimisation: its adaptive single-run flight per held command, and one update
-#: (correction, capped IPOPT solve, the plan's commands), per sample.  Measured about
-#: the same per update on 12A.1 (25 nodes) and 13A.1 (101): the capped solves are
-#: small, and many 13A.1 updates start above h_max and fall back without a solve.
+#: CPU per held command of a re-optimisation flight, about equal on both scenarios (s).
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#reopt_command_s.
 REOPT_COMMAND_S = 1.25e-3
 REOPT_UPDATE_S = 0.10
 #: Re-optimisation: building the capped IPOPT instance, once per worker process.

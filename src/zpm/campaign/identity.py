@@ -96,13 +96,8 @@ UPDATES_NAME = "updates.npz"
 LEGACY_UPDATES_NAME = "updates.pkl"
 #: Name of the updates' layout (JSON text) inside :data:`UPDATES_NAME`.
 LAYOUT_ARRAY = "layout"
-#: How closely rebuilt guidance updates must match the stored ones (same
-#: measure, per array).  A gain is the solution of the correction's linear
-#: two-point boundary-value system, whose conditioning amplifies the ulp-level
-#: differences of a re-solved nominal: measured up to 2.7e-11 between two
-#: processes on 12A.1 (largest at the last update, where the remaining horizon
-#: is shortest).  Another nominal, scenario or weighting changes them by orders
-#: of magnitude more than this bound, which keeps a wide margin over rounding.
+#: Match of rebuilt guidance updates to stored ones: far above rounding, far below any real change.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#update_rtol.
 UPDATE_RTOL = 1e-6
 
 

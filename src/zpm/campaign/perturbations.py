@@ -86,12 +86,8 @@ RANGE_UNITS: dict[str, str] = {
 }
 
 
-#: Draws of one sample's plant inertia before a campaign gives up (see the module
-#: docstring).  The realisable fraction of the ±inertia_frac box (first draws of 10,000
-#: samples, seed 0) is 0.989, 0.843 and 0.632 on 12A.1 at ±10 %, ±20 % and ±49 %
-#: (13A.1: 0.994, 0.857, 0.659), and 0.50 for a vehicle on the triangle bound (a flat
-#: plate), so a sample needs 1 to 2 draws on average; 64 all fail with probability
-#: 0.37⁶⁴ ≈ 3e−28 at ±49 % on 12A.1, 0.5⁶⁴ ≈ 5e−20 for the plate.
+#: Draws of one sample's plant inertia before giving up: all 64 fail with probability < 1e-19.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#max_inertia_draws.
 MAX_INERTIA_DRAWS = 64
 
 

@@ -78,12 +78,8 @@ if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
 
-#: Default chunking: about this many chunks per worker (load balance, resume
-#: granularity, progress), but never fewer than MIN_CHUNK nor more than
-#: MAX_CHUNK samples per chunk.  A chunk costs a fixed ~0.3 s (the RK4 steps
-#: are the same whatever the batch size) plus ~0.4 ms per sample, so few
-#: large chunks win: measured 250 samples in 0.41 s as one chunk against
-#: 1.3 s as four.  5000 samples are about 3 MB of results.
+#: Chunks per worker by default: a chunk's fixed cost dominates, so few large chunks win.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#chunks_per_worker.
 CHUNKS_PER_WORKER = 2
 REOPT_CHUNKS_PER_WORKER = 10
 MIN_CHUNK = 250

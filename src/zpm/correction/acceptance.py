@@ -20,17 +20,8 @@ from zpm.plant.batch import DEFAULT_BATCH_STEP_S, BatchCommands, KeptCommands, s
 from zpm.plant.loop import Target
 from zpm.types import FloatArray
 
-#: A linear correction is flown only when its own plan keeps ``|h|`` at its nodes below
-#: ``max(h_max + margin · (h_sat − h_max), |h(t_c)|)``, with the margin of its law.  NOC
-#: and MPC know nothing of the bound, and on a nominal that rides on it their late
-#: plans ask for momentum near or beyond capacity (measured on 13A.1: NOC planned
-#: 13,563 and 14,987 ft·lbf·s at 8,000 and 9,000 s, h_max 7,500, h_sat 14,400), which
-#: saturates the CMGs where the previous commands would not.  Margins measured on the
-#: 250-sample rate, momentum, attitude and window campaigns of both scenarios
-#: (docs/corrections.md): NOC's plans leave the linear model sooner (17–20° of
-#: attitude on 13A.1 rate errors, MPC's 12°) and need 0.1 (at 0.25 NOC fails 8–10 of
-#: 250 13A.1 rate samples against 7 open loop, at 0.5 42); MPC flies best at 0.5
-#: (window 36 failures, at 0.1 80–85).  At 0.01 both are open loop in all but name.
+#: Per-law margin over h_max, as a fraction of h_sat − h_max, that a linear plan may ask for.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#plan_margin.
 PLAN_MARGIN = {"noc": 0.1, "mpc": 0.5}
 
 

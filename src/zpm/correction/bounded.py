@@ -64,33 +64,19 @@ if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
 
-#: Default terminal weight ``P`` on the scaled reduced state (``P = p I``).  The plan
-#: trades the terminal error against effort and the bound: with the bound inactive and
-#: the model right, a 1e4 weight ends within ~1e-4 of the error it starts from; under a
-#: model error a hard terminal chases the target with momentum the vehicle does not
-#: have.  Measured on 60-sample campaigns (docs/corrections.md): 13A.1 inertia ±10 %
-#: fails 4/60 at P = 1e4 and 3/60 at 1e3 (open loop 30/60), final attitude error up to
-#: 0.95° and 1.4°; at P = 1e5 with a stiff bound, 23/50.
+#: Terminal weight ``P = p I``: near the target with the model right, no chase under model error.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_terminal_weight.
 DEFAULT_TERMINAL_WEIGHT = 1e4
-#: Exact-penalty weight of the excess ``σ`` over ``h_max`` (scaled momentum).  A soft
-#: bound: a plan may exceed ``h_max`` (never h_sat in the measured campaigns) where
-#: keeping it would take attitude excursions the linear model cannot be trusted with.
-#: Measured on 13A.1 inertia ±5 % (50 samples): weight 1e6 (a hard bound) 6 failures,
-#: 1e2 and 10 none; ±10 % (60 samples, P = 1e3): weight 1 3 failures, 10 3.
+#: Exact-penalty weight of the excess ``σ`` over ``h_max``: a soft bound the linear model can keep.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_excess_weight.
 DEFAULT_EXCESS_WEIGHT = 1.0
-#: Trust region of the linearisation: the plan's attitude deviation from the nominal
-#: stays within this angle (rad) at every node.  Unbounded plans measured 10–13° on
-#: 13A.1 with a 5 % inertia error, where the first-order model no longer predicts the
-#: flight (planned peak 7,876, flown: saturation).
+#: Trust region (rad) of the plan's attitude deviation, where the first-order model still predicts.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_attitude_limit.
 DEFAULT_ATTITUDE_LIMIT = 0.1
 #: Relative tolerance of the collocation equations in a reported solution.
 RESIDUAL_TOLERANCE = 1e-6
-#: Grid: Radau order per segment and segments per full maneuver length (a horizon
-#: gets its share, at least one).  The conic solver's factorisations grow with the
-#: node count; 4 × 8 measured about twice as fast as 4 × 15 and agrees with the
-#: converged linear solution to ~1e-4 (4 × 15: 3e-5).  In 60-sample campaigns: 13A.1
-#: inertia ±10 % 9 failures at 4 × 8, 4 at 4 × 15 (open loop 30); window 35 and 40 of
-#: 60 (open loop 55).
+#: Grid: Radau order per segment and segments per maneuver, the fastest that matches finer grids.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_order.
 DEFAULT_ORDER = 4
 DEFAULT_SEGMENTS = 8
 #: Wall-time limit of one convex solve in real-time use (s); the solves take a few ms

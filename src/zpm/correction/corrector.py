@@ -61,11 +61,8 @@ DEFAULT_SEGMENTS = 6
 REDUCED_SLACK = 9
 #: Reference solver: one LGL segment of this order.
 DEFAULT_REFERENCE_ORDER = 48
-#: A relative residual above this means the linear problem is inconsistent or
-#: singular.  The reference's weighted least-squares residual is 1 for a target
-#: the linear dynamics cannot reach at all; a consistent problem leaves
-#: discretisation error plus the second-order mismatch of the measured slack
-#: (measured 2e-4 … 2e-2 on 12A.1 at order 48).  The fast solver's is round-off.
+#: Relative residual above which the linear problem is inconsistent (1 means unreachable).
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#residual_limit.
 RESIDUAL_LIMIT = 0.25
 
 

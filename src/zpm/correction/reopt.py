@@ -51,11 +51,8 @@ if TYPE_CHECKING:
 
 from zpm.types import FloatArray
 
-#: IPOPT iteration cap of a real-time re-optimisation.  Measured (``zpm timing``
-#: states, 5 cases × every 1000 s, warm from the correction): the solves that
-#: converge take 4–6 iterations on 12A.1 (26 of 30) and 4–9 on 13A.1 (33 of
-#: 60); the others end infeasible or refused after 8–500 iterations and up
-#: to 38 s.  Twelve iterations lose none that converge.
+#: IPOPT iteration cap of a real-time re-optimisation: no solve that converges needs more.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_max_iter.
 DEFAULT_MAX_ITER = 12
 #: Wall-time budget of a whole real-time update (s): the correction, the capped
 #: re-optimisation and its checks.  Campaigns leave it out (``None``) so that a
@@ -63,10 +60,8 @@ DEFAULT_MAX_ITER = 12
 DEFAULT_TIME_BUDGET_S = 0.3
 #: The status of an update not re-optimised because formulation S has no start
 NO_START = "no start: |h| >= h_max"
-#: Part of the budget IPOPT's own clock (``max_wall_time``) does not get (s): the
-#: correction before it (p99 ≤ 30 ms) and the iteration IPOPT finishes after its
-#: clock runs out (IPOPT checks it between iterations; measured on the loaded
-#: machine, an IPOPT budget of 0.25 s gave 13A.1 updates a p99 of 364 ms)
+#: Part of the update budget (s) IPOPT's clock does not get: the correction and its last iteration.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#ipopt_reserve_s.
 IPOPT_RESERVE_S = 0.1
 
 

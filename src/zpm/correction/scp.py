@@ -123,10 +123,8 @@ from zpm.types import FloatArray
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
-#: Hard cap on the planned |h| as a fraction of h_sat.  The plan's nodes are tens of
-#: seconds apart (a 4 × 8 grid on 13A.1: 65–375 s) and the PD loop lags the plan it flies,
-#: so the flight can peak above the planned nodes; 5 % of h_sat (720 ft·lbf·s on both
-#: built-in scenarios) leaves room for both.  The recoverability oracle plans with 3 %.
+#: Hard cap on planned |h| over h_sat: room for the flight to peak between nodes and lag the plan.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_cap_fraction.
 DEFAULT_CAP_FRACTION = 0.95
 #: Exact-penalty weight ``μ`` of the collocation residual (per stage, 2-norm, scaled
 #: state units) in the merit and of the virtual control in the subproblem.  It must
@@ -159,10 +157,8 @@ PREDICTED_FLOOR = 1e-9
 ETA_REJECT = 0.1
 ETA_SHRINK = 0.25
 ETA_GROW = 0.75
-#: Trust radius of iteration 0, which has none in effect: 10 scaled units of ω and θ is
-#: far beyond any plan that can fly (CHART_LIMIT), and small enough not to loosen the
-#: solver's tolerances, which are relative to the data (a radius of 1e6 moved the plan
-#: by 3e-7, against 6e-10 at 10, on 12A.1).
+#: Trust radius of iteration 0: beyond any plan that flies, not so large it loosens tolerances.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#_no_trust.
 _NO_TRUST = 10.0
 
 

@@ -28,10 +28,8 @@ from zpm.lgl import interpolation_matrix, radau
 from zpm.state import MOMENTUM
 from zpm.types import FloatArray
 
-#: The cap is also imposed at this many times in each interval between nodes after node 1:
-#: the plan's |h| bulges between its nodes where it rides the cap (12A.1 window campaign,
-#: seed 0, sample 3: own peak 14,551 at the command times with the cap at the nodes only,
-#: above h_sat; 13,947 with one point between the nodes).
+#: Extra cap points per node interval after node 1: the plan's |h| bulges between its nodes.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#cap_points.
 CAP_POINTS = 1
 #: The components the trust region and the virtual control act on: ω and θ.
 NONLINEAR = np.array([0, 1, 2, 6, 7, 8])

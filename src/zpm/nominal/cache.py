@@ -64,12 +64,8 @@ OFF_VALUES = frozenset({"off", "0", "no", "false", "none"})
 FORMAT = 1
 #: The directory is pruned (least recently used first) back to 3/4 of this.
 MAX_BYTES = 256 * 2**20
-#: Larger entries are not written: reading CasADi's serialization costs about as
-#: much per byte as writing it, and beyond this size reading one takes as long as
-#: building it (measured on a loaded 2-core machine: 2.5 MB, 13A.1's ten-segment
-#: mesh, 37 ms to read against 56 ms to build; 4.9 MB, one segment of order 80,
-#: 86 ms against 66 ms).  Dense differentiation matrices of long single segments
-#: make such entries.
+#: Larger entries are not written: beyond this size reading one takes as long as building it.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#max_entry_bytes.
 MAX_ENTRY_BYTES = 4 * 2**20
 #: Suffix of the cache entries.
 SUFFIX = ".casadi"

@@ -243,14 +243,8 @@ def _hermite_crossing(p0: Any, p1: Any, m0: Any, m1: Any, level: float, s_peak: 
     return hi
 
 
-#: Default longest step of the batched RK4 (s).  The closed loop's fastest
-#: modes are the PD loop's, ω_n = √K_p ≈ 0.011 rad/s and ζω_n ≈ 0.008 s⁻¹
-#: (period ≈ 550 s), so a 10-s step (ω_n h ≈ 0.11) leaves RK4's O((ω_n h)⁴)
-#: global error near 1e-5 relative; steps always end on command updates (the
-#: right-hand side jumps there), and the peak |h| between step ends comes
-#: from a cubic Hermite interpolant.  Measured against the adaptive single
-#: run on 12A.1: peak momentum within 5e-6 relative, final attitude within
-#: 1e-4 deg (tests/test_batch.py).
+#: Longest step of the batched RK4 (s): ω_n h ≈ 0.11 keeps RK4's error near 1e-5 relative.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_batch_step_s.
 DEFAULT_BATCH_STEP_S = 10.0
 
 

@@ -20,14 +20,8 @@ NODES_RANGE = (4, 200)
 QUATERNION_NORM_TOL = 0.01
 INERTIA_SYMMETRY_RTOL = 1e-9
 _TRIANGLE_RTOL = 1e-12
-#: Largest ``torque_max · (tf − t0) / h_sat`` accepted (radians).  A CMG array of capacity
-#: ``h_sat`` delivers the torque ``τ`` at a gimbal rate of about ``τ / h_sat``, so this is
-#: the gimbal angle the limit allows over the maneuver, or how many times over it could
-#: sweep the whole capacity.  The 12A.1 design's own peak torque (20.8 ft·lbf) gives 8.7;
-#: the loose limit 1e6 ft·lbf gives 4.2e5 on 12A.1 and 8.3e5 on 13A.1.  Above 1e7 the
-#: limit lets the array sweep ``h_sat`` in less than ``(tf − t0)/1e7`` (0.6 ms on
-#: 12A.1), far inside any command interval: it limits nothing, and its square (the
-#: torque row of the NLP, the plant's saturation test) overflows long before 1e300.
+#: Largest ``torque_max·(tf − t0)/h_sat`` (rad): above it the limit limits nothing and overflows.
+#: Measured: docs/experiments/2026-12-22-tuned-constants.md#max_torque_sweep.
 MAX_TORQUE_SWEEP = 1e7
 _UNIT_NORM_SLACK = 4.0 * float(np.finfo(float).eps)
 
