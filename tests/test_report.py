@@ -143,7 +143,8 @@ def test_write_nominal_round_trips_through_solution_load(
 ) -> None:
     written = report.write_nominal(tmp_path / "n", iss12, nominal12_z)
     assert written.json == tmp_path / "n" / "nominal.json"
-    assert [written.json, *written.figures.values()] == report.nominal_paths(tmp_path / "n")
+    paths = [written.json, *written.figures.values(), *written.commands]
+    assert paths == report.nominal_paths(tmp_path / "n")
     data = json.loads(written.json.read_text())
     for key in ("status", "formulation", "nodes", "cost", "peak_momentum", "solve_time_s"):
         assert key in data

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -16,6 +16,7 @@ from zpm.cli.common import (
     fly,
     fly_guided,
     guided_formulation,
+    input_errors,
     load_nominal,
     load_scenario,
     mpc_weights,
@@ -38,7 +39,11 @@ from zpm.cli.options import (
 )
 
 if TYPE_CHECKING:
+    from zpm.command_table import CommandTable
+    from zpm.control import Commands
     from zpm.nominal import Solution
+    from zpm.plant.perturbation import Perturbation
+    from zpm.scenario import Scenario
 
 
 @click.command("simulate")
@@ -50,6 +55,17 @@ if TYPE_CHECKING:
     metavar="DIR",
     help="Fly the nominal in DIR/nominal.json (or this .json file) written by 'zpm solve' "
     "for the same scenario. Default: solve the nominal first (not saved).",
+)
+@click.option(
+    "--commands",
+    "commands_path",
+    type=click.Path(path_type=Path, dir_okay=False),
+    metavar="FILE",
+    help="Fly this command table open loop instead of the nominal's own commands: a "
+    "commands.csv or commands.json (by extension) as 'zpm solve' writes, or one written "
+    "by hand or by another tool (format: docs/commands.md). The nominal (--nominal, or "
+    "solved) stays the reference of the figures and of simulation.json. A bad table "
+    "exits 2 naming the row. Not with --guidance or --command-interval.",
 )
 @formulation_option(
     "Formulation of the nominal to solve (default inequality; slack with --guidance other than "
@@ -105,6 +121,7 @@ if TYPE_CHECKING:
 def simulate_cmd(
     scenario_ref: str,
     nominal_path: Path | None,
+    commands_path: Path | None,
     formulation: str | None,
     order: int | None,
     perturb_attitude: tuple[float, float, float] | None,
@@ -126,8 +143,20 @@ def simulate_cmd(
     saturated, saturation_time_s, attitude_error_deg, rate_error_mdeg_s,
     momentum_error, units, the perturbation, command interval, scenario,
     and the flown history) and the figures DIR/flight-euler.png,
-    DIR/flight-rates.png, DIR/flight-momentum.png (flown vs optimised).
-    A saturated flight is a result, not an error: exit status 0.
+    DIR/flight-rates.png, DIR/flight-momentum.png (flown vs optimised)
+    and DIR/flight-commands.png (the commands as steps over the flown
+    attitude and rate; open loop only). A saturated flight is a result,
+    not an error: exit status 0.
+
+    \b
+    With --commands FILE the flight flies that table (docs/commands.md):
+    columns time [s]; q0..q3 (body relative to LVLH, scalar first, norm
+    within 1e-6 of 1) and/or roll, pitch, yaw [deg] (YPR; both must agree
+    to 1e-6 deg); wx, wy, wz, the commanded rate [mdeg/s, deg/s or rad/s];
+    hx, hy, hz, the expected momentum (optional). Each command holds until
+    the next. The first time must be the scenario's t0, times strictly
+    increasing and before tf, every value finite, at most 1,000,000 rows.
+    simulation.json then also holds commands (source, rows, interval_s).
 
     \b
     With --guidance noc|mpc|reopt the flight is closed loop (docs/method.md §7.4): at
@@ -141,6 +170,7 @@ def simulate_cmd(
     """
     from zpm.plant.perturbation import Perturbation
     from zpm.report import flight_paths, write_flight
+    from zpm.report.command_figures import COMMAND_FIGURE, command_figure
     from zpm.validation import ValidationError, check_solver
 
     s = load_scenario(scenario_ref)
@@ -150,6 +180,7 @@ def simulate_cmd(
     except ValidationError as err:
         raise click.UsageError("--solver applies only with the linear laws (noc, mpc)") from err
     solve_form = guided_formulation(guidance, formulation)  # exit 2: zpm with guidance
+    table = _read_table(commands_path, s, guidance, command_interval)
     sol: Solution | None = None
     source = ""
     if nominal_path is not None:
@@ -169,15 +200,19 @@ def simulate_cmd(
     check_perturbation(s, perturbation)
     suffix = f"-flight-{guidance}" if guided else "-flight"
     out_dir = out if out is not None else default_dir(s, form, suffix)
-    with output_dir(out_dir, flight_paths(out_dir, guided=guided), force):
+    planned = flight_paths(out_dir, guided=guided) + ([] if guided else [out_dir / COMMAND_FIGURE])
+    with output_dir(out_dir, planned, force):
         if sol is None:
             sol = solve(s, form, order)
             source = f"solved by this run (formulation {form}, N = {sol.order}; not saved)"
         else:
             progress(f"nominal: {source} ({sol.formulation}, N = {sol.order})")
-        open_loop, x0 = fly(
-            s, sol, perturbation, command_interval, step="open loop: " if guided else ""
-        )
+        if table is None:
+            open_loop, x0 = fly(
+                s, sol, perturbation, command_interval, step="open loop: " if guided else ""
+            )
+        else:
+            open_loop, x0 = _fly_table(s, table, perturbation)
         flight = None
         result = open_loop
         if guided:
@@ -193,15 +228,81 @@ def simulate_cmd(
                 solver=solver,
             )
             result = flight.flight
-        files = write_flight(
-            out_dir,
-            s,
-            sol,
-            result,
-            perturbation=perturbation,
-            nominal_source=source,
-            initial_state=x0,
-            guided=flight,
-            open_loop=open_loop if guided else None,
-        )
+        figure = None
+        if not guided:
+            flown = table.commands() if table is not None else _nominal_commands(s, sol, result)
+            figure = command_figure(
+                flown,
+                result,
+                out_dir,
+                title=f"{s.name}: commands as flown, open loop",
+                time_unit=s.units.time,
+            )
+        try:
+            files = write_flight(
+                out_dir,
+                s,
+                sol,
+                result,
+                perturbation=perturbation,
+                nominal_source=source,
+                initial_state=x0,
+                guided=flight,
+                open_loop=open_loop if guided else None,
+                commands=_table_info(table, s),
+            )
+        except BaseException:
+            if figure is not None:
+                figure.unlink(missing_ok=True)  # the result set is whole or absent
+            raise
     click.echo(f"Simulation: {files.json}")
+
+
+def _read_table(
+    path: Path | None, s: Scenario, guidance: str, command_interval: float | None
+) -> CommandTable | None:
+    """The checked table of --commands (exit 2 naming the row), or None without it."""
+    from zpm.command_table import CommandTableError, read_table
+
+    if path is None:
+        return None
+    if guidance != "open":
+        raise click.UsageError("--commands flies a table open loop; drop --guidance or --commands")
+    if command_interval is not None:
+        raise click.UsageError(
+            "--commands: the table's times set the command spacing; drop --command-interval"
+        )
+    with input_errors(CommandTableError):
+        return read_table(path, s)
+
+
+def _fly_table(s: Scenario, table: CommandTable, perturbation: Perturbation) -> tuple[Any, Any]:
+    """Fly the --commands table from the perturbed initial state, with progress lines."""
+    from zpm.command_table import fly_table
+    from zpm.workflow import _final_errors, _saturation
+
+    progress(
+        f"flying {s.name}: {len(table)} commands from {table.source}, perturbation: "
+        f"{perturbation.describe(s.units.momentum)}"
+    )
+    x0 = perturbation.initial_state(s.initial.vector())
+    result = fly_table(s, table, x0=None if perturbation.is_zero else x0)
+    progress(
+        f"  peak |h| {result.peak_momentum:,.0f} {s.units.momentum} "
+        f"({result.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, result)}; final errors: "
+        + _final_errors(s, result)
+    )
+    return result, x0
+
+
+def _nominal_commands(s: Scenario, sol: Solution, result: Any) -> Commands:
+    """The commands an open-loop flight of the nominal flew (its command interval)."""
+    from zpm.command_table import nominal_table
+
+    return nominal_table(sol, s, float(result.command_interval)).commands()
+
+
+def _table_info(table: CommandTable | None, s: Scenario) -> dict[str, Any] | None:
+    if table is None:
+        return None
+    return {"source": table.source, "rows": len(table), "interval_s": table.uniform_interval()}

@@ -2,8 +2,9 @@
 
 Layout of one result directory (the ``zpm`` command's ``--out``):
 
-* nominal — ``nominal.json`` (:func:`nominal_json`) and the figures
-  ``euler.png``, ``rates.png``, ``momentum.png``;
+* nominal — ``nominal.json`` (:func:`nominal_json`), the figures
+  ``euler.png``, ``rates.png``, ``momentum.png`` and its command table
+  ``commands.csv``, ``commands.json`` (:mod:`zpm.command_table`);
 * flight — ``simulation.json`` (:func:`simulation_json`) and the figures
   ``flight-euler.png``, ``flight-rates.png``, ``flight-momentum.png``.
 
@@ -15,13 +16,14 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
+from zpm import command_table
 from zpm._version import __version__
 from zpm.files import atomic_write_json
 from zpm.modes import LABELS
@@ -123,12 +125,14 @@ def simulation_json(
     nominal_source: str,
     initial_state: Any,
     guided: Any = None,
+    commands: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Content of ``simulation.json``: flight summary, what was flown and the history.
 
     ``guided``: the :class:`zpm.correction.guidance.GuidedFlight` whose ``.flight`` is
     ``result`` (adds its guidance, update times, failed updates and correction compute
-    times); without it the flight is open loop."""
+    times); without it the flight is open loop.  ``commands``: where the flown command
+    table came from, when it was not the nominal's own (``zpm simulate --commands``)."""
     if guided is not None:
         summary = dict(guided.summary(units_of(scenario)))
     else:
@@ -156,6 +160,7 @@ def simulation_json(
         **summary,
         "h_max": float(scenario.h_max),
         "command_interval_s": float(result.command_interval),
+        **({"commands": dict(commands)} if commands is not None else {}),
         "perturbation": perturbation.to_json_dict(),
         "nominal": {
             "source": nominal_source,
@@ -182,10 +187,11 @@ def simulation_json(
 
 @dataclass(frozen=True)
 class NominalFiles:
-    """Where a nominal was written: its JSON and figures (key -> path)."""
+    """Where a nominal was written: its JSON, figures (key -> path) and command table."""
 
     json: Path
     figures: dict[str, Path]
+    commands: tuple[Path, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -199,7 +205,11 @@ class FlightFiles:
 def nominal_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
     """Every file :func:`write_nominal` writes into ``out_dir``."""
     out = Path(out_dir)
-    return [out / NOMINAL_JSON, *(out / name for name in figures.NOMINAL_FIGURES.values())]
+    return [
+        out / NOMINAL_JSON,
+        *(out / name for name in figures.NOMINAL_FIGURES.values()),
+        *command_table.command_table_paths(out),
+    ]
 
 
 def flight_paths(out_dir: str | os.PathLike[str], guided: bool = False) -> list[Path]:
@@ -236,7 +246,9 @@ def _figure_units(scenario: Scenario) -> _FigureUnits:
 def write_nominal(
     out_dir: str | os.PathLike[str], scenario: Scenario, solution: Solution
 ) -> NominalFiles:
-    """Write ``nominal.json`` and the nominal figures into ``out_dir`` (overwriting)."""
+    """Write ``nominal.json``, the nominal figures and the command table (at the scenario's
+    command interval, :func:`zpm.command_table.nominal_table`) into ``out_dir``
+    (overwriting)."""
     out = Path(out_dir)
     data = nominal_json(solution, scenario)
     # figures first: the JSON, written last, marks a complete result directory; a failure
@@ -245,7 +257,10 @@ def write_nominal(
         figs = figures.nominal_figures(
             solution, out, title=_title(scenario), **_figure_units(scenario)
         )
-        return NominalFiles(json=atomic_write_json(out / NOMINAL_JSON, data), figures=figs)
+        table = command_table.nominal_table(solution, scenario)
+        tables = tuple(command_table.write_tables(out, scenario, table))
+        json_path = atomic_write_json(out / NOMINAL_JSON, data)
+        return NominalFiles(json=json_path, figures=figs, commands=tables)
 
 
 @contextlib.contextmanager
@@ -275,6 +290,7 @@ def write_flight(
     initial_state: Any,
     guided: Any = None,
     open_loop: Any = None,
+    commands: Mapping[str, Any] | None = None,
 ) -> FlightFiles:
     """Write ``simulation.json`` and the flight figures into ``out_dir`` (overwriting).
 
@@ -290,6 +306,7 @@ def write_flight(
         nominal_source=nominal_source,
         initial_state=initial_state,
         guided=guided,
+        commands=commands,
     )
     title = (
         f"{_title(scenario)}\nflown with {float(result.command_interval):g}-"

@@ -1,0 +1,625 @@
+"""The command table: the time-tagged attitude and rate commands a nominal is flown with.
+
+A nominal is flown as a table of commands ``(t_k, q_c, ω_c)`` held from ``t_k`` to
+the next time tag (zero-order hold) through the PD law of docs/method.md §3.  This
+module writes that table as a product (``commands.csv`` and ``commands.json`` next to
+``nominal.json``), reads a table back — one zpm wrote, or one written by hand or by
+another tool — with every row checked, and flies it in the plant.  The format, its
+units and conventions and the errors are documented in docs/commands.md.
+
+Columns (CSV header names with their units in brackets; JSON: one object per row and
+a ``units`` object):
+
+* ``time`` — when the command takes effect (the scenario's time unit, s);
+* ``q0..q3`` — commanded attitude, body relative to LVLH, scalar first (method.md §1);
+* ``roll, pitch, yaw`` — the same attitude as yaw-pitch-roll Euler angles (deg);
+* ``wx, wy, wz`` — commanded body rate ``ω_c`` (inertial, body axes), which includes
+  the feed-forward bias ``−(K_d J)⁻¹ u*`` of method.md §3 (mdeg/s);
+* ``hx, hy, hz`` — CMG momentum the nominal expects at the time tag (scenario unit).
+
+A table read back needs ``time``, the rate and the attitude (quaternion, Euler angles
+or both; both must agree); the momentum is for review and is only checked to be
+finite.  Every value is checked and a bad one raises :class:`CommandTableError`
+naming the file, the row and the fix.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+import warnings
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from zpm import attitude
+from zpm.control import Commands, nominal_commands
+from zpm.errors import ZpmError
+from zpm.files import atomic_write_json, atomic_write_text
+from zpm.state import MOMENTUM
+from zpm.types import FloatArray
+
+if TYPE_CHECKING:
+    from zpm.nominal.solution import Solution
+    from zpm.plant.single import SimulationResult
+    from zpm.scenario import Scenario
+
+__all__ = [
+    "COMMANDS_CSV",
+    "COMMANDS_JSON",
+    "EULER_TOL_DEG",
+    "FORMAT_VERSION",
+    "QUATERNION_TOL",
+    "CommandTable",
+    "CommandTableError",
+    "command_table_paths",
+    "fly_table",
+    "nominal_table",
+    "read_table",
+    "write_tables",
+]
+
+COMMANDS_CSV = "commands.csv"
+COMMANDS_JSON = "commands.json"
+#: Version of the table format (``format_version`` of ``commands.json``).
+FORMAT_VERSION = 1
+#: How far from 1 a row's quaternion norm may be (it is normalised when flown).
+QUATERNION_TOL = 1e-6
+#: How far (principal angle, deg) a row's Euler angles may be from its quaternion.
+EULER_TOL_DEG = 1e-6
+#: How far (in the time unit) the first time tag may be from the scenario's ``t0``.
+START_TOL = 1e-6
+
+# The groups of a row: name -> its column names, in file order.
+_GROUPS: dict[str, tuple[str, ...]] = {
+    "time": ("time",),
+    "quaternion": ("q0", "q1", "q2", "q3"),
+    "euler": ("roll", "pitch", "yaw"),
+    "rate": ("wx", "wy", "wz"),
+    "momentum": ("hx", "hy", "hz"),
+}
+_COLUMN_GROUP = {col: group for group, cols in _GROUPS.items() for col in cols}
+# Rate and angle units a table may use, as factors to rad(/time).
+_ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0, "mdeg": math.pi / 180.0e3}
+_EULER_UNITS = ("deg", "rad")
+_HEADER_CELL = re.compile(r"^\s*(?P<name>[A-Za-z_][A-Za-z0-9_]*)\s*(?:\[(?P<unit>[^\]]*)\])?\s*$")
+
+
+class CommandTableError(ZpmError, ValueError):
+    """A command table that cannot be flown, in one line: ``FILE: row R: problem; fix``.
+
+    ``row`` is the 1-based data row (``None`` for a problem of the whole file).
+    """
+
+    def __init__(self, source: str, message: str, row: int | None = None) -> None:
+        where = f"{source}: row {row}: " if row is not None else f"{source}: "
+        super().__init__(where + message)
+        self.row = row
+
+
+@dataclass(frozen=True)
+class CommandTable:
+    """A checked command table (SI-like: rad, rad/time), ready to fly.
+
+    ``momentum`` is the expected CMG momentum at each time tag, when the table has it.
+    """
+
+    times: FloatArray  # (M,)
+    quaternions: FloatArray  # (M, 4), unit norm
+    rates: FloatArray  # (M, 3) rad per time unit
+    momentum: FloatArray | None  # (M, 3)
+    source: str = ""
+
+    def __len__(self) -> int:
+        return int(self.times.size)
+
+    def commands(self) -> Commands:
+        return Commands(times=self.times, quaternions=self.quaternions, rates=self.rates)
+
+    def euler_deg(self) -> FloatArray:
+        """(M, 3) ``(roll, pitch, yaw)`` of the commanded attitudes, deg."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # SciPy's gimbal-lock warning
+            return np.degrees(attitude.to_euler(self.quaternions))
+
+    def uniform_interval(self) -> float | None:
+        """The spacing of the time tags when it is uniform (to 1e-9 relative), else None."""
+        if self.times.size < 2:
+            return None
+        gaps = np.diff(self.times)
+        return float(gaps.mean()) if np.ptp(gaps) <= 1e-9 * gaps.mean() else None
+
+    def hold_interval(self, tf: float) -> float:
+        """The command interval to report for a flight ending at ``tf``: the uniform
+        spacing, else the longest hold (the last command holds until ``tf``)."""
+        uniform = self.uniform_interval()
+        if uniform is not None:
+            return uniform
+        return float(np.diff(np.append(self.times, tf)).max())
+
+
+# ---------------------------------------------------------------------------
+# a nominal's table
+
+
+def nominal_table(
+    solution: Solution, scenario: Scenario, interval: float | None = None
+) -> CommandTable:
+    """The commands :func:`zpm.plant.single.fly` flies ``solution`` with (the
+    feed-forward rule of docs/method.md §3, every ``interval``, default the scenario's),
+    and the nominal's momentum at each time tag."""
+    dt = scenario.command_interval if interval is None else interval
+    cmd = nominal_commands(solution, scenario.inertia, scenario.kd, dt)
+    momentum = solution.state_at(cmd.times)[:, MOMENTUM]
+    return CommandTable(cmd.times, cmd.quaternions, cmd.rates, np.asarray(momentum, dtype=float))
+
+
+def command_table_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
+    """The two files :func:`write_tables` writes into ``out_dir``."""
+    return [Path(out_dir) / COMMANDS_CSV, Path(out_dir) / COMMANDS_JSON]
+
+
+def _units(scenario: Scenario) -> dict[str, str]:
+    t = scenario.units.time
+    return {
+        "time": t,
+        "quaternion": "1",
+        "euler": "deg",
+        "rate": f"mdeg/{t}",
+        "momentum": scenario.units.momentum,
+    }
+
+
+def _file_values(table: CommandTable) -> dict[str, FloatArray]:
+    """The table's columns in the file's units, by group."""
+    values = {
+        "time": table.times[:, None],
+        "quaternion": table.quaternions,
+        "euler": table.euler_deg(),
+        "rate": table.rates / _ANGLE_UNITS["mdeg"],
+    }
+    if table.momentum is not None:
+        values["momentum"] = table.momentum
+    return values
+
+
+def _conventions(scenario: Scenario) -> dict[str, str]:
+    t = scenario.units.time
+    return {
+        "quaternion": "attitude of the body frame relative to LVLH, scalar first "
+        "[q0, q1, q2, q3] (docs/method.md §1)",
+        "euler": "the same attitude as yaw-pitch-roll angles (yaw about z, pitch about "
+        "the new y, roll about the new x), listed roll, pitch, yaw",
+        "rate": "commanded body rate w_c (inertial, body axes), including the "
+        "feed-forward bias -(Kd J)^-1 u* of docs/method.md §3",
+        "momentum": "CMG momentum (body axes) the nominal expects at the time tag",
+        "hold": f"each command holds from its time until the next one (zero-order hold), "
+        f"the last until tf = {scenario.tf:g} {t}",
+    }
+
+
+def write_tables(
+    out_dir: str | os.PathLike[str], scenario: Scenario, table: CommandTable
+) -> list[Path]:
+    """Write ``commands.csv`` and ``commands.json`` of ``table`` into ``out_dir``
+    (atomically, overwriting); returns their paths."""
+    csv_path, json_path = command_table_paths(out_dir)
+    units = _units(scenario)
+    values = _file_values(table)
+    interval = table.uniform_interval()
+    header = {
+        "format_version": FORMAT_VERSION,
+        "kind": "zpm command table",
+        "scenario": scenario.name,
+        "t0": float(scenario.t0),
+        "tf": float(scenario.tf),
+        "command_interval": interval,
+        "rows": len(table),
+    }
+    lines = [f"# {key}: {value}" for key, value in header.items()]
+    lines += [f"# {key}: {text}" for key, text in _conventions(scenario).items()]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(_cell(col, units[group]) for group in values for col in _GROUPS[group])
+    for k in range(len(table)):
+        writer.writerow(repr(float(v)) for group in values for v in values[group][k])
+    atomic_write_text(csv_path, "\n".join(lines) + "\n" + buf.getvalue())
+    rows = [
+        {
+            group: float(vals[k, 0]) if group == "time" else [float(v) for v in vals[k]]
+            for group, vals in values.items()
+        }
+        for k in range(len(table))
+    ]
+    data = {
+        **header,
+        "units": {group: units[group] for group in values},
+        "conventions": _conventions(scenario),
+        "commands": rows,
+    }
+    atomic_write_json(json_path, data)
+    return [csv_path, json_path]
+
+
+def _cell(column: str, unit: str) -> str:
+    return column if unit == "1" else f"{column} [{unit}]"
+
+
+# ---------------------------------------------------------------------------
+# reading and checking
+
+
+@dataclass(frozen=True)
+class _Raw:
+    """A table as read from its file, before the checks: rows of groups of raw values."""
+
+    source: str
+    units: Mapping[str, str]
+    rows: list[dict[str, list[object]]]
+    lines: list[int] | None = None  # CSV: the file line of each row
+    scenario: object = None
+
+
+def read_table(path: str | os.PathLike[str], scenario: Scenario) -> CommandTable:
+    """Read and check a command table (``.csv`` or ``.json``, by extension) for
+    ``scenario``; :class:`CommandTableError` naming the row and the fix if it is bad."""
+    from zpm.validation import MAX_COMMANDS
+
+    file = Path(path)
+    source = str(file)
+    suffix = file.suffix.lower()
+    if suffix not in (".csv", ".json"):
+        raise CommandTableError(source, "unknown table format; give a .csv or .json file")
+    try:
+        text = file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        what = getattr(err, "strerror", None) or str(err)
+        raise CommandTableError(source, f"cannot read the command table: {what}") from None
+    raw = _read_csv(source, text) if suffix == ".csv" else _read_json(source, text)
+    if not raw.rows:
+        raise CommandTableError(source, "the table has no rows; give one command per row")
+    if len(raw.rows) > MAX_COMMANDS:
+        raise CommandTableError(
+            source,
+            f"more than {MAX_COMMANDS:,} commands (zpm.validation.MAX_COMMANDS); thin the table",
+            row=MAX_COMMANDS + 1,
+        )
+    if raw.scenario is not None and raw.scenario != scenario.name:
+        raise CommandTableError(
+            source,
+            f"the table is for scenario {raw.scenario!r}, not {scenario.name!r}; fly it with "
+            "that scenario or change its 'scenario'",
+        )
+    return _checked(raw, scenario)
+
+
+def _read_csv(source: str, text: str) -> _Raw:
+    numbered = [(n, line) for n, line in enumerate(text.splitlines(), 1)]
+    body = [(n, line) for n, line in numbered if line.strip() and not line.lstrip().startswith("#")]
+    if not body:
+        raise CommandTableError(source, "no header line; the first line names the columns")
+    reader = csv.reader(line for _, line in body)
+    header = next(reader)
+    columns, units = _parse_header(source, header)
+    rows: list[dict[str, list[object]]] = []
+    lines: list[int] = []
+    for (n, _), cells in zip(body[1:], reader, strict=True):
+        row = len(rows) + 1
+        if len(cells) != len(columns):
+            raise CommandTableError(
+                source,
+                f"(line {n}) has {len(cells)} values for {len(columns)} columns; give one "
+                "value per column",
+                row,
+            )
+        grouped: dict[str, list[object]] = {}
+        for col, cell in zip(columns, cells, strict=True):
+            grouped.setdefault(_COLUMN_GROUP[col], []).append(cell)
+        rows.append(grouped)
+        lines.append(n)
+    return _Raw(source, units, rows, lines)
+
+
+def _parse_header(source: str, header: list[str]) -> tuple[list[str], dict[str, str]]:
+    """Column names in the order of the file (each known, none twice, every group
+    complete) and the unit of each group (``"1"`` when none is given)."""
+    columns: list[str] = []
+    units: dict[str, str] = {}
+    for cell in header:
+        found = _HEADER_CELL.match(cell)
+        name = found.group("name").lower() if found else ""
+        if name == "t":
+            name = "time"
+        if name not in _COLUMN_GROUP:
+            raise CommandTableError(
+                source,
+                f"unknown column {cell.strip()!r}; the columns are "
+                f"{', '.join(_COLUMN_GROUP)} with units in brackets (docs/commands.md)",
+            )
+        if name in columns:
+            raise CommandTableError(source, f"column {name!r} appears twice; keep one")
+        group = _COLUMN_GROUP[name]
+        unit = (found.group("unit") or "").strip() if found else ""
+        if units.setdefault(group, unit or "1") != (unit or "1"):
+            raise CommandTableError(
+                source,
+                f"column {name!r} has unit {unit!r}, another {group} column "
+                f"{units[group]!r}; give every {group} column the same unit",
+            )
+        columns.append(name)
+    for group, cols in _GROUPS.items():
+        have = [c for c in cols if c in columns]
+        if have and len(have) != len(cols):
+            missing = ", ".join(c for c in cols if c not in columns)
+            raise CommandTableError(
+                source, f"missing column {missing} (the {group} needs {', '.join(cols)})"
+            )
+    return columns, units
+
+
+def _read_json(source: str, text: str) -> _Raw:
+    try:
+        data = json.loads(text)
+    except ValueError as err:
+        raise CommandTableError(source, f"not valid JSON ({err}); fix the file") from None
+    if not isinstance(data, dict):
+        raise CommandTableError(source, "expected a JSON object with 'units' and 'commands'")
+    version = data.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CommandTableError(
+            source,
+            f"format_version is {version!r}; this zpm reads format_version {FORMAT_VERSION}",
+        )
+    units, rows = data.get("units"), data.get("commands")
+    if not isinstance(units, dict) or not all(isinstance(v, str) for v in units.values()):
+        raise CommandTableError(
+            source, 'missing \'units\' object (e.g. {"time": "s", "rate": "mdeg/s"})'
+        )
+    if not isinstance(rows, list):
+        raise CommandTableError(source, "missing 'commands' list (one object per command)")
+    grouped = [_json_row(source, k, row) for k, row in enumerate(rows, 1)]
+    return _Raw(source, dict(units), grouped, scenario=data.get("scenario"))
+
+
+def _json_row(source: str, row: int, value: object) -> dict[str, list[object]]:
+    if not isinstance(value, dict):
+        raise CommandTableError(source, 'expected an object {"time": ..., ...}', row)
+    out: dict[str, list[object]] = {}
+    for key, item in value.items():
+        if key not in _GROUPS:
+            raise CommandTableError(
+                source, f"unknown key {key!r}; the keys are {', '.join(_GROUPS)}", row
+            )
+        size = len(_GROUPS[key])
+        items = [item] if size == 1 and not isinstance(item, list) else item
+        if not isinstance(items, list) or len(items) != size:
+            raise CommandTableError(
+                source, f"{key} must be {size} numbers, got {_short(item)}", row
+            )
+        out[key] = items
+    return out
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _checked(raw: _Raw, scenario: Scenario) -> CommandTable:
+    groups: set[str] = set().union(*(row.keys() for row in raw.rows))
+    _check_groups(raw, groups)
+    factors = _unit_factors(raw, groups, scenario)
+    values = {group: _numbers(raw, group, factors.get(group, 1.0)) for group in sorted(groups)}
+    times = values["time"][:, 0]
+    quaternions = _attitudes(raw, values)
+    rates = values["rate"]
+    _check_rates(raw, rates, scenario)
+    _check_times(raw, times, scenario)
+    return CommandTable(times, quaternions, rates, values.get("momentum"), raw.source)
+
+
+def _check_groups(raw: _Raw, groups: set[str]) -> None:
+    missing = [g for g in ("time", "rate") if g not in groups]
+    if not {"quaternion", "euler"} & groups:
+        missing.append("quaternion (or euler)")
+    if missing:
+        raise CommandTableError(
+            raw.source,
+            f"missing column {' and '.join(missing)}; a table needs time, the attitude "
+            "(q0..q3 or roll, pitch, yaw) and the rate wx, wy, wz (docs/commands.md)",
+        )
+    if raw.lines is None:  # JSON: every row has the same keys
+        for k, row in enumerate(raw.rows, 1):
+            absent = sorted(groups - set(row))
+            if absent:
+                raise CommandTableError(
+                    raw.source, f"missing {', '.join(absent)}; give them as the other rows do", k
+                )
+
+
+def _unit_factors(raw: _Raw, groups: Iterable[str], scenario: Scenario) -> dict[str, float]:
+    """Factors from the file's units to rad and rad per time; refuses unknown units."""
+    t = scenario.units.time
+    units = {g: raw.units.get(g, "1") for g in groups}
+    if units["time"] != t:
+        raise CommandTableError(
+            raw.source, f"time has unit {units['time']!r}; give times in {t} ('time [{t}]')"
+        )
+    rate_units = {f"{a}/{t}": f for a, f in _ANGLE_UNITS.items()}
+    if units["rate"] not in rate_units:
+        raise CommandTableError(
+            raw.source,
+            f"rate has unit {units['rate']!r}; give one of {', '.join(rate_units)} "
+            f"(e.g. 'wx [mdeg/{t}]')",
+        )
+    factors = {"rate": rate_units[units["rate"]]}
+    if "euler" in units:
+        if units["euler"] not in _EULER_UNITS:
+            raise CommandTableError(
+                raw.source, f"Euler angles have unit {units['euler']!r}; give deg or rad"
+            )
+        factors["euler"] = _ANGLE_UNITS[units["euler"]]
+    if "quaternion" in units and units["quaternion"] not in ("1", ""):
+        raise CommandTableError(
+            raw.source, f"quaternion has unit {units['quaternion']!r}; a quaternion has none"
+        )
+    if "momentum" in units and units["momentum"] != scenario.units.momentum:
+        raise CommandTableError(
+            raw.source,
+            f"momentum has unit {units['momentum']!r}; give it in the scenario's "
+            f"{scenario.units.momentum!r} or drop the momentum columns",
+        )
+    return factors
+
+
+def _numbers(raw: _Raw, group: str, factor: float) -> FloatArray:
+    """(M, n) finite floats of ``group``, times ``factor``."""
+    out = np.empty((len(raw.rows), len(_GROUPS[group])))
+    for k, row in enumerate(raw.rows):
+        for j, value in enumerate(row[group]):
+            number = _float(value)
+            name = _GROUPS[group][j] if group != "time" else "time"
+            if number is None:
+                raise CommandTableError(
+                    raw.source, f"{name} is {_short(value)}, not a number; give a number", k + 1
+                )
+            if not math.isfinite(number):
+                raise CommandTableError(
+                    raw.source, f"{name} is {number}; give a finite number", k + 1
+                )
+            out[k, j] = number
+    return out if factor == 1.0 else out * factor
+
+
+def _float(value: object) -> float | None:
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return None
+    return None
+
+
+def _attitudes(raw: _Raw, values: Mapping[str, FloatArray]) -> FloatArray:
+    """Unit quaternions of the rows: the quaternion columns (within
+    :data:`QUATERNION_TOL` of unit norm), else the Euler angles; both must agree."""
+    q = values.get("quaternion")
+    euler = values.get("euler")
+    from_euler = None
+    if euler is not None:
+        from_euler = attitude.from_euler(euler[:, 0], euler[:, 1], euler[:, 2])
+    if q is None:
+        assert from_euler is not None
+        return from_euler
+    norms = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(~(np.abs(norms - 1.0) <= QUATERNION_TOL))
+    if bad.size:
+        k = int(bad[0])
+        raise CommandTableError(
+            raw.source,
+            f"quaternion norm {norms[k]:.9g} is more than {QUATERNION_TOL:g} from 1; give "
+            "a unit quaternion q0..q3 (scalar first)",
+            k + 1,
+        )
+    # a quaternion within round-off of unit norm is flown as written (bit for bit)
+    unit = np.where(np.abs(norms[:, None] - 1.0) <= 1e-12, q, q / norms[:, None])
+    if from_euler is not None:
+        gap = np.degrees(attitude.error_angle(unit, from_euler))
+        far = np.flatnonzero(gap > EULER_TOL_DEG)
+        if far.size:
+            k = int(far[0])
+            raise CommandTableError(
+                raw.source,
+                f"the Euler angles are {gap[k]:.3g} deg from the quaternion (more than "
+                f"{EULER_TOL_DEG:g}); edit both, or drop the roll, pitch, yaw columns",
+                k + 1,
+            )
+    return unit
+
+
+def _check_rates(raw: _Raw, rates: FloatArray, scenario: Scenario) -> None:
+    from zpm.validation import rate_limit
+
+    limit = rate_limit(scenario.h_sat, scenario.inertia)
+    norms = np.linalg.norm(rates, axis=1)
+    over = np.flatnonzero(norms > limit)
+    if over.size:
+        k = int(over[0])
+        mdeg = 1.0 / _ANGLE_UNITS["mdeg"]
+        raise CommandTableError(
+            raw.source,
+            f"commanded rate norm {norms[k] * mdeg:.3g} mdeg/s exceeds {limit * mdeg:.3g} "
+            "mdeg/s (1000 times the rate the CMGs can absorb, h_sat / J_min); check the "
+            "rate's unit",
+            k + 1,
+        )
+
+
+def _check_times(raw: _Raw, times: FloatArray, scenario: Scenario) -> None:
+    t = scenario.units.time
+    if not abs(times[0] - scenario.t0) <= START_TOL:
+        raise CommandTableError(
+            raw.source,
+            f"the first command is at {times[0]:g} {t}, not at the scenario's t0 = "
+            f"{scenario.t0:g} {t}; start the table at t0",
+            1,
+        )
+    steps = np.flatnonzero(~(np.diff(times) > 0.0))
+    if steps.size:
+        k = int(steps[0]) + 1
+        raise CommandTableError(
+            raw.source,
+            f"time {times[k]:g} {t} is not after the previous row's {times[k - 1]:g} {t}; "
+            "times must be strictly increasing",
+            k + 1,
+        )
+    late = np.flatnonzero(times >= scenario.tf)
+    if late.size:
+        k = int(late[0])
+        raise CommandTableError(
+            raw.source,
+            f"time {times[k]:g} {t} is not before the scenario's tf = {scenario.tf:g} {t}; "
+            "drop the rows at or after tf",
+            k + 1,
+        )
+
+
+# ---------------------------------------------------------------------------
+# flying
+
+
+def fly_table(scenario: Scenario, table: CommandTable, x0: object = None) -> SimulationResult:
+    """Fly ``table`` open loop in the plant, as :func:`zpm.plant.single.fly` flies a
+    nominal: from the scenario's initial state (or ``x0``), with its gains, in a plant
+    that is the optimiser's model, errors against the scenario's final state."""
+    from zpm import validation
+    from zpm.dynamics import PlantModel
+    from zpm.plant.loop import Target
+    from zpm.plant.single import simulate
+
+    s = validation.check_scenario(scenario)
+    start = s.initial.vector() if x0 is None else validation.check_state(x0, s)
+    end = s.final
+    return simulate(
+        table.commands(),
+        start,
+        s.t0,
+        s.tf,
+        PlantModel(np.asarray(s.inertia), s.orbit_rate, s.h_sat, torque_max=s.torque_max),
+        s.inertia,
+        s.kp,
+        s.kd,
+        Target(*(np.asarray(v) for v in (end.omega, end.momentum, end.quaternion))),
+        command_interval=table.hold_interval(s.tf),
+    )
