@@ -32,12 +32,13 @@ import math
 import os
 import re
 import warnings
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from zpm import attitude
 from zpm.control import Commands, nominal_commands
@@ -320,8 +321,10 @@ def _read_csv(source: str, text: str) -> _Raw:
                 row,
             )
         grouped: dict[str, list[object]] = {}
-        for col, cell in zip(columns, cells, strict=True):
-            grouped.setdefault(_COLUMN_GROUP[col], []).append(cell)
+        for col, cell in zip(columns, cells, strict=True):  # any column order in the file
+            group = _COLUMN_GROUP[col]
+            slots = grouped.setdefault(group, [None] * len(_GROUPS[group]))
+            slots[_GROUPS[group].index(col)] = cell
         rows.append(grouped)
         lines.append(n)
     return _Raw(source, units, rows, lines)
@@ -511,6 +514,15 @@ def _float(value: object) -> float | None:
     return None
 
 
+def _refuse_first(raw: _Raw, bad: NDArray[np.bool_], message: Callable[[int], str]) -> None:
+    """:class:`CommandTableError` naming the first row ``k`` where ``bad`` holds, with
+    ``message(k)`` (``k`` 0-based; the error names row ``k + 1``)."""
+    rows = np.flatnonzero(bad)
+    if rows.size:
+        k = int(rows[0])
+        raise CommandTableError(raw.source, message(k), k + 1)
+
+
 def _attitudes(raw: _Raw, values: Mapping[str, FloatArray]) -> FloatArray:
     """Unit quaternions of the rows: the quaternion columns (within
     :data:`QUATERNION_TOL` of unit norm), else the Euler angles; both must agree."""
@@ -523,76 +535,72 @@ def _attitudes(raw: _Raw, values: Mapping[str, FloatArray]) -> FloatArray:
         assert from_euler is not None
         return from_euler
     norms = np.linalg.norm(q, axis=1)
-    bad = np.flatnonzero(~(np.abs(norms - 1.0) <= QUATERNION_TOL))
-    if bad.size:
-        k = int(bad[0])
-        raise CommandTableError(
-            raw.source,
-            f"quaternion norm {norms[k]:.9g} is more than {QUATERNION_TOL:g} from 1; give "
-            "a unit quaternion q0..q3 (scalar first)",
-            k + 1,
-        )
+    _refuse_first(
+        raw,
+        ~(np.abs(norms - 1.0) <= QUATERNION_TOL),
+        lambda k: (
+            f"quaternion norm {norms[k]:.9g} is more than {QUATERNION_TOL:g} from 1; "
+            "give a unit quaternion q0..q3 (scalar first)"
+        ),
+    )
     # a quaternion within round-off of unit norm is flown as written (bit for bit)
     unit = np.where(np.abs(norms[:, None] - 1.0) <= 1e-12, q, q / norms[:, None])
     if from_euler is not None:
         gap = np.degrees(attitude.error_angle(unit, from_euler))
-        far = np.flatnonzero(gap > EULER_TOL_DEG)
-        if far.size:
-            k = int(far[0])
-            raise CommandTableError(
-                raw.source,
-                f"the Euler angles are {gap[k]:.3g} deg from the quaternion (more than "
-                f"{EULER_TOL_DEG:g}); edit both, or drop the roll, pitch, yaw columns",
-                k + 1,
-            )
+        _refuse_first(
+            raw,
+            gap > EULER_TOL_DEG,
+            lambda k: (
+                f"the Euler angles are {gap[k]:.3g} deg from the quaternion (more "
+                f"than {EULER_TOL_DEG:g}); edit both, or drop the roll, pitch, yaw columns"
+            ),
+        )
     return unit
 
 
 def _check_rates(raw: _Raw, rates: FloatArray, scenario: Scenario) -> None:
-    from zpm.validation import rate_limit
+    from zpm.validation import PERTURBATION_SCALE, rate_limit
 
-    limit = rate_limit(scenario.h_sat, scenario.inertia)
-    norms = np.linalg.norm(rates, axis=1)
-    over = np.flatnonzero(norms > limit)
-    if over.size:
-        k = int(over[0])
-        mdeg = 1.0 / _ANGLE_UNITS["mdeg"]
-        raise CommandTableError(
-            raw.source,
-            f"commanded rate norm {norms[k] * mdeg:.3g} mdeg/s exceeds {limit * mdeg:.3g} "
-            "mdeg/s (1000 times the rate the CMGs can absorb, h_sat / J_min); check the "
-            "rate's unit",
-            k + 1,
-        )
+    mdeg = 1.0 / _ANGLE_UNITS["mdeg"]
+    limit = rate_limit(scenario.h_sat, scenario.inertia) * mdeg
+    norms = np.linalg.norm(rates, axis=1) * mdeg
+    _refuse_first(
+        raw,
+        norms > limit,
+        lambda k: (
+            f"commanded rate norm {norms[k]:.3g} mdeg/s exceeds {limit:.3g} mdeg/s "
+            f"({PERTURBATION_SCALE:g} times the rate the CMGs can absorb, h_sat / J_min); "
+            "check the rate's unit"
+        ),
+    )
 
 
 def _check_times(raw: _Raw, times: FloatArray, scenario: Scenario) -> None:
     t = scenario.units.time
-    if not abs(times[0] - scenario.t0) <= START_TOL:
-        raise CommandTableError(
-            raw.source,
+    _refuse_first(
+        raw,
+        np.array([not abs(times[0] - scenario.t0) <= START_TOL]),
+        lambda k: (
             f"the first command is at {times[0]:g} {t}, not at the scenario's t0 = "
-            f"{scenario.t0:g} {t}; start the table at t0",
-            1,
-        )
-    steps = np.flatnonzero(~(np.diff(times) > 0.0))
-    if steps.size:
-        k = int(steps[0]) + 1
-        raise CommandTableError(
-            raw.source,
-            f"time {times[k]:g} {t} is not after the previous row's {times[k - 1]:g} {t}; "
-            "times must be strictly increasing",
-            k + 1,
-        )
-    late = np.flatnonzero(times >= scenario.tf)
-    if late.size:
-        k = int(late[0])
-        raise CommandTableError(
-            raw.source,
-            f"time {times[k]:g} {t} is not before the scenario's tf = {scenario.tf:g} {t}; "
-            "drop the rows at or after tf",
-            k + 1,
-        )
+            f"{scenario.t0:g} {t}; start the table at t0"
+        ),
+    )
+    _refuse_first(
+        raw,
+        np.concatenate([[False], ~(np.diff(times) > 0.0)]),
+        lambda k: (
+            f"time {times[k]:g} {t} is not after the previous row's "
+            f"{times[k - 1]:g} {t}; times must be strictly increasing"
+        ),
+    )
+    _refuse_first(
+        raw,
+        times >= scenario.tf,
+        lambda k: (
+            f"time {times[k]:g} {t} is not before the scenario's tf = "
+            f"{scenario.tf:g} {t}; drop the rows at or after tf"
+        ),
+    )
 
 
 # ---------------------------------------------------------------------------
