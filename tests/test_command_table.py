@@ -376,3 +376,22 @@ def test_unreadable_table_exits_2(tmp_path: Path, name: str) -> None:
         (tmp_path / name).write_text("time [s]\n0\n")
     proc = zpm_here("simulate", ISS12, "--commands", tmp_path / name, cwd=tmp_path)
     assert name in assert_one_line_error(proc, 2)
+
+
+# -- docs/commands.md ------------------------------------------------------------------------
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "commands.md"
+
+
+def _doc_line(start: str) -> str:
+    (line,) = [ln[4:] for ln in DOC.read_text().splitlines() if ln.startswith("    " + start)]
+    return line
+
+
+def test_doc_header_and_error_are_what_zpm_writes_and_says(written12: Path, tmp_path: Path) -> None:
+    _, header, _ = _csv_rows(written12 / "commands.csv")
+    assert _doc_line("time [s],") == ",".join(header)
+    path = _edited(written12, tmp_path, _set(5, 1, "0.95"))
+    path = path.rename(tmp_path / "commands.csv")
+    proc = zpm_here("simulate", ISS12, "--commands", "commands.csv", cwd=tmp_path)
+    assert assert_one_line_error(proc, 2) == _doc_line("zpm: error: commands.csv: row 5:")

@@ -32,8 +32,11 @@ def solve_cmd(
 
     Writes DIR/nominal.json (summary: status, formulation, nodes (N+1),
     order (N), cost, peak_momentum, solve_time_s, iterations, units; and the
-    node data: times, states, controls, costates, multipliers) and the
-    figures DIR/euler.png, DIR/rates.png, DIR/momentum.png.
+    node data: times, states, controls, costates, multipliers), the
+    figures DIR/euler.png, DIR/rates.png, DIR/momentum.png, and the command
+    table the nominal is flown with, DIR/commands.csv and DIR/commands.json
+    (time, quaternion, Euler angles, commanded rate, expected momentum at
+    each command time, at the scenario's command interval; docs/commands.md).
     """
     from zpm.report import nominal_paths, write_nominal
 
