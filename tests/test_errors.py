@@ -170,6 +170,7 @@ def test_every_exported_error_subclasses_zpm_error_and_is_where_it_is_defined() 
         "WriteError": OSError,
         "SensorError": ValueError,
         "ModeError": ValueError,
+        "CommandTableError": ValueError,
     }
     assert set(builtin) == set(exported) - {"ZpmError"}
     for name, base in builtin.items():

@@ -73,6 +73,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "WriteError": ("zpm.outputs", "WriteError"),
     "SensorError": ("zpm.sensors", "SensorError"),
     "ModeError": ("zpm.modes", "ModeError"),
+    "CommandTableError": ("zpm.command_table", "CommandTableError"),
 }
 
 __all__ = [
@@ -111,12 +112,14 @@ __all__ = [
     "WriteError",
     "SensorError",
     "ModeError",
+    "CommandTableError",
 ]
 
 if TYPE_CHECKING:
     from zpm.campaign.executors import ExecutorError
     from zpm.campaign.perturbations import CampaignError
     from zpm.campaign.runner import CampaignResult, build_context, run_campaign
+    from zpm.command_table import CommandTableError
     from zpm.correction.guidance import GuidedFlight, fly_guided
     from zpm.correction.laws import CorrectionError
     from zpm.dynamics import PlantModel

@@ -224,7 +224,7 @@ def write_tables(
         "command_interval": interval,
         "rows": len(table),
     }
-    lines = [f"# {key}: {value}" for key, value in header.items()]
+    lines = [f"# {key}: {'none' if v is None else v}" for key, v in header.items()]
     lines += [f"# {key}: {text}" for key, text in _conventions(scenario).items()]
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
