@@ -68,7 +68,9 @@ def plot_commands(
     cmd_rate = np.degrees(commands.rates) * 1e3
     fig = Figure(figsize=(11.0, 7.5), layout="constrained")
     axes = fig.subplots(3, 2, sharex=True, squeeze=False)
-    fig.suptitle(f"{title}\n{len(commands)} commands (steps) against the flight")
+    gaps = np.diff(commands.times)
+    spacing = f", {gaps[0]:g} {time_unit} apart" if gaps.size and np.ptp(gaps) == 0.0 else ""
+    fig.suptitle(f"{title}\n{len(commands)} commands (steps{spacing}) against the flight")
     columns = (
         (flown_att, cmd_att, [f"{a} (deg)" for a in _ANGLES], "commanded attitude"),
         (
