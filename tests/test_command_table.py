@@ -370,6 +370,17 @@ def test_commands_refuses_options_it_cannot_honour(
     assert words in assert_one_line_error(proc, 2)
 
 
+def test_an_existing_command_figure_is_not_overwritten(written12: Path, tmp_path: Path) -> None:
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / COMMAND_FIGURE).write_bytes(b"mine")
+    path = written12 / "commands.csv"
+    proc = zpm_here(
+        "simulate", ISS12, "--nominal", written12, "--commands", path, "--out", "o", cwd=tmp_path
+    )
+    assert "already exists" in assert_one_line_error(proc, 2)
+    assert (tmp_path / "o" / COMMAND_FIGURE).read_bytes() == b"mine"
+
+
 @pytest.mark.parametrize("name", ["table.txt", "absent.csv"])
 def test_unreadable_table_exits_2(tmp_path: Path, name: str) -> None:
     if name.endswith(".txt"):

@@ -105,7 +105,7 @@ class CommandTableError(ZpmError, ValueError):
         self.row = row
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CommandTable:
     """A checked command table (SI-like: rad, rad/time), ready to fly.
 
