@@ -55,9 +55,8 @@ def saturated12(iss12: Scenario, nominal12_z: Solution) -> tuple[SimulationResul
 def test_nominal_figures_write_three_pngs(
     iss12: Scenario, nominal12_z: Solution, tmp_path: Path
 ) -> None:
-    paths = report.nominal_figures(
-        nominal12_z, tmp_path, title=iss12.name, h_sat=iss12.h_sat, momentum_unit="ft*lbf*s"
-    )
+    labels = report.FigureLabels(title=iss12.name, h_sat=iss12.h_sat, momentum_unit="ft*lbf*s")
+    paths = report.nominal_figures(nominal12_z, tmp_path, labels)
     assert set(paths) == {"euler", "rates", "momentum"}
     for key, path in paths.items():
         assert path == tmp_path / NOMINAL_FIGURES[key]
@@ -68,9 +67,8 @@ def test_nominal_figures_write_three_pngs(
 def test_nominal_figures_of_the_slack_formulation(
     iss12: Scenario, nominal12_s: Solution, tmp_path: Path
 ) -> None:
-    paths = report.nominal_figures(
-        nominal12_s, tmp_path, title="slack", h_sat=iss12.h_sat, momentum_unit="ft*lbf*s"
-    )
+    labels = report.FigureLabels(title="slack", h_sat=iss12.h_sat, momentum_unit="ft*lbf*s")
+    paths = report.nominal_figures(nominal12_s, tmp_path, labels)
     for path in paths.values():
         assert_png(path)
 
@@ -85,9 +83,8 @@ def test_flight_figures_write_three_pngs(
     which: str,
 ) -> None:
     result = flight12 if which == "nominal" else saturated12[0]
-    paths = report.flight_figures(
-        nominal12_z, result, tmp_path, title=iss12.name, h_sat=iss12.h_sat, momentum_unit="u"
-    )
+    labels = report.FigureLabels(title=iss12.name, h_sat=iss12.h_sat, momentum_unit="u")
+    paths = report.flight_figures(nominal12_z, result, tmp_path, labels)
     assert set(paths) == {"euler", "rates", "momentum"}
     for key, path in paths.items():
         assert path == tmp_path / FLIGHT_FIGURES[key]

@@ -316,6 +316,7 @@ def _realtime(
     from zpm.plant.single import fly
     from zpm.report import atomic_write_json, guidance_label, guided_row, units_of
     from zpm.report.guidance import guidance_figures
+    from zpm.report.plotting import FigureLabels
 
     assert s.realtime_perturbation is not None
     out_dir = plan.realtime_dir
@@ -364,16 +365,7 @@ def _realtime(
         "slack nominal"
     )
     out_dir.mkdir(parents=True, exist_ok=True)
-    figs = guidance_figures(
-        sol,
-        flights,
-        out_dir,
-        title=title,
-        h_max=float(s.h_max),
-        h_sat=float(s.h_sat),
-        momentum_unit=s.units.momentum,
-        time_unit=s.units.time,
-    )
+    figs = guidance_figures(sol, flights, out_dir, FigureLabels.of(s, title), h_max=float(s.h_max))
     json_path = atomic_write_json(
         out_dir / REALTIME_JSON,
         {

@@ -28,6 +28,7 @@ from zpm.report.campaign_figures import campaign_figures
 from zpm.report.figures import flight_figures, nominal_figures
 from zpm.report.guidance import guidance_figures
 from zpm.report.markdown import render_report, timing_table, write_report
+from zpm.report.plotting import FigureLabels
 from zpm.report.results import (
     FLIGHT_JSON,
     NOMINAL_JSON,
@@ -61,6 +62,7 @@ __all__ = [
     "NOMINAL_JSON",
     "CampaignFiles",
     "CampaignRow",
+    "FigureLabels",
     "FlightFiles",
     "FlightRow",
     "GuidedRow",

@@ -20,17 +20,17 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from functools import partial
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from zpm import attitude
-from zpm.report.plotting import save_png
+from zpm.report.plotting import FigureLabels, save_png
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
@@ -41,14 +41,11 @@ if TYPE_CHECKING:
 __all__ = [
     "FLIGHT_FIGURES",
     "NOMINAL_FIGURES",
+    "FigureLabels",
     "flight_figures",
     "nominal_figures",
-    "plot_flight_euler",
-    "plot_flight_momentum",
-    "plot_flight_rates",
-    "plot_nominal_euler",
-    "plot_nominal_momentum",
-    "plot_nominal_rates",
+    "plot_flight",
+    "plot_nominal",
 ]
 
 
@@ -157,44 +154,74 @@ def _legend_finish_save(
     return _save(fig, path)
 
 
+@dataclass(frozen=True)
+class _Quantity:
+    """A three-component quantity drawn one panel per component.
+
+    ``name`` ends the figure title, ``ylabels`` gives the panel labels for a time unit,
+    ``values`` maps states ``(K, n)`` to the plotted ``(K, 3)``.  An ``unwrapped`` quantity
+    (angles) is continuous only along a dense curve: a nominal's node markers are picked
+    from the dense curve, and a flight is shifted by whole turns to start nearest it.
+    """
+
+    name: str
+    ylabels: Callable[[str], Sequence[str]]
+    values: Callable[[FloatArray], FloatArray]
+    unwrapped: bool = False
+
+
+_QUANTITIES: Mapping[str, _Quantity] = {
+    "euler": _Quantity(
+        "Euler angles (YPR)",
+        lambda _unit: _EULER_LABELS,
+        lambda x: _euler_deg(x[:, QUATERNION]),
+        unwrapped=True,
+    ),
+    "rates": _Quantity("body rates", _rate_labels, lambda x: _mdeg_s(x[:, OMEGA])),
+}
+
+
 def _nominal_panels(
-    solution: Solution,
-    path: str | os.PathLike[str],
-    *,
-    title: str,
-    ylabels: Sequence[str],
-    dense: tuple[ArrayLike, FloatArray],
-    nodes: tuple[ArrayLike, FloatArray],
-    time_unit: str,
+    solution: Solution, path: str | os.PathLike[str], quantity: _Quantity, labels: FigureLabels
 ) -> Path:
-    """One panel per component of a nominal: ``dense`` (times, (K, 3) values) drawn as
-    the interpolant, ``nodes`` (times, (N+1, 3) values) as markers."""
-    fig, axes = _new_figure(3, title)
+    """One panel per component of a nominal: the interpolant, and markers at the nodes."""
+    t = _dense_times(solution)
+    dense = quantity.values(solution.state_at(t))
+    if quantity.unwrapped:
+        idx = _node_indices(t, np.asarray(solution.times))
+        node_t, nodes = t[idx], dense[idx]
+    else:
+        node_t, nodes = solution.times, quantity.values(np.asarray(solution.states))
+    fig, axes = _new_figure(3, _figure_title(labels.title, "nominal", solution, quantity.name))
+    ylabels = quantity.ylabels(labels.time_unit)
     for k, ax in enumerate(axes):
-        ax.plot(dense[0], dense[1][:, k], color=_COLOURS[k], label="interpolant")
-        ax.plot(nodes[0], nodes[1][:, k], "o", color=_COLOURS[k], markersize=3.5, label="LGL nodes")
+        ax.plot(t, dense[:, k], color=_COLOURS[k], label="interpolant")
+        ax.plot(node_t, nodes[:, k], "o", color=_COLOURS[k], markersize=3.5, label="LGL nodes")
         ax.set_ylabel(ylabels[k])
-    return _legend_finish_save(fig, axes, solution, path, time_unit)
+    return _legend_finish_save(fig, axes, solution, path, labels.time_unit)
 
 
 def _flight_panels(
     solution: Solution,
     flight: Any,
     path: str | os.PathLike[str],
-    *,
-    title: str,
-    ylabels: Sequence[str],
-    optimised: tuple[ArrayLike, FloatArray],
-    flown: FloatArray,
-    time_unit: str,
+    quantity: _Quantity,
+    labels: FigureLabels,
 ) -> Path:
-    """One panel per component of a flight: ``optimised`` (times, (K, 3) values) dashed,
-    ``flown`` ((flight samples, 3) values) solid, and the saturation time if any."""
+    """One panel per component of a flight: optimised (dashed), flown (solid), and the
+    saturation time if any."""
+    t = _dense_times(solution)
+    optimised = quantity.values(solution.state_at(t))
+    flown = quantity.values(np.asarray(flight.states))
+    if quantity.unwrapped:
+        flown = _align_deg(flown, optimised[0])
+    title = _figure_title(labels.title, "flight vs nominal", solution, quantity.name)
     fig, axes = _new_figure(3, title)
+    ylabels = quantity.ylabels(labels.time_unit)
     for k, ax in enumerate(axes):
         ax.plot(
-            optimised[0],
-            optimised[1][:, k],
+            t,
+            optimised[:, k],
             "--",
             color="black",
             linewidth=1.2,
@@ -203,8 +230,8 @@ def _flight_panels(
         )
         ax.plot(flight.times, flown[:, k], color=_COLOURS[k], label="flown (simulated)")
         ax.set_ylabel(ylabels[k])
-    _mark_saturation(axes, flight.saturation_time_s, time_unit)
-    return _legend_finish_save(fig, axes, solution, path, time_unit)
+    _mark_saturation(axes, flight.saturation_time_s, labels.time_unit)
+    return _legend_finish_save(fig, axes, solution, path, labels.time_unit)
 
 
 def _bound_lines(ax: Axes, h_max: float, h_sat: float, unit: str) -> None:
@@ -231,91 +258,14 @@ def _norm_axis(ax: Axes, h_max: float, h_sat: float, unit: str, peak: float) -> 
     ax.set_ylabel(f"|h| ({unit})")
 
 
-def _write_figures(
-    names: Mapping[str, str],
-    plots: Sequence[Callable[..., Path]],
-    out_dir: str | os.PathLike[str],
-    *,
-    title: str,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str,
-) -> dict[str, Path]:
-    """Write the figures of a nominal or a flight into ``out_dir`` (file names ``names``):
-    ``plots`` draw the Euler angles, rates and momentum (output path first)."""
-    out = Path(out_dir)
-    euler, rates, momentum = plots
-    return {
-        "euler": euler(out / names["euler"], title=title, time_unit=time_unit),
-        "rates": rates(out / names["rates"], title=title, time_unit=time_unit),
-        "momentum": momentum(
-            out / names["momentum"],
-            title=title,
-            h_sat=h_sat,
-            momentum_unit=momentum_unit,
-            time_unit=time_unit,
-        ),
-    }
-
-
-# ---------------------------------------------------------------------------
-# nominal
-
-
-def plot_nominal_euler(
-    solution: Solution, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
-) -> Path:
-    """YPR Euler angles (deg) of a nominal: interpolant and node markers, one panel per angle."""
-    t = _dense_times(solution)
-    euler = _euler_deg(solution.state_at(t)[:, QUATERNION])
-    idx = _node_indices(t, np.asarray(solution.times))
-    return _nominal_panels(
-        solution,
-        path,
-        title=_figure_title(title, "nominal", solution, "Euler angles (YPR)"),
-        ylabels=_EULER_LABELS,
-        dense=(t, euler),
-        nodes=(t[idx], euler[idx]),
-        time_unit=time_unit,
-    )
-
-
-def plot_nominal_rates(
-    solution: Solution, path: str | os.PathLike[str], *, title: str, time_unit: str = "s"
-) -> Path:
-    """Body inertial rates ω (mdeg/s) of a nominal, one panel per body axis."""
-    t = _dense_times(solution)
-    return _nominal_panels(
-        solution,
-        path,
-        title=_figure_title(title, "nominal", solution, "body rates"),
-        ylabels=_rate_labels(time_unit),
-        dense=(t, _mdeg_s(solution.state_at(t)[:, OMEGA])),
-        nodes=(solution.times, _mdeg_s(np.asarray(solution.states)[:, OMEGA])),
-        time_unit=time_unit,
-    )
-
-
-def plot_nominal_momentum(
-    solution: Solution,
-    path: str | os.PathLike[str],
-    *,
-    title: str,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str = "s",
-) -> Path:
-    """CMG momentum of a nominal: body components (top) and ``|h|`` with h_max, h_sat (bottom)."""
-    t = _dense_times(solution)
+def _nominal_momentum(ax_c: Axes, ax_n: Axes, solution: Solution, t: FloatArray) -> float:
+    """Draw a nominal's momentum (interpolant and node markers); its peak ``|h|``."""
     h = solution.state_at(t)[:, MOMENTUM]
     h_nodes = np.asarray(solution.states)[:, MOMENTUM]
-    fig, (ax_c, ax_n) = _new_figure(2, _figure_title(title, "nominal", solution, "CMG momentum"))
     for k in range(3):
         ax_c.plot(t, h[:, k], color=_COLOURS[k], label=f"$h_{_AXES[k]}$")
         ax_c.plot(solution.times, h_nodes[:, k], "o", color=_COLOURS[k], markersize=3.0)
     ax_c.plot([], [], "o", color="grey", markersize=3.0, label="LGL nodes")
-    ax_c.set_ylabel(f"h, body axes ({momentum_unit})")
-    ax_c.legend(loc="best", fontsize="small", ncol=4)
     ax_n.plot(t, np.linalg.norm(h, axis=1), color="tab:purple", label="|h| interpolant")
     ax_n.plot(
         solution.times,
@@ -325,107 +275,20 @@ def plot_nominal_momentum(
         markersize=3.5,
         label="|h| at LGL nodes",
     )
-    peak = float(np.linalg.norm(h, axis=1).max())
-    _norm_axis(ax_n, float(solution.h_max), float(h_sat), momentum_unit, peak)
-    ax_n.legend(loc="best", fontsize="small")
-    _finish([ax_c, ax_n], time_unit, solution.t0, solution.tf)
-    return _save(fig, path)
+    return float(np.linalg.norm(h, axis=1).max())
 
 
-def nominal_figures(
-    solution: Solution,
-    out_dir: str | os.PathLike[str],
-    *,
-    title: str,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str = "s",
-) -> dict[str, Path]:
-    """Write the three nominal figures (:data:`NOMINAL_FIGURES`) into ``out_dir``."""
-    plots = (plot_nominal_euler, plot_nominal_rates, plot_nominal_momentum)
-    return _write_figures(
-        NOMINAL_FIGURES,
-        [partial(plot, solution) for plot in plots],
-        out_dir,
-        title=title,
-        h_sat=h_sat,
-        momentum_unit=momentum_unit,
-        time_unit=time_unit,
-    )
-
-
-# ---------------------------------------------------------------------------
-# flight (optimised vs simulated)
-
-
-def plot_flight_euler(
-    solution: Solution,
-    flight: Any,
-    path: str | os.PathLike[str],
-    *,
-    title: str,
-    time_unit: str = "s",
-) -> Path:
-    """YPR Euler angles (deg), optimised (dashed) and flown (solid)."""
-    t = _dense_times(solution)
-    nominal = _euler_deg(solution.state_at(t)[:, QUATERNION])
-    return _flight_panels(
-        solution,
-        flight,
-        path,
-        title=_figure_title(title, "flight vs nominal", solution, "Euler angles (YPR)"),
-        ylabels=_EULER_LABELS,
-        optimised=(t, nominal),
-        flown=_align_deg(_euler_deg(np.asarray(flight.states)[:, QUATERNION]), nominal[0]),
-        time_unit=time_unit,
-    )
-
-
-def plot_flight_rates(
-    solution: Solution,
-    flight: Any,
-    path: str | os.PathLike[str],
-    *,
-    title: str,
-    time_unit: str = "s",
-) -> Path:
-    """Body inertial rates (mdeg/s), optimised (dashed) and flown (solid)."""
-    t = _dense_times(solution)
-    return _flight_panels(
-        solution,
-        flight,
-        path,
-        title=_figure_title(title, "flight vs nominal", solution, "body rates"),
-        ylabels=_rate_labels(time_unit),
-        optimised=(t, _mdeg_s(solution.state_at(t)[:, OMEGA])),
-        flown=_mdeg_s(np.asarray(flight.states)[:, OMEGA]),
-        time_unit=time_unit,
-    )
-
-
-def plot_flight_momentum(
-    solution: Solution,
-    flight: Any,
-    path: str | os.PathLike[str],
-    *,
-    title: str,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str = "s",
-) -> Path:
-    """CMG momentum, optimised vs flown: components (top), ``|h|`` with h_max, h_sat (bottom)."""
-    t = _dense_times(solution)
+def _flight_momentum(
+    ax_c: Axes, ax_n: Axes, solution: Solution, t: FloatArray, flight: Any
+) -> float:
+    """Draw a flight's momentum against the optimised one; the flown peak ``|h|``."""
     h_nom = solution.state_at(t)[:, MOMENTUM]
     h_fly = np.asarray(flight.states)[:, MOMENTUM]
-    fig, (ax_c, ax_n) = _new_figure(
-        2, _figure_title(title, "flight vs nominal", solution, "CMG momentum")
-    )
     for k in range(3):
         ax_c.plot(t, h_nom[:, k], "--", color=_COLOURS[k], linewidth=1.0, zorder=3)
         ax_c.plot(flight.times, h_fly[:, k], color=_COLOURS[k], label=f"$h_{_AXES[k]}$")
     ax_c.plot([], [], "--", color="grey", label="optimised")
     ax_c.plot([], [], "-", color="grey", label="flown")
-    ax_c.set_ylabel(f"h, body axes ({momentum_unit})")
     norm_fly = np.linalg.norm(h_fly, axis=1)
     ax_n.plot(
         t,
@@ -437,32 +300,69 @@ def plot_flight_momentum(
         label="|h| optimised",
     )
     ax_n.plot(flight.times, norm_fly, color="tab:purple", label="|h| flown (simulated)")
-    _norm_axis(ax_n, float(solution.h_max), float(h_sat), momentum_unit, float(norm_fly.max()))
-    _mark_saturation([ax_c, ax_n], flight.saturation_time_s, time_unit)
-    ax_c.legend(loc="best", fontsize="small", ncol=3)
+    return float(norm_fly.max())
+
+
+def _momentum_figure(
+    solution: Solution, flight: Any, path: str | os.PathLike[str], labels: FigureLabels
+) -> Path:
+    """CMG momentum: body components (top), ``|h|`` with h_max and h_sat (bottom); of the
+    nominal (``flight`` None: interpolant and nodes) or optimised against flown."""
+    t = _dense_times(solution)
+    what = "nominal" if flight is None else "flight vs nominal"
+    fig, (ax_c, ax_n) = _new_figure(2, _figure_title(labels.title, what, solution, "CMG momentum"))
+    if flight is None:
+        peak = _nominal_momentum(ax_c, ax_n, solution, t)
+    else:
+        peak = _flight_momentum(ax_c, ax_n, solution, t, flight)
+    ax_c.set_ylabel(f"h, body axes ({labels.momentum_unit})")
+    _norm_axis(ax_n, float(solution.h_max), float(labels.h_sat), labels.momentum_unit, peak)
+    if flight is not None:
+        _mark_saturation([ax_c, ax_n], flight.saturation_time_s, labels.time_unit)
+    ax_c.legend(loc="best", fontsize="small", ncol=4 if flight is None else 3)
     ax_n.legend(loc="best", fontsize="small")
-    _finish([ax_c, ax_n], time_unit, solution.t0, solution.tf)
+    _finish([ax_c, ax_n], labels.time_unit, solution.t0, solution.tf)
     return _save(fig, path)
 
 
+def plot_nominal(
+    solution: Solution, path: str | os.PathLike[str], key: str, labels: FigureLabels
+) -> Path:
+    """The nominal figure ``key`` of :data:`NOMINAL_FIGURES`: ``"euler"`` (YPR, deg) and
+    ``"rates"`` (mdeg/s) one panel per component, interpolant and node markers;
+    ``"momentum"`` its components and ``|h|`` with h_max and h_sat."""
+    if key == "momentum":
+        return _momentum_figure(solution, None, path, labels)
+    return _nominal_panels(solution, path, _QUANTITIES[key], labels)
+
+
+def plot_flight(
+    solution: Solution, flight: Any, path: str | os.PathLike[str], key: str, labels: FigureLabels
+) -> Path:
+    """The flight figure ``key`` of :data:`FLIGHT_FIGURES`, as :func:`plot_nominal`'s but
+    optimised (dashed) against flown (solid), with the saturation time if any."""
+    if key == "momentum":
+        return _momentum_figure(solution, flight, path, labels)
+    return _flight_panels(solution, flight, path, _QUANTITIES[key], labels)
+
+
+def nominal_figures(
+    solution: Solution, out_dir: str | os.PathLike[str], labels: FigureLabels
+) -> dict[str, Path]:
+    """Write the three nominal figures (:data:`NOMINAL_FIGURES`) into ``out_dir``."""
+    out = Path(out_dir)
+    return {
+        key: plot_nominal(solution, out / name, key, labels)
+        for key, name in NOMINAL_FIGURES.items()
+    }
+
+
 def flight_figures(
-    solution: Solution,
-    flight: Any,
-    out_dir: str | os.PathLike[str],
-    *,
-    title: str,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str = "s",
+    solution: Solution, flight: Any, out_dir: str | os.PathLike[str], labels: FigureLabels
 ) -> dict[str, Path]:
     """Write the three flight figures (:data:`FLIGHT_FIGURES`) into ``out_dir``."""
-    plots = (plot_flight_euler, plot_flight_rates, plot_flight_momentum)
-    return _write_figures(
-        FLIGHT_FIGURES,
-        [partial(plot, solution, flight) for plot in plots],
-        out_dir,
-        title=title,
-        h_sat=h_sat,
-        momentum_unit=momentum_unit,
-        time_unit=time_unit,
-    )
+    out = Path(out_dir)
+    return {
+        key: plot_flight(solution, flight, out / name, key, labels)
+        for key, name in FLIGHT_FIGURES.items()
+    }

@@ -29,7 +29,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from zpm import attitude
-from zpm.report.plotting import save_png, single_axes
+from zpm.report.plotting import FigureLabels, save_png, single_axes
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
@@ -95,21 +95,16 @@ def _style(label: str, k: int) -> tuple[str, str]:
 
 
 def plot_variations(
-    nominal: Solution,
-    flights: Sequence[LabelledFlight],
-    *,
-    title: str,
-    momentum_unit: str,
-    time_unit: str = "s",
+    nominal: Solution, flights: Sequence[LabelledFlight], labels: FigureLabels
 ) -> Figure:
     """δθ (deg), δω (mdeg/s), δh (momentum unit) of each flight against ``nominal``."""
     fig = Figure(figsize=(12.0, 8.0), layout="constrained")
     axes = fig.subplots(3, 3, sharex=True)
-    fig.suptitle(f"{title}\nvariations about the nominal", fontsize="medium")
+    fig.suptitle(f"{labels.title}\nvariations about the nominal", fontsize="medium")
     rows = (
         ("δθ", "deg"),
-        ("δω", f"mdeg/{time_unit}"),
-        ("δh", momentum_unit),
+        ("δω", f"mdeg/{labels.time_unit}"),
+        ("δh", labels.momentum_unit),
     )
     for k, (label, flight) in enumerate(flights):
         colour, ls = _style(label, k)
@@ -134,7 +129,7 @@ def plot_variations(
             if row == 0:
                 ax.set_title(f"{_AXES[col]} axis", fontsize="small")
             if row == 2:
-                ax.set_xlabel(f"t ({time_unit})")
+                ax.set_xlabel(f"t ({labels.time_unit})")
     if flights:
         axes[0][0].legend(loc="best", fontsize="small")
     return fig
@@ -159,17 +154,15 @@ def _finish(ax: Any, top: float, xlabel: str, ylabel: str) -> None:
 
 def plot_momentum_comparison(
     flights: Sequence[LabelledFlight],
+    labels: FigureLabels,
     *,
-    title: str,
     h_max: float,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str = "s",
     update_times: Sequence[float] = (),
 ) -> Figure:
     """``|h|`` of each flight with h_max and h_sat lines (and the update times)."""
-    fig, ax = single_axes((8.0, 4.8), f"{title}\nCMG momentum magnitude", title_size="medium")
-    top = float(h_sat)
+    title = f"{labels.title}\nCMG momentum magnitude"
+    fig, ax = single_axes((8.0, 4.8), title, title_size="medium")
+    top = float(labels.h_sat)
     for k, (label, flight) in enumerate(flights):
         colour, ls = _style(label, k)
         norm = np.linalg.norm(np.asarray(flight.states)[:, MOMENTUM], axis=1)
@@ -177,7 +170,7 @@ def plot_momentum_comparison(
         ax.plot(flight.times, norm, ls, color=colour, linewidth=1.3, label=label)
         if flight.saturation_time_s is not None:
             ax.axvline(float(flight.saturation_time_s), color=colour, linewidth=0.8, alpha=0.6)
-    _bound_lines(ax, h_max, h_sat)
+    _bound_lines(ax, h_max, labels.h_sat)
     for j, t in enumerate(update_times):
         ax.axvline(
             float(t),
@@ -186,25 +179,20 @@ def plot_momentum_comparison(
             linewidth=0.7,
             label="updates" if j == 0 else None,
         )
-    _finish(ax, top, f"t ({time_unit})", f"|h| ({momentum_unit})")
+    _finish(ax, top, f"t ({labels.time_unit})", f"|h| ({labels.momentum_unit})")
     return fig
 
 
 def plot_update_peaks(
-    updates: Sequence[Mapping[str, Any]],
-    *,
-    title: str,
-    h_max: float,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str = "s",
+    updates: Sequence[Mapping[str, Any]], labels: FigureLabels, *, h_max: float
 ) -> Figure:
     """Planned against flown peak ``|h|`` per update (``simulation.json`` ``updates`` rows).
 
     A plan the flight follows puts both markers together; an update whose plan was
     refused or failed is drawn hollow at its flown peak (the previous commands flew).
     """
-    fig, ax = single_axes((8.0, 4.4), f"{title}\npeak |h| per guidance update", title_size="medium")
+    title = f"{labels.title}\npeak |h| per guidance update"
+    fig, ax = single_axes((8.0, 4.4), title, title_size="medium")
     t = np.array([float(u["time_s"]) for u in updates])
     flown = np.array(
         [
@@ -221,7 +209,7 @@ def plot_update_peaks(
         dtype=float,
     )
     ok = np.array([bool(u.get("ok", True)) for u in updates])
-    top = float(h_sat)
+    top = float(labels.h_sat)
     if t.size:
         ax.plot(t[ok], planned[ok], "o", color="tab:blue", label="planned (nodes)")
         ax.plot(t, flown, "s", color="tab:red", mfc="none", label="flown until next update")
@@ -230,8 +218,8 @@ def plot_update_peaks(
         finite = np.concatenate([planned[np.isfinite(planned)], flown[np.isfinite(flown)]])
         if finite.size:
             top = max(top, float(finite.max()))
-    _bound_lines(ax, h_max, h_sat)
-    _finish(ax, top, f"update time ({time_unit})", f"peak |h| ({momentum_unit})")
+    _bound_lines(ax, h_max, labels.h_sat)
+    _finish(ax, top, f"update time ({labels.time_unit})", f"peak |h| ({labels.momentum_unit})")
     return fig
 
 
@@ -239,12 +227,9 @@ def guidance_figures(
     nominal: Solution,
     flights: Sequence[LabelledFlight],
     out_dir: str | os.PathLike[str],
+    labels: FigureLabels,
     *,
-    title: str,
     h_max: float,
-    h_sat: float,
-    momentum_unit: str,
-    time_unit: str = "s",
     update_times: Sequence[float] = (),
 ) -> dict[str, Path]:
     """Write :data:`GUIDANCE_FIGURES` into ``out_dir``: variations of every flight,
@@ -252,22 +237,12 @@ def guidance_figures(
     out = Path(out_dir)
     return {
         "variations": save_png(
-            plot_variations(
-                nominal, flights, title=title, momentum_unit=momentum_unit, time_unit=time_unit
-            ),
+            plot_variations(nominal, flights, labels),
             out / GUIDANCE_FIGURES["variations"],
             _DPI,
         ),
         "guided_momentum": save_png(
-            plot_momentum_comparison(
-                flights,
-                title=title,
-                h_max=h_max,
-                h_sat=h_sat,
-                momentum_unit=momentum_unit,
-                time_unit=time_unit,
-                update_times=update_times,
-            ),
+            plot_momentum_comparison(flights, labels, h_max=h_max, update_times=update_times),
             out / GUIDANCE_FIGURES["guided_momentum"],
             _DPI,
         ),

@@ -13,8 +13,9 @@ from __future__ import annotations
 import io
 import os
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -27,8 +28,12 @@ from numpy.typing import NDArray  # noqa: E402
 
 from zpm.files import atomic_write_bytes  # noqa: E402
 
+if TYPE_CHECKING:
+    from zpm.scenario import Scenario
+
 __all__ = [
     "PEAK_PCT_LABEL",
+    "FigureLabels",
     "MarkerSpec",
     "figure_png",
     "peak_pct_axis",
@@ -42,6 +47,30 @@ PEAK_PCT_LABEL = "peak |h| (% of h_sat)"
 
 #: a marker series: Matplotlib format string and line keywords (colour, size, ...)
 MarkerSpec = tuple[str, Mapping[str, Any]]
+
+
+@dataclass(frozen=True)
+class FigureLabels:
+    """What the figures of one maneuver are labelled with, passed whole to every writer.
+
+    ``title`` heads each figure; ``h_sat`` (momentum unit) is the capacity line of the
+    momentum panels; ``momentum_unit`` and ``time_unit`` label the axes.
+    """
+
+    title: str
+    h_sat: float
+    momentum_unit: str
+    time_unit: str = "s"
+
+    @classmethod
+    def of(cls, scenario: Scenario, title: str) -> FigureLabels:
+        """The labels of ``scenario``'s figures under ``title``."""
+        return cls(
+            title=title,
+            h_sat=float(scenario.h_sat),
+            momentum_unit=scenario.units.momentum,
+            time_unit=scenario.units.time,
+        )
 
 
 def single_axes(

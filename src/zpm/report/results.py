@@ -18,7 +18,7 @@ import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypedDict
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from zpm.modes import LABELS
 from zpm.nominal.solution import NOMINAL_JSON, STATE_NAMES
 from zpm.report import figures
 from zpm.report import guidance as guidance_figures
-from zpm.report.plotting import save_png
+from zpm.report.plotting import FigureLabels, save_png
 from zpm.state import MOMENTUM
 
 if TYPE_CHECKING:
@@ -217,22 +217,6 @@ def _title(scenario: Scenario) -> str:
     return f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
 
 
-class _FigureUnits(TypedDict):
-    """Keywords of the figure writers that come from the scenario."""
-
-    h_sat: float
-    momentum_unit: str
-    time_unit: str
-
-
-def _figure_units(scenario: Scenario) -> _FigureUnits:
-    return {
-        "h_sat": float(scenario.h_sat),
-        "momentum_unit": scenario.units.momentum,
-        "time_unit": scenario.units.time,
-    }
-
-
 def write_nominal(
     out_dir: str | os.PathLike[str], scenario: Scenario, solution: Solution
 ) -> NominalFiles:
@@ -242,9 +226,7 @@ def write_nominal(
     # figures first: the JSON, written last, marks a complete result directory; a failure
     # part-way (a full disk) leaves none of the set, so a rerun is not refused for it
     with _all_or_nothing(nominal_paths(out)):
-        figs = figures.nominal_figures(
-            solution, out, title=_title(scenario), **_figure_units(scenario)
-        )
+        figs = figures.nominal_figures(solution, out, FigureLabels.of(scenario, _title(scenario)))
         return NominalFiles(json=atomic_write_json(out / NOMINAL_JSON, data), figures=figs)
 
 
@@ -314,32 +296,24 @@ def _write_flight_files(
     open_loop: Any,
 ) -> FlightFiles:
     extra: dict[str, Path] = {}
+    labels = FigureLabels.of(scenario, title)
     if guided is not None:
         label = guidance_label(guided.guidance, guided.update_interval_s)
         flights = [(label, result)]
         if open_loop is not None:
             flights.insert(0, ("open loop", open_loop))
+        h_max = float(scenario.h_max)
         extra = guidance_figures.guidance_figures(
-            solution,
-            flights,
-            out,
-            title=title,
-            h_max=float(scenario.h_max),
-            update_times=guided.update_times,
-            **_figure_units(scenario),
+            solution, flights, out, labels, h_max=h_max, update_times=guided.update_times
         )
-        units = _figure_units(scenario)
         extra["update_peaks"] = save_png(
             guidance_figures.plot_update_peaks(
-                [u.summary() for u in guided.updates],
-                title=title,
-                h_max=float(scenario.h_max),
-                **units,
+                [u.summary() for u in guided.updates], labels, h_max=h_max
             ),
             out / guidance_figures.UPDATE_PEAKS_FIGURE,
             120,
         )
-    figs = figures.flight_figures(solution, result, out, title=title, **_figure_units(scenario))
+    figs = figures.flight_figures(solution, result, out, labels)
     figs.update(extra)
     return FlightFiles(json=atomic_write_json(out / FLIGHT_JSON, data), figures=figs)
 
