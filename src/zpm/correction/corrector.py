@@ -31,7 +31,7 @@ from zpm.correction.laws import LAWS, CorrectionError, LawMatrices, check_weight
 from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearizer, attitude_map
 from zpm.lgl import lgl
 from zpm.nominal.problem import initial_slack, scales_for
-from zpm.nominal.solution import Solution
+from zpm.nominal.solution import NodeTrajectory, Solution
 from zpm.plant.batch import BatchCommands
 from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 from zpm.types import FloatArray
@@ -70,7 +70,7 @@ RESIDUAL_LIMIT = 0.25
 
 
 @dataclass(frozen=True)
-class Correction:
+class Correction(NodeTrajectory):
     """A corrected trajectory on the LGL nodes of ``[t_c, t_f]``, physical units.
 
     ``states`` (K, 11) ``[ω, h, q, a]``, ``controls`` (K, 4) ``[u, u_a]``;
@@ -93,14 +93,6 @@ class Correction:
 
     def _interp(self, values: FloatArray, t: ArrayLike) -> FloatArray:
         return self.mesh.interpolation_matrix(t) @ values
-
-    def state_at(self, t: ArrayLike) -> FloatArray:
-        x = self._interp(self.states, t)
-        x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
-        return x
-
-    def control_at(self, t: ArrayLike) -> FloatArray:
-        return self._interp(self.controls, t)
 
     def commands(self, times: ArrayLike, inertia: ArrayLike, kd: float) -> Commands:
         """Feed-forward commands (method.md §3 rule) of the corrected trajectory at ``times``."""

@@ -8,6 +8,7 @@ interpolation (docs/method.md §4); quaternions are re-normalised after interpol
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import json
 import math
@@ -37,8 +38,33 @@ class NominalError(errors.ReasonedError, ValueError):
     """A nominal file or solution that cannot be used (one line; ``reason``: zpm.errors)."""
 
 
+class NodeTrajectory(abc.ABC):
+    """A trajectory held at nodes, evaluated between them by an interpolation matrix.
+
+    One ``state_at`` / ``control_at`` for the nominal (:class:`Solution`) and for a
+    correction's plan (:class:`zpm.correction.corrector.Correction`): a subclass gives
+    ``states`` ``(K, n)`` ``[ω, h, q, ...]``, ``controls`` ``(K, m)`` and ``_interp``.
+    """
+
+    states: FloatArray
+    controls: FloatArray
+
+    @abc.abstractmethod
+    def _interp(self, values: FloatArray, t: ArrayLike) -> FloatArray:
+        """``values`` at the nodes, interpolated to times ``t``."""
+
+    def state_at(self, t: ArrayLike) -> FloatArray:
+        """States at times ``t`` (interpolated; the quaternion re-normalised to unit)."""
+        x = self._interp(self.states, t)
+        x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
+        return x
+
+    def control_at(self, t: ArrayLike) -> FloatArray:
+        return self._interp(self.controls, t)
+
+
 @dataclass(frozen=True)
-class Solution:
+class Solution(NodeTrajectory):
     """A converged nominal maneuver.
 
     Attributes (``K = N + 1`` nodes; ``n = 10`` for formulation Z, 11 for S)
@@ -180,15 +206,6 @@ class Solution:
     def interpolation_matrix(self, t: ArrayLike) -> FloatArray:
         """Barycentric interpolation matrix from the nodes to times ``t`` (clipped to [t0, tf])."""
         return self.grid.interpolation_matrix(t, self.t0, self.tf)
-
-    def state_at(self, t: ArrayLike) -> FloatArray:
-        """States at times ``t`` (barycentric interpolation; unit quaternion)."""
-        x = self._interp(self.states, t)
-        x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
-        return x
-
-    def control_at(self, t: ArrayLike) -> FloatArray:
-        return self._interp(self.controls, t)
 
     def costate_at(self, t: ArrayLike) -> FloatArray:
         return self._interp(self.costates, t)
