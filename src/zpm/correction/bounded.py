@@ -29,11 +29,12 @@ by Clarabel (an interior-point conic solver); a solve that does not report
 
 from __future__ import annotations
 
+import abc
 import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import clarabel
 import numpy as np
@@ -49,11 +50,13 @@ from zpm.correction.corrector import (
     _single_thread_blas,
     _state_error,
     error_units,
+    first_order_attitude,
     reference_state,
+    varied_states,
 )
 from zpm.correction.estimate import ModelError
 from zpm.correction.laws import CorrectionError
-from zpm.correction.linearize import Linearizer, attitude_map
+from zpm.correction.linearize import Linearizer
 from zpm.lgl import interpolation_matrix, lgl, radau
 from zpm.nominal.problem import initial_slack, scales_for
 from zpm.nominal.solution import Solution
@@ -111,6 +114,59 @@ class BoundedPlan:
     iterations: int
 
 
+GridT = TypeVar("GridT")
+
+
+class GridCache(abc.ABC, Generic[GridT]):
+    """What a planner precomputes per update time, built on first use and kept.
+
+    A subclass gives ``_build(t_c)`` and calls :meth:`_init_grids` in its constructor;
+    :meth:`_grid` is thread-safe and keeps at most :attr:`MAX_GRIDS` (then starts
+    afresh).  Campaigns ship a planner to worker processes and store it for resume:
+    the grids built so far travel with it, so every process flies the same numbers
+    (a rebuilt grid differs in the last bits: BLAS sums in an order that depends on
+    alignment).
+    """
+
+    MAX_GRIDS = 64
+    _lock: threading.Lock
+    _grids: dict[float, GridT]
+
+    def _init_grids(self) -> None:
+        self._lock = threading.Lock()
+        self._grids = {}
+
+    @abc.abstractmethod
+    def _build(self, t_c: float) -> GridT:
+        """Everything of update time ``t_c`` that does not depend on the measured state."""
+
+    def _grid(self, t_c: float) -> GridT:
+        key = float(t_c)
+        with self._lock:
+            grid = self._grids.get(key)
+        if grid is None:
+            grid = self._build(key)
+            with self._lock:
+                if len(self._grids) > self.MAX_GRIDS:
+                    self._grids.clear()
+                self._grids[key] = grid
+        return grid
+
+    def prepare(self, times: ArrayLike) -> None:
+        """Build the grids of the update times ``times`` now (flight-software set-up)."""
+        for t_c in np.atleast_1d(np.asarray(times, dtype=float)):
+            self._grid(float(t_c))
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_lock"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
+
 @dataclass
 class _Grid:
     """Everything of one update time that does not depend on the measured state.
@@ -136,7 +192,7 @@ class _Grid:
     n_eq: int
 
 
-class BoundedCorrector:
+class BoundedCorrector(GridCache[_Grid]):
     """Bound-aware correction about a formulation-S nominal (see module docstring).
 
     Parameters
@@ -206,25 +262,7 @@ class BoundedCorrector:
         self._units = error_units(scenario)
         self._x_unit = self.scales.state("slack")
         self._u_unit = self.scales.control("slack")
-        self._lock = threading.Lock()
-        self._grids: dict[float, _Grid] = {}
-
-    def __getstate__(self) -> dict[str, Any]:
-        # campaigns ship it to worker processes and store it for resume: the grids built
-        # so far travel with it, so every process flies the same numbers (a rebuilt grid
-        # differs in the last bits: BLAS sums in an order that depends on alignment)
-        state = self.__dict__.copy()
-        state["_lock"] = None
-        return state
-
-    def prepare(self, times: ArrayLike) -> None:
-        """Build the grids of the update times ``times`` now (flight-software set-up)."""
-        for t_c in np.atleast_1d(np.asarray(times, dtype=float)):
-            self._grid(float(t_c))
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._lock = threading.Lock()
+        self._init_grids()
 
     # -- grid of one update time -------------------------------------------------------------
     def mesh(self, t_c: float) -> tpbvp.Mesh:
@@ -235,18 +273,6 @@ class BoundedCorrector:
             )
         segs = max(1, int(np.ceil(self.segments * (nom.tf - t_c) / (nom.tf - nom.t0) - 1e-9)))
         return tpbvp.Mesh(t_c / self.scales.time, nom.tf / self.scales.time, segs, self.order)
-
-    def _grid(self, t_c: float) -> _Grid:
-        key = float(t_c)
-        with self._lock:
-            grid = self._grids.get(key)
-        if grid is None:
-            grid = self._build(key)
-            with self._lock:
-                if len(self._grids) > 64:
-                    self._grids.clear()
-                self._grids[key] = grid
-        return grid
 
     def _build(self, t_c: float) -> _Grid:
         mesh = self.mesh(t_c)
@@ -496,16 +522,9 @@ class BoundedCorrector:
         dx_l = np.einsum("ij,jk->ik", grid.to_lgl_x, dx)
         du_l = np.einsum("ij,jk->ik", grid.to_lgl_u, du)
         x_nom = grid.x_nom_lgl
-        states = x_nom.copy()
-        states[:, OMEGA] += dx_l[:, 0:3] * sc.rate
-        states[:, MOMENTUM] += dx_l[:, 3:6] * sc.momentum
-        if exact_chart:
-            states[:, QUATERNION] = chart_quaternion(x_nom[:, QUATERNION], dx_l[:, 6:9])
-        else:
-            q = x_nom[:, QUATERNION] + np.einsum(
-                "kij,kj->ki", attitude_map(x_nom[:, QUATERNION]), dx_l[:, 6:9]
-            )
-            states[:, QUATERNION] = attitude.normalize(q)
+        states = varied_states(
+            x_nom, dx_l, sc, chart_quaternion if exact_chart else first_order_attitude
+        )
         states[:, SLACK] = initial_slack(states[:, MOMENTUM], self.h_max)
         controls = grid.u_nom_lgl.copy()
         controls[:, 0:3] += du_l * sc.torque

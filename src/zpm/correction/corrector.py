@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any
@@ -37,6 +38,7 @@ from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
+    from zpm.nominal.model import Scales
     from zpm.scenario import Scenario
 
 
@@ -102,6 +104,33 @@ class Correction(NodeTrajectory):
         return feedforward_commands(
             t, q, interp @ self.states[:, OMEGA], interp @ self.controls[:, 0:3], inertia, kd
         )
+
+
+def first_order_attitude(q_nominal: FloatArray, theta: FloatArray) -> FloatArray:
+    """``q* ⊗ [1; δθ/2] = q* + E(q*) δθ``, ``E = ½ T(q*)[:, 1:4]`` (A1), normalised:
+    the attitude of a deviation ``δθ`` to first order; stacked ``(K, 4)``, ``(K, 3)``."""
+    q = q_nominal + np.einsum("kij,kj->ki", attitude_map(q_nominal), theta)
+    return attitude.normalize(q)
+
+
+def varied_states(
+    x_nominal: FloatArray,
+    dx: FloatArray,
+    scales: Scales,
+    attitude_of: Callable[[FloatArray, FloatArray], FloatArray] = first_order_attitude,
+) -> FloatArray:
+    """``x* + δx`` at the nodes, physical: ``x_nominal`` (K, 11) ``[ω, h, q, a]`` and the
+    scaled reduced variation ``dx`` (K, ≥ 9) ``[δω̂, δĥ, δθ, ...]``.
+
+    ω and h shift by the variation in their units, the attitude is
+    ``attitude_of(q*, δθ)`` (default :func:`first_order_attitude`); the slack is left
+    the nominal's, for the caller (each law has its own).
+    """
+    states = x_nominal.copy()
+    states[:, OMEGA] += dx[:, 0:3] * scales.rate
+    states[:, MOMENTUM] += dx[:, 3:6] * scales.momentum
+    states[:, QUATERNION] = attitude_of(x_nominal[:, QUATERNION], dx[:, 6:9])
+    return states
 
 
 def error_units(scenario: Scenario) -> FloatArray:
@@ -279,14 +308,7 @@ class Corrector:
         du = np.einsum("kij,kj->ki", mats.G, z)[:, :N_CONTROLS]
         x_nom = lin.x * self._x_unit
         u_nom = lin.u * self._u_unit
-        states = x_nom.copy()
-        states[:, OMEGA] += dx[:, 0:3] * self.scales.rate
-        states[:, MOMENTUM] += dx[:, 3:6] * self.scales.momentum
-        # q* ⊗ [1; δθ/2] = q* + E(q*) δθ, E = ½ T(q*)[:, 1:4] (A1)
-        q = x_nom[:, QUATERNION] + np.einsum(
-            "kij,kj->ki", attitude_map(x_nom[:, QUATERNION]), dx[:, 6:9]
-        )
-        states[:, QUATERNION] = attitude.normalize(q)
+        states = varied_states(x_nom, dx, self.scales)
         states[:, SLACK] += dx[:, REDUCED_SLACK] * self.scales.momentum
         controls = u_nom + du * self._u_unit
         if not residual <= RESIDUAL_LIMIT or not np.all(np.isfinite(states)):
