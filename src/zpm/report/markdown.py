@@ -8,17 +8,15 @@ report's own directory, so the report directory can be moved or published as a w
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, TypeVar
 
 from zpm._version import __version__
 from zpm.files import atomic_write_text
 from zpm.report.rows import CampaignRow, FlightRow, GuidedRow, NominalRow, StudyLink
 
-if TYPE_CHECKING:
-    pass
-
+RowT = TypeVar("RowT")
 
 __all__ = ["render_report", "timing_table", "write_report"]
 
@@ -31,6 +29,11 @@ _FIGURE_CAPTIONS = {
     "variations": "variational states about the nominal (δθ, δω, δh)",
     "guided_momentum": "CMG momentum magnitude, guided vs open loop",
 }
+
+
+#: a table column: its header, and its cell of a row (``base``: the report's directory,
+#: that links are relative to); header and cell declared together, so they cannot part
+_Column = tuple[str, Callable[[RowT, Path], object]]
 
 
 def _ms(value: float | None) -> str:
@@ -92,35 +95,38 @@ def timing_table(timing: Mapping[str, Any]) -> tuple[list[str], list[list[str]]]
     return list(_TIMING_HEADER), rows
 
 
-_GUIDED_HEADER = (
-    "flight",
-    "updates (failed)",
-    "peak |h|",
-    "% of h_sat",
-    "saturated",
-    "attitude error (deg)",
-    "rate error (mdeg/s)",
-    "momentum error",
-    "correction time median / p99 (ms)",
-    "data",
+def _outcome_columns(
+    yes: str, time_format: str, errors: str
+) -> tuple[_Column[FlightRow | GuidedRow], ...]:
+    """How a flight ended, the columns the flight and the guided tables share: peak ``|h|``,
+    saturation (``yes`` and the time in ``time_format``), final errors (``errors`` heads
+    their names)."""
+    return (
+        ("peak |h|", lambda r, _: f"{r.peak_momentum:,.0f}"),
+        ("% of h_sat", lambda r, _: f"{r.peak_momentum_pct:.1f}"),
+        ("saturated", lambda r, _: _saturation_cell(r, yes, time_format)),
+        (f"{errors}attitude error (deg)", lambda r, _: f"{r.attitude_error_deg:.3g}"),
+        (f"{errors}rate error (mdeg/s)", lambda r, _: f"{r.rate_error_mdeg_s:.3g}"),
+        (f"{errors}momentum error", lambda r, _: f"{r.momentum_error:,.0f}"),
+    )
+
+
+_GUIDED_COLUMNS: tuple[_Column[GuidedRow], ...] = (
+    ("flight", lambda r, _: r.label),
+    (
+        "updates (failed)",
+        lambda r, _: "—" if r.guidance == "open" else f"{r.updates} ({r.updates_failed})",
+    ),
+    *_outcome_columns("yes", "t = {:,.0f} s", ""),
+    ("correction time median / p99 (ms)", lambda r, _: _compute_cell(r)),
+    ("data", lambda r, base: "—" if r.json_path is None else _data_link(r.json_path, base)),
 )
 
 
-def _guided_cells(r: GuidedRow, base: Path) -> list[object]:
-    return [
-        r.label,
-        "—" if r.guidance == "open" else f"{r.updates} ({r.updates_failed})",
-        f"{r.peak_momentum:,.0f}",
-        f"{r.peak_momentum_pct:.1f}",
-        _saturation_cell(r, "yes", "t = {:,.0f} s"),
-        f"{r.attitude_error_deg:.3g}",
-        f"{r.rate_error_mdeg_s:.3g}",
-        f"{r.momentum_error:,.0f}",
-        "—"
-        if r.compute_median_s is None
-        else f"{_ms(r.compute_median_s)} / {_ms(r.compute_p99_s)}",
-        "—" if r.json_path is None else _data_link(r.json_path, base),
-    ]
+def _compute_cell(r: GuidedRow) -> str:
+    if r.compute_median_s is None:
+        return "—"
+    return f"{_ms(r.compute_median_s)} / {_ms(r.compute_p99_s)}"
 
 
 # ---------------------------------------------------------------------------
@@ -161,6 +167,11 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> list[str]
     return lines
 
 
+def _rows_table(columns: Sequence[_Column[RowT]], rows: Sequence[RowT], base: Path) -> list[str]:
+    """Lines of the Markdown table of ``rows``, one column per entry of ``columns``."""
+    return _table([h for h, _ in columns], [[cell(r, base) for _, cell in columns] for r in rows])
+
+
 def _section(heading: str, paragraphs: Sequence[str], table: Sequence[str]) -> list[str]:
     """Lines of a report section: ``heading``, ``paragraphs`` and ``table``, each followed by
     an empty line."""
@@ -181,103 +192,46 @@ def _units_note(rows: Sequence[NominalRow | FlightRow]) -> str:
     return ", ".join(units) if units else "momentum unit"
 
 
-_NOMINAL_HEADER = (
-    "scenario",
-    "formulation",
-    "order N (nodes)",
-    "status",
-    "cost",
-    "effort ∫uᵀu dt",
-    "peak |h| at nodes",
-    "peak |h| interpolated",
-    "h_max",
-    "iterations",
-    "solve time (s)",
-    "data",
+_NOMINAL_COLUMNS: tuple[_Column[NominalRow], ...] = (
+    ("scenario", lambda r, _: r.scenario),
+    ("formulation", lambda r, _: r.formulation),
+    ("order N (nodes)", lambda r, _: f"{r.order} ({r.order + 1})"),
+    ("status", lambda r, _: r.status),
+    ("cost", lambda r, _: f"{r.cost:.6g} ({r.torque_unit})²·{r.time_unit}"),
+    ("effort ∫uᵀu dt", lambda r, _: f"{r.effort:.6g} ({r.torque_unit})²·{r.time_unit}"),
+    ("peak |h| at nodes", lambda r, _: f"{r.peak_momentum_node:,.0f}"),
+    ("peak |h| interpolated", lambda r, _: f"{r.peak_momentum_interpolated:,.0f}"),
+    ("h_max", lambda r, _: f"{r.h_max:,.0f}"),
+    ("iterations", lambda r, _: r.iterations),
+    ("solve time (s)", lambda r, _: f"{r.solve_time_s:.2f}"),
+    ("data", lambda r, base: _data_link(r.json_path, base)),
 )
-
-
-def _nominal_cells(r: NominalRow, base: Path) -> list[object]:
-    return [
-        r.scenario,
-        r.formulation,
-        f"{r.order} ({r.order + 1})",
-        r.status,
-        f"{r.cost:.6g} ({r.torque_unit})²·{r.time_unit}",
-        f"{r.effort:.6g} ({r.torque_unit})²·{r.time_unit}",
-        f"{r.peak_momentum_node:,.0f}",
-        f"{r.peak_momentum_interpolated:,.0f}",
-        f"{r.h_max:,.0f}",
-        r.iterations,
-        f"{r.solve_time_s:.2f}",
-        _data_link(r.json_path, base),
-    ]
-
-
-_FLIGHT_HEADER = (
-    "flight",
-    "scenario",
-    "nominal",
-    "command interval (s)",
-    "initial-state perturbation",
-    "peak |h|",
-    "% of h_sat",
-    "saturated",
-    "final attitude error (deg)",
-    "final rate error (mdeg/s)",
-    "final momentum error",
-    "data",
+_FLIGHT_COLUMNS: tuple[_Column[FlightRow], ...] = (
+    ("flight", lambda r, _: r.label),
+    ("scenario", lambda r, _: r.scenario),
+    ("nominal", lambda r, _: r.formulation),
+    ("command interval (s)", lambda r, _: f"{r.command_interval_s:g}"),
+    ("initial-state perturbation", lambda r, _: r.perturbation),
+    *_outcome_columns("**yes**", "at t = {:.0f} s", "final "),
+    ("data", lambda r, base: _data_link(r.json_path, base)),
 )
-
-
-def _flight_cells(r: FlightRow, base: Path) -> list[object]:
-    return [
-        r.label,
-        r.scenario,
-        r.formulation,
-        f"{r.command_interval_s:g}",
-        r.perturbation,
-        f"{r.peak_momentum:,.0f}",
-        f"{r.peak_momentum_pct:.1f}",
-        _saturation_cell(r, "**yes**", "at t = {:.0f} s"),
-        f"{r.attitude_error_deg:.3g}",
-        f"{r.rate_error_mdeg_s:.3g}",
-        f"{r.momentum_error:,.0f}",
-        _data_link(r.json_path, base),
-    ]
-
-
-_CAMPAIGN_HEADER = (
-    "factor",
-    "scenario",
-    "guidance (nominal)",
-    "ranges",
-    "samples",
-    "seed",
-    "failures",
-    "failure fraction",
-    "tolerance limit",
-    "window",
-    "wall time (s)",
-    "data",
+_CAMPAIGN_COLUMNS: tuple[_Column[CampaignRow], ...] = (
+    ("factor", lambda r, _: r.factor),
+    ("scenario", lambda r, _: r.scenario),
+    (
+        "guidance (nominal)",
+        lambda r, _: f"{r.guidance} ({r.formulation})" if r.formulation else r.guidance,
+    ),
+    ("ranges", lambda r, _: r.ranges),
+    ("samples", lambda r, _: f"{r.samples:,}"),
+    ("seed", lambda r, _: r.seed),
+    ("failures", lambda r, _: f"{r.failures:,}"),
+    ("failure fraction", lambda r, _: f"{r.failure_fraction:.3f}"),
+    ("tolerance limit", lambda r, _: r.tolerance_limit),
+    ("window", lambda r, _: r.window),
+    ("wall time (s)", lambda r, _: f"{r.wall_time_s:.2f}"),
+    ("data", lambda r, base: _data_link(r.json_path, base)),
 )
-
-
-def _campaign_cells(r: CampaignRow, base: Path) -> list[object]:
-    return [
-        r.factor,
-        r.scenario,
-        f"{r.guidance} ({r.formulation})" if r.formulation else r.guidance,
-        r.ranges,
-        f"{r.samples:,}",
-        r.seed,
-        f"{r.failures:,}",
-        f"{r.failure_fraction:.3f}",
-        r.tolerance_limit,
-        r.window,
-        f"{r.wall_time_s:.2f}",
-        _data_link(r.json_path, base),
-    ]
 
 
 _CAMPAIGN_TEXT = (
@@ -340,7 +294,7 @@ def render_report(
                 "maximum of the barycentric interpolant between nodes, which is what the "
                 f"command generator samples. Momentum in {_units_note(nominals)}."
             ],
-            _table(_NOMINAL_HEADER, [_nominal_cells(r, base) for r in nominals]),
+            _rows_table(_NOMINAL_COLUMNS, nominals, base),
         )
     if flights:
         out += _section(
@@ -352,14 +306,14 @@ def render_report(
                 "capacity. Final errors are against the scenario's target state at t_f. "
                 f"Momentum in {_units_note(flights)}."
             ],
-            _table(_FLIGHT_HEADER, [_flight_cells(r, base) for r in flights]),
+            _rows_table(_FLIGHT_COLUMNS, flights, base),
         )
         out += _notes(flights)
     if campaigns:
         out += _section(
             "## Robustness campaigns",
             [_CAMPAIGN_TEXT],
-            _table(_CAMPAIGN_HEADER, [_campaign_cells(r, base) for r in campaigns]),
+            _rows_table(_CAMPAIGN_COLUMNS, campaigns, base),
         )
         out += _notes(campaigns)
     if guided:
@@ -369,7 +323,7 @@ def render_report(
                 *([guided_text.strip()] if guided_text else []),
                 f"Momentum in {guided[0].momentum_unit}.",
             ],
-            _table(_GUIDED_HEADER, [_guided_cells(r, base) for r in guided]),
+            _rows_table(_GUIDED_COLUMNS, guided, base),
         )
         if guided_figures:
             out += _figures("Guided flights, overlaid:", guided_figures, base)
@@ -427,21 +381,8 @@ def write_report(
     report_path: str | os.PathLike[str],
     nominals: Sequence[NominalRow],
     flights: Sequence[FlightRow],
-    *,
-    title: str = "zpm report",
-    intro: str = "",
-    campaigns: Sequence[CampaignRow] = (),
     **sections: Any,
 ) -> Path:
     """Render the report and write it to ``report_path`` atomically (``sections``: the
-    optional sections of :func:`render_report`)."""
-    text = render_report(
-        report_path,
-        nominals,
-        flights,
-        title=title,
-        intro=intro,
-        campaigns=campaigns,
-        **sections,
-    )
-    return atomic_write_text(report_path, text)
+    keywords of :func:`render_report`: title, intro and the optional sections)."""
+    return atomic_write_text(report_path, render_report(report_path, nominals, flights, **sections))
