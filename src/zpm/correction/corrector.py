@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any
@@ -31,12 +32,13 @@ from zpm.correction.laws import LAWS, CorrectionError, LawMatrices, check_weight
 from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearizer, attitude_map
 from zpm.lgl import lgl
 from zpm.nominal.problem import initial_slack, scales_for
-from zpm.nominal.solution import Solution
+from zpm.nominal.solution import NodeTrajectory, Solution
 from zpm.plant.batch import BatchCommands
 from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
+    from zpm.nominal.model import Scales
     from zpm.scenario import Scenario
 
 
@@ -67,7 +69,7 @@ RESIDUAL_LIMIT = 0.25
 
 
 @dataclass(frozen=True)
-class Correction:
+class Correction(NodeTrajectory):
     """A corrected trajectory on the LGL nodes of ``[t_c, t_f]``, physical units.
 
     ``states`` (K, 11) ``[ω, h, q, a]``, ``controls`` (K, 4) ``[u, u_a]``;
@@ -91,14 +93,6 @@ class Correction:
     def _interp(self, values: FloatArray, t: ArrayLike) -> FloatArray:
         return self.mesh.interpolation_matrix(t) @ values
 
-    def state_at(self, t: ArrayLike) -> FloatArray:
-        x = self._interp(self.states, t)
-        x[:, QUATERNION] = attitude.normalize(x[:, QUATERNION])
-        return x
-
-    def control_at(self, t: ArrayLike) -> FloatArray:
-        return self._interp(self.controls, t)
-
     def commands(self, times: ArrayLike, inertia: ArrayLike, kd: float) -> Commands:
         """Feed-forward commands (method.md §3 rule) of the corrected trajectory at ``times``."""
         t = np.asarray(times, dtype=float)
@@ -107,6 +101,33 @@ class Correction:
         return feedforward_commands(
             t, q, interp @ self.states[:, OMEGA], interp @ self.controls[:, 0:3], inertia, kd
         )
+
+
+def first_order_attitude(q_nominal: FloatArray, theta: FloatArray) -> FloatArray:
+    """``q* ⊗ [1; δθ/2] = q* + E(q*) δθ``, ``E = ½ T(q*)[:, 1:4]`` (A1), normalised:
+    the attitude of a deviation ``δθ`` to first order; stacked ``(K, 4)``, ``(K, 3)``."""
+    q = q_nominal + np.einsum("kij,kj->ki", attitude_map(q_nominal), theta)
+    return attitude.normalize(q)
+
+
+def varied_states(
+    x_nominal: FloatArray,
+    dx: FloatArray,
+    scales: Scales,
+    attitude_of: Callable[[FloatArray, FloatArray], FloatArray] = first_order_attitude,
+) -> FloatArray:
+    """``x* + δx`` at the nodes, physical: ``x_nominal`` (K, 11) ``[ω, h, q, a]`` and the
+    scaled reduced variation ``dx`` (K, ≥ 9) ``[δω̂, δĥ, δθ, ...]``.
+
+    ω and h shift by the variation in their units, the attitude is
+    ``attitude_of(q*, δθ)`` (default :func:`first_order_attitude`); the slack is left
+    the nominal's, for the caller (each law has its own).
+    """
+    states = x_nominal.copy()
+    states[:, OMEGA] += dx[:, 0:3] * scales.rate
+    states[:, MOMENTUM] += dx[:, 3:6] * scales.momentum
+    states[:, QUATERNION] = attitude_of(x_nominal[:, QUATERNION], dx[:, 6:9])
+    return states
 
 
 def error_units(scenario: Scenario) -> FloatArray:
@@ -284,14 +305,7 @@ class Corrector:
         du = np.einsum("kij,kj->ki", mats.G, z)[:, :N_CONTROLS]
         x_nom = lin.x * self._x_unit
         u_nom = lin.u * self._u_unit
-        states = x_nom.copy()
-        states[:, OMEGA] += dx[:, 0:3] * self.scales.rate
-        states[:, MOMENTUM] += dx[:, 3:6] * self.scales.momentum
-        # q* ⊗ [1; δθ/2] = q* + E(q*) δθ, E = ½ T(q*)[:, 1:4] (A1)
-        q = x_nom[:, QUATERNION] + np.einsum(
-            "kij,kj->ki", attitude_map(x_nom[:, QUATERNION]), dx[:, 6:9]
-        )
-        states[:, QUATERNION] = attitude.normalize(q)
+        states = varied_states(x_nom, dx, self.scales)
         states[:, SLACK] += dx[:, REDUCED_SLACK] * self.scales.momentum
         controls = u_nom + du * self._u_unit
         if not residual <= RESIDUAL_LIMIT or not np.all(np.isfinite(states)):
