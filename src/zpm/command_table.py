@@ -122,6 +122,7 @@ class CommandTable:
         return int(self.times.size)
 
     def commands(self) -> Commands:
+        """The table as the plant's :class:`zpm.control.Commands` (times, quaternions, rates)."""
         return Commands(times=self.times, quaternions=self.quaternions, rates=self.rates)
 
     def euler_deg(self) -> FloatArray:
@@ -139,7 +140,8 @@ class CommandTable:
 
     def hold_interval(self, tf: float) -> float:
         """The command interval to report for a flight ending at ``tf``: the uniform
-        spacing, else the longest hold (the last command holds until ``tf``)."""
+        spacing, else the longest hold (the last command holds until ``tf``).
+        """
         uniform = self.uniform_interval()
         if uniform is not None:
             return uniform
@@ -155,7 +157,8 @@ def nominal_table(
 ) -> CommandTable:
     """The commands :func:`zpm.plant.single.fly` flies ``solution`` with (the
     feed-forward rule of docs/method.md §3, every ``interval``, default the scenario's),
-    and the nominal's momentum at each time tag."""
+    and the nominal's momentum at each time tag.
+    """
     dt = scenario.command_interval if interval is None else interval
     cmd = nominal_commands(solution, scenario.inertia, scenario.kd, dt)
     momentum = solution.state_at(cmd.times)[:, MOMENTUM]
@@ -210,7 +213,8 @@ def write_tables(
     out_dir: str | os.PathLike[str], scenario: Scenario, table: CommandTable
 ) -> list[Path]:
     """Write ``commands.csv`` and ``commands.json`` of ``table`` into ``out_dir``
-    (atomically, overwriting); returns their paths."""
+    (atomically, overwriting); returns their paths.
+    """
     csv_path, json_path = command_table_paths(out_dir)
     units = _units(scenario)
     values = _file_values(table)
@@ -270,7 +274,8 @@ class _Raw:
 
 def read_table(path: str | os.PathLike[str], scenario: Scenario) -> CommandTable:
     """Read and check a command table (``.csv`` or ``.json``, by extension) for
-    ``scenario``; :class:`CommandTableError` naming the row and the fix if it is bad."""
+    ``scenario``; :class:`CommandTableError` naming the row and the fix if it is bad.
+    """
     from zpm.validation import MAX_COMMANDS
 
     file = Path(path)
@@ -332,7 +337,8 @@ def _read_csv(source: str, text: str) -> _Raw:
 
 def _parse_header(source: str, header: list[str]) -> tuple[list[str], dict[str, str]]:
     """Column names in the order of the file (each known, none twice, every group
-    complete) and the unit of each group (``"1"`` when none is given)."""
+    complete) and the unit of each group (``"1"`` when none is given).
+    """
     columns: list[str] = []
     units: dict[str, str] = {}
     for cell in header:
@@ -516,7 +522,8 @@ def _float(value: object) -> float | None:
 
 def _refuse_first(raw: _Raw, bad: NDArray[np.bool_], message: Callable[[int], str]) -> None:
     """:class:`CommandTableError` naming the first row ``k`` where ``bad`` holds, with
-    ``message(k)`` (``k`` 0-based; the error names row ``k + 1``)."""
+    ``message(k)`` (``k`` 0-based; the error names row ``k + 1``).
+    """
     rows = np.flatnonzero(bad)
     if rows.size:
         k = int(rows[0])
@@ -525,7 +532,8 @@ def _refuse_first(raw: _Raw, bad: NDArray[np.bool_], message: Callable[[int], st
 
 def _attitudes(raw: _Raw, values: Mapping[str, FloatArray]) -> FloatArray:
     """Unit quaternions of the rows: the quaternion columns (within
-    :data:`QUATERNION_TOL` of unit norm), else the Euler angles; both must agree."""
+    :data:`QUATERNION_TOL` of unit norm), else the Euler angles; both must agree.
+    """
     q = values.get("quaternion")
     euler = values.get("euler")
     from_euler = None
@@ -610,7 +618,8 @@ def _check_times(raw: _Raw, times: FloatArray, scenario: Scenario) -> None:
 def fly_table(scenario: Scenario, table: CommandTable, x0: object = None) -> SimulationResult:
     """Fly ``table`` open loop in the plant, as :func:`zpm.plant.single.fly` flies a
     nominal: from the scenario's initial state (or ``x0``), with its gains, in a plant
-    that is the optimiser's model, errors against the scenario's final state."""
+    that is the optimiser's model, errors against the scenario's final state.
+    """
     from zpm import validation
     from zpm.dynamics import PlantModel
     from zpm.plant.loop import Target

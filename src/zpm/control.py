@@ -103,6 +103,7 @@ class Commands:
         return max(0, int(np.searchsorted(self.times, t, side="right")) - 1)
 
     def at(self, t: float) -> tuple[FloatArray, FloatArray]:
+        """The command in force at time ``t`` (s): its quaternion (4,) and rate (3,) rad/s."""
         k = self.index_at(t)
         return self.quaternions[k], self.rates[k]
 

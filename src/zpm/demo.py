@@ -133,21 +133,26 @@ class DemoPlan:
 
     @property
     def report(self) -> Path:
+        """Path of the demo's report, ``report.md`` under ``root``."""
         return self.root / REPORT_NAME
 
     @property
     def studies_index(self) -> Path:
+        """Path of the page linking every scenario's study, ``studies.html`` under ``root``."""
         return self.root / STUDIES_INDEX
 
     @property
     def realtime_dir(self) -> Path:
+        """Directory of the real-time guidance flights of :data:`REALTIME_SCENARIO`."""
         return self.root / f"{REALTIME_SCENARIO}-realtime"
 
     @property
     def timing_json(self) -> Path:
+        """Path of the correction-timing measurement of :data:`REALTIME_SCENARIO`."""
         return self.root / f"{REALTIME_SCENARIO}-timing" / TIMING_JSON
 
     def study_dir(self, s: Scenario) -> Path:
+        """Directory of the guidance study of scenario ``s``."""
         return self.root / f"{s.name}-study"
 
     def outputs(self) -> list[Path]:
@@ -193,7 +198,8 @@ def _flight(
     note: str = "",
 ) -> Flight:
     """The ``form`` nominal of a scenario flown from ``start`` with commands ``interval``
-    apart, into ``root/<scenario>-<form>-flight<suffix>``."""
+    apart, into ``root/<scenario>-<form>-flight<suffix>``.
+    """
     from zpm.plant.perturbation import Perturbation
 
     base = f"{scenario_name}-{form}"

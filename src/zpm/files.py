@@ -47,9 +47,9 @@ def _fsync_dir(path: Path) -> None:
 def atomic_write(
     path: str | os.PathLike[str], write: Callable[[IO[Any]], object], text: bool = False
 ) -> Path:
-    """Write ``path`` atomically: ``write(fileobj)`` into a temporary file, fsync, replace.
+    r"""Write ``path`` atomically: ``write(fileobj)`` into a temporary file, fsync, replace.
 
-    ``text``: the file object is a UTF-8 text stream (``\\n`` line ends), else binary.
+    ``text``: the file object is a UTF-8 text stream (``\n`` line ends), else binary.
     The directory must exist.  An :class:`OSError` (a full disk, ...) becomes
     :class:`zpm.outputs.WriteError`, ``cannot write PATH: CAUSE``; returns the path.
     """

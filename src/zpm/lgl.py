@@ -213,6 +213,7 @@ class Mesh:
 
     @property
     def segments(self) -> int:
+        """Number of segments ``S`` (1: the single LGL grid of :func:`lgl`)."""
         return len(self.orders)
 
     @property
@@ -222,6 +223,7 @@ class Mesh:
 
     @property
     def size(self) -> int:
+        """Number of distinct nodes, ``order + 1`` (a junction counted once)."""
         return self.order + 1
 
     @property

@@ -95,6 +95,7 @@ class FlightCheck:
 
     @property
     def failures(self) -> tuple[str, ...]:
+        """The conditions of docs/method.md §11 the flight breaks (empty: it flies)."""
         out = []
         if self.saturated:
             out.append(f"saturated at t = {self.saturation_time_s:.6g} s")
@@ -118,6 +119,7 @@ class FlightCheck:
 
     @property
     def ok(self) -> bool:
+        """Whether the plan flies: no condition of docs/method.md §11 broken."""
         return not self.failures
 
 

@@ -22,12 +22,14 @@ __all__ = ["OutputError", "WriteError", "output_dir", "refuse_existing"]
 
 class OutputError(errors.ReasonedError, ValueError):
     """An output directory that cannot be used, or results that exist (``reason``:
-    ``errors.EXISTS``, ``errors.ANOTHER_OUT``)."""
+    ``errors.EXISTS``, ``errors.ANOTHER_OUT``).
+    """
 
 
 class WriteError(errors.ZpmError, OSError):
     """A file that could not be written (a full disk, no permission, ...), in one line:
-    ``cannot write PATH: CAUSE``.  ``errno`` is the cause's, ``path`` the file's."""
+    ``cannot write PATH: CAUSE``.  ``errno`` is the cause's, ``path`` the file's.
+    """
 
     def __init__(self, path: str | os.PathLike[str], cause: OSError) -> None:
         what = cause.strerror or str(cause) or type(cause).__name__
@@ -40,7 +42,8 @@ class WriteError(errors.ZpmError, OSError):
 
 def refuse_existing(paths: Sequence[Path], replace: bool) -> None:
     """Unless ``replace``, :class:`OutputError` (reason ``errors.EXISTS``) if any of
-    ``paths`` exists (a dangling link counts)."""
+    ``paths`` exists (a dangling link counts).
+    """
     if replace:
         return
     found = [p for p in paths if os.path.lexists(p)]
@@ -55,7 +58,8 @@ def output_dir(
 ) -> Iterator[Path]:
     """``out_dir`` created and locked for the run, with none of ``planned`` there unless
     ``replace`` (see the module docstring); :class:`OutputError` or
-    :class:`zpm.locking.OutputLockedError` before any work."""
+    :class:`zpm.locking.OutputLockedError` before any work.
+    """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out} exists and is not a directory", reason=errors.ANOTHER_OUT)

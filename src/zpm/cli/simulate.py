@@ -167,7 +167,7 @@ def simulate_cmd(
     the figures DIR/guidance-variations.png (δθ, δω, δh about the nominal)
     and DIR/guidance-momentum.png (|h| guided vs the open-loop flight from
     the same start, with h_max and h_sat) are written too.
-    """
+    """  # noqa: D301 -- click's \b (a backspace) keeps a paragraph unwrapped
     from zpm.plant.perturbation import Perturbation
     from zpm.report import flight_paths, write_flight
     from zpm.report.command_figures import COMMAND_FIGURE, command_figure

@@ -252,6 +252,11 @@ class BoundedCorrector(GridCache[_Grid]):
 
     # -- grid of one update time -------------------------------------------------------------
     def mesh(self, t_c: float) -> tpbvp.Mesh:
+        """The mesh of update time ``t_c`` (s) in scaled time, ``[t_c, t_f]`` with the
+        segments in proportion to the horizon left (at least one), each of ``order``.
+
+        :class:`CorrectionError` when ``t_c`` is outside ``[t0, tf)``.
+        """
         nom = self.nominal
         if not np.isfinite(t_c) or not (nom.t0 <= t_c < nom.tf):
             raise CorrectionError(

@@ -105,7 +105,8 @@ class Correction(NodeTrajectory):
 
 def first_order_attitude(q_nominal: FloatArray, theta: FloatArray) -> FloatArray:
     """``q* ⊗ [1; δθ/2] = q* + E(q*) δθ``, ``E = ½ T(q*)[:, 1:4]`` (A1), normalised:
-    the attitude of a deviation ``δθ`` to first order; stacked ``(K, 4)``, ``(K, 3)``."""
+    the attitude of a deviation ``δθ`` to first order; stacked ``(K, 4)``, ``(K, 3)``.
+    """
     q = q_nominal + np.einsum("kij,kj->ki", attitude_map(q_nominal), theta)
     return attitude.normalize(q)
 

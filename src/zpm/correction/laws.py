@@ -51,7 +51,8 @@ def weight_matrices(
 ) -> tuple[FloatArray | None, FloatArray | None]:
     """MPC weights given as numbers (one number: that times I; else the diagonal) as
     matrices, checked by :func:`check_weights`; ``None`` stays ``None`` (the law's default:
-    ``Q = 0``, ``R = I``).  Raises :class:`WeightCountError` or :class:`CorrectionError`."""
+    ``Q = 0``, ``R = I``).  Raises :class:`WeightCountError` or :class:`CorrectionError`.
+    """
 
     def matrix(values: Sequence[float] | None, n: int, name: str) -> FloatArray | None:
         if values is None:

@@ -220,6 +220,7 @@ class Linearizer:
         return x, u, lam, mu
 
     def __call__(self, t: ArrayLike) -> Linearization:
+        """The reduced, scaled linear model along the nominal at times ``t`` (s)."""
         ta = np.atleast_1d(np.asarray(t, dtype=float))
         x, u, lam, mu = self.scaled_nominal(ta)
         k = ta.size

@@ -88,10 +88,12 @@ class ReoptOutcome:
 
     @property
     def compute_time_s(self) -> float:
+        """The update's latency, s: the re-optimisation's and the correction's wall times."""
         return self.reopt_time_s + self.correction_time_s
 
     @property
     def planned_peak(self) -> float | None:
+        """Peak ``|h|`` the plan to fly expects (momentum unit); ``None`` without a plan."""
         if isinstance(self.plan, Solution):
             return float(self.plan.peak_momentum)
         if isinstance(self.plan, BoundedPlan):
@@ -134,6 +136,9 @@ class Reoptimiser:
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, nominal: Solution, **kwargs: Any) -> Reoptimiser:
+        """A re-optimiser of ``nominal`` with the default bound-aware correction as fallback;
+        ``kwargs`` set the other fields.
+        """
         return cls(scenario, nominal, BoundedCorrector(nominal, scenario), **kwargs)
 
     def update(

@@ -66,6 +66,7 @@ class Mesh:
 
     @property
     def bounds(self) -> FloatArray:
+        """The ``S + 1`` segment boundaries, from ``t_a`` to ``t_b``."""
         return np.linspace(self.t_a, self.t_b, self.segments + 1)
 
     @property
@@ -75,6 +76,7 @@ class Mesh:
 
     @property
     def times(self) -> FloatArray:
+        """The ``S p + 1`` distinct node times, increasing (a junction once)."""
         b = self.bounds
         tau = np.asarray(lgl(self.order).tau)
         local = [
@@ -84,6 +86,7 @@ class Mesh:
 
     @property
     def half_lengths(self) -> FloatArray:
+        """Half the length of each segment (S,): ``dt/dτ`` of its map from ``τ ∈ [−1, 1]``."""
         return np.diff(self.bounds) / 2.0
 
     def interpolation_matrix(self, t: ArrayLike) -> FloatArray:
@@ -340,6 +343,9 @@ class Gain:
 
     @classmethod
     def from_fast(cls, mesh: Mesh, m: FloatArray, free: int | None = None) -> Gain:
+        """The gain of the linear TPBVP ``m`` on ``mesh``, by :func:`factor_fast` solved for
+        every unit initial error (``free`` as in :func:`solve_fast`).
+        """
         n = m.shape[1] // 2
         z, residual = factor_fast(mesh, m, free).solve(np.eye(n))  # (K, 2n, n)
         return cls(np.ascontiguousarray(z[:, :n]), np.ascontiguousarray(z[:, n:]), residual)

@@ -1,4 +1,4 @@
-"""Cross-process cache of built CasADi functions: the NLP build of :mod:`zpm.nominal.transcription`.
+r"""Cross-process cache of the NLP build of :mod:`zpm.nominal.transcription`: its CasADi functions.
 
 Every new process (a command, a test worker, a campaign worker) builds the
 NLP's functions before its first solve.  This module keeps the built functions
@@ -10,7 +10,7 @@ mesh; storing costs 15–35 ms once (docs/nominal.md, "Building the NLP").
 * **Where.**  ``$ZPM_CACHE_DIR/nlp`` when ``ZPM_CACHE_DIR`` is set, else the
   platform's user cache directory: ``$XDG_CACHE_HOME/zpm/nlp`` (default
   ``~/.cache/zpm/nlp``) on Linux, ``~/Library/Caches/zpm/nlp`` on macOS,
-  ``%LOCALAPPDATA%\\zpm\\Cache\\nlp`` on Windows.  ``ZPM_CACHE_DIR=off`` turns the
+  ``%LOCALAPPDATA%\zpm\Cache\nlp`` on Windows.  ``ZPM_CACHE_DIR=off`` turns the
   cache off (everything is built in memory, as without it).
 * **Keyed by structure.**  The caller describes what it built from (a JSON-able
   mapping: for a transcription its mesh, the serialized model functions, the
@@ -87,7 +87,7 @@ def directory() -> Path | None:
 
 
 def _user_cache_root() -> Path:
-    """zpm's directory in the platform's user cache (XDG on Linux and other Unixes)."""
+    """The zpm directory in the platform's user cache (XDG on Linux and other Unixes)."""
     home = Path.home()
     if sys.platform == "darwin":
         return home / "Library" / "Caches" / "zpm"

@@ -60,6 +60,7 @@ class MeshReport:
 
     @classmethod
     def of(cls, sol: Solution, elapsed: float) -> MeshReport:
+        """The report of ``sol``, whose cold solve took ``elapsed`` s."""
         return cls(
             segments=sol.grid.orders,
             breakpoints=sol.grid.breaks[1:-1],
@@ -72,6 +73,7 @@ class MeshReport:
         )
 
     def to_json_dict(self) -> dict[str, Any]:
+        """The report as a JSON object, one key per field."""
         return {
             "segments": list(self.segments),
             "breakpoints": list(self.breakpoints),

@@ -55,18 +55,22 @@ class Scales:
 
     @property
     def time(self) -> float:
+        """Time unit ``1/ω_orb``."""
         return 1.0 / self.orbit_rate
 
     @property
     def rate(self) -> float:
+        """Rate unit ``ω_orb``."""
         return self.orbit_rate
 
     @property
     def momentum(self) -> float:
+        """Momentum unit ``J_ref ω_orb``."""
         return self.inertia * self.orbit_rate
 
     @property
     def torque(self) -> float:
+        """Torque unit ``J_ref ω_orb²``."""
         return self.inertia * self.orbit_rate**2
 
     def state(self, formulation: str) -> FloatArray:
@@ -135,14 +139,19 @@ def torque_multiplier_factor(scales: Scales, formulation: str, torque_max: float
 
 
 def n_states(formulation: str) -> int:
+    """Number of states: 10 ``[ω, h, q]`` for formulation Z, 11 with the slack ``a`` for S."""
     return 11 if formulation == "slack" else 10
 
 
 def n_controls(formulation: str) -> int:
+    """Number of controls: the CMG torque ``u`` (3) for formulation Z, and ``u_a`` for S."""
     return 4 if formulation == "slack" else 3
 
 
 def n_params(formulation: str) -> int:
+    """Length of the parameter vector of :func:`pack_params` (without the torque-limit
+    and lowest-peak entries): ``J``, ``J⁻¹``, ``h_max²``, ``x0``, ``xf``, ``τ_d``.
+    """
     return 9 + 9 + 1 + n_states(formulation) + 10 + 3
 
 
@@ -162,6 +171,7 @@ def _dcm_columns(q: ca.SX) -> tuple[ca.SX, ca.SX]:
 
 
 def unpack_params(p: ca.SX, formulation: str) -> dict[str, ca.SX]:
+    """Named parts of the symbolic parameter vector ``p`` laid out as by :func:`pack_params`."""
     n = n_states(formulation)
     return {
         "J": ca.reshape(p[0:9], 3, 3),
@@ -210,6 +220,13 @@ def rigid_body_rhs(x: ca.SX, u: ca.SX, j: ca.SX, jinv: ca.SX, bias: ca.SX | None
 
 @dataclass(frozen=True)
 class ModelFunctions:
+    """The CasADi functions of one formulation (:func:`model_functions`), scaled units.
+
+    ``dynamics`` ``f(x, u, p)``, ``running_cost`` ``L(x, u, p)``, ``path`` ``g(x, u, p)``,
+    the boundary residuals ``initial(x, p)`` and ``terminal(x, p)``, and the
+    ``hamiltonian`` ``H(x, u, λ, μ, p)`` of (H1).
+    """
+
     dynamics: ca.Function
     running_cost: ca.Function
     path: ca.Function

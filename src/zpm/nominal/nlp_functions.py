@@ -64,6 +64,7 @@ class NLPFunctions:
     hess_lag: ca.Function
 
     def as_list(self) -> list[ca.Function]:
+        """The four functions, in the order :mod:`zpm.nominal.cache` stores them."""
         return [self.oracle, self.grad_f, self.jac_g, self.hess_lag]
 
     @classmethod

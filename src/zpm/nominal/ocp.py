@@ -41,4 +41,5 @@ class OCP:
 
     @property
     def n_path(self) -> int:
+        """Number of path-constraint rows (0 without a path function)."""
         return 0 if self.path is None else int(self.path.size1_out(0))

@@ -60,6 +60,7 @@ class NodeTrajectory(abc.ABC):
         return x
 
     def control_at(self, t: ArrayLike) -> FloatArray:
+        """Controls at times ``t`` (interpolated)."""
         return self._interp(self.controls, t)
 
 
@@ -129,6 +130,7 @@ class Solution(NodeTrajectory):
 
     @property
     def segments(self) -> int:
+        """Number of mesh segments (1 for the single LGL grid)."""
         return self.grid.segments
 
     @property
@@ -148,22 +150,27 @@ class Solution(NodeTrajectory):
     # -- node quantities ---------------------------------------------------------------
     @property
     def omega(self) -> FloatArray:
+        """(K, 3) body rate ``ω`` at the nodes, rad/s."""
         return self.states[:, OMEGA]
 
     @property
     def momentum(self) -> FloatArray:
+        """(K, 3) CMG momentum ``h`` at the nodes (momentum unit)."""
         return self.states[:, MOMENTUM]
 
     @property
     def quaternion(self) -> FloatArray:
+        """(K, 4) attitude quaternion ``q`` (scalar first) at the nodes."""
         return self.states[:, QUATERNION]
 
     @property
     def torque(self) -> FloatArray:
+        """(K, 3) CMG torque ``u`` at the nodes (torque unit), without formulation S's ``u_a``."""
         return self.controls[:, 0:3]
 
     @property
     def momentum_norm(self) -> FloatArray:
+        """(K,) ``|h|`` at the nodes (momentum unit)."""
         return np.linalg.norm(self.momentum, axis=1)
 
     @property
@@ -208,13 +215,18 @@ class Solution(NodeTrajectory):
         return self.grid.interpolation_matrix(t, self.t0, self.tf)
 
     def costate_at(self, t: ArrayLike) -> FloatArray:
+        """Costates ``λ`` at times ``t`` (interpolated), cost units per state unit."""
         return self._interp(self.costates, t)
 
     def path_multiplier_at(self, t: ArrayLike) -> FloatArray:
+        """Path multiplier ``μ`` at times ``t`` (interpolated)."""
         return self._interp(self.path_multipliers[:, None], t)[:, 0]
 
     # -- serialisation --------------------------------------------------------------------
     def summary(self, units: dict[str, str] | None = None) -> dict[str, Any]:
+        """The solution's figures without its trajectories (the head of ``nominal.json``);
+        ``units`` names the scenario's units.
+        """
         return {
             "status": self.status,
             "formulation": self.formulation,
@@ -234,6 +246,7 @@ class Solution(NodeTrajectory):
         }
 
     def to_json_dict(self, units: dict[str, str] | None = None) -> dict[str, Any]:
+        """The whole solution as the ``nominal.json`` object (:meth:`from_json_dict` reads it)."""
         n, m = self.states.shape[1], self.controls.shape[1]
         return {
             "format_version": FORMAT_VERSION,
@@ -261,6 +274,7 @@ class Solution(NodeTrajectory):
         }
 
     def save(self, path: str | os.PathLike[str], units: dict[str, str] | None = None) -> None:
+        """Write :meth:`to_json_dict` to ``path`` as JSON (not atomically)."""
         Path(path).write_text(json.dumps(self.to_json_dict(units), indent=1))
 
     @classmethod

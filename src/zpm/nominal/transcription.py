@@ -355,6 +355,9 @@ class Transcription:
 
     @property
     def n_decision(self) -> int:
+        """Length of the NLP's decision vector: states and controls at every node, on a mesh
+        the segments' non-collocated coefficients, and the free parameters.
+        """
         n, m, k = self._shape
         return (n + m) * k + self._n_aug + self.ocp.n_free
 

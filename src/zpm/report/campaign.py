@@ -380,7 +380,8 @@ def write_campaign(
     :class:`zpm.campaign.runner.CampaignResult`) into ``out_dir`` and rewrite
     its ``campaign.json`` with units and the figure's name (atomically).
     ``guidance``: the campaign's guidance mode if its summary does not name it
-    (default ``open``)."""
+    (default ``open``).
+    """
     out = Path(out_dir)
     base = campaign_json(result.summary, scenario, solution, guidance=guidance)
     factor = str(base["factor"])

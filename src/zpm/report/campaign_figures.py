@@ -226,7 +226,8 @@ def campaign_figures(
 ) -> dict[str, Path]:
     """The figure of one campaign factor (:data:`CAMPAIGN_FIGURES`) written into ``out_dir``:
     ``window.png`` for the coupled ``window`` factor, else ``peak-momentum.png``
-    (:func:`plot_peak_momentum` over ``magnitude``)."""
+    (:func:`plot_peak_momentum` over ``magnitude``).
+    """
     out = Path(out_dir)
     if factor == "window":
         return {

@@ -56,7 +56,8 @@ def plot_commands(
     time_unit: str = "s",
 ) -> Figure:
     """The figure (see the module docstring) of ``commands`` flown as ``flight`` (a
-    :class:`zpm.plant.single.SimulationResult`)."""
+    :class:`zpm.plant.single.SimulationResult`).
+    """
     times = np.asarray(flight.times, dtype=float)
     states = np.asarray(flight.states, dtype=float)
     tf = float(times[-1])

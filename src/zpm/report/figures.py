@@ -209,7 +209,8 @@ def _flight_panels(
     labels: FigureLabels,
 ) -> Path:
     """One panel per component of a flight: optimised (dashed), flown (solid), and the
-    saturation time if any."""
+    saturation time if any.
+    """
     t = _dense_times(solution)
     optimised = quantity.values(solution.state_at(t))
     flown = quantity.values(np.asarray(flight.states))
@@ -307,7 +308,8 @@ def _momentum_figure(
     solution: Solution, flight: Any, path: str | os.PathLike[str], labels: FigureLabels
 ) -> Path:
     """CMG momentum: body components (top), ``|h|`` with h_max and h_sat (bottom); of the
-    nominal (``flight`` None: interpolant and nodes) or optimised against flown."""
+    nominal (``flight`` None: interpolant and nodes) or optimised against flown.
+    """
     t = _dense_times(solution)
     what = "nominal" if flight is None else "flight vs nominal"
     fig, (ax_c, ax_n) = _new_figure(2, _figure_title(labels.title, what, solution, "CMG momentum"))
@@ -330,7 +332,8 @@ def plot_nominal(
 ) -> Path:
     """The nominal figure ``key`` of :data:`NOMINAL_FIGURES`: ``"euler"`` (YPR, deg) and
     ``"rates"`` (mdeg/s) one panel per component, interpolant and node markers;
-    ``"momentum"`` its components and ``|h|`` with h_max and h_sat."""
+    ``"momentum"`` its components and ``|h|`` with h_max and h_sat.
+    """
     if key == "momentum":
         return _momentum_figure(solution, None, path, labels)
     return _nominal_panels(solution, path, _QUANTITIES[key], labels)
@@ -340,7 +343,8 @@ def plot_flight(
     solution: Solution, flight: Any, path: str | os.PathLike[str], key: str, labels: FigureLabels
 ) -> Path:
     """The flight figure ``key`` of :data:`FLIGHT_FIGURES`, as :func:`plot_nominal`'s but
-    optimised (dashed) against flown (solid), with the saturation time if any."""
+    optimised (dashed) against flown (solid), with the saturation time if any.
+    """
     if key == "momentum":
         return _momentum_figure(solution, flight, path, labels)
     return _flight_panels(solution, flight, path, _QUANTITIES[key], labels)

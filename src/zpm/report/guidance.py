@@ -233,7 +233,8 @@ def guidance_figures(
     update_times: Sequence[float] = (),
 ) -> dict[str, Path]:
     """Write :data:`GUIDANCE_FIGURES` into ``out_dir``: variations of every flight,
-    and their momentum magnitudes (put the open-loop flight among ``flights``)."""
+    and their momentum magnitudes (put the open-loop flight among ``flights``).
+    """
     out = Path(out_dir)
     return {
         "variations": save_png(

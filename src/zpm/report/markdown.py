@@ -100,7 +100,8 @@ def _outcome_columns(
 ) -> tuple[_Column[FlightRow | GuidedRow], ...]:
     """How a flight ended, the columns the flight and the guided tables share: peak ``|h|``,
     saturation (``yes`` and the time in ``time_format``), final errors (``errors`` heads
-    their names)."""
+    their names).
+    """
     return (
         ("peak |h|", lambda r, _: f"{r.peak_momentum:,.0f}"),
         ("% of h_sat", lambda r, _: f"{r.peak_momentum_pct:.1f}"),
@@ -174,7 +175,8 @@ def _rows_table(columns: Sequence[_Column[RowT]], rows: Sequence[RowT], base: Pa
 
 def _section(heading: str, paragraphs: Sequence[str], table: Sequence[str]) -> list[str]:
     """Lines of a report section: ``heading``, ``paragraphs`` and ``table``, each followed by
-    an empty line."""
+    an empty line.
+    """
     lines = [heading, ""]
     for text in paragraphs:
         lines += [text, ""]
@@ -277,7 +279,8 @@ def render_report(
     Optional sections: ``guided`` (the real-time case, docs/method.md §7.4: one row per
     guidance mode, ``guided_text`` above it, ``guided_figures`` below), ``timing`` (a
     :func:`zpm.correction.timing.timing_study` result) and ``studies`` (links to the
-    HTML study reports and their ``studies_index``)."""
+    HTML study reports and their ``studies_index``).
+    """
     base = Path(report_path).parent
     out: list[str] = [f"# {title}", ""]
     if intro:
@@ -384,5 +387,6 @@ def write_report(
     **sections: Any,
 ) -> Path:
     """Render the report and write it to ``report_path`` atomically (``sections``: the
-    keywords of :func:`render_report`: title, intro and the optional sections)."""
+    keywords of :func:`render_report`: title, intro and the optional sections).
+    """
     return atomic_write_text(report_path, render_report(report_path, nominals, flights, **sections))

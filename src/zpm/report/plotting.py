@@ -109,7 +109,8 @@ def plot_outcomes(
     prefix: str = "",
 ) -> None:
     """Campaign samples as markers: successes (``ok``) and failures (``failed``: the
-    saturated samples, ``bad``), each labelled with its count after ``prefix``."""
+    saturated samples, ``bad``), each labelled with its count after ``prefix``.
+    """
     ok_format, ok_style = ok
     failed_format, failed_style = failed
     ax.plot(
@@ -139,7 +140,8 @@ def peak_pct_axis(
 ) -> None:
     """The vertical axis of peak momentum in % of h_sat: the 100 % line (h_sat,
     capacity, solid), h_max (design bound, dashed) when given, limits from
-    ``lowest`` (and h_max) down in 5 % steps to 104 %, the label and the grid."""
+    ``lowest`` (and h_max) down in 5 % steps to 104 %, the label and the grid.
+    """
     ax.axhline(
         100.0,
         color=h_sat_colour,

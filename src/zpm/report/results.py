@@ -102,7 +102,8 @@ def peak_momentum_interpolated(solution: Solution) -> float:
 def nominal_json(solution: Solution, scenario: Scenario) -> dict[str, Any]:
     """Content of ``nominal.json``: the solution's own dict (``Solution.to_json_dict``,
     which :meth:`zpm.nominal.Solution.load` reads back) plus both peak-momentum
-    measures, ``h_sat`` and provenance."""
+    measures, ``h_sat`` and provenance.
+    """
     data = dict(solution.to_json_dict(units_of(scenario)))
     data.update(
         {
@@ -132,7 +133,8 @@ def simulation_json(
     ``guided``: the :class:`zpm.correction.guidance.GuidedFlight` whose ``.flight`` is
     ``result`` (adds its guidance, update times, failed updates and correction compute
     times); without it the flight is open loop.  ``commands``: where the flown command
-    table came from, when it was not the nominal's own (``zpm simulate --commands``)."""
+    table came from, when it was not the nominal's own (``zpm simulate --commands``).
+    """
     if guided is not None:
         summary = dict(guided.summary(units_of(scenario)))
     else:
@@ -214,7 +216,8 @@ def nominal_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
 
 def flight_paths(out_dir: str | os.PathLike[str], guided: bool = False) -> list[Path]:
     """Every file :func:`write_flight` writes into ``out_dir`` (``guided``: with the
-    guidance figures of :mod:`zpm.report.guidance`)."""
+    guidance figures of :mod:`zpm.report.guidance`).
+    """
     out = Path(out_dir)
     names = list(figures.FLIGHT_FIGURES.values())
     if guided:
@@ -232,7 +235,8 @@ def write_nominal(
 ) -> NominalFiles:
     """Write ``nominal.json``, the nominal figures and the command table (at the scenario's
     command interval, :func:`zpm.command_table.nominal_table`) into ``out_dir``
-    (overwriting)."""
+    (overwriting).
+    """
     out = Path(out_dir)
     data = nominal_json(solution, scenario)
     # figures first: the JSON, written last, marks a complete result directory; a failure
@@ -278,7 +282,8 @@ def write_flight(
 
     With ``guided`` (a :class:`zpm.correction.guidance.GuidedFlight` of ``result``)
     also the guidance figures: variations about the nominal and ``|h|`` against
-    ``open_loop`` (the open-loop flight from the same start), when given."""
+    ``open_loop`` (the open-loop flight from the same start), when given.
+    """
     out = Path(out_dir)
     data = simulation_json(
         result,

@@ -168,7 +168,8 @@ def campaign_row(
     note: str = "",
 ) -> CampaignRow:
     """The report row of a campaign from its ``campaign.json`` content (with units, as
-    written by :func:`zpm.report.campaign.write_campaign`)."""
+    written by :func:`zpm.report.campaign.write_campaign`).
+    """
     factor = str(summary["factor"])
     nominal = summary.get("nominal") or {}
     return CampaignRow(
@@ -217,7 +218,8 @@ def guided_row(
     summary: Mapping[str, Any], *, label: str, momentum_unit: str, json_path: Path | None = None
 ) -> GuidedRow:
     """The row of a guided flight from its summary
-    (:meth:`zpm.correction.guidance.GuidedFlight.summary` or ``simulation.json``)."""
+    (:meth:`zpm.correction.guidance.GuidedFlight.summary` or ``simulation.json``).
+    """
     timing = summary.get("correction_compute_time") or {}
     return GuidedRow(
         label=label,

@@ -125,7 +125,7 @@ def study_groups(study: Mapping[str, Any]) -> list[str]:
 
 
 def _group_campaigns(study: Mapping[str, Any], group: str) -> dict[str, Mapping[str, Any]]:
-    """mode -> campaign summary, for the modes of ``group`` present in the study."""
+    """The campaign summary of each mode of ``group`` present in the study, by mode."""
     out: dict[str, Mapping[str, Any]] = {}
     for mode in study_modes(study):
         summary = study["campaigns"].get(campaign_key(group, mode))

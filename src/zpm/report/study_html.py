@@ -151,7 +151,8 @@ def _per_sample(mode: object) -> bool:
 def reproduce_command(study: Mapping[str, Any]) -> str:
     """``zpm study <scenario> --samples N ...``: every setting of this study's
     ``study.json`` written out (:func:`zpm.options.study_command`), so that the command,
-    run as printed, re-creates the same settings."""
+    run as printed, re-creates the same settings.
+    """
     settings = study.get("settings", {})
     source = str(settings.get("scenario_source") or "")
     scenario = source if source and not source.startswith("builtin:") else str(study["scenario"])
@@ -416,7 +417,8 @@ def render_study_report(
     study: Mapping[str, Any], columns: Columns, *, pngs: Mapping[str, bytes] | None = None
 ) -> str:
     """The report page as a string (see the module docstring); ``pngs`` default
-    :func:`zpm.report.study_figures.study_figure_pngs`."""
+    :func:`zpm.report.study_figures.study_figure_pngs`.
+    """
     figures = pngs if pngs is not None else sf.study_figure_pngs(study, columns)
     captions = figure_captions(study)
     scenario = str(study["scenario"])
@@ -521,7 +523,8 @@ def write_combined_index(
 ) -> Path:
     """An index page linking several study reports; ``reports`` are ``(scenario name,
     path relative to the index)`` pairs, ``summaries`` optional one-line texts by name
-    (e.g. :func:`headline`).  Written atomically; returns its path."""
+    (e.g. :func:`headline`).  Written atomically; returns its path.
+    """
     items = []
     for name, rel in reports:
         href = quote(Path(rel).as_posix(), safe="/#")
