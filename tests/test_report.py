@@ -167,9 +167,7 @@ def test_write_flight_records_what_was_flown(
         iss12,
         nominal12_z,
         result,
-        perturbation=pert,
-        nominal_source="x",
-        initial_state=x0,
+        report.FlightProvenance(pert, "x", x0),
     )
     assert [written.json, *written.figures.values()] == report.flight_paths(tmp_path)
     data = json.loads(written.json.read_text())
@@ -281,9 +279,7 @@ def report_inputs(
             iss12,
             nominal12_z,
             result,
-            perturbation=pert,
-            nominal_source=str(nom.json),
-            initial_state=x0,
+            report.FlightProvenance(pert, str(nom.json), x0),
         )
         flight_rows.append(
             report.flight_row(

@@ -389,6 +389,7 @@ def _realtime(
 def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
     from zpm.report import (
         CampaignRow,
+        FlightProvenance,
         FlightRow,
         NominalRow,
         StudyLink,
@@ -434,9 +435,7 @@ def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
             s,
             sol,
             result,
-            perturbation=f.perturbation,
-            nominal_source=str(json_path),
-            initial_state=x0,
+            FlightProvenance(f.perturbation, str(json_path), x0),
         )
         flight_rows.append(
             flight_row(

@@ -169,7 +169,7 @@ def simulate_cmd(
     the same start, with h_max and h_sat) are written too.
     """  # noqa: D301 -- click's \b (a backspace) keeps a paragraph unwrapped
     from zpm.plant.perturbation import Perturbation
-    from zpm.report import flight_paths, write_flight
+    from zpm.report import FlightProvenance, flight_paths, write_flight
     from zpm.report.command_figures import COMMAND_FIGURE, command_figure
     from zpm.validation import ValidationError, check_solver
 
@@ -243,13 +243,9 @@ def simulate_cmd(
                 out_dir,
                 s,
                 sol,
-                result,
-                perturbation=perturbation,
-                nominal_source=source,
-                initial_state=x0,
-                guided=flight,
+                flight if flight is not None else result,
+                FlightProvenance(perturbation, source, x0, commands=_table_info(table, s)),
                 open_loop=open_loop if guided else None,
-                commands=_table_info(table, s),
             )
         except BaseException:
             if figure is not None:

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from zpm import command_table
 from zpm._version import __version__
@@ -34,8 +35,10 @@ from zpm.report.plotting import FigureLabels, save_png
 from zpm.state import MOMENTUM
 
 if TYPE_CHECKING:
+    from zpm.correction.guidance import GuidedFlight
     from zpm.nominal.solution import Solution
     from zpm.plant.perturbation import Perturbation
+    from zpm.plant.single import SimulationResult
     from zpm.scenario import Scenario
 
 
@@ -44,6 +47,7 @@ __all__ = [
     "NOMINAL_JSON",
     "SIMULATION_FORMAT_VERSION",
     "FlightFiles",
+    "FlightProvenance",
     "NominalFiles",
     "flight_paths",
     "guidance_label",
@@ -117,24 +121,52 @@ def nominal_json(solution: Solution, scenario: Scenario) -> dict[str, Any]:
     return data
 
 
+@dataclass(frozen=True, eq=False)
+class FlightProvenance:
+    """What a flight started from, as ``simulation.json`` records it.
+
+    ``perturbation`` of the scenario's initial state; ``nominal_source`` the nominal
+    flown (its ``nominal.json``, or how this run solved it); ``initial_state`` the
+    perturbed state ``[ω, h, q]`` (10,) the flight started from; ``commands`` where the
+    flown command table came from, when it was not the nominal's own (``zpm simulate
+    --commands``).  Compared by identity (it holds an array).
+    """
+
+    perturbation: Perturbation
+    nominal_source: str
+    initial_state: ArrayLike
+    commands: Mapping[str, Any] | None = None
+
+
+def _flown(flight: SimulationResult | GuidedFlight) -> tuple[SimulationResult, GuidedFlight | None]:
+    """The flown history of ``flight`` and, when it was guided, the guided flight."""
+    from zpm.plant.single import SimulationResult  # loaded already by whoever flew it
+
+    if isinstance(flight, SimulationResult):
+        return flight, None
+    return flight.flight, flight
+
+
+def _command_interval(result: SimulationResult) -> float:
+    """The flight's zero-order-hold command interval, s (every flight written has one)."""
+    if result.command_interval is None:
+        raise ValueError("a flight written to simulation.json needs its command interval")
+    return float(result.command_interval)
+
+
 def simulation_json(
-    result: Any,
+    flight: SimulationResult | GuidedFlight,
     scenario: Scenario,
     solution: Solution,
-    *,
-    perturbation: Perturbation,
-    nominal_source: str,
-    initial_state: Any,
-    guided: Any = None,
-    commands: Mapping[str, Any] | None = None,
+    provenance: FlightProvenance,
 ) -> dict[str, Any]:
     """Content of ``simulation.json``: flight summary, what was flown and the history.
 
-    ``guided``: the :class:`zpm.correction.guidance.GuidedFlight` whose ``.flight`` is
-    ``result`` (adds its guidance, update times, failed updates and correction compute
-    times); without it the flight is open loop.  ``commands``: where the flown command
-    table came from, when it was not the nominal's own (``zpm simulate --commands``).
+    ``flight`` is the open-loop :class:`zpm.plant.single.SimulationResult` or the
+    :class:`zpm.correction.guidance.GuidedFlight` (adding its guidance, update times,
+    failed updates and correction compute times).
     """
+    result, guided = _flown(flight)
     if guided is not None:
         summary = dict(guided.summary(units_of(scenario)))
     else:
@@ -161,11 +193,11 @@ def simulation_json(
         "zpm_version": __version__,
         **summary,
         "h_max": float(scenario.h_max),
-        "command_interval_s": float(result.command_interval),
-        **({"commands": dict(commands)} if commands is not None else {}),
-        "perturbation": perturbation.to_json_dict(),
+        "command_interval_s": _command_interval(result),
+        **({"commands": dict(provenance.commands)} if provenance.commands is not None else {}),
+        "perturbation": provenance.perturbation.to_json_dict(),
         "nominal": {
-            "source": nominal_source,
+            "source": provenance.nominal_source,
             "formulation": solution.formulation,
             "order": int(solution.order),
             "nodes": int(solution.order) + 1,
@@ -174,7 +206,7 @@ def simulation_json(
             "peak_momentum_node": peak_momentum_node(solution),
             "peak_momentum_interpolated": peak_momentum_interpolated(solution),
         },
-        "initial_state": np.asarray(initial_state, dtype=float).tolist(),
+        "initial_state": np.asarray(provenance.initial_state, dtype=float).tolist(),
         "final_state": np.asarray(result.final_state, dtype=float).tolist(),
         "state_names": list(STATE_NAMES[:10]),
         "times": np.asarray(result.times, dtype=float).tolist(),
@@ -269,54 +301,39 @@ def write_flight(
     out_dir: str | os.PathLike[str],
     scenario: Scenario,
     solution: Solution,
-    result: Any,
-    *,
-    perturbation: Perturbation,
-    nominal_source: str,
-    initial_state: Any,
-    guided: Any = None,
-    open_loop: Any = None,
-    commands: Mapping[str, Any] | None = None,
+    flight: SimulationResult | GuidedFlight,
+    provenance: FlightProvenance,
+    open_loop: SimulationResult | None = None,
 ) -> FlightFiles:
     """Write ``simulation.json`` and the flight figures into ``out_dir`` (overwriting).
 
-    With ``guided`` (a :class:`zpm.correction.guidance.GuidedFlight` of ``result``)
-    also the guidance figures: variations about the nominal and ``|h|`` against
-    ``open_loop`` (the open-loop flight from the same start), when given.
+    ``flight`` as in :func:`simulation_json`.  A guided flight (a
+    :class:`zpm.correction.guidance.GuidedFlight`) also gets the guidance figures:
+    variations about the nominal and ``|h|`` against ``open_loop`` (the open-loop
+    flight from the same start), when given.
     """
     out = Path(out_dir)
-    data = simulation_json(
-        result,
-        scenario,
-        solution,
-        perturbation=perturbation,
-        nominal_source=nominal_source,
-        initial_state=initial_state,
-        guided=guided,
-        commands=commands,
-    )
+    result, guided = _flown(flight)
+    data = simulation_json(flight, scenario, solution, provenance)
     title = (
-        f"{_title(scenario)}\nflown with {float(result.command_interval):g}-"
+        f"{_title(scenario)}\nflown with {_command_interval(result):g}-"
         f"{scenario.units.time} commands, perturbation: "
-        f"{perturbation.describe(scenario.units.momentum)}"
+        f"{provenance.perturbation.describe(scenario.units.momentum)}"
     )
     with _all_or_nothing(flight_paths(out, guided=guided is not None)):
-        return _write_flight_files(
-            out, scenario, solution, result, data, title, guided=guided, open_loop=open_loop
-        )
+        return _write_flight_files(out, scenario, solution, flight, data, title, open_loop)
 
 
 def _write_flight_files(
     out: Path,
     scenario: Scenario,
     solution: Solution,
-    result: Any,
+    flight: SimulationResult | GuidedFlight,
     data: Any,
     title: str,
-    *,
-    guided: Any,
-    open_loop: Any,
+    open_loop: SimulationResult | None,
 ) -> FlightFiles:
+    result, guided = _flown(flight)
     extra: dict[str, Path] = {}
     labels = FigureLabels.of(scenario, title)
     if guided is not None:
