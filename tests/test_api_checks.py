@@ -457,5 +457,9 @@ def test_modes_open_first_distinct_known() -> None:
 
 
 def test_formulation_aliases_are_accepted() -> None:
-    assert validation.check_formulation("zpm") == "inequality"
-    assert validation.check_formulation("slack") == "slack"
+    from zpm.nominal.problem import check_formulation
+
+    assert check_formulation("zpm") == "inequality"
+    assert check_formulation("slack") == "slack"
+    with pytest.raises(validation.ValidationError, match="^formulation: must be one of"):
+        check_formulation("z")

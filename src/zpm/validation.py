@@ -22,21 +22,20 @@ import dataclasses
 import math
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from zpm.errors import ZpmError
 from zpm.modes import GUIDANCE, LINEAR_LAWS, OPEN
-from zpm.scenario.checks import NODES_RANGE, QUATERNION_NORM_TOL, ScenarioError
+from zpm.scenario.checks import MAX_COMMANDS, NODES_RANGE, QUATERNION_NORM_TOL, ScenarioError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
     from zpm.dynamics import PlantModel
     from zpm.lgl import Mesh
-    from zpm.nominal.solution import Solution
     from zpm.scenario import Scenario
 
 __all__ = [
@@ -45,7 +44,6 @@ __all__ = [
     "ValidationError",
     "check_command_interval",
     "check_count",
-    "check_formulation",
     "check_gains",
     "check_mesh",
     "check_modes",
@@ -65,8 +63,6 @@ __all__ = [
     "rate_limit",
 ]
 
-#: Most commands a flight may hold (a 6000-s maneuver: intervals down to 6 ms).
-MAX_COMMANDS = 1_000_000
 #: Most RK4 steps a batched flight may take (a 6000-s maneuver: steps down to 6 ms).
 MAX_STEPS = 1_000_000
 #: Most guidance updates a flight may have (a 6000-s maneuver: every 6 s or more).
@@ -120,8 +116,11 @@ def check_scenario(value: object) -> Scenario:
     return value
 
 
-def check_nominal(value: object, name: str = "nominal") -> Solution:
-    """``value`` as a nominal :class:`~zpm.nominal.Solution` (argument ``name``)."""
+def check_nominal(value: object, name: str = "nominal") -> Any:
+    """``value`` as a nominal :class:`~zpm.nominal.Solution` (argument ``name``).
+
+    Typed ``Any``: this module sits below :mod:`zpm.nominal` (whose solve it checks), so
+    it names no type of it; the check is by the loaded class."""
     # Without zpm.nominal.solution imported no Solution exists; importing it here would
     # load CasADi (about a second) just to refuse a wrong argument.
     module = sys.modules.get("zpm.nominal.solution")
@@ -224,19 +223,6 @@ def check_state(value: object, scenario: Scenario, name: str = "x0") -> FloatArr
 
 # ---------------------------------------------------------------------------
 # the nominal solve
-
-
-def check_formulation(value: object) -> str:
-    """A formulation name (an alias such as ``"zpm"`` accepted) as its canonical name."""
-    from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS, canonical_formulation
-
-    names = ", ".join(repr(f) for f in (*FORMULATIONS, *FORMULATION_ALIASES))
-    if isinstance(value, str):
-        try:
-            return canonical_formulation(value)
-        except ValueError:
-            pass
-    raise ValidationError(f"formulation: must be one of {names}, got {_shown(value)}")
 
 
 def check_order(value: object, name: str = "order") -> int:

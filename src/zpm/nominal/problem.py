@@ -22,6 +22,7 @@ from zpm.lgl import Mesh, lgl
 from zpm.lgl import mesh as make_mesh
 from zpm.nominal import model, verify
 from zpm.nominal.model import Scales
+from zpm.nominal.scaling import initial_slack, scaled_parameters, scales_for
 from zpm.nominal.solution import Solution
 from zpm.nominal.transcription import OCP, NLPResult, Transcription, require_success
 from zpm.state import MOMENTUM, QUATERNION
@@ -79,45 +80,6 @@ def transcription(
         **free,  # type: ignore[arg-type]
     )
     return Transcription(ocp, order)
-
-
-def scales_for(scenario: Scenario) -> Scales:
-    """Reference units of docs/method.md §5.4: ``J_ref`` the mean principal moment of inertia."""
-    j_ref = float(np.trace(np.asarray(scenario.inertia)) / 3.0)
-    return Scales(inertia=j_ref, orbit_rate=float(scenario.orbit_rate))
-
-
-def initial_slack(h: FloatArray, h_max: float) -> FloatArray:
-    """Slack ``a = √(2(h_max² − |h|²))`` that makes ``g = 0`` (docs/method.md §5.2)."""
-    margin = h_max**2 - np.sum(np.asarray(h) ** 2, axis=-1)
-    return np.sqrt(2.0 * np.maximum(margin, 0.0))
-
-
-def _boundary_vectors(
-    scenario: Scenario, formulation: str, sc: Scales
-) -> tuple[FloatArray, FloatArray]:
-    x0 = scenario.initial.vector()
-    xf = scenario.final.vector()
-    if formulation == "slack":
-        x0 = np.append(x0, initial_slack(x0[MOMENTUM], scenario.h_max))
-    unit0 = sc.state(formulation)
-    return x0 / unit0, xf / sc.state("inequality")
-
-
-def scaled_parameters(
-    scenario: Scenario, formulation: str, bias_torque: FloatArray | None = None
-) -> FloatArray:
-    """Parameter vector of the scaled model functions (:mod:`zpm.nominal.model`).
-
-    ``bias_torque`` is a constant body-frame disturbance ``τ_d`` of (D1) in the
-    scenario's torque unit (zero when omitted, as in every nominal design).
-    """
-    sc = scales_for(scenario)
-    x0, xf = _boundary_vectors(scenario, formulation, sc)
-    bias = None if bias_torque is None else np.asarray(bias_torque, dtype=float) / sc.torque
-    return model.pack_params(
-        np.asarray(scenario.inertia) / sc.inertia, scenario.h_max / sc.momentum, x0, xf, bias
-    )
 
 
 def shortest_arc_slerp(q0: FloatArray, qf: FloatArray, s: FloatArray) -> FloatArray:
@@ -282,6 +244,22 @@ def _transcription_for(scenario: Scenario, formulation: str, grid: Mesh) -> Tran
     )
 
 
+def check_formulation(value: object) -> str:
+    """A formulation name (an alias such as ``"zpm"`` accepted) as its canonical name;
+    :class:`~zpm.validation.ValidationError` naming the field otherwise."""
+    from zpm import validation
+
+    names = ", ".join(repr(f) for f in (*model.FORMULATIONS, *model.FORMULATION_ALIASES))
+    if isinstance(value, str):
+        try:
+            return model.canonical_formulation(value)
+        except ValueError:
+            pass
+    raise validation.ValidationError(
+        f"formulation: must be one of {names}, got {validation._shown(value)}"
+    )
+
+
 def _checked_arguments(
     scenario: object,
     formulation: object,
@@ -294,7 +272,7 @@ def _checked_arguments(
     from zpm import validation
 
     s = validation.check_scenario(scenario)
-    form = validation.check_formulation(formulation)
+    form = check_formulation(formulation)
     if order is not None and mesh is not None:
         raise validation.ValidationError("order, mesh: give either order or mesh, not both")
     if mesh is not None:

@@ -50,6 +50,7 @@ from zpm import attitude
 from zpm.lgl import lgl
 from zpm.nominal import model
 from zpm.nominal.nlp_functions import node_polynomial_slopes
+from zpm.nominal.scaling import scaled_parameters, scales_for
 from zpm.nominal.solution import STATE_NAMES
 from zpm.nominal.transcription import ConvergenceError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION, SLACK
@@ -84,8 +85,6 @@ def collocation_defects(scenario: Scenario, sol: Solution) -> FloatArray:
     taken, so a zero defect here means exactly that some ``ξ_s`` satisfies (N1).  A
     junction node takes the larger of its two segments' defects.
     """
-    from zpm.nominal.problem import scaled_parameters, scales_for
-
     formulation = sol.formulation
     sc = scales_for(scenario)
     x = np.asarray(sol.states, dtype=float) / sc.state(formulation)

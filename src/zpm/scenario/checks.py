@@ -19,6 +19,8 @@ from zpm.types import FloatArray
 NODES_RANGE = (4, 200)
 QUATERNION_NORM_TOL = 0.01
 INERTIA_SYMMETRY_RTOL = 1e-9
+#: Most commands a flight may hold (a 6000-s maneuver: intervals down to 6 ms).
+MAX_COMMANDS = 1_000_000
 _TRIANGLE_RTOL = 1e-12
 #: Largest ``torque_max · (tf − t0) / h_sat`` accepted (radians).  A CMG array of capacity
 #: ``h_sat`` delivers the torque ``τ`` at a gimbal rate of about ``τ / h_sat``, so this is

@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike
 
 from zpm import attitude
 from zpm.scenario.checks import (
+    MAX_COMMANDS,
     NODES_RANGE,
     _check_inertia,
     _check_label,
@@ -71,8 +72,6 @@ def _check_scales(s: Any, duration: float, source: str) -> None:
                 "orbit rate 1.1481e-3 rad/s)",
                 source,
             )
-    from zpm.validation import MAX_COMMANDS
-
     commands = math.ceil(duration / s.command_interval - 1e-9)
     if commands > MAX_COMMANDS:
         raise _fail(
