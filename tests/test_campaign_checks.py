@@ -15,7 +15,6 @@ from zpm.campaign.budget import (
     check_study_budget,
     guidance_updates,
 )
-from zpm.campaign.checks import MAX_CONNECT_TIMEOUT_S, check_connect_timeout
 from zpm.campaign.perturbations import CampaignError
 from zpm.campaign.replacement import (
     REPLACED_PREFIX,
@@ -24,7 +23,13 @@ from zpm.campaign.replacement import (
     replacing,
 )
 from zpm.campaign.runner import check_executor_options
-from zpm.campaign.store import MAX_SAMPLES, check_sample_count, is_store_entry
+from zpm.campaign.store import is_store_entry
+from zpm.options import (
+    MAX_CONNECT_TIMEOUT_S,
+    MAX_SAMPLES,
+    check_connect_timeout,
+    check_sample_count,
+)
 
 
 @pytest.fixture(scope="module")

@@ -84,3 +84,13 @@ class ReasonedError(ZpmError):
     def __init__(self, message: str, *, reason: str | None = None) -> None:
         super().__init__(message)
         self.reason = reason
+
+
+class CampaignError(ReasonedError, ValueError):
+    """Bad campaign arguments; the message is one line naming the field and the fix.
+
+    Defined here, below the options objects and the campaign package that both raise
+    it; :mod:`zpm.campaign.perturbations` hands it on under the same name.
+
+    ``reason`` (:mod:`zpm.errors`) names the command line's own fix, where it has one.
+    """

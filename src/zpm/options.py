@@ -19,11 +19,15 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
-from zpm import modes, validation
+import numpy as np
+
+from zpm import errors, modes, validation
+from zpm.errors import CampaignError
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, OPEN
 
 _O = TypeVar("_O", bound="Options")
@@ -150,9 +154,80 @@ class Options:
         return words
 
 
-def _int_or_none(value: object, name: str) -> None:
-    from zpm.campaign.store import check_sample_count
+# ---------------------------------------------------------------------------
+# how a campaign is run, checked (ExecutorOptions, zpm.campaign.runner.run_campaign):
+# each raises a one-line CampaignError naming the argument
 
+#: Largest sample count the 9-digit chunk names of a campaign store can hold.
+MAX_SAMPLES = 999_999_999
+#: The executors a campaign runs on.
+EXECUTORS = ("local", "dask")
+#: Longest accepted wait for a scheduler, s (an hour; a longer one is a typo, not a wait).
+MAX_CONNECT_TIMEOUT_S = 3600.0
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def _is_real(value: object) -> bool:
+    return (_is_int(value) or isinstance(value, float | np.floating)) and math.isfinite(
+        float(value)  # type: ignore[arg-type]
+    )
+
+
+def check_executor(
+    executor: object = "local",
+    workers: object = None,
+    scheduler: object = None,
+    chunk_size: object = None,
+) -> None:
+    """How a campaign is run (executor, workers, scheduler, chunk size); CampaignError."""
+    if executor not in EXECUTORS:
+        raise CampaignError(
+            f"executor: unknown executor {executor!r}; use one of {', '.join(EXECUTORS)}"
+        )
+    if workers is not None and (not _is_int(workers) or int(workers) < 1):  # type: ignore[call-overload]
+        raise CampaignError(f"workers: must be an integer >= 1, got {workers!r}")
+    if chunk_size is not None and (not _is_int(chunk_size) or int(chunk_size) < 1):  # type: ignore[call-overload]
+        raise CampaignError(f"chunk_size: must be an integer >= 1, got {chunk_size!r}")
+    if scheduler is not None:
+        if executor != "dask":
+            raise CampaignError(
+                "scheduler: only the dask executor uses a scheduler",
+                reason=errors.SCHEDULER_NEEDS_DASK,
+            )
+        if not isinstance(scheduler, str) or not scheduler.strip():
+            raise CampaignError(
+                f"scheduler: give an address such as tcp://HOST:8786, got {scheduler!r}"
+            )
+        if workers is not None:
+            raise CampaignError(
+                "workers: a scheduler's workers are started with `dask worker`",
+                reason=errors.WORKERS_WITH_SCHEDULER,
+            )
+
+
+def check_connect_timeout(seconds: object) -> None:
+    """A Dask connect timeout must be a number of seconds in (0, MAX_CONNECT_TIMEOUT_S]."""
+    if not _is_real(seconds) or not 0.0 < seconds <= MAX_CONNECT_TIMEOUT_S:  # type: ignore[operator]
+        shown = f"{seconds:g}" if _is_real(seconds) else repr(seconds)
+        raise CampaignError(
+            f"connect_timeout: must be a number of seconds in (0, {MAX_CONNECT_TIMEOUT_S:g}], "
+            f"got {shown}"
+        )
+
+
+def check_sample_count(samples: object, name: str = "samples") -> None:
+    """A sample count must be an integer from 1 to :data:`MAX_SAMPLES` (CampaignError
+    naming ``name``)."""
+    if not _is_int(samples) or not 1 <= int(samples) <= MAX_SAMPLES:  # type: ignore[call-overload]
+        raise CampaignError(
+            f"{name}: must be an integer from 1 to {MAX_SAMPLES:,}, got {samples!r}"
+        )
+
+
+def _int_or_none(value: object, name: str) -> None:
     if value is not None:
         check_sample_count(value, name)
 
@@ -179,8 +254,6 @@ class ExecutorOptions(Options):
     )
 
     def __post_init__(self) -> None:
-        from zpm.campaign.checks import check_connect_timeout, check_executor
-
         with _as_validation():
             check_executor(self.executor, self.workers, self.scheduler, self.chunk_size)
             check_connect_timeout(self.connect_timeout_s)
@@ -287,8 +360,6 @@ class StudySettings(Options):
 def _as_validation() -> Iterator[None]:
     """A campaign check's :class:`~zpm.campaign.perturbations.CampaignError` raised as the
     :class:`~zpm.validation.ValidationError` of the options object (same message)."""
-    from zpm.campaign.perturbations import CampaignError
-
     try:
         yield
     except CampaignError as err:
@@ -307,12 +378,18 @@ def study_command(scenario: str, settings: Mapping[str, Any]) -> list[str]:
 
 __all__ = [
     "DEFAULT_REOPT_SAMPLES",
+    "EXECUTORS",
+    "MAX_CONNECT_TIMEOUT_S",
+    "MAX_SAMPLES",
     "REFERENCE_SAMPLES",
     "Declared",
     "ExecutorOptions",
     "GuidanceOptions",
     "Options",
     "StudySettings",
+    "check_connect_timeout",
+    "check_executor",
+    "check_sample_count",
     "setting",
     "study_command",
 ]

@@ -25,7 +25,7 @@ import platform
 import shutil
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -35,10 +35,17 @@ from zpm import errors
 from zpm import modes as registry
 from zpm._version import __version__
 from zpm.campaign.perturbations import CampaignError
+from zpm.campaign.plan import (
+    GUIDANCE_MODES,
+    CampaignSpec,
+    campaign_samples,
+    planned_campaigns,
+    study_plan,
+)
 from zpm.campaign.runner import CampaignResult, build_context, run_campaign
 from zpm.files import atomic_write
 from zpm.locking import output_lock
-from zpm.modes import GUIDANCE, OPEN
+from zpm.modes import OPEN
 from zpm.nominal import Solution, solve
 from zpm.nominal.check import check_nominal_for
 from zpm.options import (
@@ -53,81 +60,9 @@ if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
 
-#: The study's modes: every guidance mode, open loop first (the reference every mode
-#: is judged against); re-optimisation campaigns fly ``reopt_samples`` samples.
-GUIDANCE_MODES = GUIDANCE
-
-
-@dataclass(frozen=True)
-class CampaignSpec:
-    """One campaign of the study."""
-
-    key: str  # directory name and JSON key
-    factor: str
-    guidance: str
-    ranges: dict[str, float] | None = None
-    label: str = ""
-
-
 #: The study's summary and its self-contained HTML report, in the study directory.
 STUDY_JSON = "study.json"
 STUDY_REPORT = "report.html"
-
-
-def study_plan(scenario: Scenario, modes: Sequence[str] = GUIDANCE_MODES) -> list[CampaignSpec]:
-    """The campaigns of the study, in the order they run."""
-    plan: list[CampaignSpec] = []
-    c = scenario.campaign
-    for factor in ("attitude", "rate", "momentum", "window"):
-        for g in modes:
-            plan.append(CampaignSpec(f"{factor}-{g}", factor, g, label=factor))
-    for frac in (0.05, 0.10):
-        for g in modes:
-            plan.append(
-                CampaignSpec(
-                    f"inertia{int(round(frac * 100)):02d}-{g}",
-                    "inertia",
-                    g,
-                    {"inertia_frac": frac},
-                    f"inertia ±{frac:.0%}",
-                )
-            )
-    for g in modes:
-        plan.append(
-            CampaignSpec(f"bias-{g}", "bias", g, {"bias_torque": c.bias_torque}, "bias torque")
-        )
-    return plan
-
-
-def campaign_samples(
-    spec: CampaignSpec,
-    samples: int = REFERENCE_SAMPLES,
-    window_samples: int | None = None,
-    reopt_samples: int | None = DEFAULT_REOPT_SAMPLES,
-) -> int:
-    """How many samples the study flies in campaign ``spec`` (the first ones of the draw).
-
-    Window campaigns fly ``window_samples`` (default ``samples``); re-optimisation
-    campaigns at most ``reopt_samples`` (``None``: as many as the others).
-    """
-    n = (window_samples or samples) if spec.factor == "window" else samples
-    if registry.get(spec.guidance).per_sample and reopt_samples is not None:
-        n = min(n, int(reopt_samples))
-    return int(n)
-
-
-def planned_campaigns(
-    scenario: Scenario,
-    modes: Sequence[str] = GUIDANCE_MODES,
-    samples: int = REFERENCE_SAMPLES,
-    window_samples: int | None = None,
-    reopt_samples: int | None = DEFAULT_REOPT_SAMPLES,
-) -> list[tuple[CampaignSpec, int]]:
-    """The study's campaigns in the order they run, each with its sample count."""
-    return [
-        (spec, campaign_samples(spec, samples, window_samples, reopt_samples))
-        for spec in study_plan(scenario, modes)
-    ]
 
 
 @dataclass
@@ -487,3 +422,25 @@ def clear_study(scenario: Scenario, out_dir: Path) -> None:
             if os.path.lexists(store):
                 check_store_is_ours(store)
             shutil.rmtree(p)
+
+
+__all__ = [
+    "DEFAULT_REOPT_SAMPLES",
+    "GUIDANCE_MODES",
+    "REFERENCE_SAMPLES",
+    "STUDY_JSON",
+    "STUDY_REPORT",
+    "CampaignSpec",
+    "StudyResult",
+    "campaign_samples",
+    "check_study_arguments",
+    "clear_study",
+    "planned_campaigns",
+    "recommended_mode",
+    "run_study",
+    "software_versions",
+    "study_outputs",
+    "study_plan",
+    "study_settings_json",
+    "summary_table",
+]

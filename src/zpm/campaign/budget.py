@@ -395,7 +395,7 @@ def check_study_budget(
     ``reopt_samples`` caps the re-optimisation campaigns as :func:`zpm.study.run_study`
     does (``None``: the same count as the others).
     """
-    from zpm.study import planned_campaigns
+    from zpm.campaign.plan import planned_campaigns
 
     plan = planned_campaigns(s, modes, samples, window_samples, reopt_samples)
     est = estimate_study(

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from zpm.errors import ReasonedError
+from zpm.errors import CampaignError
 from zpm.scenario.checks import inertia_problem
 from zpm.types import FloatArray
 
@@ -93,13 +93,6 @@ RANGE_UNITS: dict[str, str] = {
 #: plate), so a sample needs 1 to 2 draws on average; 64 all fail with probability
 #: 0.37⁶⁴ ≈ 3e−28 at ±49 % on 12A.1, 0.5⁶⁴ ≈ 5e−20 for the plate.
 MAX_INERTIA_DRAWS = 64
-
-
-class CampaignError(ReasonedError, ValueError):
-    """Bad campaign arguments; the message is one line naming the field and the fix.
-
-    ``reason`` (:mod:`zpm.errors`) names the command line's own fix, where it has one.
-    """
 
 
 @dataclass(frozen=True)

@@ -47,10 +47,6 @@ import numpy as np
 
 from zpm import control, errors, modes, validation
 from zpm.campaign import analysis
-from zpm.campaign.checks import (
-    check_connect_timeout,
-    check_executor,
-)
 from zpm.campaign.evaluate import COLUMNS, MAGNITUDE, CampaignContext, evaluate
 from zpm.campaign.executors import (
     DEFAULT_DASK_WORKERS,
@@ -64,11 +60,16 @@ from zpm.campaign.executors import (
 )
 from zpm.campaign.perturbations import FACTORS, RANGE_UNITS, CampaignError, validate_ranges
 from zpm.campaign.setup import guidance_setup
-from zpm.campaign.store import ChunkStore, check_sample_count, missing_ranges
+from zpm.campaign.store import ChunkStore, missing_ranges
 from zpm.files import atomic_write
 from zpm.locking import OutputLockedError, output_lock
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, OPEN
-from zpm.options import ExecutorOptions
+from zpm.options import (
+    ExecutorOptions,
+    check_connect_timeout,
+    check_executor,
+    check_sample_count,
+)
 from zpm.plant.batch import DEFAULT_BATCH_STEP_S
 from zpm.plant.loop import Target
 from zpm.types import FloatArray

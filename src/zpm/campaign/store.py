@@ -71,8 +71,6 @@ from zpm.campaign.perturbations import CampaignError
 from zpm.files import atomic_write
 from zpm.types import FloatArray
 
-#: Largest sample count the 9-digit chunk names can hold.
-MAX_SAMPLES = 999_999_999
 _CHUNK_RE = re.compile(r"^chunk-(\d{9})-(\d{9})\.npz$")
 #: Array name of the campaign identity inside every chunk file.
 CHUNK_IDENTITY = "campaign"
@@ -471,16 +469,6 @@ def missing_ranges(finished: list[tuple[int, int]], samples: int) -> list[tuple[
     if cursor < samples:
         gaps.append((cursor, samples))
     return gaps
-
-
-def check_sample_count(samples: object, name: str = "samples") -> None:
-    """A sample count must be an integer from 1 to :data:`MAX_SAMPLES` (CampaignError
-    naming ``name``)."""
-    is_int = isinstance(samples, int | np.integer) and not isinstance(samples, bool | np.bool_)
-    if not is_int or not 1 <= int(samples) <= MAX_SAMPLES:  # type: ignore[call-overload]
-        raise CampaignError(
-            f"{name}: must be an integer from 1 to {MAX_SAMPLES:,}, got {samples!r}"
-        )
 
 
 def is_store_entry(name: str) -> bool:

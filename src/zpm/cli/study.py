@@ -104,7 +104,7 @@ def study_cmd(
     progress line per campaign.
     """
     from zpm.campaign.budget import check_study_budget
-    from zpm.campaign.store import check_sample_count
+    from zpm.options import check_sample_count
     from zpm.study import STUDY_JSON, check_study_arguments, clear_study
     from zpm.validation import ValidationError, check_modes
     from zpm.workflow import run_study_report
