@@ -336,7 +336,7 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
     (
         "context-update-interval-7",
         lambda s, z, sl, t: zpm.build_context(
-            s, sl, "attitude", 0, guidance="noc", update_interval=7.0
+            s, sl, "attitude", 0, guidance=GuidanceOptions("noc", update_interval=7.0)
         ),
         K,
         "update_interval:",

@@ -27,6 +27,9 @@ from zpm.campaign.store import is_store_entry
 from zpm.options import (
     MAX_CONNECT_TIMEOUT_S,
     MAX_SAMPLES,
+    ExecutorOptions,
+    GuidanceOptions,
+    StudySettings,
     check_connect_timeout,
     check_sample_count,
 )
@@ -86,26 +89,31 @@ def test_guidance_updates() -> None:
 
 
 def test_campaign_budget_refuses_an_absurd_campaign_unless_forced(s12: scenario.Scenario) -> None:
-    args = (s12, 10_000_000, "reopt", 1000.0, "local", None, 2, None)
+    reopt, noc = GuidanceOptions("reopt"), GuidanceOptions("noc")
+    two = ExecutorOptions(workers=2)
     with pytest.raises(CampaignError, match="GB of results") as err:
-        check_campaign_budget(*args, False)
+        check_campaign_budget(s12, 10_000_000, reopt, two, False)
     assert err.value.reason == errors.FORCE
     assert "--force" not in str(err.value)
-    check_campaign_budget(*args, True)
-    check_campaign_budget(s12, 250, "noc", 1000.0, "local", None, None, None, False)
+    check_campaign_budget(s12, 10_000_000, reopt, two, True)
+    check_campaign_budget(s12, 250, noc, ExecutorOptions(), False)
     with pytest.raises(CampaignError, match="days on 2 worker"):  # small, but years to run
-        check_campaign_budget(s12, 1_000_000, "reopt", 1000.0, "local", None, 2, None, False)
+        check_campaign_budget(s12, 1_000_000, reopt, two, False)
     # a scheduler's cluster has an unknown size: no run-time estimate
-    check_campaign_budget(s12, 1_000_000, "reopt", 1000.0, "dask", "tcp://h:1", None, None, False)
+    cluster = ExecutorOptions("dask", scheduler="tcp://h:1")
+    check_campaign_budget(s12, 1_000_000, reopt, cluster, False)
 
 
 def test_study_budget_counts_every_campaign(s12: scenario.Scenario) -> None:
-    check_study_budget(s12, 60, 120, 1000.0, "local", None, False, ("open", "noc"))
+    few = StudySettings(60, 120, modes=("open", "noc"), reopt_samples=None)
+    check_study_budget(s12, few, GuidanceOptions(), ExecutorOptions(), False)
     n = MAX_RESULT_BYTES // 10  # few enough for one campaign, too many for 14 of them
+    many = StudySettings(n, modes=("open", "noc"), reopt_samples=None)
+    two = ExecutorOptions(workers=2)
     with pytest.raises(CampaignError, match=r"the study's 14 campaigns") as err:
-        check_study_budget(s12, n, None, 1000.0, "local", 2, False, ("open", "noc"))
+        check_study_budget(s12, many, GuidanceOptions(), two, False)
     assert err.value.reason == errors.FORCE
-    check_study_budget(s12, n, None, 1000.0, "local", 2, True, ("open", "noc"))
+    check_study_budget(s12, many, GuidanceOptions(), two, True)
 
 
 # ---------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from zpm.campaign.runner import build_context, run_campaign
 from zpm.correction.corrector import Corrector
 from zpm.correction.guidance import fly_guided, update_schedule
 from zpm.nominal import Solution
+from zpm.options import GuidanceOptions
 from zpm.plant.perturbation import perturbed_state
 
 
@@ -83,7 +84,9 @@ def test_guidance_needs_formulation_s(iss12: scenario.Scenario, nominal12_z: Sol
 def test_reoptimisation_campaign_runs_per_sample(
     iss12: scenario.Scenario, nominal12_s: Solution
 ) -> None:
-    ctx = build_context(iss12, nominal12_s, "attitude", 0, guidance="reopt", update_interval=None)
+    ctx = build_context(
+        iss12, nominal12_s, "attitude", 0, guidance=GuidanceOptions("reopt", update_interval=None)
+    )
     cols = evaluate(ctx, [0, 1])
     assert cols["peak_momentum"].shape == (2,) and np.all(np.isfinite(cols["peak_momentum"]))
 
@@ -95,7 +98,7 @@ def test_prepared_guidance_is_shared_by_factors_and_changes_nothing(
     a = build_context(iss12, nominal12_s, "attitude", 0, guidance="noc", prepared=prepared)
     b = build_context(iss12, nominal12_s, "rate", 0, guidance="noc", prepared=prepared)
     assert b.updates is a.updates and len(prepared) == 1
-    build_context(iss12, nominal12_s, "rate", 0, guidance="noc", update_interval=None,
+    build_context(iss12, nominal12_s, "rate", 0, guidance=GuidanceOptions("noc", None),
                   prepared=prepared)  # fmt: skip
     assert len(prepared) == 2  # another schedule is another set-up
     fresh = build_context(iss12, nominal12_s, "rate", 0, guidance="noc")

@@ -470,6 +470,7 @@ def test_campaign_error_listing(
     from zpm.campaign.budget import check_budget
     from zpm.campaign.perturbations import CampaignError
     from zpm.campaign.runner import build_context, run_campaign
+    from zpm.options import GuidanceOptions
 
     ctx = build_context(iss12, nominal12_z, "attitude", 0)
     out = tmp_path / "c"
@@ -488,8 +489,7 @@ def test_campaign_error_listing(
             "attitude",
             0,
             command_interval=10.0,
-            guidance="noc",
-            update_interval=15.0,
+            guidance=GuidanceOptions("noc", update_interval=15.0),
         ),
         "samples: 999": lambda: check_budget(999_999_999, "open", 1, 1, 1000, False),
         "factor:": lambda: build_context(iss12, nominal12_z, "spin", 0),

@@ -120,9 +120,10 @@ def one_chunk(tmp_path_factory: pytest.TempPathFactory) -> dict[str, np.ndarray]
         from zpm.campaign.evaluate import COLUMNS, evaluate
         from zpm.campaign.runner import build_context
         from zpm.nominal import solve
+        from zpm.options import GuidanceOptions
         s = scenario.load("iss-12a1-yaw90")
-        ctx = build_context(s, solve(s, "slack"), "window", 0, guidance="reopt",
-                            update_interval={INTERVAL_S!r})
+        ctx = build_context(s, solve(s, "slack"), "window", 0,
+                            guidance=GuidanceOptions("reopt", {INTERVAL_S!r}))
         rows = evaluate(ctx, range({SAMPLES}))
         np.savez({str(out)!r}, **{{c: rows[c] for c in COLUMNS}})
     """)
@@ -150,9 +151,10 @@ def test_reopt_rows_are_the_same_sample_by_sample_in_a_fresh_process(
         from zpm.campaign.evaluate import COLUMNS, evaluate
         from zpm.campaign.runner import build_context
         from zpm.nominal import solve
+        from zpm.options import GuidanceOptions
         s = scenario.load("iss-12a1-yaw90")
-        ctx = build_context(s, solve(s, "slack"), "window", 0, guidance="reopt",
-                            update_interval={INTERVAL_S!r})
+        ctx = build_context(s, solve(s, "slack"), "window", 0,
+                            guidance=GuidanceOptions("reopt", {INTERVAL_S!r}))
         rows = {{i: evaluate(ctx, range(i, i + 1)) for i in reversed(range({SAMPLES}))}}
         np.savez({str(out)!r}, **{{c: np.concatenate([rows[i][c] for i in range({SAMPLES})])
                                   for c in COLUMNS}})

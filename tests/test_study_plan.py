@@ -17,7 +17,7 @@ from zpm import cli, scenario
 from zpm.campaign import budget
 from zpm.campaign.perturbations import CampaignError
 from zpm.cli.study import duration, study_cmd
-from zpm.options import StudySettings
+from zpm.options import ExecutorOptions, GuidanceOptions, StudySettings
 from zpm.report import study_html
 from zpm.study import (
     DEFAULT_REOPT_SAMPLES,
@@ -119,10 +119,12 @@ def test_the_estimate_adds_up_and_prices_more_work_higher() -> None:
 
 def test_the_study_budget_prices_reoptimisation_at_its_own_count() -> None:
     s = scenario.load(ISS12)
-    args = (s, 200_000, None, 1000.0, "local", 2)
+    full = StudySettings(200_000, modes=("open", "reopt"), reopt_samples=None)
+    run = (GuidanceOptions(update_interval=1000.0), ExecutorOptions(workers=2))
     with pytest.raises(CampaignError, match=r"the study's 14 campaigns .* days on 2 worker"):
-        budget.check_study_budget(*args, False, ("open", "reopt"))
-    est = budget.check_study_budget(*args, False, ("open", "reopt"), reopt_samples=25)
+        budget.check_study_budget(s, full, *run)
+    capped = StudySettings(200_000, modes=("open", "reopt"), reopt_samples=25)
+    est = budget.check_study_budget(s, capped, *run)
     assert {c.samples for c in est.campaigns} == {200_000, 25}
 
 

@@ -33,7 +33,8 @@ from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 from zpm.nominal.model import FORMULATIONS
 from zpm.options import GuidanceOptions, StudySettings
 from zpm.workflow import (
-    Progress,
+    CampaignRequest,
+    Log,
     fly_nominal,
     fly_with_guidance,
     run_one_campaign,
@@ -281,7 +282,7 @@ def _quiet(message: str) -> None:
 def run_demo(
     out_dir: str | os.PathLike[str],
     force: bool = False,
-    progress: Progress = _quiet,
+    progress: Log = _quiet,
     settings: DemoSettings = DemoSettings(),
 ) -> DemoResult:
     """Run the demo into ``out_dir`` and write ``out_dir/report.md`` (see the module docstring).
@@ -309,7 +310,7 @@ def _realtime(
     sol: Solution,
     plan: DemoPlan,
     tag: Callable[[], str],
-    progress: Progress,
+    progress: Log,
 ) -> Any:
     """docs/method.md §9.1 real-time case: every realtime flight from the perturbed start."""
     from zpm.plant.perturbation import perturbed_state
@@ -344,13 +345,7 @@ def _realtime(
             )
         else:
             g = fly_with_guidance(
-                s,
-                sol,
-                x0,
-                guidance=guidance,
-                update_interval=interval,
-                progress=progress,
-                step=tag(),
+                s, sol, x0, GuidanceOptions(guidance, interval), log=progress, step=tag()
             )
             res = g.flight
             summary = g.summary(units_of(s))
@@ -388,7 +383,7 @@ def _realtime(
     return rows, figs
 
 
-def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
+def _run(plan: DemoPlan, force: bool, progress: Log) -> DemoResult:
     from zpm.report import (
         CampaignRow,
         FlightRow,
@@ -420,7 +415,7 @@ def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
     solutions: dict[tuple[str, str], tuple[Solution, Path]] = {}
     nominal_rows: list[NominalRow] = []
     for s, form, d in plan.nominals:
-        sol = solve_nominal(s, form, None, progress=progress, step=tag())
+        sol = solve_nominal(s, form, None, log=progress, step=tag())
         files = write_nominal(d, s, sol)
         solutions[(s.name, form)] = (sol, files.json)
         nominal_rows.append(nominal_row(sol, s, json_path=files.json, figures=files.figures))
@@ -429,7 +424,7 @@ def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
         s = by_name[f.scenario]
         sol, json_path = solutions[(f.scenario, f.formulation)]
         result, x0 = fly_nominal(
-            s, sol, f.perturbation, f.command_interval, progress=progress, step=tag()
+            s, sol, f.perturbation, f.command_interval, log=progress, step=tag()
         )
         files_f = write_flight(
             f.out_dir,
@@ -456,18 +451,8 @@ def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
     s = by_name[CAMPAIGN_SCENARIO]
     sol, _ = solutions[(CAMPAIGN_SCENARIO, OPEN_FORMULATION)]
     for factor, samples, ranges, d in plan.campaigns:
-        _, files_c = run_one_campaign(
-            s,
-            sol,
-            factor=factor,
-            samples=samples,
-            seed=settings.campaign_seed,
-            ranges=ranges,
-            out_dir=d,
-            replace=force,
-            progress=progress,
-            step=tag(),
-        )
+        request = CampaignRequest(factor, samples, settings.campaign_seed, ranges, replace=force)
+        _, files_c = run_one_campaign(s, sol, request, d, log=progress, step=tag())
         campaign_rows.append(
             campaign_row(
                 files_c.summary,
@@ -487,7 +472,7 @@ def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
         seed=settings.timing_seed,
         update_interval=DEFAULT_UPDATE_INTERVAL_S,
         repeats=settings.timing_repeats,
-        progress=progress,
+        log=progress,
         step=tag(),
     )
     plan.timing_json.parent.mkdir(parents=True, exist_ok=True)
@@ -508,7 +493,7 @@ def _run(plan: DemoPlan, force: bool, progress: Progress) -> DemoResult:
         prefix = tag()
         report, head = run_study_report(
             sc, sc_sol, plan.study_dir(sc), study, GuidanceOptions(),
-            progress=lambda line, prefix=prefix: progress(prefix + line),  # type: ignore[misc]
+            log=lambda line, prefix=prefix: progress(prefix + line),  # type: ignore[misc]
         )  # fmt: skip
         links.append(StudyLink(sc.name, report, head))
         studies.append((sc.name, report))

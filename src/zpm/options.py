@@ -83,20 +83,10 @@ class Declared:
     absent_given: bool = False  # False: the default
 
 
-def setting(
-    default: Any,
-    doc: str,
-    unit: str = "",
-    flag: str | None = None,
-    key: str | None = None,
-    to_cli: ToCli = _plain,
-    metavar: str | None = None,
-    absent: Any = None,
-    absent_given: bool = False,
-) -> Any:
-    """A declared field: ``default``, a one-line ``doc``, its ``unit``, its CLI ``flag``."""
-    declared = Declared(doc, unit, flag, key, to_cli, metavar, absent, absent_given)
-    return field(default=default, metadata={"zpm": declared})
+def setting(default: Any, doc: str, unit: str = "", **declared: Any) -> Any:
+    """A declared field: ``default``, a one-line ``doc``, its ``unit``; ``declared``: the
+    rest of its :class:`Declared` (``flag``, ``key``, ``to_cli``, ...)."""
+    return field(default=default, metadata={"zpm": Declared(doc, unit, **declared)})
 
 
 @dataclass(frozen=True)
@@ -285,19 +275,14 @@ class GuidanceOptions(Options):
             modes.get(self.mode)
         except modes.ModeError as err:
             raise validation.ValidationError(str(err)) from None
-        if self.update_interval is not None:
-            number = validation._number(self.update_interval)
-            if number is None or number <= 0.0:
-                raise validation.ValidationError(
-                    "update_interval: must be a positive number of seconds or t0 only, got "
-                    f"{self.update_interval!r}"
-                )
+        validation.check_update_interval_value(self.update_interval)
         validation.check_weights_apply(self.mode, self.q, self.r)
         validation.check_solver(self.solver, self.mode)
 
     def check_for(self, command_interval: float, duration: float) -> float | None:
-        """The update interval against a flight's command grid (the one place it is checked:
-        :func:`zpm.validation.check_update_interval`)."""
+        """The update interval against a flight's command grid and ``duration``, s
+        (:func:`zpm.validation.check_update_interval`): the entries (the commands, the
+        study) check it here, once, before any work; on its own it was checked when built."""
         return validation.check_update_interval(self.update_interval, command_interval, duration)
 
 
@@ -363,7 +348,7 @@ def _as_validation() -> Iterator[None]:
     try:
         yield
     except CampaignError as err:
-        raise validation.ValidationError(str(err)) from None
+        raise validation.ValidationError(str(err), reason=err.reason) from None
 
 
 def study_command(scenario: str, settings: Mapping[str, Any]) -> list[str]:

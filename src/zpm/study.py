@@ -355,21 +355,12 @@ def _run_study(scenario: Scenario, out: Path, run: _Run, nominal: Solution | Non
     for i, spec in enumerate(plan):
         if run.on_campaign is not None:
             run.on_campaign(i, len(plan), spec)
+        flown = GuidanceOptions(spec.guidance, run.guidance.update_interval)
         ctx = build_context(
-            scenario,
-            nom,
-            spec.factor,
-            st.seed,
-            ranges=spec.ranges,
-            guidance=spec.guidance,
-            update_interval=run.guidance.update_interval,
-            prepared=prepared,
+            scenario, nom, spec.factor, st.seed, spec.ranges, guidance=flown, prepared=prepared
         )
         n = campaign_samples(spec, st.samples, st.window_samples, st.reopt_samples)
-        res: CampaignResult = run_campaign(
-            ctx, n, out / spec.key, ex.executor, ex.workers, ex.scheduler, ex.chunk_size,
-            run.resume, ex.progress, connect_timeout_s=ex.connect_timeout_s,
-        )  # fmt: skip
+        res: CampaignResult = run_campaign(ctx, n, out / spec.key, ex, resume=run.resume)
         summary = dict(res.summary)
         summary["guidance"] = spec.guidance
         summary["nominal"] = {"formulation": nom.formulation, "order": nom.order}

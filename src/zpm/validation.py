@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from zpm.errors import ZpmError
+from zpm.errors import ReasonedError
 from zpm.modes import GUIDANCE, LINEAR_LAWS, OPEN
 from zpm.scenario.checks import MAX_COMMANDS, NODES_RANGE, QUATERNION_NORM_TOL, ScenarioError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
@@ -58,6 +58,7 @@ __all__ = [
     "check_state",
     "check_step",
     "check_update_interval",
+    "check_update_interval_value",
     "check_weights_apply",
     "momentum_limit",
     "rate_limit",
@@ -77,8 +78,11 @@ PERTURBATION_SCALE = 1000.0
 DEFAULT_SOLVER = "fast"
 
 
-class ValidationError(ZpmError, ValueError):
-    """An argument outside what zpm can fly or solve; one line naming the argument."""
+class ValidationError(ReasonedError, ValueError):
+    """An argument outside what zpm can fly or solve; one line naming the argument.
+
+    ``reason`` (:mod:`zpm.errors`) names the command line's own fix, where it has one
+    (an options object's check keeps the reason of the campaign check it ran)."""
 
 
 def _is_int(value: object) -> bool:
@@ -354,12 +358,9 @@ def check_step(value: object, duration: float) -> float:
     return number
 
 
-def check_update_interval(value: object, command_interval: float, duration: float) -> float | None:
-    """Seconds between guidance updates (``None``: one update at t0), checked.
-
-    A positive multiple of ``command_interval`` (updates replace commands at
-    command times), giving at most :data:`MAX_UPDATES` updates over ``duration``.
-    """
+def check_update_interval_value(value: object) -> float | None:
+    """Seconds between guidance updates on their own: a positive number, or ``None`` (one
+    update at t0); :func:`check_update_interval` checks them against a flight's grid."""
     if value is None:
         return None
     number = _number(value)
@@ -367,6 +368,18 @@ def check_update_interval(value: object, command_interval: float, duration: floa
         raise ValidationError(
             f"update_interval: must be a positive number of seconds or t0 only, got {value!r}"
         )
+    return number
+
+
+def check_update_interval(value: object, command_interval: float, duration: float) -> float | None:
+    """Seconds between guidance updates (``None``: one update at t0), checked.
+
+    A positive multiple of ``command_interval`` (updates replace commands at
+    command times), giving at most :data:`MAX_UPDATES` updates over ``duration``.
+    """
+    number = check_update_interval_value(value)
+    if number is None:
+        return None
     ratio = number / command_interval
     if round(ratio) < 1 or abs(ratio - round(ratio)) > MULTIPLE_RTOL * max(ratio, 1.0):
         raise ValidationError(

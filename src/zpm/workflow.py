@@ -2,8 +2,12 @@
 
 Solve a nominal, fly it open loop or with guidance updates, run a campaign into a
 directory, time the corrections, run a study with its report.  Every step takes a
-``progress`` callable that receives one line of text per event (default: none); the
+``log`` callable that receives one line of text per event (default: none); the
 command line prints them on stderr as ``zpm: ...`` lines, a notebook can log them.
+The steps take the run settings as the options objects of :mod:`zpm.options`
+(checked when built) and pass them on; ``progress`` is one thing throughout, the
+progress bar's ``bool | None`` of :class:`~zpm.options.ExecutorOptions`, turned into a
+bar once, where the campaign's chunks are run (:func:`zpm.campaign.runner.run_campaign`).
 Errors are the library's own: :class:`SolveFailure` (a ``RuntimeError``) for a nominal
 that did not converge, :class:`~zpm.correction.laws.CorrectionError` and
 :class:`~zpm.campaign.perturbations.CampaignError` (``ValueError``) for bad input.
@@ -17,12 +21,12 @@ import dataclasses
 import json
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from zpm import modes
 from zpm.errors import ZpmError
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, OPEN
 
 if TYPE_CHECKING:
     from zpm.campaign.runner import CampaignResult
@@ -34,7 +38,8 @@ if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
 __all__ = [
-    "Progress",
+    "CampaignRequest",
+    "Log",
     "SolveFailure",
     "describe_updates",
     "fly_nominal",
@@ -46,12 +51,13 @@ __all__ = [
     "timing_text",
 ]
 
-#: Receives one line of progress text.
-Progress = Callable[[str], None]
+#: Receives one line of text per step (a campaign's progress bar is
+#: :attr:`zpm.options.ExecutorOptions.progress`).
+Log = Callable[[str], None]
 
 
 def _quiet(message: str) -> None:
-    """The default progress: nothing."""
+    """The default log: nothing."""
 
 
 class SolveFailure(ZpmError, RuntimeError):
@@ -74,7 +80,7 @@ def solve_nominal(
     formulation: str,
     order: int | None = None,
     *,
-    progress: Progress = _quiet,
+    log: Log = _quiet,
     step: str = "",
 ) -> Solution:
     """:func:`zpm.nominal.solve` with a line before (the grid) and after (status, peak |h|)."""
@@ -86,7 +92,7 @@ def solve_nominal(
     if order is None and s.segments is not None:  # the scenario's multi-segment mesh
         n = sum(s.segments)
         grid = f"{len(s.segments)} LGL segments of orders {list(s.segments)} ({n + 1} nodes)"
-    progress(f"{step}solving {s.name}: formulation {formulation}, {grid}")
+    log(f"{step}solving {s.name}: formulation {formulation}, {grid}")
     try:
         sol = solve(s, formulation, order=order)
     except ConvergenceError as err:
@@ -96,7 +102,7 @@ def solve_nominal(
             + (f", but the result violates {err.condition}" if err.condition else "")
         ) from err
     unit = s.units.momentum
-    progress(
+    log(
         f"  {sol.status} in {sol.iterations} iterations, {sol.solve_time_s:.2f} s; "
         f"cost {sol.cost:.6g}; peak |h| {peak_momentum_node(sol):,.0f} at nodes, "
         f"{peak_momentum_interpolated(sol):,.0f} interpolated (h_max {s.h_max:,.0f} {unit})"
@@ -123,20 +129,20 @@ def fly_nominal(
     perturbation: Perturbation,
     command_interval: float | None = None,
     *,
-    progress: Progress = _quiet,
+    log: Log = _quiet,
     step: str = "",
 ) -> tuple[SimulationResult, Any]:
     """Fly ``sol`` open loop from the perturbed initial state; ``(result, x0)``."""
     from zpm.plant.single import fly
 
     interval = s.command_interval if command_interval is None else command_interval
-    progress(
+    log(
         f"{step}flying {s.name} ({sol.formulation} nominal): {interval:g}-{s.units.time} commands, "
         f"perturbation: {perturbation.describe(s.units.momentum)}"
     )
     x0 = perturbation.initial_state(s.initial.vector())
     result = fly(s, sol, x0=None if perturbation.is_zero else x0, command_interval=interval)
-    progress(
+    log(
         f"  peak |h| {result.peak_momentum:,.0f} {s.units.momentum} "
         f"({result.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, result)}; final errors: "
         + _final_errors(s, result)
@@ -148,38 +154,35 @@ def fly_with_guidance(
     s: Scenario,
     sol: Solution,
     x0: Any,
-    *,
-    guidance: str,
-    update_interval: float | None,
+    guidance: GuidanceOptions,
     command_interval: float | None = None,
-    q: Any = None,
-    r: Any = None,
-    solver: str = "fast",
-    progress: Progress = _quiet,
+    *,
+    log: Log = _quiet,
     step: str = "",
 ) -> Any:
-    """Fly ``sol`` with guidance updates (:func:`zpm.correction.guidance.fly_guided`)."""
+    """Fly ``sol`` with ``guidance``'s updates (:func:`zpm.correction.guidance.fly_guided`)."""
     from zpm.correction.guidance import fly_guided
 
-    progress(
-        f"{step}flying {s.name} ({sol.formulation} nominal) with {guidance} guidance, "
-        f"updates {describe_updates(update_interval)}"
+    interval = guidance.update_interval
+    log(
+        f"{step}flying {s.name} ({sol.formulation} nominal) with {guidance.mode} guidance, "
+        f"updates {describe_updates(interval)}"
     )
     g = fly_guided(
         s,
         sol,
-        guidance=guidance,
-        update_interval=update_interval,
+        guidance=guidance.mode,
+        update_interval=interval,
         x0=x0,
         command_interval=command_interval,
-        q=q,
-        r=r,
-        solver=solver,
+        q=guidance.q,
+        r=guidance.r,
+        solver=guidance.solver,
     )
     res = g.flight
     t = g.timing_summary()
     failed = sum(1 for u in g.updates if not u.ok)
-    progress(
+    log(
         f"  {len(g.updates)} updates ({failed} failed), correction time median "
         f"{_ms(t['median_s'])}, p99 {_ms(t['p99_s'])}; peak |h| {res.peak_momentum:,.0f} "
         f"{s.units.momentum} ({res.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, res)}; "
@@ -188,107 +191,103 @@ def fly_with_guidance(
     return g
 
 
+@dataclass(frozen=True)
+class CampaignRequest:
+    """What one campaign of :func:`run_one_campaign` flies, and what it does with its
+    directory.
+
+    ``factor``, ``samples``, ``seed`` and ``ranges`` as :func:`zpm.campaign.runner.build_context`
+    and :func:`~zpm.campaign.runner.run_campaign` take them; ``command_interval`` (default
+    the scenario's) and ``step_s`` (default :data:`zpm.plant.batch.DEFAULT_BATCH_STEP_S`)
+    in seconds.  ``resume`` continues the store of the directory; ``replace`` moves its
+    previous campaign outputs aside and deletes them only once the new store is written
+    (:func:`zpm.campaign.replacement.replacing`).  With ``oracle`` every failed sample is
+    then put to the recoverability oracle (:func:`zpm.campaign.oracle.campaign_oracle`:
+    ``oracle.csv``, and ``unrecoverable`` in ``campaign.json``).
+    """
+
+    factor: str
+    samples: int
+    seed: int = 0
+    ranges: dict[str, float] | None = None
+    command_interval: float | None = None
+    step_s: float | None = None
+    resume: bool = False
+    replace: bool = False
+    oracle: bool = False
+
+
 def run_one_campaign(
     s: Scenario,
     sol: Solution,
-    *,
-    factor: str,
-    samples: int,
-    seed: int,
-    ranges: dict[str, float],
+    request: CampaignRequest,
     out_dir: Path,
-    command_interval: float | None = None,
-    step_s: float | None = None,
-    executor: str = "local",
-    scheduler: str | None = None,
-    workers: int | None = None,
-    chunk_size: int | None = None,
-    resume: bool = False,
-    replace: bool = False,
-    bar: bool | None = None,
-    connect_timeout_s: float | None = None,
-    guidance: str = OPEN,
-    update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
-    progress: Progress = _quiet,
+    guidance: GuidanceOptions | None = None,
+    executor: ExecutorOptions | None = None,
+    *,
+    log: Log = _quiet,
     step: str = "",
-    oracle: bool = False,
 ) -> tuple[CampaignResult, CampaignFiles]:
-    """Build the context, run the campaign into ``out_dir``, write its figure and JSON.
-
-    With ``oracle`` every failed sample is then put to the recoverability oracle
-    (:func:`zpm.campaign.oracle.campaign_oracle`: ``oracle.csv``, and ``unrecoverable``
-    in ``campaign.json``).
-
-    With ``replace`` the previous campaign outputs of ``out_dir`` are moved aside and
-    deleted only once the new store is written (:func:`zpm.campaign.store.replacing`).
-    ``bar`` is the progress bar of :func:`zpm.campaign.runner.run_campaign`.
-    """
+    """Build the context of ``request``, run the campaign into ``out_dir`` with ``guidance``
+    (default open loop) on ``executor`` (default :class:`~zpm.options.ExecutorOptions`),
+    write its figure and JSON."""
     from zpm.campaign.replacement import replacing
-    from zpm.campaign.runner import SCHEDULER_TIMEOUT_S, build_context, run_campaign
+    from zpm.campaign.runner import build_context, run_campaign
+    from zpm.options import ExecutorOptions, GuidanceOptions
     from zpm.plant.batch import DEFAULT_BATCH_STEP_S
     from zpm.report import campaign_paths, write_campaign
 
+    flown = GuidanceOptions() if guidance is None else guidance
+    run = ExecutorOptions() if executor is None else executor
+    req = request
     ctx = build_context(
         s,
         sol,
-        factor,
-        seed,
-        ranges=ranges,
-        command_interval=command_interval,
-        step_s=DEFAULT_BATCH_STEP_S if step_s is None else step_s,
-        guidance=guidance,
-        update_interval=update_interval,
+        req.factor,
+        req.seed,
+        ranges=req.ranges,
+        command_interval=req.command_interval,
+        step_s=DEFAULT_BATCH_STEP_S if req.step_s is None else req.step_s,
+        guidance=flown,
     )
-    if scheduler:
-        where = f"the Dask scheduler {scheduler}"
-    elif executor == "dask":
+    if run.scheduler:
+        where = f"the Dask scheduler {run.scheduler}"
+    elif run.executor == "dask":
         where = "a local Dask cluster"
     else:
         where = "this machine (local executor)"
-    interval = s.command_interval if command_interval is None else command_interval
+    interval = s.command_interval if req.command_interval is None else req.command_interval
     mode = (
         "open loop"
-        if not modes.get(guidance).corrects
-        else f"{guidance} guidance, updates {describe_updates(update_interval)}"
+        if not modes.get(flown.mode).corrects
+        else f"{flown.mode} guidance, updates {describe_updates(flown.update_interval)}"
     )
-    progress(
-        f"{step}campaign {s.name}: factor {factor}, {samples:,} samples, seed {seed}, "
+    samples = req.samples
+    log(
+        f"{step}campaign {s.name}: factor {req.factor}, {samples:,} samples, seed {req.seed}, "
         f"{interval:g}-{s.units.time} commands, {sol.formulation} nominal, {mode}; on {where}"
-        + (" (resuming)" if resume else "")
+        + (" (resuming)" if req.resume else "")
     )
-    with replacing(out_dir, campaign_paths(out_dir), replace):
-        result = run_campaign(
-            ctx,
-            samples,
-            out_dir,
-            executor=executor,
-            workers=workers,
-            scheduler=scheduler,
-            chunk_size=chunk_size,
-            resume=resume,
-            progress=bar,
-            connect_timeout_s=SCHEDULER_TIMEOUT_S
-            if connect_timeout_s is None
-            else connect_timeout_s,
-        )
+    with replacing(out_dir, campaign_paths(out_dir), req.replace):
+        result = run_campaign(ctx, samples, out_dir, run, resume=req.resume)
         files = write_campaign(out_dir, s, sol, result, guidance=ctx.guidance)
     summary = files.summary
     pct = 100.0 * float(summary["failure_fraction"])
-    progress(
+    log(
         f"  {summary['failures']:,} of {samples:,} failed ({pct:.1f} %); "
         f"chunks: {result.chunks_computed} computed, {result.chunks_reused} reused; "
         f"{result.wall_time_s:.2f} s"
     )
-    if oracle:
+    if req.oracle:
         from zpm.campaign.oracle import campaign_oracle
 
         failed = int((result.columns["saturated"] > 0).sum())
-        progress(f"  oracle: {failed:,} failed samples to decide (docs/method.md §11)")
+        log(f"  oracle: {failed:,} failed samples to decide (docs/method.md §11)")
         found = campaign_oracle(
-            out_dir, s, sol, ctx, result.columns, workers=workers or os.cpu_count() or 1
+            out_dir, s, sol, ctx, result.columns, workers=run.workers or os.cpu_count() or 1
         )
         files = dataclasses.replace(files, summary=json.loads(files.json.read_text()))
-        progress(
+        log(
             f"  oracle: {found['unrecoverable']:,} unrecoverable ({found['proved']} proved, "
             f"{found['undecided']} undecided); {found['total_wall_time_s']:.1f} s"
         )
@@ -320,13 +319,13 @@ def run_timing(
     seed: int,
     update_interval: float | None,
     repeats: int,
-    progress: Progress = _quiet,
+    log: Log = _quiet,
     step: str = "",
 ) -> dict[str, Any]:
     """:func:`zpm.correction.timing.timing_study` with a line before and one on failures."""
     from zpm.correction.timing import timing_study
 
-    progress(
+    log(
         f"{step}timing corrections on {s.name}: {cases} cases, seed {seed}, updates "
         f"{describe_updates(update_interval)}, {repeats} repeats (reopt once)"
     )
@@ -340,7 +339,7 @@ def run_timing(
     )
     failed = sum(int(v) for v in timing.get("failures", {}).values())
     if failed:
-        progress(f"  {failed} timed re-optimisations failed (not counted)")
+        log(f"  {failed} timed re-optimisations failed (not counted)")
     return timing
 
 
@@ -353,7 +352,7 @@ def run_study_report(
     executor: ExecutorOptions | None = None,
     *,
     resume: bool = False,
-    progress: Progress = _quiet,
+    log: Log = _quiet,
 ) -> tuple[Path, str]:
     """:func:`zpm.study.run_study` and its HTML report; ``(report path, headline)``.
 
@@ -364,10 +363,10 @@ def run_study_report(
     from zpm.study import STUDY_REPORT, run_study
 
     def on_campaign(i: int, n: int, spec: Any) -> None:
-        progress(f"[{i + 1}/{n}] {spec.key}")
+        log(f"[{i + 1}/{n}] {spec.key}")
 
     window = settings.window_samples
-    progress(
+    log(
         f"study {s.name}: {settings.samples} samples per campaign"
         + (f", {window} per window campaign" if window else "")
         + f", seed {settings.seed}, {'/'.join(settings.modes)}, updates "
@@ -379,5 +378,5 @@ def run_study_report(
     )  # fmt: skip
     study = result.to_json()
     report = write_study_report(study, result.columns, out_dir / STUDY_REPORT)
-    progress(f"  {headline(study)} ({result.wall_time_s:.1f} s)")
+    log(f"  {headline(study)} ({result.wall_time_s:.1f} s)")
     return Path(report), headline(study)

@@ -47,9 +47,10 @@ from typing import TYPE_CHECKING
 from zpm import errors
 from zpm.campaign.evaluate import COLUMNS
 from zpm.campaign.perturbations import CampaignError
-from zpm.modes import GUIDANCE, OPEN, REGISTRY, Mode
+from zpm.modes import OPEN, REGISTRY, Mode
 
 if TYPE_CHECKING:
+    from zpm.options import ExecutorOptions, GuidanceOptions, StudySettings
     from zpm.scenario import Scenario
 
 __all__ = [
@@ -290,24 +291,18 @@ def _local_workers(executor: str, workers: int | None) -> int:
 
 
 def check_campaign_budget(
-    s: Scenario,
-    samples: int,
-    guidance: str,
-    update_interval: float | None,
-    executor: str,
-    scheduler: str | None,
-    workers: int | None,
-    chunk_size: int | None,
-    force: bool,
+    s: Scenario, samples: int, guidance: GuidanceOptions, run: ExecutorOptions, force: bool
 ) -> None:
-    """:func:`check_budget` of one campaign as :func:`zpm.campaign.runner.run_campaign` would
-    run it (its default workers and chunk size); a scheduler's cluster has unknown size."""
+    """:func:`check_budget` of one campaign of ``samples`` flown with ``guidance`` as
+    :func:`zpm.campaign.runner.run_campaign` would run it with ``run`` (its default workers
+    and chunk size); a scheduler's cluster has unknown size."""
     from zpm.campaign.runner import default_chunk_size
 
-    n_workers = None if scheduler is not None else _local_workers(executor, workers)
-    size = chunk_size or default_chunk_size(samples, n_workers or 1, guidance)
-    work = workload(s, guidance, update_interval)
-    check_budget(samples, guidance, work.updates, n_workers, size, force, work=work)
+    mode = guidance.mode
+    n_workers = None if run.scheduler is not None else _local_workers(run.executor, run.workers)
+    size = run.chunk_size or default_chunk_size(samples, n_workers or 1, mode)
+    work = workload(s, mode, guidance.update_interval)
+    check_budget(samples, mode, work.updates, n_workers, size, force, work=work)
 
 
 @dataclass(frozen=True)
@@ -380,27 +375,24 @@ def estimate_study(
 
 def check_study_budget(
     s: Scenario,
-    samples: int,
-    window_samples: int | None,
-    update_interval: float | None,
-    executor: str,
-    workers: int | None,
-    force: bool,
-    modes: Sequence[str] = GUIDANCE,
-    reopt_samples: int | None = None,
+    settings: StudySettings,
+    guidance: GuidanceOptions,
+    run: ExecutorOptions,
+    force: bool = False,
 ) -> StudyEstimate:
     """:func:`check_budget` of a whole study (:func:`zpm.study.run_study` holds all its
     campaigns' results at once); returns its :func:`estimate_study`.
 
-    ``reopt_samples`` caps the re-optimisation campaigns as :func:`zpm.study.run_study`
-    does (``None``: the same count as the others).
+    The campaigns are ``settings``'s (:func:`zpm.campaign.plan.planned_campaigns`: its
+    re-optimisation campaigns capped at ``reopt_samples`` as the study caps them), flown
+    with ``guidance``'s update interval on ``run``'s executor and workers.
     """
     from zpm.campaign.plan import planned_campaigns
 
-    plan = planned_campaigns(s, modes, samples, window_samples, reopt_samples)
-    est = estimate_study(
-        s, [(spec.key, spec.guidance, n) for spec, n in plan], update_interval, executor, workers
-    )
+    st = settings
+    plan = planned_campaigns(s, st.modes, st.samples, st.window_samples, st.reopt_samples)
+    planned = [(spec.key, spec.guidance, n) for spec, n in plan]
+    est = estimate_study(s, planned, guidance.update_interval, run.executor, run.workers)
     if not force:
         total = sum(c.samples for c in est.campaigns)
         what = f"the study's {len(plan)} campaigns ({total:,} samples in all)"

@@ -33,6 +33,7 @@ worker (≤ 1000 samples each); no histories are kept anywhere.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -63,9 +64,10 @@ from zpm.campaign.setup import guidance_setup
 from zpm.campaign.store import ChunkStore, missing_ranges
 from zpm.files import atomic_write
 from zpm.locking import OutputLockedError, output_lock
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, OPEN
+from zpm.modes import OPEN
 from zpm.options import (
     ExecutorOptions,
+    GuidanceOptions,
     check_connect_timeout,
     check_executor,
     check_sample_count,
@@ -91,8 +93,6 @@ MIN_CHUNK = 250
 MAX_CHUNK = 5000
 #: Rows formatted at a time when samples.csv is written (bounds the text buffers).
 CSV_BLOCK = 1000
-#: How long to wait for a Dask scheduler (and for its first worker), s.
-SCHEDULER_TIMEOUT_S = 10.0
 
 STORE_DIR = "store"
 SUMMARY_NAME = "campaign.json"
@@ -134,9 +134,11 @@ def campaign_errors() -> Iterator[None]:
     try:
         yield
     except validation.ValidationError as err:
-        raise CampaignError(str(err)) from None
+        raise CampaignError(str(err), reason=err.reason) from None
 
 
+# 9 parameters: the documented call (README, docs/campaigns.md); the guidance travels as
+# one GuidanceOptions (a mode name stands for its defaults), prepared is the study's memo.
 def build_context(
     scenario: Scenario,
     nominal: Solution,
@@ -145,8 +147,7 @@ def build_context(
     ranges: dict[str, float] | None = None,
     command_interval: float | None = None,
     step_s: float = DEFAULT_BATCH_STEP_S,
-    guidance: str = OPEN,
-    update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
+    guidance: GuidanceOptions | str = OPEN,
     prepared: dict[tuple[Any, ...], Any] | None = None,
 ) -> CampaignContext:
     """The :class:`CampaignContext` of a campaign on ``scenario`` flown with ``nominal``.
@@ -158,11 +159,12 @@ def build_context(
     the scenario's final state.  ``ranges`` overrides the factor's default
     half-widths, the scenario's ``[campaign]`` ranges (:class:`zpm.scenario.CampaignRanges`).
     ``step_s`` is the longest RK4 step of the batched plant simulation (s).
-    ``guidance`` is ``open``, ``noc``, ``mpc`` (corrections every
-    ``update_interval`` s from t0, or at t0 only with ``None``, applied to
-    every sample at once through gains precomputed here) or ``reopt``
-    (warm-started re-optimisation, sample by sample); the corrected modes
-    need a formulation-S ``nominal``.
+    ``guidance`` is a :class:`~zpm.options.GuidanceOptions` (checked when built: its mode
+    and update interval), or a mode name for that mode with the default options: ``open``,
+    ``noc``, ``mpc`` (corrections every ``update_interval`` s from t0, or at t0 only with
+    ``None``, applied to every sample at once through gains precomputed here), ``reopt``
+    (warm-started re-optimisation, sample by sample), ... (:mod:`zpm.modes`); the
+    corrected modes need a formulation-S ``nominal``.
 
     ``prepared`` optionally memoises the guidance's set-up (gains, the bound-aware
     grids, the expected flight), which does not depend on the factor: a dict kept
@@ -173,6 +175,7 @@ def build_context(
         validation.check_scenario(scenario)
         validation.check_nominal(nominal)
         validation.check_seed(seed)
+        options = guidance if isinstance(guidance, GuidanceOptions) else GuidanceOptions(guidance)
         if ranges is not None and not isinstance(ranges, dict):
             raise CampaignError(f"ranges: expected a dict of half-widths, got {ranges!r}")
     defaults = scenario.campaign.for_factor(factor) if factor in FACTORS else {}
@@ -190,12 +193,13 @@ def build_context(
         interval = validation.check_command_interval(interval, scenario.duration)
         step_s = validation.check_step(step_s, scenario.duration)
     commands = control.nominal_commands(nominal, scenario.inertia, scenario.kd, float(interval))
-    key = (guidance, update_interval, float(interval), float(step_s))
+    mode, update_interval = options.mode, options.update_interval
+    key = (mode, update_interval, float(interval), float(step_s))
     if prepared is not None and key in prepared:
         updates, reopt = prepared[key]
     else:
         updates, reopt = guidance_setup(
-            scenario, nominal, guidance, update_interval, float(interval), float(step_s)
+            scenario, nominal, mode, update_interval, float(interval), float(step_s)
         )
         if prepared is not None:
             prepared[key] = (updates, reopt)
@@ -220,8 +224,8 @@ def build_context(
             quaternion=np.array(final.quaternion, dtype=float),
         ),
         step_s=float(step_s),
-        guidance=guidance,
-        update_interval_s=update_interval if modes.get(guidance).corrects else None,
+        guidance=mode,
+        update_interval_s=update_interval if modes.get(mode).corrects else None,
         updates=updates,
         torque_max=scenario.torque_max,
         reopt_problem=reopt,
@@ -232,19 +236,33 @@ def build_context(
 # argument checks and chunking
 
 
-def _check_arguments(
-    ctx: object,
-    samples: object,
-    executor: object,
-    workers: object,
-    scheduler: object,
-    chunk_size: object,
-) -> None:
+def _executor_options(
+    ctx: object, samples: object, options: object, fields: dict[str, Any]
+) -> ExecutorOptions:
+    """:func:`run_campaign`'s context and sample count checked, and how it runs as one
+    :class:`~zpm.options.ExecutorOptions` (given, or built from its ``fields``)."""
     if not isinstance(ctx, CampaignContext):
         raise CampaignError(
             f"context: expected a CampaignContext (from build_context), got {type(ctx).__name__}"
         )
-    check_executor_options(samples, executor, workers, scheduler, chunk_size)
+    check_sample_count(samples)
+    if options is None:
+        known = {f.name for f in dataclasses.fields(ExecutorOptions)}
+        unknown = [k for k in fields if k not in known]
+        if unknown:
+            raise CampaignError(
+                f"{unknown[0]}: not an argument of run_campaign; its options are "
+                + ", ".join(sorted(known))
+            )
+        with campaign_errors():
+            return ExecutorOptions(**fields)
+    if not isinstance(options, ExecutorOptions):
+        raise CampaignError(f"options: expected a zpm.options.ExecutorOptions, got {options!r}")
+    if fields:
+        raise CampaignError(
+            f"{', '.join(fields)}: give them in the ExecutorOptions, or the fields without one"
+        )
+    return options
 
 
 def check_executor_options(
@@ -336,20 +354,14 @@ def write_csv(path: Path, columns: dict[str, FloatArray], chunks: Sequence[Chunk
 # the campaign
 
 
-# 10 parameters: the documented public call (docs/campaigns.md); the six that say how it
-# runs are checked here and travel on as one zpm.options.ExecutorOptions.
 def run_campaign(
     ctx: CampaignContext,
     samples: int,
     out_dir: str | os.PathLike[str],
-    executor: str = "local",
-    workers: int | None = None,
-    scheduler: str | None = None,
-    chunk_size: int | None = None,
-    resume: bool = False,
-    progress: bool | None = None,
+    options: ExecutorOptions | None = None,
     *,
-    connect_timeout_s: float = SCHEDULER_TIMEOUT_S,
+    resume: bool = False,
+    **executor: Any,
 ) -> CampaignResult:
     """Fly ``samples`` perturbed maneuvers of ``ctx`` and write the results under ``out_dir``.
 
@@ -358,14 +370,17 @@ def run_campaign(
     ctx : from :func:`build_context`
     samples : number of samples, indices ``0 .. samples-1``
     out_dir : output directory (``campaign.json``, ``samples.csv``, ``store/``)
+    options : how the campaign runs, a :class:`~zpm.options.ExecutorOptions`; or, instead,
+        its fields as keywords (``executor``, ``workers``, ``scheduler``, ``chunk_size``,
+        ``connect_timeout_s``, ``progress``), declared and checked there:
     executor : ``"local"`` (process pool) or ``"dask"``
     workers : local processes (default ``os.cpu_count()``) or LocalCluster
         workers (default 2); not allowed with ``scheduler``
     scheduler : Dask scheduler address (``tcp://HOST:8786``); only with ``"dask"``
     chunk_size : samples per chunk (default :func:`default_chunk_size`)
-    resume : continue the campaign already stored in ``out_dir/store``
-    progress : progress bar on stderr; ``None`` = only when stderr is a terminal
     connect_timeout_s : how long to wait for the scheduler and its first worker
+    progress : progress bar on stderr; ``None`` = only when stderr is a terminal
+    resume : continue the campaign already stored in ``out_dir/store``
 
     Raises :class:`CampaignError` (one line, naming the field) on bad
     arguments, an existing store without ``resume``, a store of another
@@ -373,8 +388,7 @@ def run_campaign(
     ``executor``, ``workers`` or ``chunk_size``.
     """
     t_start = time.perf_counter()
-    _check_arguments(ctx, samples, executor, workers, scheduler, chunk_size)
-    check_connect_timeout(connect_timeout_s)
+    run = _executor_options(ctx, samples, options, executor)
     n = int(samples)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -389,11 +403,7 @@ def run_campaign(
     try:
         # One writer per directory, from the store check to the last write (zpm.locking).
         with output_lock(out):
-            with campaign_errors():
-                options = ExecutorOptions(
-                    executor, workers, scheduler, chunk_size, connect_timeout_s, progress
-                )
-            return _run_locked(ctx, n, out, options, bool(resume), t_start)
+            return _run_locked(ctx, n, out, run, bool(resume), t_start)
     except OutputLockedError as err:
         raise CampaignError(str(err)) from None
     except BaseException:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -32,11 +32,14 @@ from zpm.cli.options import (
     POSITIVE_SECONDS,
     RANGE_ITEM,
     SCENARIO_ARGUMENT,
+    collected,
     count_option,
     executor_option,
+    executor_options,
     force_option,
     formulation_option,
     guidance_option,
+    guidance_options,
     nominal_option,
     order_option,
     out_option,
@@ -49,6 +52,8 @@ from zpm.cli.options import (
 
 if TYPE_CHECKING:
     from zpm.nominal import Solution
+    from zpm.options import ExecutorOptions, GuidanceOptions
+    from zpm.workflow import CampaignRequest
 
 
 def campaign_ranges(factor: str, items: Sequence[tuple[str, float]]) -> dict[str, float]:
@@ -82,6 +87,33 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
             "to replace it, or choose another --out"
         )
     refuse_existing(campaign_paths(out_dir), force=False)
+
+
+def campaign_request(**given: Any) -> CampaignRequest:
+    """The :class:`~zpm.workflow.CampaignRequest` of the command's options (``--factor``,
+    ``--samples``, ``--seed``, ``--range``, ``--command-interval``, ``--step``,
+    ``--resume``, ``--force``, ``--oracle``); exit 2 on a bad one."""
+    from zpm.options import check_sample_count
+    from zpm.workflow import CampaignRequest
+
+    if given["resume"] and given["force"]:
+        raise click.UsageError(
+            "--resume continues the stored campaign, --force replaces it; pass only one"
+        )
+    with input_errors(CampaignError):
+        check_sample_count(given["samples"])
+    factor = given["factor"]
+    return CampaignRequest(
+        factor=factor,
+        samples=given["samples"],
+        seed=given["seed"],
+        ranges=campaign_ranges(factor, given["range_items"]),
+        command_interval=given["command_interval"],
+        step_s=given["step_s"],
+        resume=given["resume"],
+        replace=given["force"],
+        oracle=given["oracle"],
+    )
 
 
 @click.command("campaign")
@@ -171,7 +203,7 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
 )
 @click.option(
     "--progress/--no-progress",
-    "bar",
+    "progress",
     default=None,
     help="Progress bar on stderr. Default: only when stderr is a terminal.",
 )
@@ -182,29 +214,39 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     "sample: DIR/oracle.csv (column 'recoverable' per sample) and 'unrecoverable' in "
     "campaign.json.",
 )
+@collected(
+    "request",
+    campaign_request,
+    "factor",
+    "samples",
+    "seed",
+    "range_items",
+    "command_interval",
+    "step_s",
+    "resume",
+    "force",
+    "oracle",
+)
+@collected("guidance", guidance_options, "guidance", "update_interval")
+@collected(
+    "executor",
+    executor_options,
+    "executor",
+    "workers",
+    "scheduler",
+    "chunk_size",
+    "connect_timeout_s",
+    "progress",
+)
 def campaign_cmd(
     scenario_ref: str,
-    factor: str,
-    samples: int,
-    seed: int,
-    range_items: tuple[tuple[str, float], ...],
+    request: CampaignRequest,
+    guidance: GuidanceOptions,
+    executor: ExecutorOptions,
     nominal_path: Path | None,
     formulation: str | None,
-    guidance: str,
-    update_interval: float | None,
     order: int | None,
-    command_interval: float | None,
-    step_s: float | None,
-    executor: str,
-    scheduler: str | None,
-    workers: int | None,
-    chunk_size: int | None,
-    connect_timeout_s: float,
     out: Path | None,
-    resume: bool,
-    force: bool,
-    bar: bool | None,
-    oracle: bool,
 ) -> None:
     """Monte Carlo robustness campaign of SCENARIO's nominal (method.md §8), open loop or guided.
 
@@ -231,60 +273,31 @@ def campaign_cmd(
     """
     from zpm.campaign.budget import check_campaign_budget
     from zpm.campaign.replacement import recover_replaced
-    from zpm.campaign.runner import check_connect_timeout, check_executor_options
     from zpm.report import describe_campaign
     from zpm.workflow import run_one_campaign
 
-    if resume and force:
-        raise click.UsageError(
-            "--resume continues the stored campaign, --force replaces it; pass only one"
-        )
     s = load_scenario(scenario_ref)
-    form = guided_formulation(guidance, formulation) or "slack"
+    mode = guidance.mode
+    form = guided_formulation(mode, formulation) or "slack"
     sol: Solution | None = None
     if nominal_path is not None:
         if order is not None:
             raise click.UsageError("--order applies only when solving; drop it with --nominal")
         sol, file = load_nominal(nominal_path, s, formulation)
-        check_guided_nominal(guidance, sol, file)
+        check_guided_nominal(mode, sol, file)
         progress(f"nominal: {file} ({sol.formulation}, N = {sol.order})")
-    ranges = campaign_ranges(factor, range_items)
-    check_intervals(s, command_interval, update_interval, guided=modes.get(guidance).corrects)
-    check_step(s, step_s)
+    guided = modes.get(mode).corrects
+    check_intervals(s, request.command_interval, guidance.update_interval, guided=guided)
+    check_step(s, request.step_s)
     with input_errors(CampaignError):
-        check_executor_options(samples, executor, workers, scheduler, chunk_size)
-        check_connect_timeout(connect_timeout_s)
-        check_campaign_budget(
-            s, samples, guidance, update_interval, executor, scheduler, workers, chunk_size, force
-        )
-    out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-campaign-{factor}"
+        check_campaign_budget(s, request.samples, guidance, executor, force=request.replace)
+    name = f"{s.name}-campaign-{request.factor}"
+    out_dir = out if out is not None else DEFAULT_OUT_ROOT / name
     with output_dir(out_dir, (), force=True), input_errors(CampaignError):
         recover_replaced(out_dir)
-        _refuse_existing_campaign(out_dir, resume, force)
+        _refuse_existing_campaign(out_dir, request.resume, request.replace)
         if sol is None:
             sol = solve(s, form, order)
-        _, files = run_one_campaign(
-            s,
-            sol,
-            factor=factor,
-            samples=samples,
-            seed=seed,
-            ranges=ranges,
-            out_dir=out_dir,
-            command_interval=command_interval,
-            step_s=step_s,
-            executor=executor,
-            scheduler=scheduler,
-            workers=workers,
-            chunk_size=chunk_size,
-            resume=resume,
-            replace=force,
-            bar=bar,
-            progress=progress,
-            connect_timeout_s=connect_timeout_s,
-            guidance=guidance,
-            update_interval=update_interval,
-            oracle=oracle,
-        )
+        _, files = run_one_campaign(s, sol, request, out_dir, guidance, executor, log=progress)
     click.echo(describe_campaign(files.summary))
     click.echo(f"Campaign: {files.json}")

@@ -122,15 +122,17 @@ def output_dir(out_dir: Path, planned: Sequence[Path], force: bool) -> Iterator[
 def check_intervals(
     s: Scenario, command_interval: float | None, update_interval: float | None, guided: bool
 ) -> None:
-    """The command and update intervals every command accepts (zpm.validation); exit 2."""
-    from zpm.validation import ValidationError, check_command_interval, check_update_interval
+    """The command interval, and with ``guided`` the update interval on its grid (the
+    guidance's :meth:`~zpm.options.GuidanceOptions.check_for`), before any work; exit 2."""
+    from zpm.options import GuidanceOptions
+    from zpm.validation import ValidationError, check_command_interval
 
     with input_errors(ValidationError):
         interval = check_command_interval(
             s.command_interval if command_interval is None else command_interval, s.duration
         )
         if guided:
-            check_update_interval(update_interval, interval, s.duration)
+            GuidanceOptions(update_interval=update_interval).check_for(interval, s.duration)
 
 
 def check_step(s: Scenario, step_s: float | None) -> None:
@@ -159,7 +161,7 @@ def solve(s: Scenario, formulation: str, order: int | None, step: str = "") -> S
     from zpm.workflow import SolveFailure, solve_nominal
 
     try:
-        return solve_nominal(s, formulation, order, progress=progress, step=step)
+        return solve_nominal(s, formulation, order, log=progress, step=step)
     except SolveFailure as err:
         raise SolverFailure(str(err)) from err
 
@@ -173,16 +175,24 @@ def fly(
 ) -> tuple[SimulationResult, Any]:
     from zpm.workflow import fly_nominal
 
-    return fly_nominal(s, sol, perturbation, command_interval, progress=progress, step=step)
+    return fly_nominal(s, sol, perturbation, command_interval, log=progress, step=step)
 
 
-def fly_guided(s: Scenario, sol: Solution, x0: Any, **kwargs: Any) -> Any:
-    """:func:`zpm.workflow.fly_with_guidance` with progress on stderr; exit 2 on a bad law."""
+def fly_guided(
+    s: Scenario, sol: Solution, x0: Any, command_interval: float | None, **guidance: Any
+) -> Any:
+    """:func:`zpm.workflow.fly_with_guidance` with progress on stderr; exit 2 on a bad law.
+
+    ``guidance``: the fields of :class:`~zpm.options.GuidanceOptions` (the mode as
+    ``guidance``, ``update_interval``, ``q``, ``r``, ``solver``), collected into one."""
     from zpm.correction.laws import CorrectionError
+    from zpm.options import GuidanceOptions
+    from zpm.validation import ValidationError
     from zpm.workflow import fly_with_guidance
 
-    with input_errors(CorrectionError):
-        return fly_with_guidance(s, sol, x0, progress=progress, **kwargs)
+    with input_errors(CorrectionError, ValidationError):
+        options = GuidanceOptions(guidance.pop("guidance"), **guidance)
+        return fly_with_guidance(s, sol, x0, options, command_interval, log=progress)
 
 
 def load_nominal(path: Path, s: Scenario, formulation: str | None) -> tuple[Solution, Path]:

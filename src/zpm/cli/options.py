@@ -17,7 +17,7 @@ import click
 
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, OPEN, described
 from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS
-from zpm.options import Options
+from zpm.options import ExecutorOptions, GuidanceOptions, Options
 from zpm.scenario import NODES_RANGE
 
 DEFAULT_OUT_ROOT = Path("zpm-out")
@@ -341,3 +341,42 @@ def workers_option(help_text: str) -> Callable[[_F], _F]:
 def mpc_weight_option(name: str, help_text: str) -> Callable[[_F], _F]:
     """``--mpc-q`` / ``--mpc-r``: MPC diagonal weights (:class:`Weights`)."""
     return click.option(name, type=WEIGHTS, metavar="V[,V...]", help=help_text)
+
+
+def collected(name: str, build: Callable[..., Any], *params: str) -> Callable[[_F], _F]:
+    """The command receives ``name=build(**options)`` in place of its options ``params``
+    (their click names): the layers below take the run settings as the objects of
+    :mod:`zpm.options`, built and checked once, here.  Apply it below the options it
+    collects (nearest the function)."""
+
+    def decorate(f: _F) -> _F:
+        @functools.wraps(f)
+        def command(*args: Any, **kwargs: Any) -> Any:
+            kwargs[name] = build(**{p: kwargs.pop(p) for p in params})
+            return f(*args, **kwargs)
+
+        return command  # type: ignore[return-value]
+
+    return decorate
+
+
+def executor_options(**given: Any) -> ExecutorOptions:
+    """The :class:`~zpm.options.ExecutorOptions` of a command's options (exit 2 naming
+    the field, with the flag advice)."""
+    from zpm.cli.common import input_errors
+    from zpm.validation import ValidationError
+
+    with input_errors(ValidationError):
+        return ExecutorOptions(**given)
+
+
+def guidance_options(
+    guidance: str = OPEN, update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S
+) -> GuidanceOptions:
+    """The :class:`~zpm.options.GuidanceOptions` of ``--guidance`` and ``--update-interval``
+    (exit 2 naming the field)."""
+    from zpm.cli.common import input_errors
+    from zpm.validation import ValidationError
+
+    with input_errors(ValidationError):
+        return GuidanceOptions(guidance, update_interval)

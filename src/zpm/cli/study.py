@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections import Counter
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -13,7 +13,6 @@ from zpm import modes as modes_registry
 from zpm.campaign.perturbations import CampaignError
 from zpm.cli.common import (
     InputError,
-    check_intervals,
     input_errors,
     load_nominal,
     load_scenario,
@@ -25,9 +24,12 @@ from zpm.cli.options import (
     DEFAULT_OUT_ROOT,
     GUIDANCE_MODES,
     SCENARIO_ARGUMENT,
+    collected,
     declared_option,
     executor_option,
+    executor_options,
     force_option,
+    guidance_options,
     nominal_option,
     out_option,
     resume_option,
@@ -38,6 +40,41 @@ from zpm.options import ExecutorOptions, GuidanceOptions, StudySettings
 
 if TYPE_CHECKING:
     from zpm.campaign.budget import StudyEstimate
+
+
+def study_settings(**given: Any) -> StudySettings:
+    """The :class:`~zpm.options.StudySettings` of the command's options; ``--full``: no cap
+    on the re-optimisation campaigns (not with ``--reopt-samples``); exit 2 on a bad one."""
+    from zpm.options import check_sample_count
+    from zpm.validation import ValidationError, check_modes
+
+    source = click.get_current_context().get_parameter_source("reopt_samples")
+    if given["full"] and source is not click.core.ParameterSource.DEFAULT:
+        raise click.UsageError(
+            "--full flies re-optimisation at --samples, --reopt-samples at its own count; "
+            "pass only one"
+        )
+    text = given["modes"]
+    try:
+        mode_list = check_modes(tuple(m.strip() for m in text.split(",") if m.strip()))
+    except ValidationError as err:
+        raise InputError(
+            f"--modes: expected distinct modes from {', '.join(GUIDANCE_MODES)}, open first; "
+            f"got {text!r}"
+        ) from err
+    with input_errors(CampaignError):
+        for name in ("samples", "window_samples"):
+            if given[name] is not None:
+                check_sample_count(given[name], name.replace("_", "-"))
+    with input_errors(CampaignError, ValidationError):
+        return StudySettings(
+            samples=given["samples"],
+            window_samples=given["window_samples"],
+            seed=given["seed"],
+            modes=mode_list,
+            reopt_samples=None if given["full"] else given["reopt_samples"],
+            oracle=given["oracle"],
+        )
 
 
 @click.command("study")
@@ -69,20 +106,26 @@ if TYPE_CHECKING:
     "report.html; nothing else); also run a study whose estimated size or run time is "
     "beyond the limits (docs/campaigns.md)."
 )
+@collected(
+    "settings",
+    study_settings,
+    "samples",
+    "window_samples",
+    "seed",
+    "modes",
+    "reopt_samples",
+    "full",
+    "oracle",
+)
+@collected("guidance", guidance_options, "update_interval")
+@collected("executor", executor_options, "executor", "workers")
 def study_cmd(
     scenario_ref: str,
     out: Path | None,
-    samples: int,
-    window_samples: int | None,
-    seed: int,
-    update_interval: float | None,
-    executor: str,
-    workers: int | None,
-    modes: str,
-    reopt_samples: int | None,
-    oracle: bool,
+    settings: StudySettings,
+    guidance: GuidanceOptions,
+    executor: ExecutorOptions,
     nominal_path: Path | None,
-    full: bool,
     resume: bool,
     force: bool,
 ) -> None:
@@ -104,34 +147,18 @@ def study_cmd(
     progress line per campaign.
     """
     from zpm.campaign.budget import check_study_budget
-    from zpm.options import check_sample_count
     from zpm.study import STUDY_JSON, check_study_arguments, clear_study
-    from zpm.validation import ValidationError, check_modes
     from zpm.workflow import run_study_report
 
     if resume and force:
         raise click.UsageError(
             "--resume continues the stored study, --force replaces it; pass only one"
         )
-    given = click.get_current_context().get_parameter_source("reopt_samples")
-    if full and given is not click.core.ParameterSource.DEFAULT:
-        raise click.UsageError(
-            "--full flies re-optimisation at --samples, --reopt-samples at its own count; "
-            "pass only one"
-        )
-    reopt = None if full else reopt_samples
-    try:
-        mode_list = check_modes(tuple(m.strip() for m in modes.split(",") if m.strip()))
-    except ValidationError as err:
-        raise InputError(
-            f"--modes: expected distinct modes from {', '.join(GUIDANCE_MODES)}, open first; "
-            f"got {modes!r}"
-        ) from err
     s = load_scenario(scenario_ref)
     sol = None
     if nominal_path is not None:  # verified before any work (zpm.nominal.check)
         sol, file = load_nominal(nominal_path, s, None)
-        guided = [m for m in mode_list if modes_registry.get(m).needs_slack]
+        guided = [m for m in settings.modes if modes_registry.get(m).needs_slack]
         if guided and sol.formulation != "slack":
             raise InputError(
                 f"{file}: nominal has formulation {sol.formulation!r}, but modes "
@@ -140,20 +167,10 @@ def study_cmd(
             )
         progress(f"nominal: {file} ({sol.formulation}, N = {sol.order})")
     with input_errors(CampaignError):
-        for name, n in (("samples", samples), ("window-samples", window_samples)):
-            if n is not None:
-                check_sample_count(n, name)
-    check_intervals(s, None, update_interval, guided=True)
-    with input_errors(CampaignError, ValidationError):
-        # every argument of the library's study, as zpm.study.run_study checks them
-        settings = StudySettings(samples, window_samples, seed, mode_list, reopt, oracle)
-        guidance = GuidanceOptions(update_interval=update_interval)
-        run = ExecutorOptions(executor, workers)
-        check_study_arguments(s, settings, guidance, run, sol)
-        est = check_study_budget(
-            s, samples, window_samples, update_interval, executor, workers, force, mode_list,
-            reopt_samples=reopt,
-        )  # fmt: skip
+        # every argument of the library's study, as zpm.study.run_study checks them (the
+        # update interval on the scenario's command grid among them)
+        check_study_arguments(s, settings, guidance, executor, sol)
+        est = check_study_budget(s, settings, guidance, executor, force)
     out_dir = out if out is not None else DEFAULT_OUT_ROOT / f"{s.name}-study"
     with output_dir(out_dir, (), force=True), input_errors(CampaignError):
         if not (resume or force) and os.path.lexists(out_dir / STUDY_JSON):
@@ -161,14 +178,14 @@ def study_cmd(
                 f"{out_dir / STUDY_JSON} already exists; pass --resume to continue the study, "
                 "--force to replace it, or choose another --out"
             )
-        for line in plan_lines(est, samples, reopt, resume):
+        for line in plan_lines(est, settings.samples, settings.reopt_samples, resume):
             progress(line)
         if force:
             clear_study(s, out_dir)
         if sol is None:
             sol = solve(s, "slack", None)
         report, _ = run_study_report(
-            s, sol, out_dir, settings, guidance, run, resume=resume, progress=progress
+            s, sol, out_dir, settings, guidance, executor, resume=resume, log=progress
         )
     click.echo(f"Study: {out_dir / STUDY_JSON}")
     click.echo(f"Report: {report}")

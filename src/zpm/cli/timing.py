@@ -70,7 +70,7 @@ def timing_cmd(
             seed=seed,
             update_interval=update_interval,
             repeats=repeats,
-            progress=progress,
+            log=progress,
         )
         atomic_write_json(path, timing)
     click.echo(timing_text(timing))

@@ -293,6 +293,7 @@ def _checked_arguments(
     return form, grid
 
 
+# 9 parameters: zpm.solve's public keywords, each optional and a distinct knob (docs/nominal.md).
 def solve(
     scenario: Scenario,
     formulation: str = "inequality",

@@ -117,6 +117,7 @@ def _closed_loop_rhs(
     return rhs
 
 
+# 12 parameters: the positional plant call shared in shape with plant.batch.simulate_batch.
 def simulate(
     commands: Commands,
     x0: ArrayLike,
