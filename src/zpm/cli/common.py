@@ -20,6 +20,7 @@ from zpm.scenario import Scenario, ScenarioError
 
 if TYPE_CHECKING:
     from zpm.nominal import Solution
+    from zpm.options import ExecutorOptions, GuidanceOptions
     from zpm.plant.perturbation import Perturbation
     from zpm.plant.single import SimulationResult
 
@@ -117,6 +118,28 @@ def output_dir(out_dir: Path, planned: Sequence[Path], force: bool) -> Iterator[
         library_output_dir(out_dir, planned, force) as d,
     ):
         yield d
+
+
+def executor_options(**given: Any) -> ExecutorOptions:
+    """The :class:`~zpm.options.ExecutorOptions` of a command's options (exit 2 naming
+    the field, with the flag advice)."""
+    from zpm.options import ExecutorOptions
+    from zpm.validation import ValidationError
+
+    with input_errors(ValidationError):
+        return ExecutorOptions(**given)
+
+
+def guidance_options(
+    guidance: str = modes.OPEN, update_interval: float | None = modes.DEFAULT_UPDATE_INTERVAL_S
+) -> GuidanceOptions:
+    """The :class:`~zpm.options.GuidanceOptions` of ``--guidance`` and ``--update-interval``
+    (exit 2 naming the field)."""
+    from zpm.options import GuidanceOptions
+    from zpm.validation import ValidationError
+
+    with input_errors(ValidationError):
+        return GuidanceOptions(guidance, update_interval)
 
 
 def check_intervals(

@@ -17,7 +17,7 @@ import click
 
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, OPEN, described
 from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS
-from zpm.options import ExecutorOptions, GuidanceOptions, Options
+from zpm.options import Options
 from zpm.scenario import NODES_RANGE
 
 DEFAULT_OUT_ROOT = Path("zpm-out")
@@ -358,25 +358,3 @@ def collected(name: str, build: Callable[..., Any], *params: str) -> Callable[[_
         return command  # type: ignore[return-value]
 
     return decorate
-
-
-def executor_options(**given: Any) -> ExecutorOptions:
-    """The :class:`~zpm.options.ExecutorOptions` of a command's options (exit 2 naming
-    the field, with the flag advice)."""
-    from zpm.cli.common import input_errors
-    from zpm.validation import ValidationError
-
-    with input_errors(ValidationError):
-        return ExecutorOptions(**given)
-
-
-def guidance_options(
-    guidance: str = OPEN, update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S
-) -> GuidanceOptions:
-    """The :class:`~zpm.options.GuidanceOptions` of ``--guidance`` and ``--update-interval``
-    (exit 2 naming the field)."""
-    from zpm.cli.common import input_errors
-    from zpm.validation import ValidationError
-
-    with input_errors(ValidationError):
-        return GuidanceOptions(guidance, update_interval)

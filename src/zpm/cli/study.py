@@ -13,6 +13,8 @@ from zpm import modes as modes_registry
 from zpm.campaign.perturbations import CampaignError
 from zpm.cli.common import (
     InputError,
+    executor_options,
+    guidance_options,
     input_errors,
     load_nominal,
     load_scenario,
@@ -27,9 +29,7 @@ from zpm.cli.options import (
     collected,
     declared_option,
     executor_option,
-    executor_options,
     force_option,
-    guidance_options,
     nominal_option,
     out_option,
     resume_option,
