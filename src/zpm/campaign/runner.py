@@ -148,6 +148,7 @@ def build_context(
     command_interval: float | None = None,
     step_s: float = DEFAULT_BATCH_STEP_S,
     guidance: GuidanceOptions | str = OPEN,
+    *,
     prepared: dict[tuple[Any, ...], Any] | None = None,
 ) -> CampaignContext:
     """The :class:`CampaignContext` of a campaign on ``scenario`` flown with ``nominal``.

@@ -117,7 +117,7 @@ def _closed_loop_rhs(
     return rhs
 
 
-# 12 parameters: the positional plant call shared in shape with plant.batch.simulate_batch.
+# 12 parameters: the integrator's inputs, called positionally from correction/ and tests.
 def simulate(
     commands: Commands,
     x0: ArrayLike,
