@@ -336,7 +336,7 @@ CASES: list[tuple[str, Call, type[Exception], str]] = [
     (
         "context-update-interval-7",
         lambda s, z, sl, t: zpm.build_context(
-            s, sl, "attitude", 0, guidance="noc", update_interval=7.0
+            s, sl, "attitude", 0, guidance=GuidanceOptions("noc", update_interval=7.0)
         ),
         K,
         "update_interval:",
@@ -457,5 +457,9 @@ def test_modes_open_first_distinct_known() -> None:
 
 
 def test_formulation_aliases_are_accepted() -> None:
-    assert validation.check_formulation("zpm") == "inequality"
-    assert validation.check_formulation("slack") == "slack"
+    from zpm.nominal.problem import check_formulation
+
+    assert check_formulation("zpm") == "inequality"
+    assert check_formulation("slack") == "slack"
+    with pytest.raises(validation.ValidationError, match="^formulation: must be one of"):
+        check_formulation("z")

@@ -22,21 +22,20 @@ import dataclasses
 import math
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from zpm.errors import ZpmError
+from zpm.errors import ReasonedError
 from zpm.modes import GUIDANCE, LINEAR_LAWS, OPEN
-from zpm.scenario.checks import NODES_RANGE, QUATERNION_NORM_TOL, ScenarioError
+from zpm.scenario.checks import MAX_COMMANDS, NODES_RANGE, QUATERNION_NORM_TOL, ScenarioError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
     from zpm.dynamics import PlantModel
     from zpm.lgl import Mesh
-    from zpm.nominal.solution import Solution
     from zpm.scenario import Scenario
 
 __all__ = [
@@ -45,7 +44,6 @@ __all__ = [
     "ValidationError",
     "check_command_interval",
     "check_count",
-    "check_formulation",
     "check_gains",
     "check_mesh",
     "check_modes",
@@ -60,13 +58,12 @@ __all__ = [
     "check_state",
     "check_step",
     "check_update_interval",
+    "check_update_interval_value",
     "check_weights_apply",
     "momentum_limit",
     "rate_limit",
 ]
 
-#: Most commands a flight may hold (a 6000-s maneuver: intervals down to 6 ms).
-MAX_COMMANDS = 1_000_000
 #: Most RK4 steps a batched flight may take (a 6000-s maneuver: steps down to 6 ms).
 MAX_STEPS = 1_000_000
 #: Most guidance updates a flight may have (a 6000-s maneuver: every 6 s or more).
@@ -81,8 +78,11 @@ PERTURBATION_SCALE = 1000.0
 DEFAULT_SOLVER = "fast"
 
 
-class ValidationError(ZpmError, ValueError):
-    """An argument outside what zpm can fly or solve; one line naming the argument."""
+class ValidationError(ReasonedError, ValueError):
+    """An argument outside what zpm can fly or solve; one line naming the argument.
+
+    ``reason`` (:mod:`zpm.errors`) names the command line's own fix, where it has one
+    (an options object's check keeps the reason of the campaign check it ran)."""
 
 
 def _is_int(value: object) -> bool:
@@ -120,8 +120,11 @@ def check_scenario(value: object) -> Scenario:
     return value
 
 
-def check_nominal(value: object, name: str = "nominal") -> Solution:
-    """``value`` as a nominal :class:`~zpm.nominal.Solution` (argument ``name``)."""
+def check_nominal(value: object, name: str = "nominal") -> Any:
+    """``value`` as a nominal :class:`~zpm.nominal.Solution` (argument ``name``).
+
+    Typed ``Any``: this module sits below :mod:`zpm.nominal` (whose solve it checks), so
+    it names no type of it; the check is by the loaded class."""
     # Without zpm.nominal.solution imported no Solution exists; importing it here would
     # load CasADi (about a second) just to refuse a wrong argument.
     module = sys.modules.get("zpm.nominal.solution")
@@ -224,19 +227,6 @@ def check_state(value: object, scenario: Scenario, name: str = "x0") -> FloatArr
 
 # ---------------------------------------------------------------------------
 # the nominal solve
-
-
-def check_formulation(value: object) -> str:
-    """A formulation name (an alias such as ``"zpm"`` accepted) as its canonical name."""
-    from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS, canonical_formulation
-
-    names = ", ".join(repr(f) for f in (*FORMULATIONS, *FORMULATION_ALIASES))
-    if isinstance(value, str):
-        try:
-            return canonical_formulation(value)
-        except ValueError:
-            pass
-    raise ValidationError(f"formulation: must be one of {names}, got {_shown(value)}")
 
 
 def check_order(value: object, name: str = "order") -> int:
@@ -368,12 +358,9 @@ def check_step(value: object, duration: float) -> float:
     return number
 
 
-def check_update_interval(value: object, command_interval: float, duration: float) -> float | None:
-    """Seconds between guidance updates (``None``: one update at t0), checked.
-
-    A positive multiple of ``command_interval`` (updates replace commands at
-    command times), giving at most :data:`MAX_UPDATES` updates over ``duration``.
-    """
+def check_update_interval_value(value: object) -> float | None:
+    """Seconds between guidance updates on their own: a positive number, or ``None`` (one
+    update at t0); :func:`check_update_interval` checks them against a flight's grid."""
     if value is None:
         return None
     number = _number(value)
@@ -381,6 +368,18 @@ def check_update_interval(value: object, command_interval: float, duration: floa
         raise ValidationError(
             f"update_interval: must be a positive number of seconds or t0 only, got {value!r}"
         )
+    return number
+
+
+def check_update_interval(value: object, command_interval: float, duration: float) -> float | None:
+    """Seconds between guidance updates (``None``: one update at t0), checked.
+
+    A positive multiple of ``command_interval`` (updates replace commands at
+    command times), giving at most :data:`MAX_UPDATES` updates over ``duration``.
+    """
+    number = check_update_interval_value(value)
+    if number is None:
+        return None
     ratio = number / command_interval
     if round(ratio) < 1 or abs(ratio - round(ratio)) > MULTIPLE_RTOL * max(ratio, 1.0):
         raise ValidationError(

@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from zpm.errors import ReasonedError
+from zpm.errors import CampaignError
 from zpm.scenario.checks import inertia_problem
 from zpm.types import FloatArray
 
@@ -89,13 +89,6 @@ RANGE_UNITS: dict[str, str] = {
 #: Draws of one sample's plant inertia before giving up: all 64 fail with probability < 1e-19.
 #: Measured: docs/experiments/2026-12-22-tuned-constants.md#max_inertia_draws.
 MAX_INERTIA_DRAWS = 64
-
-
-class CampaignError(ReasonedError, ValueError):
-    """Bad campaign arguments; the message is one line naming the field and the fix.
-
-    ``reason`` (:mod:`zpm.errors`) names the command line's own fix, where it has one.
-    """
 
 
 @dataclass(frozen=True)

@@ -341,3 +341,20 @@ def workers_option(help_text: str) -> Callable[[_F], _F]:
 def mpc_weight_option(name: str, help_text: str) -> Callable[[_F], _F]:
     """``--mpc-q`` / ``--mpc-r``: MPC diagonal weights (:class:`Weights`)."""
     return click.option(name, type=WEIGHTS, metavar="V[,V...]", help=help_text)
+
+
+def collected(name: str, build: Callable[..., Any], *params: str) -> Callable[[_F], _F]:
+    """The command receives ``name=build(**options)`` in place of its options ``params``
+    (their click names): the layers below take the run settings as the objects of
+    :mod:`zpm.options`, built and checked once, here.  Apply it below the options it
+    collects (nearest the function)."""
+
+    def decorate(f: _F) -> _F:
+        @functools.wraps(f)
+        def command(*args: Any, **kwargs: Any) -> Any:
+            kwargs[name] = build(**{p: kwargs.pop(p) for p in params})
+            return f(*args, **kwargs)
+
+        return command  # type: ignore[return-value]
+
+    return decorate
