@@ -272,7 +272,7 @@ def test_two_solves_into_one_out(tmp_path: Path) -> None:
     form = winner.args[winner.args.index("--formulation") + 1]
     assert json.loads((out / "nominal.json").read_text())["formulation"] == form
     assert sorted(p.name for p in out.iterdir()) == [
-        "euler.png", "momentum.png", "nominal.json", "rates.png",
+        "commands.csv", "commands.json", "euler.png", "momentum.png", "nominal.json", "rates.png",
     ]  # fmt: skip
 
 
@@ -592,7 +592,7 @@ def test_a_full_disk_while_writing_nominal_json_leaves_no_figures(
     assert cli.run(["solve", ISS12, "--out", str(out)]) == 0  # the rerun is not refused
     assert_clean_stderr(capsys.readouterr().err)
     assert sorted(p.name for p in out.iterdir()) == [
-        "euler.png", "momentum.png", "nominal.json", "rates.png",
+        "commands.csv", "commands.json", "euler.png", "momentum.png", "nominal.json", "rates.png",
     ]  # fmt: skip
 
 
