@@ -18,7 +18,8 @@ import pytest
 from helpers import ISS12, assert_one_line_error, assert_png, zpm_here
 
 from zpm import attitude, command_table, report, validation
-from zpm.command_table import CommandTableError, fly_table, nominal_table, read_table
+from zpm.command_reading import read_table
+from zpm.command_table import CommandTableError, fly_table, nominal_table
 from zpm.control import nominal_commands
 from zpm.nominal import Solution
 from zpm.plant.single import fly

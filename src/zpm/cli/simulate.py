@@ -258,7 +258,8 @@ def _read_table(
     path: Path | None, s: Scenario, guidance: str, command_interval: float | None
 ) -> CommandTable | None:
     """The checked table of --commands (exit 2 naming the row), or None without it."""
-    from zpm.command_table import CommandTableError, read_table
+    from zpm.command_reading import read_table
+    from zpm.command_table import CommandTableError
 
     if path is None:
         return None
