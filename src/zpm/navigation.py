@@ -8,7 +8,7 @@ input: between measurements ``k`` and ``k + 1`` (interval ``Δt``) the estimated
 rate ``ω̂ = ω̃_k − b̂`` is held, and
 
 * ``q̂ ← q̂ ⊗ exp(½ (ω̂ − ω_LVLH(q̂)) Δt)`` (kinematics (A4) relative to LVLH, the
-  step's rotation made by SciPy's rotation vector);
+  step's rotation the exponential map of its rotation vector);
 * ``P ← Φ P Φᵀ + Q``, ``Φ = expm(F Δt)``, ``F = [[−[ω̂×], −I], [0, 0]]`` (the
   linearised error dynamics), ``Q = diag(σ_ω² Δt² I, 0)``: the gyro's white noise,
   held over the step, turns the attitude by ``η_ω Δt``; the bias is constant.
@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from zpm.attitude import conjugate, from_scipy, multiply, normalize
+from zpm.attitude import conjugate, multiply, normalize
 from zpm.sensors import SensorModel
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -42,14 +42,73 @@ __all__ = ["ATTITUDE_FLOOR_RAD", "Navigator", "Sensing", "attitude_error", "tran
 ATTITUDE_FLOOR_RAD = 1e-9
 
 
-def _rotvec_to_quat(v: FloatArray) -> FloatArray:
-    flat = v.reshape(-1, 3)
-    return from_scipy(Rotation.from_rotvec(flat)).reshape(v.shape[:-1] + (4,))
+#: Below this angle (rad) the exponential and logarithm maps use their series.
+_SMALL_ANGLE = 1e-6
 
 
-def _rotation(q: FloatArray) -> Rotation:
-    """A stack of SciPy rotations of scalar-first quaternions (S, 4)."""
-    return Rotation.from_quat(np.concatenate([q[:, 1:], q[:, :1]], axis=1))
+_DIAG = np.arange(3)
+_DIAG6 = np.arange(6)
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton product of (S, 4) quaternions, :func:`zpm.attitude.multiply` in fewer calls."""
+    a0, a1, a2, a3 = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
+    b0, b1, b2, b3 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    out = np.empty_like(a)
+    out[:, 0] = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+    out[:, 1] = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+    out[:, 2] = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+    out[:, 3] = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+    return out
+
+
+def _exp(v: FloatArray) -> FloatArray:
+    """Unit quaternion ``[cos(θ/2), sin(θ/2) v/θ]`` of rotation vectors ``v`` (S, 3), θ = |v|.
+
+    The quaternion SciPy's ``Rotation.from_rotvec`` gives (``test_guided_sensors``
+    compares them), written out because a 1-sample SciPy call costs 50–100 µs and
+    the filter makes several a measurement, 6000 measurements a flight.
+    """
+    theta = np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+    small = theta < _SMALL_ANGLE
+    k = np.where(
+        small, 0.5 - theta * theta / 48.0, np.sin(0.5 * theta) / np.where(small, 1.0, theta)
+    )
+    out = np.empty((v.shape[0], 4))
+    out[:, 0] = np.cos(0.5 * theta)
+    out[:, 1:] = k[:, None] * v
+    return out
+
+
+def _rotvec(e: FloatArray) -> FloatArray:
+    """Rotation vector (S, 3) of unit quaternions (S, 4), the shorter way round."""
+    e = np.where(e[:, :1] < 0.0, -e, e)
+    vn = np.sqrt(e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2] + e[:, 3] * e[:, 3])
+    small = vn < 0.5 * _SMALL_ANGLE
+    k = np.where(small, 2.0 / e[:, 0], 2.0 * np.arctan2(vn, e[:, 0]) / np.where(small, 1.0, vn))
+    return np.asarray(k[:, None] * e[:, 1:], dtype=float)
+
+
+def _turned(q: FloatArray, v: FloatArray) -> FloatArray:
+    """``q ⊗ exp(v / 2)``, renormalised: a body-frame turn by rotation vectors ``v``."""
+    out = _qmul(q, _exp(v))
+    n = np.sqrt(np.sum(out * out, axis=1))
+    return np.asarray(out / n[:, None], dtype=float)
+
+
+def _rodrigues(v: FloatArray, vx: FloatArray, vx2: FloatArray) -> FloatArray:
+    """Rotation matrix ``exp([v×])`` (S, 3, 3) of rotation vectors ``v`` (S, 3), given
+    ``[v×]`` and ``[v×]²`` (Rodrigues' formula)."""
+    theta2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]
+    theta = np.sqrt(theta2)
+    small = theta < _SMALL_ANGLE
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / (safe * safe))
+    out = a[:, None, None] * vx + b[:, None, None] * vx2
+    out[:, _DIAG, _DIAG] += 1.0
+    return out
 
 
 def attitude_error(q_est: ArrayLike, q_true: ArrayLike) -> FloatArray:
@@ -70,7 +129,7 @@ def _cross_matrix(v: FloatArray) -> FloatArray:
 def transition(rate: ArrayLike, dt: float) -> FloatArray:
     """``Φ = expm(F Δt)`` of the error dynamics for held rates ``ω̂`` (S, 3): (S, 6, 6).
 
-    ``Φ₁₁ = exp(−[ω̂×] Δt)`` is the step's rotation matrix (SciPy's rotation vector);
+    ``Φ₁₁ = exp(−[ω̂×] Δt)`` is the step's rotation matrix (Rodrigues' formula);
     ``Φ₁₂ = −∫₀^Δt exp(−[ω̂×] s) ds = −Δt (I − [ω̂×] Δt / 2 + [ω̂×]² Δt² / 6)`` to
     within ``|ω̂|³ Δt⁴ / 24`` (ISS rates are below 4e-3 rad/s: below 3e-9 at 1 Hz);
     ``Φ₂₁ = 0``, ``Φ₂₂ = I``.  SciPy's ``expm`` of the stacked 6×6 matrices agrees
@@ -78,9 +137,10 @@ def transition(rate: ArrayLike, dt: float) -> FloatArray:
     """
     w = np.asarray(rate, dtype=float)
     wx = _cross_matrix(w)
+    wx2 = wx @ wx
     phi = np.zeros(w.shape[:-1] + (6, 6))
-    phi[..., :3, :3] = Rotation.from_rotvec(-(w * dt).reshape(-1, 3)).as_matrix().reshape(wx.shape)
-    phi[..., :3, 3:] = -dt * (np.eye(3) - wx * (dt / 2.0) + (wx @ wx) * (dt * dt / 6.0))
+    phi[..., :3, :3] = _rodrigues(-(w * dt), -dt * wx, (dt * dt) * wx2)
+    phi[..., :3, 3:] = -dt * (np.eye(3) - wx * (dt / 2.0) + wx2 * (dt * dt / 6.0))
     phi[..., 3:, 3:] = np.eye(3)
     return phi
 
@@ -104,7 +164,6 @@ class Navigator:
         self._r = sq**2
         self.q = np.zeros((self.samples, 4))
         self.q[:, 0] = 1.0
-        self._rot = Rotation.identity(self.samples)
         self.bias = np.zeros((self.samples, 3))
         self.covariance = np.zeros((self.samples, 6, 6))
         self._last = np.zeros((self.samples, 10))
@@ -113,7 +172,6 @@ class Navigator:
     def start(self, measurement: ArrayLike) -> None:
         z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
         self.q = normalize(z[:, QUATERNION])
-        self._rot = _rotation(self.q)
         self.bias = np.zeros((self.samples, 3))
         p0 = np.zeros((6, 6))
         p0[:3, :3] = self._r * np.eye(3)
@@ -141,39 +199,37 @@ class Navigator:
     def propagate(self, dt: float) -> None:
         """Propagate over ``dt`` with the latest gyro sample held (module docstring)."""
         w = self.rate
-        # ω_LVLH(q̂) = −ω_orb C(q̂)[:, 1], and SciPy's matrix is C(q̂)ᵀ (zpm.attitude.to_scipy)
-        rel = w + self.orbit_rate * self._rot.as_matrix()[:, 1, :]
-        self._set(self._rot * Rotation.from_rotvec(rel * dt))
+        # ω_LVLH(q̂) = −ω_orb C₂(q̂), the second column of (A2)
+        q = self.q
+        c2 = np.empty_like(w)
+        c2[:, 0] = 2.0 * (q[:, 1] * q[:, 2] + q[:, 0] * q[:, 3])
+        c2[:, 1] = 1.0 - 2.0 * (q[:, 1] * q[:, 1] + q[:, 3] * q[:, 3])
+        c2[:, 2] = 2.0 * (q[:, 2] * q[:, 3] - q[:, 0] * q[:, 1])
+        self.q = _turned(q, (w + self.orbit_rate * c2) * dt)
         phi = transition(w, dt)
         p = phi @ self.covariance @ np.swapaxes(phi, 1, 2)
-        p[:, :3, :3] += (self.model.sigma_rate * dt) ** 2 * np.eye(3)
+        p[:, _DIAG, _DIAG] += (self.model.sigma_rate * dt) ** 2
         self.covariance = 0.5 * (p + np.swapaxes(p, 1, 2))
 
     def update(self, measurement: ArrayLike) -> None:
         """Star-tracker update and reset with measurement ``[ω̃, h̃, q̃]`` (S, 10)."""
         z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
-        innovation = np.asarray((self._rot.inv() * _rotation(z[:, QUATERNION])).as_rotvec())
+        innovation = _rotvec(_qmul(self.q * _CONJ, z[:, QUATERNION]))
         p = self.covariance
-        s = p[:, :3, :3] + self._r * np.eye(3)
-        gain = np.swapaxes(np.linalg.solve(s, np.swapaxes(p[:, :, :3], 1, 2)), 1, 2)  # P Hᵀ S⁻¹
-        dx = np.einsum("sij,sj->si", gain, innovation)
-        ikh = np.broadcast_to(np.eye(6), p.shape).copy()
+        s = p[:, :3, :3].copy()
+        s[:, _DIAG, _DIAG] += self._r
+        gain = np.swapaxes(np.linalg.solve(s, p[:, :3, :]), 1, 2)  # P Hᵀ S⁻¹ (P symmetric)
+        dx = (gain @ innovation[:, :, None])[:, :, 0]
+        ikh = np.zeros_like(p)
+        ikh[:, _DIAG6, _DIAG6] = 1.0
         ikh[:, :, :3] -= gain
-        p = ikh @ p @ np.swapaxes(ikh, 1, 2) + self._r * gain @ np.swapaxes(gain, 1, 2)
+        gt = np.swapaxes(gain, 1, 2)
+        p = ikh @ p @ np.swapaxes(ikh, 1, 2) + self._r * (gain @ gt)
         self.covariance = 0.5 * (p + np.swapaxes(p, 1, 2))
-        self._set(self._rot * Rotation.from_rotvec(dx[:, :3]))
+        self.q = _turned(self.q, dx[:, :3])
         self.bias = self.bias + dx[:, 3:]
         self._last = z.copy()
         self.updates += 1
-
-    def _set(self, rot: Rotation) -> None:
-        """Take ``rot`` as the estimate; ``q`` keeps the hemisphere it had (q and −q are
-        one attitude, and guidance compares quaternion components with the plan's)."""
-        self._rot = rot
-        xyzw = np.asarray(rot.as_quat())
-        q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
-        flip = np.sum(q * self.q, axis=1) < 0.0
-        self.q = np.where(flip[:, None], -q, q)
 
     def step(self, dt: float, measurement: ArrayLike) -> FloatArray:
         """Propagate over ``dt``, update with ``measurement``; returns :meth:`state`."""
@@ -230,6 +286,33 @@ class Sensing:
     def interval(self) -> float:
         """Time between measurements (s)."""
         return self.model.interval
+
+    def observe_history(self, states: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """:meth:`observe` of the next ``K`` measurements of true states (S, K, 10) at once.
+
+        Returns the navigated states (S, K, 10) and the filter's attitude-error
+        covariances (S, K, 3, 3) after each; the measurements are drawn together
+        (:meth:`SensorStream.measure_history`), the same as one by one.
+        """
+        xs = np.asarray(states, dtype=float).reshape(self.samples, -1, 10)
+        count = xs.shape[1]
+        first = self.count
+        self.count += count
+        if self.model.is_zero:
+            return xs.copy(), np.zeros((self.samples, count, 3, 3))
+        z = self.stream.measure_history(xs, first=first)
+        out = np.empty_like(xs)
+        cov = np.empty((self.samples, count, 3, 3))
+        nav = self.navigator
+        for j in range(count):
+            if first + j == 0:
+                nav.start(z[:, j])
+            else:
+                nav.propagate(self.interval)
+                nav.update(z[:, j])
+            out[:, j] = nav.state()
+            cov[:, j] = nav.covariance[:, :3, :3]
+        return out, cov
 
     def observe(self, x_true: ArrayLike) -> FloatArray:
         """The navigated state after the next measurement of ``x_true`` (S, 10)."""

@@ -167,7 +167,8 @@ class ModelError:
     estimate is trusted from its first window, its prior keeping it bounded).
     ``covariance`` (S, 9, 9) is the Bayesian posterior covariance of
     ``θ = [ΔJ_xx, ΔJ_yy, ΔJ_zz, ΔJ_xy, ΔJ_xz, ΔJ_yz, τ_x, τ_y, τ_z]`` (physical units),
-    ``None`` for the plain least squares.
+    ``None`` for the plain least squares.  ``posterior`` (S, 9) is the posterior
+    mean ``θ̂`` when the values are :meth:`significant`'s shrunk ones, else ``None``.
     """
 
     delta_inertia: FloatArray
@@ -176,6 +177,35 @@ class ModelError:
     condition: FloatArray
     trusted: NDArray[np.bool_]
     covariance: FloatArray | None = None
+    posterior: FloatArray | None = None
+
+    def significant(self) -> ModelError:
+        """The estimate as far as it is significant (docs/method.md §12.4).
+
+        Each parameter's posterior mean ``θ̂_i`` is scaled by
+        ``θ̂_i² / (θ̂_i² + σ_i²)``: half of it at one posterior σ, 80 % at two,
+        nothing of a value lost in its own uncertainty, so that an estimate the
+        data do not yet support does not move the plan.  The covariance is kept and
+        ``posterior`` holds ``θ̂``.  A plain least-squares estimate (no covariance)
+        is returned unchanged.
+        """
+        sd = self.std
+        if sd is None:
+            return self
+        theta = self.parameters
+        power = theta**2
+        total = power + sd**2
+        factor = np.divide(power, total, out=np.zeros_like(power), where=total > 0.0)
+        used = theta * factor
+        return ModelError(
+            _inertia_matrix(used[:, 0:6]),
+            used[:, 6:9].copy(),
+            self.windows,
+            self.condition,
+            self.trusted,
+            self.covariance,
+            theta if self.posterior is None else self.posterior,
+        )
 
     @classmethod
     def zero(cls, samples: int = 1) -> ModelError:
@@ -222,6 +252,7 @@ class ModelError:
             self.condition[i : i + 1],
             self.trusted[i : i + 1],
             None if self.covariance is None else self.covariance[i : i + 1],
+            None if self.posterior is None else self.posterior[i : i + 1],
         )
 
 

@@ -54,26 +54,72 @@ from zpm.correction.reopt import Reoptimiser
 from zpm.correction.scp import ScpPlanner
 from zpm.correction.updates import FlightSetup, KeepPrediction, Update, Updater
 from zpm.dynamics import PlantModel
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, RECOMMENDED
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, RECOMMENDED, Mode
+from zpm.navigation import Sensing, attitude_error
 from zpm.nominal import ConvergenceError, Solution
 from zpm.nominal.check import check_nominal_for
 from zpm.plant.loop import Target, final_errors
 from zpm.plant.single import SimulationResult, simulate
+from zpm.sensors import SensorModel
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
+from zpm.state import OMEGA, QUATERNION
 from zpm.types import FloatArray
 
 
 @dataclass(frozen=True)
+class Navigation:
+    """What the guidance knew of a flight flown with sensors (docs/method.md §12.4).
+
+    At every measurement time ``times`` (K,): the navigated state ``states``
+    (K, 10) ``[ω̂, h̃, q̂]``, the true state ``truth`` (K, 10) and the filter's
+    attitude-error covariance ``attitude_covariance`` (K, 3, 3), rad².
+    """
+
+    sensors: SensorModel
+    times: FloatArray
+    states: FloatArray
+    truth: FloatArray
+    attitude_covariance: FloatArray
+
+    @property
+    def attitude_errors(self) -> FloatArray:
+        """``δθ`` (K, 3) with ``q_true = q̂ ⊗ δq(δθ)``, rad."""
+        return attitude_error(self.states[:, QUATERNION], self.truth[:, QUATERNION])
+
+    @property
+    def nees(self) -> FloatArray:
+        """Attitude NEES ``δθᵀ P⁻¹ δθ`` at each measurement after the first (K − 1,)."""
+        e = self.attitude_errors[1:]
+        sol = np.linalg.solve(self.attitude_covariance[1:], e[..., None])[..., 0]
+        return np.asarray(np.sum(e * sol, axis=1), dtype=float)
+
+    def summary(self) -> dict[str, Any]:
+        e = self.attitude_errors
+        sd = np.sqrt(np.einsum("kii->ki", self.attitude_covariance))
+        nees = self.nees
+        return {
+            "measurements": int(self.times.size),
+            "final_attitude_error_deg": float(np.degrees(np.linalg.norm(e[-1]))),
+            "final_attitude_sigma_deg": np.degrees(sd[-1]).tolist(),
+            "final_rate_error_mdeg_s": float(
+                np.degrees(np.linalg.norm(self.states[-1, OMEGA] - self.truth[-1, OMEGA])) * 1e3
+            ),
+            "attitude_nees_mean": float(nees.mean()) if nees.size else None,
+        }
+
+
+@dataclass(frozen=True)
 class GuidedFlight:
-    """A flown maneuver with its guidance updates."""
+    """A flown maneuver with its guidance updates (``navigation``: flown with sensors)."""
 
     guidance: str
     update_interval_s: float | None
     flight: SimulationResult
     updates: tuple[Update, ...]
+    navigation: Navigation | None = None
 
     @property
     def update_times(self) -> list[float]:
@@ -103,6 +149,9 @@ class GuidedFlight:
                 "updates": [u.summary() for u in self.updates],
             }
         )
+        if self.navigation is not None:
+            out["sensors"] = self.navigation.sensors.as_dict()
+            out["navigation"] = self.navigation.summary()
         return out
 
 
@@ -181,6 +230,7 @@ def fly_guided(
     reoptimiser: Reoptimiser | None = None,
     reference: FloatArray | None = None,
     scp: ScpPlanner | None = None,
+    sensors: SensorModel | Sensing | None = None,
 ) -> GuidedFlight:
     """Fly ``nominal`` (formulation S) in the plant with guidance updates (docs/method.md §7.4).
 
@@ -200,6 +250,15 @@ def fly_guided(
     stay.  A re-optimisation that does not converge flies its bound-aware
     correction instead, recorded as a fallback.
 
+    ``sensors`` (docs/method.md §12.4) is what the guidance knows of the plant:
+    a :class:`~zpm.sensors.SensorModel` (its noise seeded as sample 0 of the
+    ``"flight"`` stream of ``scenario``) or a :class:`~zpm.navigation.Sensing`
+    (the caller's seeding, e.g. a campaign sample's).  The plant and its PD loop
+    keep the true state; updates, plan checks, keep predictions and the
+    model-error estimate see the navigated states only, and the estimate is the
+    Bayesian one, shrunk to what is significant (:meth:`ModelError.significant`).
+    ``None`` or a noise-free model flies exactly the noise-free flight.
+
     Every argument is checked first (:mod:`zpm.validation`, the command line's
     checks): a bad one raises :class:`~zpm.validation.ValidationError` or
     :class:`CorrectionError` naming it.
@@ -207,6 +266,7 @@ def fly_guided(
     interval, x = _checked_arguments(
         scenario, nominal, guidance, update_interval, x0, plant, command_interval, q, r, solver
     )
+    sensing = _sensing(sensors, scenario)
     check_nominal_for(scenario, nominal)  # NominalError: another scenario's, or not a solution
     mode = modes.get(guidance)
     plant_ = plant or PlantModel(
@@ -243,6 +303,18 @@ def fly_guided(
             f"got shape {np.shape(reference)}"
         )
     stops = np.concatenate([schedule[schedule > t0], [tf]])
+    if sensing is not None:
+        noisy = _fly_sensed(
+            sensing, law, mode, scenario, commands, x, t0, tf, stops, schedule, reference,
+            plant_, target, interval,
+        )  # fmt: skip
+        return GuidedFlight(
+            guidance=guidance,
+            update_interval_s=update_interval if mode.corrects else None,
+            flight=noisy.flight,
+            updates=noisy.updates,
+            navigation=noisy.navigation,
+        )
     pieces: list[SimulationResult] = []
     t_now = t0
     for t_next in np.concatenate([[t0], stops])[1:]:
@@ -285,6 +357,118 @@ def fly_guided(
         flight=_join(pieces, target, interval),
         updates=tuple(updates),
     )
+
+
+def _sensing(sensors: object, scenario: Scenario) -> Sensing | None:
+    """The flight's sensors and navigation, or ``None`` for the noise-free flight."""
+    if sensors is None:
+        return None
+    if isinstance(sensors, SensorModel):
+        sensing = Sensing(sensors, scenario.orbit_rate, scenario.name, "flight", 0, [0])
+    elif isinstance(sensors, Sensing):
+        if sensors.samples != 1 or sensors.count != 0:
+            raise CorrectionError(
+                "sensors: a Sensing for fly_guided must be fresh (nothing observed yet) and "
+                f"of one sample; got {sensors.samples} samples, {sensors.count} observed"
+            )
+        sensing = sensors
+    else:
+        raise CorrectionError(
+            f"sensors: must be a zpm.sensors.SensorModel, a zpm.navigation.Sensing or None, "
+            f"got {type(sensors).__name__}"
+        )
+    return None if sensing.model.is_zero else sensing
+
+
+@dataclass(frozen=True)
+class _Sensed:
+    flight: SimulationResult
+    updates: tuple[Update, ...]
+    navigation: Navigation
+
+
+# the flight's loop state, passed whole: no defaults, one caller
+def _fly_sensed(
+    sensing: Sensing,
+    law: Updater | None,
+    mode: Mode,
+    scenario: Scenario,
+    commands: Commands,
+    x: FloatArray,
+    t0: float,
+    tf: float,
+    stops: FloatArray,
+    schedule: FloatArray,
+    reference: FloatArray | None,
+    plant: PlantModel,
+    target: Target,
+    interval: float,
+) -> _Sensed:
+    """:func:`fly_guided`'s loop with sensors: the guidance sees navigated states only.
+
+    The plant is integrated with the true state (the PD loop flies on it,
+    docs/method.md §12.4); at each measurement time ``t_0 + k / rate_hz`` its true
+    state (the integrator's dense output) is measured and filtered.  An update
+    at ``t_c`` plans from the navigated state of the latest measurement at or
+    before ``t_c``, checks and keep-predicts from it, and the model-error estimate
+    is the Bayesian regression of the navigated history (noise-weighted), shrunk
+    to its significant part.
+    """
+    model = sensing.model
+    dt = sensing.interval
+    count = int(np.floor((tf - t0) / dt * (1.0 + 1e-12))) + 1
+    meas_t = t0 + dt * np.arange(count)
+    nav_t: list[float] = []
+    nav_x: list[FloatArray] = []
+    true_x: list[FloatArray] = []
+    covs: list[FloatArray] = []
+
+    def observe(ts: FloatArray, xs: FloatArray) -> None:
+        if ts.size:
+            navigated, cov = sensing.observe_history(xs[None])
+            nav_t.extend(float(t) for t in ts)
+            nav_x.extend(navigated[0])
+            true_x.extend(np.asarray(xs, dtype=float))
+            covs.extend(cov[0])
+
+    observe(meas_t[:1], x[None])
+    grid = commands.times
+    pieces: list[SimulationResult] = []
+    updates: list[Update] = []
+    t_now = t0
+    for t_next in stops:
+        pending: Update | None = None
+        if law is not None and np.any(np.isclose(schedule, t_now)):
+            x_nav = nav_x[-1]
+            ref = None
+            if reference is not None:
+                ref = reference[int(np.argmin(np.abs(schedule - t_now)))]
+            estimate = None
+            if mode.estimator and len(nav_t) > 1:
+                estimate = estimate_flight(
+                    np.array(nav_t), np.array(nav_x), scenario.inertia, scenario.orbit_rate,
+                    DEFAULT_WINDOW_S, noise=model,
+                ).significant()  # fmt: skip
+            keep = KeepPrediction(commands, x_nav, t_now, tf, scenario, target)
+            pending, new = _update(law, t_now, x_nav, grid, ref, estimate, keep)
+            if new is not None:
+                commands = commands.replaced_from(new, t_now)
+        inside = meas_t[(meas_t > t_now) & (meas_t <= float(t_next))]
+        piece = simulate(
+            commands, x, t_now, float(t_next), plant, scenario.inertia, scenario.kp,
+            scenario.kd, target, command_interval=interval, sample_times=inside,
+        )  # fmt: skip
+        assert piece.samples is not None
+        observe(inside, piece.samples)
+        pieces.append(piece)
+        if pending is not None:
+            updates.append(dataclasses.replace(pending, flown_peak=float(piece.peak_momentum)))
+        x = piece.final_state.copy()
+        t_now = float(t_next)
+    navigation = Navigation(
+        model, np.array(nav_t), np.array(nav_x), np.array(true_x), np.array(covs)
+    )
+    return _Sensed(_join(pieces, target, interval), tuple(updates), navigation)
 
 
 def _update(

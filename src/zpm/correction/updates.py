@@ -77,7 +77,21 @@ class Update:
                 "windows": int(self.estimate.windows),
                 "condition": float(self.estimate.condition[0]),
             }
+            sd = self.estimate.std
+            if sd is not None:
+                out["estimate"]["delta_inertia_std"] = _inertia_of(sd[0, 0:6])
+                out["estimate"]["bias_torque_std"] = sd[0, 6:9].tolist()
+            if self.estimate.posterior is not None:
+                post = self.estimate.posterior[0]
+                out["estimate"]["posterior_delta_inertia"] = _inertia_of(post[0:6])
+                out["estimate"]["posterior_bias_torque"] = post[6:9].tolist()
         return out
+
+
+def _inertia_of(elements: FloatArray) -> list[list[float]]:
+    """(6,) elements xx, yy, zz, xy, xz, yz → the symmetric 3 × 3 matrix as lists."""
+    xx, yy, zz, xy, xz, yz = (float(v) for v in elements)
+    return [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]
 
 
 @dataclass(frozen=True)

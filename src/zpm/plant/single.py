@@ -63,6 +63,8 @@ class SimulationResult:
     rate_error: float
     momentum_error: float
     command_interval: float | None
+    #: states at the ``sample_times`` :func:`simulate` was asked for (dense output), or None
+    samples: FloatArray | None = None
 
     @property
     def peak_momentum_pct(self) -> float:
@@ -130,6 +132,7 @@ def simulate(
     rtol: float = 1e-10,
     atol: float | None = None,
     command_interval: float | None = None,
+    sample_times: ArrayLike | None = None,
 ) -> SimulationResult:
     """Fly ``commands`` from state ``x0 = [ω, h, q]`` over ``[t0, tf]`` in the nonlinear plant.
 
@@ -143,6 +146,10 @@ def simulate(
     target : final state the maneuver should reach, for the error report
     rtol, atol : integrator tolerances (absolute per component; default
         scaled by the state's magnitudes)
+    sample_times : optional times in ``[t0, tf]`` (increasing) at which the true
+        state is also wanted (the sensors' measurement times): taken from the
+        integrator's dense output, which leaves its steps unchanged, and returned
+        as ``samples`` (quaternions normalised)
     """
     x_init = np.asarray(x0, dtype=float).copy()
     if x_init.shape != (10,) or not np.all(np.isfinite(x_init)):
@@ -183,6 +190,10 @@ def simulate(
     peak_norm = float(np.linalg.norm(x_init[MOMENTUM]))
     # a run that starts at capacity has saturated at t0 (the event sees upward crossings only)
     sat_time: float | None = float(t0) if peak_norm >= h_sat else None
+    wanted = None if sample_times is None else np.asarray(sample_times, dtype=float)
+    got: list[FloatArray] = []
+    if wanted is not None and wanted.size and wanted[0] <= t0:
+        got.append(np.repeat(x_init[None], int(np.sum(wanted <= t0)), axis=0))
     x = x_init
     t_start = t0
     for t_end in bounds:
@@ -197,9 +208,14 @@ def simulate(
             atol=atol_vec,
             args=(q_c, w_c),
             events=[peak_event, saturation_event] if sat_time is None else None,
+            dense_output=wanted is not None,
         )
         if not sol.success:
             raise RuntimeError(f"plant integration failed at t = {t_start} s: {sol.message}")
+        if wanted is not None and sol.sol is not None:
+            inside = wanted[(wanted > t_start) & (wanted <= float(t_end))]
+            if inside.size:
+                got.append(np.asarray(sol.sol(inside), dtype=float).T)
         if sat_time is None and sol.t_events is not None:
             if sol.t_events[1].size:
                 sat_time = float(sol.t_events[1][0])
@@ -249,7 +265,14 @@ def simulate(
         rate_error=rate,
         momentum_error=mom,
         command_interval=command_interval,
+        samples=None if wanted is None else _normalized_samples(got),
     )
+
+
+def _normalized_samples(got: list[FloatArray]) -> FloatArray:
+    out = np.concatenate(got) if got else np.empty((0, 10))
+    out[:, QUATERNION] /= np.linalg.norm(out[:, QUATERNION], axis=1, keepdims=True)
+    return out
 
 
 def _checked_flight(
