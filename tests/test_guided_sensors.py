@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,3 +137,24 @@ def test_the_filters_maps_are_scipys() -> None:
     assert np.allclose(_rotvec(_exp(v)), v, rtol=0, atol=1e-14)
     vx = _cross_matrix(v)
     assert np.allclose(_rodrigues(v, vx, vx @ vx), Rotation.from_rotvec(v).as_matrix(), atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--guidance", "scp", "--noise", "foo=1"], "--noise: unknown key 'foo'"),
+        (["--guidance", "scp", "--noise", "rate_hz=0"], "--noise: rate_hz must be between"),
+        (["--guidance", "scp", "--noise", "momentum=1", "--noise", "momentum=2"], "twice"),
+        (["--noise", "attitude_deg=0.01"], "--noise applies only to a guided flight"),
+    ],
+)
+def test_cli_noise_is_checked_before_anything_flies(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from zpm import cli
+
+    code = cli.run(["simulate", "iss-12a1-yaw90", *args, "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "simulation.json").exists()

@@ -157,6 +157,7 @@ def fly_with_guidance(
     solver: str = "fast",
     progress: Progress = _quiet,
     step: str = "",
+    sensors: Any = None,
 ) -> Any:
     """Fly ``sol`` with guidance updates (:func:`zpm.correction.guidance.fly_guided`)."""
     from zpm.correction.guidance import fly_guided
@@ -175,6 +176,7 @@ def fly_with_guidance(
         q=q,
         r=r,
         solver=solver,
+        sensors=sensors,
     )
     res = g.flight
     t = g.timing_summary()

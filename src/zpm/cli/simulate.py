@@ -26,6 +26,7 @@ from zpm.cli.common import (
 from zpm.cli.options import (
     COMMAND_INTERVAL_OPTION,
     ORDER_HELP,
+    RANGE_ITEM,
     SCENARIO_ARGUMENT,
     VECTOR3,
     force_option,
@@ -39,6 +40,7 @@ from zpm.cli.options import (
 
 if TYPE_CHECKING:
     from zpm.nominal import Solution
+    from zpm.sensors import SensorModel
 
 
 @click.command("simulate")
@@ -97,6 +99,18 @@ if TYPE_CHECKING:
     help="TPBVP solver of the NOC/MPC corrections: fast (segmented LGL, real time) or "
     "reference (one LGL segment, least squares).",
 )
+@click.option(
+    "--noise",
+    "noise_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Sensor noise of a guided flight (repeatable; docs/method.md §12): the guidance "
+    "sees navigated measurements, the plant keeps the true state. Keys: attitude_deg (star "
+    "tracker, deg per axis), rate_mdeg_s (gyro white noise, mdeg/s), gyro_bias_mdeg_s "
+    "(constant gyro bias drawn once, mdeg/s), momentum (CMG telemetry, momentum unit), "
+    "rate_hz (measurements per second, default 1). Default: perfect sensors.",
+)
 @out_option(
     "Output directory (may be the nominal's). Default: "
     "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>)."
@@ -116,6 +130,7 @@ def simulate_cmd(
     mpc_q: tuple[float, ...] | None,
     mpc_r: tuple[float, ...] | None,
     solver: str,
+    noise_items: tuple[tuple[str, float], ...],
     out: Path | None,
     force: bool,
 ) -> None:
@@ -137,7 +152,9 @@ def simulate_cmd(
     correction_compute_time (mean_s, std_s, p99_s, median_s, count), and
     the figures DIR/guidance-variations.png (δθ, δω, δh about the nominal)
     and DIR/guidance-momentum.png (|h| guided vs the open-loop flight from
-    the same start, with h_max and h_sat) are written too.
+    the same start, with h_max and h_sat) are written too. With --noise the
+    guidance flies on sensors (docs/method.md §12.4); simulation.json then also
+    holds sensors, navigation and each update's estimate with its std.
     """
     from zpm.plant.perturbation import Perturbation
     from zpm.report import flight_paths, write_flight
@@ -165,6 +182,7 @@ def simulate_cmd(
         momentum=perturb_momentum or (0.0, 0.0, 0.0),
     )
     guided = modes.get(guidance).corrects
+    sensors = _sensors(noise_items, guided)
     check_intervals(s, command_interval, update_interval, guided=guided)
     check_perturbation(s, perturbation)
     suffix = f"-flight-{guidance}" if guided else "-flight"
@@ -191,6 +209,7 @@ def simulate_cmd(
                 q=weights[0],
                 r=weights[1],
                 solver=solver,
+                sensors=sensors,
             )
             result = flight.flight
         files = write_flight(
@@ -205,3 +224,20 @@ def simulate_cmd(
             open_loop=open_loop if guided else None,
         )
     click.echo(f"Simulation: {files.json}")
+
+
+def _sensors(items: tuple[tuple[str, float], ...], guided: bool) -> SensorModel | None:
+    """``--noise`` as a sensor model (``None``: none given); exit 2 naming a bad key."""
+    from zpm.sensors import SensorError, SensorModel
+
+    if not items:
+        return None
+    if not guided:
+        raise click.UsageError(
+            "--noise applies only to a guided flight (--guidance other than open): open "
+            "loop flies the nominal commands and measures nothing"
+        )
+    try:
+        return SensorModel.from_items(items)
+    except SensorError as err:
+        raise click.UsageError(f"--{err}") from None
