@@ -64,15 +64,20 @@ class Estimator(Protocol):
 
     def add_rk4(self, h: float, stages: Sequence[FloatArray]) -> None: ...
 
+    def add_samples(self, times: ArrayLike, states: ArrayLike) -> None: ...
+
     def close(self, t: float, x: FloatArray) -> None: ...
 
     def estimate(self) -> Any: ...
 
 
 class EstimatorFactory(Protocol):
-    """``(controller inertia, orbit rate, samples) →`` a fresh :class:`Estimator`."""
+    """``(controller inertia, orbit rate, samples) →`` a fresh :class:`Estimator`;
+    ``noise``: the sensors its states come from (the Bayesian estimate)."""
 
-    def __call__(self, model_inertia: ArrayLike, orbit_rate: float, samples: int) -> Estimator: ...
+    def __call__(
+        self, model_inertia: ArrayLike, orbit_rate: float, samples: int, *, noise: Any = None
+    ) -> Estimator: ...
 
 
 @dataclass(frozen=True)
@@ -243,6 +248,65 @@ def _hermite_crossing(p0: Any, p1: Any, m0: Any, m1: Any, level: float, s_peak: 
     return hi
 
 
+class _Navigated:
+    """The batch's sensors and navigation (:func:`simulate_batch`'s ``sensing``)."""
+
+    def __init__(self, sensing: Any, t0: float, tf: float, x0: FloatArray) -> None:
+        self.sensing = sensing
+        self.model = sensing.model
+        dt = float(sensing.interval)
+        count = int(np.floor((tf - t0) / dt * (1.0 + 1e-12))) + 1
+        self.times = t0 + dt * np.arange(count)
+        self.next = 1
+        self._t: list[float] = []
+        self._x: list[FloatArray] = []
+        first, _ = sensing.observe_history(x0[:, None, :])
+        self.time = float(t0)
+        self.state: FloatArray = first[:, 0]
+
+    @classmethod
+    def of(
+        cls, sensing: Any, samples: int, t0: float, tf: float, x0: FloatArray
+    ) -> _Navigated | None:
+        if sensing is None or sensing.model.is_zero:
+            return None
+        if sensing.samples != samples or sensing.count != 0:
+            raise ValueError(
+                f"sensing must be fresh and of the batch's {samples} samples, got "
+                f"{sensing.samples} samples, {sensing.count} observed"
+            )
+        return cls(sensing, t0, tf, x0)
+
+    def sample(self, t_a: float, h: float, x: Any, x_new: Any, d: Any, d_new: Any) -> None:
+        """The true states at the measurement times in ``(t_a, t_a + h]``: cubic Hermite."""
+        while self.next < self.times.size and self.times[self.next] <= t_a + h + 1e-9 * h:
+            s = min(max((float(self.times[self.next]) - t_a) / h, 0.0), 1.0)
+            comps = [
+                _hermite(a, b, h * da, h * db, s)
+                for a, b, da, db in zip(x, x_new, d, d_new, strict=True)
+            ]
+            xs = np.column_stack(comps)
+            q = xs[:, QUATERNION]
+            xs[:, QUATERNION] = q / np.sqrt(np.sum(q * q, axis=1))[:, None]
+            self._t.append(float(self.times[self.next]))
+            self._x.append(xs)
+            self.next += 1
+
+    def observe(self, acc: Estimator | None) -> None:
+        """Measure and filter the states sampled so far; feed the estimator the pairs."""
+        if not self._t:
+            return
+        navigated, _ = self.sensing.observe_history(np.stack(self._x, axis=1))
+        if acc is not None:
+            acc.add_samples(
+                np.concatenate([[self.time], self._t]),
+                np.concatenate([self.state[:, None, :], navigated], axis=1),
+            )
+        self.time = self._t[-1]
+        self.state = navigated[:, -1]
+        self._t, self._x = [], []
+
+
 #: Default longest step of the batched RK4 (s).  The closed loop's fastest
 #: modes are the PD loop's, ω_n = √K_p ≈ 0.011 rad/s and ζω_n ≈ 0.008 s⁻¹
 #: (period ≈ 550 s), so a 10-s step (ω_n h ≈ 0.11) leaves RK4's O((ω_n h)⁴)
@@ -271,6 +335,7 @@ def simulate_batch(
     updates: Sequence[BatchUpdate] = (),
     torque_max: float | None = None,
     per_sample: tuple[FloatArray, FloatArray] | None = None,
+    sensing: Any = None,
 ) -> BatchResult:
     """Fly ``S`` initial states ``x0`` (S, 10) at once with fixed-step RK4.
 
@@ -293,6 +358,14 @@ def simulate_batch(
     (docs/method.md §10.4), as :class:`~zpm.dynamics.PlantModel`'s.
     ``per_sample`` optionally gives each sample its own commands from the
     start, quaternions (S, M, 4) and rates (S, M, 3) at ``commands.times``.
+
+    ``sensing`` (a :class:`zpm.navigation.Sensing` of the ``S`` samples, seeded per
+    sample) flies the guidance on sensors (docs/method.md §12.4): at every
+    measurement time ``t_0 + k / rate_hz`` the true state (the cubic Hermite
+    interpolant of the RK4 step, from its end states and derivatives) is measured
+    and filtered; updates, their rescue's keep predictions and the estimator see
+    the navigated states, and the estimate is the Bayesian one, shrunk to what is
+    significant.  ``None`` or noise-free sensors fly exactly the noise-free batch.
     """
     xs = np.asarray(x0, dtype=float)
     if xs.ndim != 2 or xs.shape[1] != 10:
@@ -367,9 +440,14 @@ def simulate_batch(
     acc: Estimator | None = None
     estimate = None
     factory = next((e for u in pending if (e := _estimator_of(u)) is not None), None)
+    nav = _Navigated.of(sensing, n_samples, t0, tf, np.column_stack(x))
     if factory is not None:
-        acc = factory(controller_inertia, orbit_rate, n_samples)
-        acc.start(t0, np.column_stack(x))
+        if nav is None:
+            acc = factory(controller_inertia, orbit_rate, n_samples)
+            acc.start(t0, np.column_stack(x))
+        else:
+            acc = factory(controller_inertia, orbit_rate, n_samples, noise=nav.model)
+            acc.start(t0, nav.state)
     t_start = float(t0)
     for t_end in bounds:
         k_cmd = commands.index_at(t_start)
@@ -378,17 +456,20 @@ def simulate_batch(
             if per_q is None or per_w is None:
                 per_q = np.repeat(commands.quaternions[None], n_samples, axis=0)
                 per_w = np.repeat(commands.rates[None], n_samples, axis=0)
+            seen = np.column_stack(x) if nav is None else nav.state
             if _estimator_of(upd) is not None and acc is not None:
                 estimate = acc.estimate()
-                out = _batch_commands(upd.commands(np.column_stack(x), estimate))
+                if nav is not None:
+                    estimate = estimate.significant()
+                out = _batch_commands(upd.commands(seen, estimate))
             else:
-                out = _batch_commands(upd.commands(np.column_stack(x)))
+                out = _batch_commands(upd.commands(seen))
             if out.rescue is not None and out.accepted is not None:
                 refused_now = np.flatnonzero(~out.accepted)
                 if refused_now.size:
                     kept = KeptCommands(
                         refused_now, commands, per_q[refused_now], per_w[refused_now],
-                        np.column_stack(x)[refused_now], t_start, float(tf),
+                        seen[refused_now], t_start, float(tf),
                         np.asarray(controller_inertia, dtype=float), orbit_rate, h_sat, kp, kd,
                         target, max_step, torque_max,
                     )  # fmt: skip
@@ -424,13 +505,15 @@ def simulate_batch(
             k3 = f(s3, qc, wc)
             s4 = tuple(a + h * b for a, b in zip(x, k3, strict=True))
             k4 = f(s4, qc, wc)
-            if acc is not None:  # the estimator's integrals with the same RK4 stages
+            if acc is not None and nav is None:  # the integrals with the same RK4 stages
                 acc.add_rk4(h, [np.column_stack(st) for st in (x, s2, s3, s4)])
             x_new = tuple(
                 a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
             )
             k1_new = f(x_new, qc, wc)  # reused as the next step's first stage
+            if nav is not None:
+                nav.sample(t_start + h * i, h, x, x_new, k1, k1_new)
             hh_new = x_new[3] * x_new[3] + x_new[4] * x_new[4] + x_new[5] * x_new[5]
             m0, m1 = h * hh_rate(x, k1), h * hh_rate(x_new, k1_new)
             step_peak2, s_peak = _hermite_peak(hh, hh_new, m0, m1)
@@ -450,7 +533,11 @@ def simulate_batch(
         qn = root(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
         x = x[:6] + tuple(c / qn for c in x[QUATERNION])
         t_start = float(t_end)
-        if acc is not None and t_start - acc.window_start >= acc.window_s - 1e-9:
+        if nav is not None:
+            nav.observe(acc)
+            if acc is not None and nav.time - acc.window_start >= acc.window_s - 1e-9:
+                acc.close(nav.time, nav.state)
+        elif acc is not None and t_start - acc.window_start >= acc.window_s - 1e-9:
             acc.close(t_start, np.column_stack(x))
     final = np.column_stack(x)
     sat_time = np.atleast_1d(np.asarray(sat_time, dtype=float))

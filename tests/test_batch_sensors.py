@@ -1,0 +1,72 @@
+"""Guided campaigns' batched plant with sensors (docs/method.md §12.4)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from zpm import scenario
+from zpm.campaign.evaluate import CampaignContext, initial_states
+from zpm.campaign.perturbations import sample
+from zpm.campaign.runner import build_context
+from zpm.navigation import Sensing
+from zpm.nominal.solution import Solution
+from zpm.plant.batch import BatchResult, simulate_batch
+from zpm.sensors import SensorModel
+
+FINE = SensorModel(
+    attitude_deg=0.01, rate_mdeg_s=0.05, gyro_bias_mdeg_s=0.01, momentum=10.0, rate_hz=1.0
+)
+
+
+@pytest.fixture(scope="module")
+def ctx(iss12: scenario.Scenario, nominal12_s: Solution) -> CampaignContext:
+    return build_context(iss12, nominal12_s, "inertia", 0, guidance="bounded")
+
+
+def _fly(ctx: CampaignContext, indices: list[int], sensors: SensorModel | None) -> BatchResult:
+    p = sample(ctx.scenario_name, ctx.factor, ctx.seed, indices, ctx.ranges, ctx.inertia)
+    sensing = None
+    if sensors is not None:
+        sensing = Sensing(sensors, ctx.orbit_rate, ctx.scenario_name, ctx.factor, ctx.seed, indices)
+    return simulate_batch(
+        ctx.commands, initial_states(ctx, p), ctx.t0, ctx.tf, ctx.inertia[None] + p.inertia_error,
+        p.bias_torque, ctx.orbit_rate, ctx.h_sat, ctx.inertia, ctx.kp, ctx.kd, ctx.target,
+        max_step=ctx.step_s, updates=ctx.updates, torque_max=ctx.torque_max, sensing=sensing,
+    )  # fmt: skip
+
+
+def _rows_equal(a: BatchResult, i: int, b: BatchResult, j: int) -> None:
+    assert np.array_equal(a.final_states[i], b.final_states[j])
+    for name in ("peak_momentum", "saturation_time_s", "planned_peak", "updates_refused"):
+        va, vb = getattr(a, name), getattr(b, name)
+        assert np.array_equal(va[i], vb[j], equal_nan=True), name
+    assert a.estimate_bias_torque is not None and b.estimate_bias_torque is not None
+    assert np.array_equal(a.estimate_bias_torque[i], b.estimate_bias_torque[j])
+
+
+def test_zero_noise_is_the_noise_free_batch_bit_for_bit(ctx: CampaignContext) -> None:
+    today = _fly(ctx, [0, 1], None)
+    zero = _fly(ctx, [0, 1], SensorModel(rate_hz=2.0))
+    for i in range(2):
+        _rows_equal(today, i, zero, i)
+
+
+def test_a_samples_noise_and_flight_are_the_same_alone_or_in_a_chunk(
+    ctx: CampaignContext,
+) -> None:
+    started = time.perf_counter()
+    chunk = _fly(ctx, [0, 1, 2, 3, 4], FINE)
+    chunk_s = time.perf_counter() - started
+    alone = _fly(ctx, [2], FINE)  # one sample flies on Python floats
+    pair = _fly(ctx, [4, 2], FINE)  # another chunk, another order
+    _rows_equal(chunk, 2, alone, 0)
+    _rows_equal(chunk, 2, pair, 1)
+    _rows_equal(chunk, 4, pair, 0)
+    noise_free = _fly(ctx, [0, 1, 2, 3, 4], None)
+    # the sensors change what the guidance does, not whether the samples fly
+    assert not np.array_equal(chunk.final_states, noise_free.final_states)
+    assert not chunk.saturated.any()
+    print(f"chunk of 5 with sensors: {chunk_s:.1f} s")
