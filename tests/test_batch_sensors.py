@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from zpm import scenario
 from zpm.campaign.evaluate import CampaignContext, initial_states
-from zpm.campaign.perturbations import sample
-from zpm.campaign.runner import build_context
+from zpm.campaign.perturbations import CampaignError, sample
+from zpm.campaign.runner import build_context, run_campaign
 from zpm.navigation import Sensing
 from zpm.nominal.solution import Solution
 from zpm.plant.batch import BatchResult, simulate_batch
@@ -70,3 +72,25 @@ def test_a_samples_noise_and_flight_are_the_same_alone_or_in_a_chunk(
     assert not np.array_equal(chunk.final_states, noise_free.final_states)
     assert not chunk.saturated.any()
     print(f"chunk of 5 with sensors: {chunk_s:.1f} s")
+
+
+def test_a_noisy_campaign_is_the_same_in_any_chunking_and_never_resumes_a_noise_free_store(
+    iss12: scenario.Scenario, nominal12_s: Solution, tmp_path: Path
+) -> None:
+    noisy = build_context(iss12, nominal12_s, "inertia", 0, guidance="bounded", sensors=FINE)
+    assert noisy.sensors == FINE
+    one = run_campaign(noisy, 3, tmp_path / "one", workers=1, chunk_size=3, progress=False)
+    split = run_campaign(noisy, 3, tmp_path / "split", workers=1, chunk_size=1, progress=False)
+    for name, col in one.columns.items():
+        assert np.array_equal(col, split.columns[name], equal_nan=True), name
+    stored = json.loads((tmp_path / "one" / "store" / "manifest.json").read_text())
+    assert stored["sensors"] == FINE.as_dict()
+    clean = build_context(iss12, nominal12_s, "inertia", 0, guidance="bounded")
+    assert clean.sensors is None
+    with pytest.raises(CampaignError, match="resume: sensors differs"):
+        run_campaign(clean, 3, tmp_path / "one", workers=1, resume=True, progress=False)
+    # zero noise is no sensor model; open loop measures nothing
+    zero = build_context(iss12, nominal12_s, "inertia", 0, sensors=SensorModel(rate_hz=5.0))
+    assert zero.sensors is None
+    with pytest.raises(CampaignError, match="sensors: guidance 'open' measures nothing"):
+        build_context(iss12, nominal12_s, "inertia", 0, sensors=FINE)

@@ -77,10 +77,26 @@ class CampaignContext:
     reopt_problem: tuple[Any, ...] | None = None
     #: CMG torque limit of the plant (``[maneuver] torque_max``), ``None`` for none
     torque_max: float | None = None
+    #: the guidance's sensors (a :class:`zpm.sensors.SensorModel`; docs/method.md §12.4),
+    #: each sample's noise seeded by (scenario, factor, seed, index); ``None``: the truth
+    sensors: Any = None
+
+
+def _sensing(ctx: CampaignContext, indices: Any) -> Any:
+    """The sensors and navigation of samples ``indices`` (``None`` without sensors)."""
+    if ctx.sensors is None or ctx.sensors.is_zero:
+        return None
+    from zpm.navigation import Sensing
+
+    return Sensing(ctx.sensors, ctx.orbit_rate, ctx.scenario_name, ctx.factor, ctx.seed, indices)
 
 
 def _fly_reoptimised(
-    ctx: CampaignContext, x0: FloatArray, j_plant: FloatArray, bias: FloatArray
+    ctx: CampaignContext,
+    x0: FloatArray,
+    j_plant: FloatArray,
+    bias: FloatArray,
+    indices: NDArray[np.int64],
 ) -> BatchResult:
     """Re-optimisation guidance, one adaptive single run per sample (docs/method.md §7.4).
 
@@ -103,7 +119,7 @@ def _fly_reoptimised(
     assert ctx.reopt_problem is not None
     scenario, nominal, fallback, reference = ctx.reopt_problem
     rows, planned, refused, fallbacks = [], [], [], []
-    for x, j, b in zip(x0, j_plant, bias, strict=True):
+    for index, x, j, b in zip(indices, x0, j_plant, bias, strict=True):
         plant = PlantModel(
             inertia=ctx.inertia,
             orbit_rate=ctx.orbit_rate,
@@ -117,7 +133,7 @@ def _fly_reoptimised(
         )
         flight = fly_guided(
             scenario, nominal, ctx.guidance, ctx.update_interval_s, x0=x, plant=plant,
-            reoptimiser=law, reference=reference,
+            reoptimiser=law, reference=reference, sensors=_sensing(ctx, [index]),
         )  # fmt: skip
         rows.append(flight.flight)
         peaks = [u.planned_peak for u in flight.updates if u.planned_peak is not None]
@@ -165,12 +181,12 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
     x0 = initial_states(ctx, p)
     j_plant = ctx.inertia[None, :, :] + p.inertia_error  # realisable: sample() checks each
     if ctx.reopt_problem is not None:  # a mode flown sample by sample (zpm.modes)
-        res = _fly_reoptimised(ctx, x0, j_plant, p.bias_torque)
+        res = _fly_reoptimised(ctx, x0, j_plant, p.bias_torque, p.index)
     else:
         res = simulate_batch(
             ctx.commands, x0, ctx.t0, ctx.tf, j_plant, p.bias_torque, ctx.orbit_rate,
             ctx.h_sat, ctx.inertia, ctx.kp, ctx.kd, ctx.target, max_step=ctx.step_s,
-            updates=ctx.updates, torque_max=ctx.torque_max,
+            updates=ctx.updates, torque_max=ctx.torque_max, sensing=_sensing(ctx, p.index),
         )  # fmt: skip
     att_mag = np.degrees(attitude.error_angle(ctx.x0[None, QUATERNION], x0[:, QUATERNION]))
     rel = np.abs(p.inertia_error) / np.where(ctx.inertia != 0.0, np.abs(ctx.inertia), 1.0)

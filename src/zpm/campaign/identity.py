@@ -82,6 +82,7 @@ IDENTITY_KEYS = (
     "command_interval_s",
     "guidance",
     "update_interval_s",
+    "sensors",
     "zpm_version",
 )
 CONTEXT_NAME = "context.npz"
@@ -553,6 +554,7 @@ def manifest_for(
         "command_interval_s": command_interval_of(ctx),
         "guidance": ctx.guidance,
         "update_interval_s": ctx.update_interval_s,
+        "sensors": None if ctx.sensors is None else ctx.sensors.as_dict(),
         "zpm_version": __version__,
         "context_sha256": context_sha256(context_arrays(ctx)),
         "updates_sha256": None if updates is None else updates.digest(),

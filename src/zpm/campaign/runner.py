@@ -147,6 +147,7 @@ def build_context(
     guidance: str = OPEN,
     update_interval: float | None = DEFAULT_UPDATE_INTERVAL_S,
     prepared: dict[tuple[Any, ...], Any] | None = None,
+    sensors: Any = None,
 ) -> CampaignContext:
     """The :class:`CampaignContext` of a campaign on ``scenario`` flown with ``nominal``.
 
@@ -224,7 +225,28 @@ def build_context(
         updates=updates,
         torque_max=scenario.torque_max,
         reopt_problem=reopt,
+        sensors=_sensors_of(sensors, guidance),
     )
+
+
+def _sensors_of(sensors: Any, guidance: str) -> Any:
+    """``build_context``'s ``sensors``: a noisy :class:`~zpm.sensors.SensorModel` or ``None``."""
+    from zpm.sensors import SensorModel
+
+    if sensors is None:
+        return None
+    if not isinstance(sensors, SensorModel):
+        raise CampaignError(
+            f"sensors: must be a zpm.sensors.SensorModel or None, got {type(sensors).__name__}"
+        )
+    if sensors.is_zero:
+        return None
+    if not modes.get(guidance).corrects:
+        raise CampaignError(
+            f"sensors: guidance {guidance!r} measures nothing (open loop flies the nominal "
+            "commands); give sensors to a guided campaign"
+        )
+    return sensors
 
 
 # ---------------------------------------------------------------------------
