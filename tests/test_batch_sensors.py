@@ -85,6 +85,7 @@ def test_a_noisy_campaign_is_the_same_in_any_chunking_and_never_resumes_a_noise_
         assert np.array_equal(col, split.columns[name], equal_nan=True), name
     stored = json.loads((tmp_path / "one" / "store" / "manifest.json").read_text())
     assert stored["sensors"] == FINE.as_dict()
+    assert one.summary["sensors"] == FINE.as_dict()  # campaign.json's settings
     clean = build_context(iss12, nominal12_s, "inertia", 0, guidance="bounded")
     assert clean.sensors is None
     with pytest.raises(CampaignError, match="resume: sensors differs"):
@@ -94,3 +95,24 @@ def test_a_noisy_campaign_is_the_same_in_any_chunking_and_never_resumes_a_noise_
     assert zero.sensors is None
     with pytest.raises(CampaignError, match="sensors: guidance 'open' measures nothing"):
         build_context(iss12, nominal12_s, "inertia", 0, sensors=FINE)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--guidance", "bounded", "--noise", "gyro=1"], "--noise: unknown key 'gyro'"),
+        (["--guidance", "bounded", "--noise", "momentum=-3"], "--noise: momentum must be zero"),
+        (["--noise", "rate_hz=2"], "--noise applies only to a guided flight"),
+    ],
+)
+def test_campaign_cli_noise_is_checked_before_anything_flies(
+    args: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from zpm import cli
+
+    argv = ["campaign", "iss-12a1-yaw90", "--factor", "inertia", "--samples", "2"]
+    code = cli.run([*argv, *args, "--out", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "c").exists()

@@ -214,6 +214,7 @@ def run_one_campaign(
     progress: Progress = _quiet,
     step: str = "",
     oracle: bool = False,
+    sensors: Any = None,
 ) -> tuple[CampaignResult, CampaignFiles]:
     """Build the context, run the campaign into ``out_dir``, write its figure and JSON.
 
@@ -240,6 +241,7 @@ def run_one_campaign(
         step_s=DEFAULT_BATCH_STEP_S if step_s is None else step_s,
         guidance=guidance,
         update_interval=update_interval,
+        sensors=sensors,
     )
     if scheduler:
         where = f"the Dask scheduler {scheduler}"

@@ -490,6 +490,7 @@ def _run_locked(
             "range_units": {k: RANGE_UNITS[k] for k in ctx.ranges},
             "step_s": float(ctx.step_s),
             "command_interval_s": store.manifest["command_interval_s"],
+            "sensors": store.manifest["sensors"],
             "executor": executor,
             "scheduler": scheduler,
             "workers": 1 if in_process else min(n_workers, max(len(chunks), 1)),

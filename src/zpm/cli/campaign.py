@@ -20,6 +20,7 @@ from zpm.cli.common import (
     input_errors,
     load_nominal,
     load_scenario,
+    noise_model,
     output_dir,
     progress,
     refuse_existing,
@@ -176,6 +177,18 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
     help="Progress bar on stderr. Default: only when stderr is a terminal.",
 )
 @click.option(
+    "--noise",
+    "noise_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Sensor noise of a guided campaign (repeatable; docs/method.md §12), each sample's "
+    "seeded by (scenario, factor, seed, index): the guidance sees navigated measurements, "
+    "the plant keeps the true state. Keys as zpm simulate --noise: attitude_deg, "
+    "rate_mdeg_s, gyro_bias_mdeg_s, momentum, rate_hz. Stored in the campaign's identity: "
+    "a noisy campaign never resumes a noise-free store. Default: perfect sensors.",
+)
+@click.option(
     "--oracle",
     is_flag=True,
     help="Then ask the recoverability oracle (docs/method.md §11) about every failed "
@@ -204,6 +217,7 @@ def campaign_cmd(
     resume: bool,
     force: bool,
     bar: bool | None,
+    noise_items: tuple[tuple[str, float], ...],
     oracle: bool,
 ) -> None:
     """Monte Carlo robustness campaign of SCENARIO's nominal (method.md §8), open loop or guided.
@@ -249,6 +263,7 @@ def campaign_cmd(
         check_guided_nominal(guidance, sol, file)
         progress(f"nominal: {file} ({sol.formulation}, N = {sol.order})")
     ranges = campaign_ranges(factor, range_items)
+    sensors = noise_model(noise_items, modes.get(guidance).corrects)
     check_intervals(s, command_interval, update_interval, guided=modes.get(guidance).corrects)
     check_step(s, step_s)
     with input_errors(CampaignError):
@@ -285,6 +300,7 @@ def campaign_cmd(
             guidance=guidance,
             update_interval=update_interval,
             oracle=oracle,
+            sensors=sensors,
         )
     click.echo(describe_campaign(files.summary))
     click.echo(f"Campaign: {files.json}")

@@ -252,3 +252,21 @@ def mpc_weights(
             "--mpc-q and --mpc-r apply only with --guidance mpc or mpc-thesis"
         ) from err
     return qm, rm
+
+
+def noise_model(items: tuple[tuple[str, float], ...], guided: bool) -> Any:
+    """``--noise`` pairs as a :class:`zpm.sensors.SensorModel` (``None``: none given);
+    exit 2 with one line naming a bad key, or ``--noise`` without guidance."""
+    from zpm.sensors import SensorError, SensorModel
+
+    if not items:
+        return None
+    if not guided:
+        raise click.UsageError(
+            "--noise applies only to a guided flight (--guidance other than open): open "
+            "loop flies the nominal commands and measures nothing"
+        )
+    try:
+        return SensorModel.from_items(items)
+    except SensorError as err:
+        raise click.UsageError(f"--{err}") from None

@@ -19,6 +19,7 @@ from zpm.cli.common import (
     load_nominal,
     load_scenario,
     mpc_weights,
+    noise_model,
     output_dir,
     progress,
     solve,
@@ -40,7 +41,6 @@ from zpm.cli.options import (
 
 if TYPE_CHECKING:
     from zpm.nominal import Solution
-    from zpm.sensors import SensorModel
 
 
 @click.command("simulate")
@@ -182,7 +182,7 @@ def simulate_cmd(
         momentum=perturb_momentum or (0.0, 0.0, 0.0),
     )
     guided = modes.get(guidance).corrects
-    sensors = _sensors(noise_items, guided)
+    sensors = noise_model(noise_items, guided)
     check_intervals(s, command_interval, update_interval, guided=guided)
     check_perturbation(s, perturbation)
     suffix = f"-flight-{guidance}" if guided else "-flight"
@@ -224,20 +224,3 @@ def simulate_cmd(
             open_loop=open_loop if guided else None,
         )
     click.echo(f"Simulation: {files.json}")
-
-
-def _sensors(items: tuple[tuple[str, float], ...], guided: bool) -> SensorModel | None:
-    """``--noise`` as a sensor model (``None``: none given); exit 2 naming a bad key."""
-    from zpm.sensors import SensorError, SensorModel
-
-    if not items:
-        return None
-    if not guided:
-        raise click.UsageError(
-            "--noise applies only to a guided flight (--guidance other than open): open "
-            "loop flies the nominal commands and measures nothing"
-        )
-    try:
-        return SensorModel.from_items(items)
-    except SensorError as err:
-        raise click.UsageError(f"--{err}") from None
