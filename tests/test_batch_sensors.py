@@ -116,3 +116,30 @@ def test_campaign_cli_noise_is_checked_before_anything_flies(
     assert code == 2, err
     assert message in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "c").exists()
+
+
+def test_guidance_options_carry_the_noise_to_json_and_the_command_line() -> None:
+    from zpm.options import GuidanceOptions
+    from zpm.validation import ValidationError
+
+    g = GuidanceOptions(mode="scp", noise={"attitude_deg": 0.01, "rate_hz": 2})
+    assert g.noise == SensorModel(attitude_deg=0.01, rate_hz=2.0).as_dict()
+    assert g.sensors == SensorModel(attitude_deg=0.01, rate_hz=2.0)
+    assert GuidanceOptions.from_json(g.to_json()) == g
+    words = g.cli_args()
+    assert words[words.index("--noise") + 1] == "attitude_deg=0.01"
+    assert words.count("--noise") == len(SensorModel().as_dict())
+    assert GuidanceOptions(noise={"momentum": 0.0}).noise is None  # zero noise: no sensors
+    assert "--noise" not in GuidanceOptions().cli_args()
+    with pytest.raises(ValidationError, match="noise: unknown key 'gyro'"):
+        GuidanceOptions(noise={"gyro": 1.0})
+    with pytest.raises(ValidationError, match="noise: must be a mapping"):
+        GuidanceOptions(noise=0.1)
+
+
+def test_study_cli_noise_is_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from zpm import cli
+
+    code = cli.run(["study", "iss-12a1-yaw90", "--noise", "rate_mdeg=1", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "--noise: unknown key 'rate_mdeg'" in err, err

@@ -57,6 +57,11 @@ def _interval(flag: str, value: Any) -> list[str]:
     return [flag, "initial" if value is None else repr(float(value))]
 
 
+def _noise(flag: str, value: Any) -> list[str]:
+    """``--noise KEY=VALUE`` once per key of a sensor model's mapping (``None``: none)."""
+    return [] if not value else [w for k, v in value.items() for w in (flag, f"{k}={v!r}")]
+
+
 def _flag(flag: str, value: Any) -> list[str]:
     return [flag] if value else []
 
@@ -206,6 +211,14 @@ class GuidanceOptions(Options):
     q: Any = setting(None, "MPC state weight Q (mpc modes only)")
     r: Any = setting(None, "MPC control weight R (mpc modes only)")
     solver: str = setting("fast", "TPBVP solver of the linear laws")
+    noise: Any = setting(
+        None,
+        "sensor noise of the guided flights, zpm.sensors keys (docs/method.md §12); "
+        "None: perfect sensors",
+        flag="--noise",
+        to_cli=_noise,
+        metavar="KEY=VALUE",
+    )
 
     def __post_init__(self) -> None:
         try:
@@ -221,6 +234,25 @@ class GuidanceOptions(Options):
                 )
         validation.check_weights_apply(self.mode, self.q, self.r)
         validation.check_solver(self.solver, self.mode)
+        if self.noise is not None:
+            from zpm.sensors import SensorError, SensorModel
+
+            if not isinstance(self.noise, Mapping):
+                raise validation.ValidationError(
+                    f"noise: must be a mapping of zpm.sensors keys, got {self.noise!r}"
+                )
+            try:
+                model = SensorModel.from_mapping(self.noise)
+            except SensorError as err:
+                raise validation.ValidationError(str(err)) from None
+            object.__setattr__(self, "noise", None if model.is_zero else model.as_dict())
+
+    @property
+    def sensors(self) -> Any:
+        """The :class:`zpm.sensors.SensorModel` of ``noise`` (``None``: perfect sensors)."""
+        from zpm.sensors import SensorModel
+
+        return None if self.noise is None else SensorModel.from_mapping(self.noise)
 
     def check_for(self, command_interval: float, duration: float) -> float | None:
         """The update interval against a flight's command grid (the one place it is checked:

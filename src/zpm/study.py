@@ -376,6 +376,7 @@ def study_settings_json(
     return {
         **settings.to_json(),
         "update_interval_s": guidance.update_interval,
+        "noise": guidance.noise,
         "command_interval_s": scenario.command_interval,
         "executor": run.executor,
         "workers": run.workers,
@@ -429,6 +430,8 @@ def _run_study(scenario: Scenario, out: Path, run: _Run, nominal: Solution | Non
             guidance=spec.guidance,
             update_interval=run.guidance.update_interval,
             prepared=prepared,
+            # open loop measures nothing: its campaigns are the same with or without sensors
+            sensors=run.guidance.sensors if registry.get(spec.guidance).corrects else None,
         )
         n = campaign_samples(spec, st.samples, st.window_samples, st.reopt_samples)
         res: CampaignResult = run_campaign(

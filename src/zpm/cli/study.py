@@ -17,6 +17,7 @@ from zpm.cli.common import (
     input_errors,
     load_nominal,
     load_scenario,
+    noise_model,
     output_dir,
     progress,
     solve,
@@ -24,6 +25,7 @@ from zpm.cli.common import (
 from zpm.cli.options import (
     DEFAULT_OUT_ROOT,
     GUIDANCE_MODES,
+    RANGE_ITEM,
     SCENARIO_ARGUMENT,
     declared_option,
     executor_option,
@@ -63,6 +65,15 @@ if TYPE_CHECKING:
     help="The full study: re-optimisation campaigns fly as many samples as the others "
     "(--samples). Several times longer: the estimate printed at the start says how long.",
 )
+@click.option(
+    "--noise",
+    "noise_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Sensor noise of every guided campaign (repeatable; keys as zpm simulate --noise; "
+    "docs/method.md §12); open-loop campaigns measure nothing. Default: perfect sensors.",
+)
 @resume_option("Continue the study stored in DIR (same settings).")
 @force_option(
     "Replace a previous study in DIR (its campaign directories, study.json, "
@@ -83,6 +94,7 @@ def study_cmd(
     oracle: bool,
     nominal_path: Path | None,
     full: bool,
+    noise_items: tuple[tuple[str, float], ...],
     resume: bool,
     force: bool,
 ) -> None:
@@ -147,7 +159,9 @@ def study_cmd(
     with input_errors(CampaignError, ValidationError):
         # every argument of the library's study, as zpm.study.run_study checks them
         settings = StudySettings(samples, window_samples, seed, mode_list, reopt, oracle)
-        guidance = GuidanceOptions(update_interval=update_interval)
+        sensors = noise_model(noise_items, guided=True)
+        noise = None if sensors is None else sensors.as_dict()
+        guidance = GuidanceOptions(update_interval=update_interval, noise=noise)
         run = ExecutorOptions(executor, workers)
         check_study_arguments(s, settings, guidance, run, sol)
         est = check_study_budget(
