@@ -279,24 +279,27 @@ class _Navigated:
 
     def sample(self, t_a: float, h: float, x: Any, x_new: Any, d: Any, d_new: Any) -> None:
         """The true states at the measurement times in ``(t_a, t_a + h]``: cubic Hermite."""
-        while self.next < self.times.size and self.times[self.next] <= t_a + h + 1e-9 * h:
-            s = min(max((float(self.times[self.next]) - t_a) / h, 0.0), 1.0)
-            comps = [
-                _hermite(a, b, h * da, h * db, s)
-                for a, b, da, db in zip(x, x_new, d, d_new, strict=True)
-            ]
-            xs = np.column_stack(comps)
-            q = xs[:, QUATERNION]
-            xs[:, QUATERNION] = q / np.sqrt(np.sum(q * q, axis=1))[:, None]
-            self._t.append(float(self.times[self.next]))
-            self._x.append(xs)
-            self.next += 1
+        end = self.next
+        while end < self.times.size and self.times[end] <= t_a + h + 1e-9 * h:
+            end += 1
+        if end == self.next:
+            return
+        ts = self.times[self.next : end]
+        at = np.clip((ts - t_a) / h, 0.0, 1.0)[None, :, None]
+        p0, p1 = np.column_stack(x)[:, None, :], np.column_stack(x_new)[:, None, :]
+        m0, m1 = h * np.column_stack(d)[:, None, :], h * np.column_stack(d_new)[:, None, :]
+        xs = np.asarray(_hermite(p0, p1, m0, m1, at), dtype=float)  # (S, K, 10)
+        q = xs[..., QUATERNION]
+        xs[..., QUATERNION] = q / np.sqrt(np.sum(q * q, axis=-1))[..., None]
+        self._t.extend(float(t) for t in ts)
+        self._x.append(xs)
+        self.next = end
 
     def observe(self, acc: Estimator | None) -> None:
         """Measure and filter the states sampled so far; feed the estimator the pairs."""
         if not self._t:
             return
-        navigated, _ = self.sensing.observe_history(np.stack(self._x, axis=1))
+        navigated, _ = self.sensing.observe_history(np.concatenate(self._x, axis=1))
         if acc is not None:
             acc.add_samples(
                 np.concatenate([[self.time], self._t]),
