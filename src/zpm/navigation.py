@@ -5,10 +5,13 @@ A multiplicative extended Kalman filter (Lefferts, Markley & Shuster 1982) for
 error and the gyro-bias error, ``δx = [δθ, δb]``, with the true attitude
 ``q = q̂ ⊗ δq(δθ)`` and the true bias ``b = b̂ + δb``.  The gyro is the process
 input: between measurements ``k`` and ``k + 1`` (interval ``Δt``) the estimated
-rate ``ω̂ = ω̃_k − b̂`` is held, and
+rate is ``ω̂ = (ω̃_k + ω̃_{k+1}) / 2 − b̂`` (``ω̃_k − b̂`` held when only the first is
+given), and
 
-* ``q̂ ← q̂ ⊗ exp(½ (ω̂ − ω_LVLH(q̂)) Δt)`` (kinematics (A4) relative to LVLH, the
-  step's rotation the exponential map of its rotation vector);
+* ``q̂ ← q̂ ⊗ exp(½ ω_r Δt)`` with ``ω_r`` the mean of the relative rates
+  ``ω̂ − ω_LVLH`` at the step's start and at its predicted end (Heun's rule on the
+  kinematics (A4) relative to LVLH; the step's rotation the exponential map of its
+  rotation vector);
 * ``P ← Φ P Φᵀ + Q``, ``Φ = expm(F Δt)``, ``F = [[−[ω̂×], −I], [0, 0]]`` (the
   linearised error dynamics), ``Q = diag(σ_ω² Δt² I, 0)``: the gyro's white noise,
   held over the step, turns the attitude by ``η_ω Δt``; the bias is constant.
@@ -88,6 +91,15 @@ def _rotvec(e: FloatArray) -> FloatArray:
     small = vn < 0.5 * _SMALL_ANGLE
     k = np.where(small, 2.0 / e[:, 0], 2.0 * np.arctan2(vn, e[:, 0]) / np.where(small, 1.0, vn))
     return np.asarray(k[:, None] * e[:, 1:], dtype=float)
+
+
+def _lvlh_column(q: FloatArray) -> FloatArray:
+    """``C₂(q)``, the second column of (A2): ``ω_LVLH(q) = −ω_orb C₂(q)`` (S, 3)."""
+    c2 = np.empty((q.shape[0], 3))
+    c2[:, 0] = 2.0 * (q[:, 1] * q[:, 2] + q[:, 0] * q[:, 3])
+    c2[:, 1] = 1.0 - 2.0 * (q[:, 1] * q[:, 1] + q[:, 3] * q[:, 3])
+    c2[:, 2] = 2.0 * (q[:, 2] * q[:, 3] - q[:, 0] * q[:, 1])
+    return c2
 
 
 def _turned(q: FloatArray, v: FloatArray) -> FloatArray:
@@ -196,16 +208,21 @@ class Navigator:
         """The filter's σ of ``δθ`` per axis (S, 3), rad."""
         return np.sqrt(np.maximum(np.einsum("sii->si", self.covariance[:, :3, :3]), 0.0))
 
-    def propagate(self, dt: float) -> None:
-        """Propagate over ``dt`` with the latest gyro sample held (module docstring)."""
+    def propagate(self, dt: float, measurement: ArrayLike | None = None) -> None:
+        """Propagate over ``dt`` (module docstring): with the latest gyro sample held, or,
+        given the ``measurement`` that ends the interval, with the mean of the two."""
         w = self.rate
-        # ω_LVLH(q̂) = −ω_orb C₂(q̂), the second column of (A2)
+        if measurement is not None:
+            z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
+            w = 0.5 * (self._last[:, OMEGA] + z[:, OMEGA]) - self.bias
+        # ω_LVLH(q̂) = −ω_orb C₂(q̂) turns with the attitude over the step: Heun's rule
+        # (the relative rate at both ends; holding it leaves ~1e-6 rad a step at 13A.1's
+        # rates, which the star tracker's small steady gain turns into several σ)
         q = self.q
-        c2 = np.empty_like(w)
-        c2[:, 0] = 2.0 * (q[:, 1] * q[:, 2] + q[:, 0] * q[:, 3])
-        c2[:, 1] = 1.0 - 2.0 * (q[:, 1] * q[:, 1] + q[:, 3] * q[:, 3])
-        c2[:, 2] = 2.0 * (q[:, 2] * q[:, 3] - q[:, 0] * q[:, 1])
-        self.q = _turned(q, (w + self.orbit_rate * c2) * dt)
+        rel0 = w + self.orbit_rate * _lvlh_column(q)
+        ahead = _turned(q, rel0 * dt)
+        rel1 = w + self.orbit_rate * _lvlh_column(ahead)
+        self.q = _turned(q, (0.5 * dt) * (rel0 + rel1))
         phi = transition(w, dt)
         p = phi @ self.covariance @ np.swapaxes(phi, 1, 2)
         p[:, _DIAG, _DIAG] += (self.model.sigma_rate * dt) ** 2
@@ -233,7 +250,7 @@ class Navigator:
 
     def step(self, dt: float, measurement: ArrayLike) -> FloatArray:
         """Propagate over ``dt``, update with ``measurement``; returns :meth:`state`."""
-        self.propagate(float(dt))
+        self.propagate(float(dt), measurement)
         self.update(measurement)
         return self.state()
 
@@ -308,7 +325,7 @@ class Sensing:
             if first + j == 0:
                 nav.start(z[:, j])
             else:
-                nav.propagate(self.interval)
+                nav.propagate(self.interval, z[:, j])
                 nav.update(z[:, j])
             out[:, j] = nav.state()
             cov[:, j] = nav.covariance[:, :3, :3]
