@@ -311,6 +311,7 @@ def study_settings_json(
     return {
         **settings.to_json(),
         "update_interval_s": guidance.update_interval,
+        "noise": guidance.noise,
         "command_interval_s": scenario.command_interval,
         "executor": run.executor,
         "workers": run.workers,
@@ -357,7 +358,15 @@ def _run_study(scenario: Scenario, out: Path, run: _Run, nominal: Solution | Non
             run.on_campaign(i, len(plan), spec)
         flown = GuidanceOptions(spec.guidance, run.guidance.update_interval)
         ctx = build_context(
-            scenario, nom, spec.factor, st.seed, spec.ranges, guidance=flown, prepared=prepared
+            scenario,
+            nom,
+            spec.factor,
+            st.seed,
+            spec.ranges,
+            guidance=flown,
+            prepared=prepared,
+            # open loop measures nothing: its campaigns are the same with or without sensors
+            sensors=run.guidance.sensors if registry.get(spec.guidance).corrects else None,
         )
         n = campaign_samples(spec, st.samples, st.window_samples, st.reopt_samples)
         res: CampaignResult = run_campaign(ctx, n, out / spec.key, ex, resume=run.resume)

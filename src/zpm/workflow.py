@@ -178,6 +178,7 @@ def fly_with_guidance(
         q=guidance.q,
         r=guidance.r,
         solver=guidance.solver,
+        sensors=guidance.sensors,
     )
     res = g.flight
     t = g.timing_summary()

@@ -146,6 +146,7 @@ def build_context(
     guidance: GuidanceOptions | str = OPEN,
     *,
     prepared: dict[tuple[Any, ...], Any] | None = None,
+    sensors: Any = None,
 ) -> CampaignContext:
     """The :class:`CampaignContext` of a campaign on ``scenario`` flown with ``nominal``.
 
@@ -226,7 +227,28 @@ def build_context(
         updates=updates,
         torque_max=scenario.torque_max,
         reopt_problem=reopt,
+        sensors=_sensors_of(options.sensors if sensors is None else sensors, mode),
     )
+
+
+def _sensors_of(sensors: Any, guidance: str) -> Any:
+    """``build_context``'s ``sensors``: a noisy :class:`~zpm.sensors.SensorModel` or ``None``."""
+    from zpm.sensors import SensorModel
+
+    if sensors is None:
+        return None
+    if not isinstance(sensors, SensorModel):
+        raise CampaignError(
+            f"sensors: must be a zpm.sensors.SensorModel or None, got {type(sensors).__name__}"
+        )
+    if sensors.is_zero:
+        return None
+    if not modes.get(guidance).corrects:
+        raise CampaignError(
+            f"sensors: guidance {guidance!r} measures nothing (open loop flies the nominal "
+            "commands); give sensors to a guided campaign"
+        )
+    return sensors
 
 
 # ---------------------------------------------------------------------------
@@ -476,6 +498,7 @@ def _run_locked(
             "range_units": {k: RANGE_UNITS[k] for k in ctx.ranges},
             "step_s": float(ctx.step_s),
             "command_interval_s": store.manifest["command_interval_s"],
+            "sensors": store.manifest["sensors"],
             "executor": executor,
             "scheduler": scheduler,
             "workers": 1 if in_process else min(n_workers, max(len(chunks), 1)),

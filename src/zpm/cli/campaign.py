@@ -208,6 +208,18 @@ def campaign_request(**given: Any) -> CampaignRequest:
     help="Progress bar on stderr. Default: only when stderr is a terminal.",
 )
 @click.option(
+    "--noise",
+    "noise_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Sensor noise of a guided campaign (repeatable; docs/method.md §12), each sample's "
+    "seeded by (scenario, factor, seed, index): the guidance sees navigated measurements, "
+    "the plant keeps the true state. Keys as zpm simulate --noise: attitude_deg, "
+    "rate_mdeg_s, gyro_bias_mdeg_s, momentum, rate_hz. Stored in the campaign's identity: "
+    "a noisy campaign never resumes a noise-free store. Default: perfect sensors.",
+)
+@click.option(
     "--oracle",
     is_flag=True,
     help="Then ask the recoverability oracle (docs/method.md §11) about every failed "
@@ -227,7 +239,7 @@ def campaign_request(**given: Any) -> CampaignRequest:
     "force",
     "oracle",
 )
-@collected("guidance", guidance_options, "guidance", "update_interval")
+@collected("guidance", guidance_options, "guidance", "update_interval", "noise_items")
 @collected(
     "executor",
     executor_options,

@@ -131,15 +131,21 @@ def executor_options(**given: Any) -> ExecutorOptions:
 
 
 def guidance_options(
-    guidance: str = modes.OPEN, update_interval: float | None = modes.DEFAULT_UPDATE_INTERVAL_S
+    guidance: str | None = None,
+    update_interval: float | None = modes.DEFAULT_UPDATE_INTERVAL_S,
+    noise_items: tuple[tuple[str, float], ...] = (),
 ) -> GuidanceOptions:
-    """The :class:`~zpm.options.GuidanceOptions` of ``--guidance`` and ``--update-interval``
-    (exit 2 naming the field)."""
+    """The :class:`~zpm.options.GuidanceOptions` of ``--guidance``, ``--update-interval``
+    and ``--noise`` (exit 2 naming the field).  Without ``--guidance`` (a study: every
+    mode) the noise is for the guided modes."""
     from zpm.options import GuidanceOptions
     from zpm.validation import ValidationError
 
+    mode = modes.OPEN if guidance is None else guidance
+    sensors = noise_model(noise_items, guidance is None or modes.get(mode).corrects)
+    noise = None if sensors is None else sensors.as_dict()
     with input_errors(ValidationError):
-        return GuidanceOptions(guidance, update_interval)
+        return GuidanceOptions(mode, update_interval, noise=noise)
 
 
 def check_intervals(
@@ -285,3 +291,21 @@ def mpc_weights(
             "--mpc-q and --mpc-r apply only with --guidance mpc or mpc-thesis"
         ) from err
     return qm, rm
+
+
+def noise_model(items: tuple[tuple[str, float], ...], guided: bool) -> Any:
+    """``--noise`` pairs as a :class:`zpm.sensors.SensorModel` (``None``: none given);
+    exit 2 with one line naming a bad key, or ``--noise`` without guidance."""
+    from zpm.sensors import SensorError, SensorModel
+
+    if not items:
+        return None
+    if not guided:
+        raise click.UsageError(
+            "--noise applies only to a guided flight (--guidance other than open): open "
+            "loop flies the nominal commands and measures nothing"
+        )
+    try:
+        return SensorModel.from_items(items)
+    except SensorError as err:
+        raise click.UsageError(f"--{err}") from None

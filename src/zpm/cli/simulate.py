@@ -20,6 +20,7 @@ from zpm.cli.common import (
     load_nominal,
     load_scenario,
     mpc_weights,
+    noise_model,
     output_dir,
     progress,
     solve,
@@ -27,6 +28,7 @@ from zpm.cli.common import (
 from zpm.cli.options import (
     COMMAND_INTERVAL_OPTION,
     ORDER_HELP,
+    RANGE_ITEM,
     SCENARIO_ARGUMENT,
     VECTOR3,
     force_option,
@@ -113,6 +115,18 @@ if TYPE_CHECKING:
     help="TPBVP solver of the NOC/MPC corrections: fast (segmented LGL, real time) or "
     "reference (one LGL segment, least squares).",
 )
+@click.option(
+    "--noise",
+    "noise_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Sensor noise of a guided flight (repeatable; docs/method.md §12): the guidance "
+    "sees navigated measurements, the plant keeps the true state. Keys: attitude_deg (star "
+    "tracker, deg per axis), rate_mdeg_s (gyro white noise, mdeg/s), gyro_bias_mdeg_s "
+    "(constant gyro bias drawn once, mdeg/s), momentum (CMG telemetry, momentum unit), "
+    "rate_hz (measurements per second, default 1). Default: perfect sensors.",
+)
 @out_option(
     "Output directory (may be the nominal's). Default: "
     "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>)."
@@ -133,6 +147,7 @@ def simulate_cmd(
     mpc_q: tuple[float, ...] | None,
     mpc_r: tuple[float, ...] | None,
     solver: str,
+    noise_items: tuple[tuple[str, float], ...],
     out: Path | None,
     force: bool,
 ) -> None:
@@ -166,7 +181,9 @@ def simulate_cmd(
     correction_compute_time (mean_s, std_s, p99_s, median_s, count), and
     the figures DIR/guidance-variations.png (δθ, δω, δh about the nominal)
     and DIR/guidance-momentum.png (|h| guided vs the open-loop flight from
-    the same start, with h_max and h_sat) are written too.
+    the same start, with h_max and h_sat) are written too. With --noise the
+    guidance flies on sensors (docs/method.md §12.4); simulation.json then also
+    holds sensors, navigation and each update's estimate with its std.
     """  # noqa: D301 -- click's \b (a backspace) keeps a paragraph unwrapped
     from zpm.plant.perturbation import Perturbation
     from zpm.report import FlightProvenance, flight_paths, write_flight
@@ -196,6 +213,7 @@ def simulate_cmd(
         momentum=perturb_momentum or (0.0, 0.0, 0.0),
     )
     guided = modes.get(guidance).corrects
+    sensors = noise_model(noise_items, guided)
     check_intervals(s, command_interval, update_interval, guided=guided)
     check_perturbation(s, perturbation)
     suffix = f"-flight-{guidance}" if guided else "-flight"
@@ -226,6 +244,7 @@ def simulate_cmd(
                 q=weights[0],
                 r=weights[1],
                 solver=solver,
+                noise=None if sensors is None else sensors.as_dict(),
             )
             result = flight.flight
         figure = None

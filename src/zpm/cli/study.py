@@ -25,6 +25,7 @@ from zpm.cli.common import (
 from zpm.cli.options import (
     DEFAULT_OUT_ROOT,
     GUIDANCE_MODES,
+    RANGE_ITEM,
     SCENARIO_ARGUMENT,
     collected,
     declared_option,
@@ -100,6 +101,15 @@ def study_settings(**given: Any) -> StudySettings:
     help="The full study: re-optimisation campaigns fly as many samples as the others "
     "(--samples). Several times longer: the estimate printed at the start says how long.",
 )
+@click.option(
+    "--noise",
+    "noise_items",
+    type=RANGE_ITEM,
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Sensor noise of every guided campaign (repeatable; keys as zpm simulate --noise; "
+    "docs/method.md §12); open-loop campaigns measure nothing. Default: perfect sensors.",
+)
 @resume_option("Continue the study stored in DIR (same settings).")
 @force_option(
     "Replace a previous study in DIR (its campaign directories, study.json, "
@@ -117,7 +127,7 @@ def study_settings(**given: Any) -> StudySettings:
     "full",
     "oracle",
 )
-@collected("guidance", guidance_options, "update_interval")
+@collected("guidance", guidance_options, "update_interval", "noise_items")
 @collected("executor", executor_options, "executor", "workers")
 def study_cmd(
     scenario_ref: str,
