@@ -23,9 +23,12 @@ browser:
 
 # Studies marked slow (e.g. the 13A.1 order-doubling check) run with the benchmarks.
 # Two pytest-xdist workers, each test file in one of them (its session fixtures solved
-# once per worker): 12 min 31 s in one process, 6 min 58 s in two on this 2-core machine.
+# once per worker), the dearest files first (tests/conftest.py DEAREST_FIRST; xdist's
+# reorder by test count would undo that).  The suite starts some 150 Python processes:
+# bytecode is written even where PYTHONDONTWRITEBYTECODE is set, so that each does not
+# compile zpm and rewrite the test modules again (4.4 s instead of 9.0 s to collect).
 test: $(STAMP) browser
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not slow"
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder -m "not slow"
 
 bench: $(STAMP) browser
 	$(BIN)/python benchmarks/run.py

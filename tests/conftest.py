@@ -42,6 +42,40 @@ def _test_cache_root() -> str:
 os.environ["ZPM_CACHE_DIR"] = _test_cache_root()
 
 
+#: The test files that cost most, dearest first: the seconds each spent in the
+#: ``--durations=60`` list of one ``make test`` run (2026-12-22, two workers on a loaded
+#: 2-core machine): test_study 352 (one test: the full study), test_reliability 520,
+#: test_study_report 151, test_study_reproduce 150, test_demo 123, test_campaign_guidance
+#: 114, test_campaign_oracle 85, test_reopt_reproducible 79, test_batch 72, test_simulate
+#: 65, test_reopt 51, test_oracle 49, test_store_trust 48; every other file under 45.
+#: The full study goes first: it is the longest single test, and last it was the tail.
+DEAREST_FIRST = (
+    "test_study.py",
+    "test_reliability.py",
+    "test_study_report.py",
+    "test_study_reproduce.py",
+    "test_demo.py",
+    "test_campaign_guidance.py",
+    "test_campaign_oracle.py",
+    "test_reopt_reproducible.py",
+    "test_batch.py",
+    "test_simulate.py",
+    "test_reopt.py",
+    "test_oracle.py",
+    "test_store_trust.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Run the dearest files first (:data:`DEAREST_FIRST`), the others after them in their
+    collection order: with ``--dist loadfile --no-loadscope-reorder`` (make test) each
+    xdist worker then takes the next file when it is free, and the last files to start
+    are short ones, so neither worker waits long for the other at the end.  (xdist's own
+    reorder, by the number of tests in a file, put the full study near the end.)"""
+    rank = {name: k for k, name in enumerate(DEAREST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
+
+
 @pytest.fixture(scope="session")
 def iss12() -> scenario.Scenario:
     return scenario.load("iss-12a1-yaw90")

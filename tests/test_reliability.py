@@ -102,14 +102,15 @@ def csv_files(root: Path) -> dict[str, bytes]:
 
 @pytest.mark.parametrize("guidance", ["noc", "mpc", "bounded"])
 def test_guided_campaign_killed_and_resumed_is_bit_identical(tmp_path: Path, guidance: str) -> None:
-    args = ("campaign", ISS12, "--factor", "attitude", "--guidance", guidance, "--samples", "40")
+    # 5 chunks of 4: killed after 2, so both stored and recomputed chunks are in the result
+    args = ("campaign", ISS12, "--factor", "attitude", "--guidance", guidance, "--samples", "20")
     out = tmp_path / guidance
     proc = start(*args, "--chunk-size", "4", "--workers", "1", "--out", out, cwd=tmp_path)
     wait_for(lambda: len(chunks(out / "store")) >= 2, proc, timeout=45)
     kill9(proc)
     assert (out / "store" / UPDATES_NAME).is_file()
     killed = {p.name: p.read_bytes() for p in chunks(out / "store")}
-    assert 2 <= len(killed) < 10
+    assert 2 <= len(killed) < 5
 
     # A fresh process rebuilds the gains with last-bit differences (~1e-11): accepted,
     # and the first run's stored gains are flown.
@@ -121,23 +122,25 @@ def test_guided_campaign_killed_and_resumed_is_bit_identical(tmp_path: Path, gui
 
     ref = tmp_path / "ref"
     inputs_only(out, ref)
-    whole = zpm(*args, "--chunk-size", "40", "--resume", "--out", ref, cwd=tmp_path)
+    whole = zpm(*args, "--chunk-size", "20", "--resume", "--out", ref, cwd=tmp_path)
     assert whole.returncode == 0, whole.stderr
     assert "1 computed, 0 reused" in whole.stderr
     assert (out / "samples.csv").read_bytes() == (ref / "samples.csv").read_bytes()
 
 
 def test_study_killed_and_resumed_is_bit_identical(tmp_path: Path) -> None:
+    # open loop and one guided mode: what a study resumes is mode-blind (each campaign's
+    # store); MPC's and bounded's stored updates are resumed above, campaign by campaign
     args = ("study", ISS12, "--samples", "4", "--window-samples", "4", "--workers", "1",
-            "--modes", "open,noc,mpc")  # fmt: skip
+            "--modes", "open,noc")  # fmt: skip
     out = tmp_path / "study"
     proc = start(*args, "--out", out, cwd=tmp_path)
-    # killed in the momentum campaigns: attitude and rate (open, NOC, MPC) are done
+    # killed in the momentum campaigns: attitude and rate (open, NOC) are done
     wait_for(lambda: (out / "momentum-noc" / "store" / "manifest.json").exists(), proc, 50)
     kill9(proc)
     assert not (out / "study.json").exists()
     done = {str(p.relative_to(out)): p.read_bytes() for p in out.glob("*/store/chunk-*.npz")}
-    assert any(name.startswith("rate-mpc/") for name in done)
+    assert any(name.startswith("rate-noc/") for name in done)
 
     resumed = zpm(*args, "--resume", "--out", out, cwd=tmp_path)
     assert resumed.returncode == 0, resumed.stderr
@@ -148,7 +151,7 @@ def test_study_killed_and_resumed_is_bit_identical(tmp_path: Path) -> None:
     whole = zpm(*args, "--resume", "--out", ref, cwd=tmp_path)
     assert whole.returncode == 0, whole.stderr
     got, want = csv_files(out), csv_files(ref)
-    assert len(got) == 21 and got == want
+    assert len(got) == 14 and got == want
 
 
 @dataclasses.dataclass(frozen=True)
