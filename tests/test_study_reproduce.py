@@ -7,6 +7,7 @@ import html
 import json
 import re
 import shlex
+import shutil
 from pathlib import Path
 
 import pytest
@@ -38,12 +39,20 @@ def test_the_printed_command_recreates_the_settings(
     assert shown is not None
     command = html.unescape(shown.group(1))
     assert "--update-interval 2000.0" in command and "--modes open,noc" in command
+    # Run as printed on a copy of the first study, resumed: every campaign store checks
+    # its seed, counts, guidance and update interval against the command's (a mismatch
+    # is refused or recomputed), and study.json is written afresh from the command's
+    # settings; flying the 14 campaigns a second time would add nothing but minutes.
     second = tmp_path / "second"
+    shutil.copytree(first, second)
     words = shlex.split(command)
     assert words[:2] == ["zpm", "study"]
-    assert cli.run([*words[1:], "--nominal", str(nominal), "--out", str(second)]) == 0
+    argv2 = [*words[1:], "--nominal", str(nominal), "--out", str(second), "--resume"]
+    assert cli.run(argv2) == 0
     capsys.readouterr()
     assert _settings(second) == _settings(first)
+    campaigns = json.loads((second / "study.json").read_text())["campaigns"]
+    assert all(c["chunks_computed"] == 0 for c in campaigns.values())  # the same campaigns
     assert _settings(first)["update_interval_s"] == 2000.0
     assert _settings(first)["modes"] == ["open", "noc"]
     # the campaigns name the nominal they flew, open loop included
