@@ -111,7 +111,8 @@ def _turned(q: FloatArray, v: FloatArray) -> FloatArray:
 
 def _rodrigues(v: FloatArray, vx: FloatArray, vx2: FloatArray) -> FloatArray:
     """Rotation matrix ``exp([v×])`` (S, 3, 3) of rotation vectors ``v`` (S, 3), given
-    ``[v×]`` and ``[v×]²`` (Rodrigues' formula)."""
+    ``[v×]`` and ``[v×]²`` (Rodrigues' formula).
+    """
     theta2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]
     theta = np.sqrt(theta2)
     small = theta < _SMALL_ANGLE
@@ -210,7 +211,8 @@ class Navigator:
 
     def propagate(self, dt: float, measurement: ArrayLike | None = None) -> None:
         """Propagate over ``dt`` (module docstring): with the latest gyro sample held, or,
-        given the ``measurement`` that ends the interval, with the mean of the two."""
+        given the ``measurement`` that ends the interval, with the mean of the two.
+        """
         w = self.rate
         if measurement is not None:
             z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)

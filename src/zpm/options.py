@@ -84,7 +84,8 @@ class Declared:
 
 def setting(default: Any, doc: str, unit: str = "", **declared: Any) -> Any:
     """A declared field: ``default``, a one-line ``doc``, its ``unit``; ``declared``: the
-    rest of its :class:`Declared` (``flag``, ``key``, ``to_cli``, ...)."""
+    rest of its :class:`Declared` (``flag``, ``key``, ``to_cli``, ...).
+    """
     return field(default=default, metadata={"zpm": Declared(doc, unit, **declared)})
 
 
@@ -128,13 +129,15 @@ class Options:
 
     def cli_args(self) -> list[str]:
         """Every command-line setting written out (defaults too: the command does not
-        depend on the defaults of the version that runs it)."""
+        depend on the defaults of the version that runs it).
+        """
         return self.cli_args_of(self.to_json())
 
     @classmethod
     def cli_args_of(cls, data: Mapping[str, Any]) -> list[str]:
         """:meth:`cli_args` of settings read from JSON (:meth:`to_json`'s keys; a key
-        ``data`` lacks: its default), written as recorded, without checking them."""
+        ``data`` lacks: its default), written as recorded, without checking them.
+        """
         words: list[str] = []
         for name, decl, default in cls.declarations():
             if decl.flag is not None:
@@ -209,7 +212,8 @@ def check_connect_timeout(seconds: object) -> None:
 
 def check_sample_count(samples: object, name: str = "samples") -> None:
     """A sample count must be an integer from 1 to :data:`MAX_SAMPLES` (CampaignError
-    naming ``name``)."""
+    naming ``name``).
+    """
     if not _is_int(samples) or not 1 <= int(samples) <= MAX_SAMPLES:  # type: ignore[call-overload]
         raise CampaignError(
             f"{name}: must be an integer from 1 to {MAX_SAMPLES:,}, got {samples!r}"
@@ -308,7 +312,8 @@ class GuidanceOptions(Options):
     def check_for(self, command_interval: float, duration: float) -> float | None:
         """The update interval against a flight's command grid and ``duration``, s
         (:func:`zpm.validation.check_update_interval`): the entries (the commands, the
-        study) check it here, once, before any work; on its own it was checked when built."""
+        study) check it here, once, before any work; on its own it was checked when built.
+        """
         return validation.check_update_interval(self.update_interval, command_interval, duration)
 
 
@@ -370,7 +375,8 @@ class StudySettings(Options):
 @contextlib.contextmanager
 def _as_validation() -> Iterator[None]:
     """A campaign check's :class:`~zpm.campaign.perturbations.CampaignError` raised as the
-    :class:`~zpm.validation.ValidationError` of the options object (same message)."""
+    :class:`~zpm.validation.ValidationError` of the options object (same message).
+    """
     try:
         yield
     except CampaignError as err:
@@ -379,7 +385,8 @@ def _as_validation() -> Iterator[None]:
 
 def study_command(scenario: str, settings: Mapping[str, Any]) -> list[str]:
     """``zpm study SCENARIO ...``: the command that re-creates a study's ``settings``
-    (``study.json``'s: :class:`StudySettings` and the guidance's update interval)."""
+    (``study.json``'s: :class:`StudySettings` and the guidance's update interval).
+    """
     decl = GuidanceOptions.declaration("update_interval")
     assert decl.flag is not None and decl.key is not None
     interval = settings.get(decl.key, DEFAULT_UPDATE_INTERVAL_S)

@@ -170,7 +170,8 @@ def recommended_mode(campaigns: dict[str, dict[str, Any]]) -> dict[str, Any] | N
 
 def _with_declared(choice: dict[str, Any] | None) -> dict[str, Any] | None:
     """The study's own choice, with the declared :data:`zpm.modes.RECOMMENDED` and
-    whether the two agree (``None`` when the study flew too few modes to choose)."""
+    whether the two agree (``None`` when the study flew too few modes to choose).
+    """
     if choice is None:
         return None
     return {
@@ -307,7 +308,8 @@ def study_settings_json(
     scenario: Scenario, settings: StudySettings, guidance: GuidanceOptions, run: ExecutorOptions
 ) -> dict[str, Any]:
     """``study.json``'s ``settings``: the declared options (:mod:`zpm.options`) and the
-    scenario's command interval, source, campaign ranges and units."""
+    scenario's command interval, source, campaign ranges and units.
+    """
     return {
         **settings.to_json(),
         "update_interval_s": guidance.update_interval,
@@ -401,7 +403,8 @@ def _jsonable(value: Any) -> Any:
 
 def study_outputs(scenario: Scenario, out_dir: Path) -> list[Path]:
     """What replacing a study in ``out_dir`` may remove: the campaign directories of every
-    mode's plan, ``study.json`` and ``report.html``."""
+    mode's plan, ``study.json`` and ``report.html``.
+    """
     return [out_dir / spec.key for spec in study_plan(scenario, GUIDANCE_MODES)] + [
         out_dir / STUDY_JSON,
         out_dir / STUDY_REPORT,
@@ -411,7 +414,8 @@ def study_outputs(scenario: Scenario, out_dir: Path) -> list[Path]:
 def clear_study(scenario: Scenario, out_dir: Path) -> None:
     """Remove the study outputs of ``out_dir`` (:func:`study_outputs`), nothing else; a
     campaign directory whose store is not a campaign store's is refused first
-    (:func:`zpm.campaign.store.check_store_is_ours`)."""
+    (:func:`zpm.campaign.store.check_store_is_ours`).
+    """
     from zpm.campaign.replacement import check_store_is_ours
 
     for p in study_outputs(scenario, out_dir):

@@ -82,7 +82,8 @@ class ValidationError(ReasonedError, ValueError):
     """An argument outside what zpm can fly or solve; one line naming the argument.
 
     ``reason`` (:mod:`zpm.errors`) names the command line's own fix, where it has one
-    (an options object's check keeps the reason of the campaign check it ran)."""
+    (an options object's check keeps the reason of the campaign check it ran).
+    """
 
 
 def _is_int(value: object) -> bool:
@@ -124,7 +125,8 @@ def check_nominal(value: object, name: str = "nominal") -> Any:
     """``value`` as a nominal :class:`~zpm.nominal.Solution` (argument ``name``).
 
     Typed ``Any``: this module sits below :mod:`zpm.nominal` (whose solve it checks), so
-    it names no type of it; the check is by the loaded class."""
+    it names no type of it; the check is by the loaded class.
+    """
     # Without zpm.nominal.solution imported no Solution exists; importing it here would
     # load CasADi (about a second) just to refuse a wrong argument.
     module = sys.modules.get("zpm.nominal.solution")
@@ -172,7 +174,8 @@ def check_gains(scenario: Scenario, kp: object = None, kd: object = None) -> tup
 
 def rate_limit(h_sat: float, inertia: ArrayLike) -> float:
     """The largest body rate a flight may start with (rad/s): :data:`PERTURBATION_SCALE`
-    times the rate the CMGs can absorb, ``h_sat / J_min``."""
+    times the rate the CMGs can absorb, ``h_sat / J_min``.
+    """
     j_min = float(np.linalg.eigvalsh(np.asarray(inertia, dtype=float)).min())
     return PERTURBATION_SCALE * float(h_sat) / j_min
 
@@ -231,7 +234,8 @@ def check_state(value: object, scenario: Scenario, name: str = "x0") -> FloatArr
 
 def check_order(value: object, name: str = "order") -> int:
     """An LGL order ``N`` (``N + 1`` nodes) in :data:`zpm.scenario.NODES_RANGE`, the
-    bounds of a scenario's ``solver.nodes``."""
+    bounds of a scenario's ``solver.nodes``.
+    """
     lo, hi = NODES_RANGE
     if not _is_int(value) or not lo <= int(value) <= hi:  # type: ignore[call-overload]
         raise ValidationError(
@@ -243,7 +247,8 @@ def check_order(value: object, name: str = "order") -> int:
 def check_mesh(value: object) -> Mesh:
     """A :class:`~zpm.lgl.Mesh` (from :func:`zpm.lgl.mesh`) whose total order ``Σ N_s``
     is at most the largest order (:data:`zpm.scenario.NODES_RANGE`), as a scenario's
-    ``solver.segments``."""
+    ``solver.segments``.
+    """
     from zpm.lgl import Mesh
 
     if not isinstance(value, Mesh):
@@ -290,7 +295,8 @@ def check_seed(value: object) -> int:
 
 def check_modes(value: object) -> tuple[str, ...]:
     """The guidance modes of a study: distinct names of :data:`zpm.modes.GUIDANCE`,
-    ``open`` first (every mode is judged against open loop)."""
+    ``open`` first (every mode is judged against open loop).
+    """
     modes: tuple[object, ...] = ()
     if isinstance(value, Sequence) and not isinstance(value, str | bytes):
         modes = tuple(value)
@@ -315,7 +321,8 @@ def check_weights_apply(guidance: str, q: object, r: object) -> None:
 
 def check_solver(solver: object, guidance: str) -> None:
     """A TPBVP solver other than the default is named only with a linear law (the only
-    modes that solve a TPBVP)."""
+    modes that solve a TPBVP).
+    """
     if solver != DEFAULT_SOLVER and guidance not in LINEAR_LAWS:
         raise ValidationError(
             f"solver: {_shown(solver)} applies only to the linear laws "
@@ -360,7 +367,8 @@ def check_step(value: object, duration: float) -> float:
 
 def check_update_interval_value(value: object) -> float | None:
     """Seconds between guidance updates on their own: a positive number, or ``None`` (one
-    update at t0); :func:`check_update_interval` checks them against a flight's grid."""
+    update at t0); :func:`check_update_interval` checks them against a flight's grid.
+    """
     if value is None:
         return None
     number = _number(value)

@@ -231,7 +231,8 @@ def run_one_campaign(
 ) -> tuple[CampaignResult, CampaignFiles]:
     """Build the context of ``request``, run the campaign into ``out_dir`` with ``guidance``
     (default open loop) on ``executor`` (default :class:`~zpm.options.ExecutorOptions`),
-    write its figure and JSON."""
+    write its figure and JSON.
+    """
     from zpm.campaign.replacement import replacing
     from zpm.campaign.runner import build_context, run_campaign
     from zpm.options import ExecutorOptions, GuidanceOptions

@@ -126,13 +126,15 @@ class Workload:
 
     def _batched(self) -> bool:
         """Flown batched (open loop, the linear laws, the solved modes); an unknown mode
-        is priced as re-optimisation, the dearest."""
+        is priced as re-optimisation, the dearest.
+        """
         mode = self._mode()
         return mode is not None and mode.batched
 
     def sample_s(self) -> float:
         """Seconds per sample, excluding its chunk's fixed cost (a mode the model does not
-        know is priced as re-optimisation, the dearest)."""
+        know is priced as re-optimisation, the dearest).
+        """
         flight = self.steps * SAMPLE_STEP_S
         mode = self._mode()
         if mode is None or not mode.batched:
@@ -254,7 +256,8 @@ def _refuse(
     size: float, seconds: float | None, workers: int | None, what: str, how: str = ""
 ) -> None:
     """The refusals of :func:`check_budget`: ``what`` names the samples, ``how`` how they
-    fly (run time only); ``seconds`` ``None``: no run-time estimate."""
+    fly (run time only); ``seconds`` ``None``: no run-time estimate.
+    """
     if size > MAX_RESULT_BYTES:
         raise CampaignError(
             f"samples: {what} would assemble about {size / 1e9:.3g} GB of results "
@@ -293,7 +296,8 @@ def check_campaign_budget(
 ) -> None:
     """:func:`check_budget` of one campaign of ``samples`` flown with ``guidance`` as
     :func:`zpm.campaign.runner.run_campaign` would run it with ``run`` (its default workers
-    and chunk size); a scheduler's cluster has unknown size."""
+    and chunk size); a scheduler's cluster has unknown size.
+    """
     from zpm.campaign.runner import default_chunk_size
 
     mode = guidance.mode
@@ -348,7 +352,8 @@ def estimate_study(
     workers: int | None = None,
 ) -> StudyEstimate:
     """The run time of a study's ``planned`` campaigns, ``(key, guidance, samples)`` each,
-    run one after another as :func:`zpm.study.run_study` runs them (default chunks)."""
+    run one after another as :func:`zpm.study.run_study` runs them (default chunks).
+    """
     from zpm.campaign.runner import default_chunk_size
 
     n_workers = _local_workers(executor, workers)

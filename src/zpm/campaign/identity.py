@@ -166,7 +166,8 @@ def with_context_arrays(
 
 class StoreFileError(errors.ZpmError, ValueError):
     """What is wrong with one store file, in one line (internal: the store turns it into a
-    :class:`CampaignError` naming the file)."""
+    :class:`CampaignError` naming the file).
+    """
 
 
 #: What :func:`load_arrays` expects of one array: its dtype (or, as a one-letter
@@ -250,13 +251,15 @@ def load_arrays(file: Path, expected: dict[str, ArraySpec]) -> dict[str, np.ndar
 
 class NotDataError(errors.ZpmError, TypeError):
     """An update holds something that is not numbers, flags, text or plain containers
-    (internal: a guidance mode whose updates a store cannot hold is a zpm defect)."""
+    (internal: a guidance mode whose updates a store cannot hold is a zpm defect).
+    """
 
 
 @dataclasses.dataclass(frozen=True)
 class StoredUpdates:
     """Guidance updates as data: ``layout`` (JSON-able ``[name, kind, detail]`` entries in
-    walk order) and ``arrays`` (every float and numeric array, by the same names)."""
+    walk order) and ``arrays`` (every float and numeric array, by the same names).
+    """
 
     layout: list[list[Any]]
     arrays: dict[str, np.ndarray]
@@ -367,7 +370,8 @@ def _state_items(state: Any) -> list[tuple[str, Any]]:
 
 def flatten_updates(updates: Sequence[Any]) -> StoredUpdates:
     """Guidance updates as :class:`StoredUpdates` (raises :class:`NotDataError` for parts
-    that are not data: functions, foreign objects, object arrays, ...)."""
+    that are not data: functions, foreign objects, object arrays, ...).
+    """
     layout: list[list[Any]] = []
     arrays: dict[str, np.ndarray] = {}
     seen: dict[int, tuple[str, Any]] = {}  # id -> (first name, the object, kept alive)
@@ -399,7 +403,8 @@ def flatten_updates(updates: Sequence[Any]) -> StoredUpdates:
 
 def _array_difference(stored: np.ndarray, new: np.ndarray) -> float:
     """Max |difference| / max |stored| (floats; non-finite entries must be equal), 0 or inf
-    for integers and flags (exact)."""
+    for integers and flags (exact).
+    """
     if stored.shape != new.shape or stored.dtype != new.dtype:
         return math.inf
     if stored.dtype.kind != "f":
@@ -443,7 +448,8 @@ def first_difference(stored: StoredUpdates, rebuilt: StoredUpdates) -> tuple[str
 
 def compare_updates(stored: Any, rebuilt: Any) -> tuple[str, float] | None:
     """The first part of the updates ``rebuilt`` that differs from ``stored`` (see
-    :func:`first_difference`): ``(name, difference)``, or ``None``."""
+    :func:`first_difference`): ``(name, difference)``, or ``None``.
+    """
     return first_difference(flatten_updates(stored), flatten_updates(rebuilt))
 
 

@@ -26,7 +26,8 @@ REPLACED_PREFIX = ".zpm-replaced-"
 
 def check_store_is_ours(store: str | os.PathLike[str]) -> None:
     """Refuse (:class:`CampaignError`) to delete ``store`` unless it is a campaign store
-    directory with nothing else inside (reason ``errors.FOREIGN_STORE`` for foreign files)."""
+    directory with nothing else inside (reason ``errors.FOREIGN_STORE`` for foreign files).
+    """
     store = Path(store)
     if store.is_symlink() or not store.is_dir():
         raise CampaignError(f"{store} is not a campaign store directory; remove it yourself")

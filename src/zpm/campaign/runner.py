@@ -126,7 +126,8 @@ class CampaignResult:
 @contextlib.contextmanager
 def campaign_errors() -> Iterator[None]:
     """A :class:`~zpm.validation.ValidationError` raised inside as a :class:`CampaignError`
-    (same message): the campaign calls raise campaign errors, whichever check refused."""
+    (same message): the campaign calls raise campaign errors, whichever check refused.
+    """
     try:
         yield
     except validation.ValidationError as err:
@@ -259,7 +260,8 @@ def _executor_options(
     ctx: object, samples: object, options: object, fields: dict[str, Any]
 ) -> ExecutorOptions:
     """:func:`run_campaign`'s context and sample count checked, and how it runs as one
-    :class:`~zpm.options.ExecutorOptions` (given, or built from its ``fields``)."""
+    :class:`~zpm.options.ExecutorOptions` (given, or built from its ``fields``).
+    """
     if not isinstance(ctx, CampaignContext):
         raise CampaignError(
             f"context: expected a CampaignContext (from build_context), got {type(ctx).__name__}"
@@ -292,7 +294,8 @@ def check_executor_options(
     chunk_size: object = None,
 ) -> None:
     """The arguments of :func:`run_campaign` that need no context: the sample count and
-    how the campaign is run (executor, workers, scheduler, chunk size); CampaignError."""
+    how the campaign is run (executor, workers, scheduler, chunk size); CampaignError.
+    """
     check_sample_count(samples)
     check_executor(executor, workers, scheduler, chunk_size)
 

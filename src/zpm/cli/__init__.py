@@ -154,7 +154,8 @@ class _OneLineLog(logging.Handler):
 @contextlib.contextmanager
 def _library_logging() -> Iterator[None]:
     """Records that reach the root logger (no handler of their own) are zpm lines, not
-    Python's bare last-resort output."""
+    Python's bare last-resort output.
+    """
     handler = _OneLineLog(logging.WARNING)
     root = logging.getLogger()
     root.addHandler(handler)
@@ -171,7 +172,8 @@ _CASADI_WARNING = re.compile(r'^CasADi - \S+ \S+ WARNING\("(?P<message>.*)"\) \[
 
 class _LibraryStderr:
     """sys.stderr for the command: CasADi's warning lines become one ``zpm: warning:`` line
-    per distinct message; everything else passes through unchanged."""
+    per distinct message; everything else passes through unchanged.
+    """
 
     def __init__(self, stream: Any) -> None:
         self._stream = stream

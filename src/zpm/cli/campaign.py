@@ -58,7 +58,8 @@ if TYPE_CHECKING:
 
 def campaign_ranges(factor: str, items: Sequence[tuple[str, float]]) -> dict[str, float]:
     """``--range`` items as a dict (each key once), checked against ``factor`` by the
-    library (zpm.campaign.perturbations.validate_ranges); exit 2 on a bad one."""
+    library (zpm.campaign.perturbations.validate_ranges); exit 2 on a bad one.
+    """
     from zpm.campaign.perturbations import validate_ranges
 
     ranges: dict[str, float] = {}
@@ -92,7 +93,8 @@ def _refuse_existing_campaign(out_dir: Path, resume: bool, force: bool) -> None:
 def campaign_request(**given: Any) -> CampaignRequest:
     """The :class:`~zpm.workflow.CampaignRequest` of the command's options (``--factor``,
     ``--samples``, ``--seed``, ``--range``, ``--command-interval``, ``--step``,
-    ``--resume``, ``--force``, ``--oracle``); exit 2 on a bad one."""
+    ``--resume``, ``--force``, ``--oracle``); exit 2 on a bad one.
+    """
     from zpm.options import check_sample_count
     from zpm.workflow import CampaignRequest
 

@@ -122,7 +122,8 @@ def output_dir(out_dir: Path, planned: Sequence[Path], force: bool) -> Iterator[
 
 def executor_options(**given: Any) -> ExecutorOptions:
     """The :class:`~zpm.options.ExecutorOptions` of a command's options (exit 2 naming
-    the field, with the flag advice)."""
+    the field, with the flag advice).
+    """
     from zpm.options import ExecutorOptions
     from zpm.validation import ValidationError
 
@@ -137,7 +138,8 @@ def guidance_options(
 ) -> GuidanceOptions:
     """The :class:`~zpm.options.GuidanceOptions` of ``--guidance``, ``--update-interval``
     and ``--noise`` (exit 2 naming the field).  Without ``--guidance`` (a study: every
-    mode) the noise is for the guided modes."""
+    mode) the noise is for the guided modes.
+    """
     from zpm.options import GuidanceOptions
     from zpm.validation import ValidationError
 
@@ -152,7 +154,8 @@ def check_intervals(
     s: Scenario, command_interval: float | None, update_interval: float | None, guided: bool
 ) -> None:
     """The command interval, and with ``guided`` the update interval on its grid (the
-    guidance's :meth:`~zpm.options.GuidanceOptions.check_for`), before any work; exit 2."""
+    guidance's :meth:`~zpm.options.GuidanceOptions.check_for`), before any work; exit 2.
+    """
     from zpm.options import GuidanceOptions
     from zpm.validation import ValidationError, check_command_interval
 
@@ -213,7 +216,8 @@ def fly_guided(
     """:func:`zpm.workflow.fly_with_guidance` with progress on stderr; exit 2 on a bad law.
 
     ``guidance``: the fields of :class:`~zpm.options.GuidanceOptions` (the mode as
-    ``guidance``, ``update_interval``, ``q``, ``r``, ``solver``), collected into one."""
+    ``guidance``, ``update_interval``, ``q``, ``r``, ``solver``), collected into one.
+    """
     from zpm.correction.laws import CorrectionError
     from zpm.options import GuidanceOptions
     from zpm.validation import ValidationError
@@ -295,7 +299,8 @@ def mpc_weights(
 
 def noise_model(items: tuple[tuple[str, float], ...], guided: bool) -> Any:
     """``--noise`` pairs as a :class:`zpm.sensors.SensorModel` (``None``: none given);
-    exit 2 with one line naming a bad key, or ``--noise`` without guidance."""
+    exit 2 with one line naming a bad key, or ``--noise`` without guidance.
+    """
     from zpm.sensors import SensorError, SensorModel
 
     if not items:

@@ -147,7 +147,8 @@ WEIGHTS = Weights()
 
 class Formulation(click.Choice):
     """A formulation name (zpm.nominal.model.FORMULATIONS); an old alias such as ``zpm``
-    is accepted and read as its canonical name (not listed in the help)."""
+    is accepted and read as its canonical name (not listed in the help).
+    """
 
     def __init__(self) -> None:
         super().__init__(FORMULATIONS)
@@ -220,7 +221,8 @@ def declared_option(
 ) -> Callable[[_F], _F]:
     """The option of ``kind``'s field ``name`` as declared (:mod:`zpm.options`): its flag,
     its default (shown unless ``None``) and its doc as the help (``{modes}``: the
-    registered guidance modes)."""
+    registered guidance modes).
+    """
     decl = kind.declaration(name)
     default = next(d for n, _, d in kind.declarations() if n == name)
     assert decl.flag is not None
@@ -251,7 +253,8 @@ def formulation_option(help_text: str, default: str | None = None) -> Callable[[
 
 def order_option(help_text: str = ORDER_HELP) -> Callable[[_F], _F]:
     """``--order N`` (the LGL order), and ``--nodes N``, its deprecated alias (hidden; a
-    one-line warning on stderr); the command receives ``order``."""
+    one-line warning on stderr); the command receives ``order``.
+    """
 
     def decorate(f: _F) -> _F:
         @functools.wraps(f)
@@ -287,7 +290,8 @@ def _with_default(
 
 class ModeChoice(click.Choice):
     """A guidance mode: the choices are the registry's (zpm.modes), read when used, so a
-    registered mode is a choice of every command."""
+    registered mode is a choice of every command.
+    """
 
     def __init__(self) -> None:
         super().__init__(())
@@ -316,7 +320,8 @@ def seed_option(help_text: str = "Seed.") -> Callable[[_F], _F]:
 
 def samples_option(help_text: str, value_type: click.ParamType | type[int]) -> Callable[[_F], _F]:
     """``--samples N``; ``value_type`` differs on purpose: 'campaign' takes a plain int and
-    checks the range itself (its own message, with the store's upper limit)."""
+    checks the range itself (its own message, with the store's upper limit).
+    """
     default = DEFAULT_CAMPAIGN_SAMPLES
     return _with_default("--samples", value_type, default, help_text, metavar="N")
 
@@ -329,7 +334,8 @@ def count_option(
     name: str, help_text: str, default: int | None = None, metavar: str = "N"
 ) -> Callable[[_F], _F]:
     """An integer option >= 1 (``--cases``, ``--repeats``, ``--chunk-size``, ...); a
-    ``default`` other than None is shown in the help."""
+    ``default`` other than None is shown in the help.
+    """
     shown: dict[str, Any] = {} if default is None else {"default": default, "show_default": True}
     return click.option(name, type=click.IntRange(min=1), metavar=metavar, help=help_text, **shown)
 
@@ -347,7 +353,8 @@ def collected(name: str, build: Callable[..., Any], *params: str) -> Callable[[_
     """The command receives ``name=build(**options)`` in place of its options ``params``
     (their click names): the layers below take the run settings as the objects of
     :mod:`zpm.options`, built and checked once, here.  Apply it below the options it
-    collects (nearest the function)."""
+    collects (nearest the function).
+    """
 
     def decorate(f: _F) -> _F:
         @functools.wraps(f)

@@ -45,7 +45,8 @@ if TYPE_CHECKING:
 
 def study_settings(**given: Any) -> StudySettings:
     """The :class:`~zpm.options.StudySettings` of the command's options; ``--full``: no cap
-    on the re-optimisation campaigns (not with ``--reopt-samples``); exit 2 on a bad one."""
+    on the re-optimisation campaigns (not with ``--reopt-samples``); exit 2 on a bad one.
+    """
     from zpm.options import check_sample_count
     from zpm.validation import ValidationError, check_modes
 
@@ -205,7 +206,8 @@ def plan_lines(
     est: StudyEstimate, samples: int, reopt_samples: int | None, resume: bool = False
 ) -> list[str]:
     """What ``zpm study`` prints before it starts: the campaigns by mode, with their
-    sample counts and estimated times, and the whole study's estimate."""
+    sample counts and estimated times, and the whole study's estimate.
+    """
     modes = est.by_mode()
     n_factors = max((len(counts) for counts, _ in modes.values()), default=0)
     lines = [

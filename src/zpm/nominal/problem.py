@@ -246,7 +246,8 @@ def _transcription_for(scenario: Scenario, formulation: str, grid: Mesh) -> Tran
 
 def check_formulation(value: object) -> str:
     """A formulation name (an alias such as ``"zpm"`` accepted) as its canonical name;
-    :class:`~zpm.validation.ValidationError` naming the field otherwise."""
+    :class:`~zpm.validation.ValidationError` naming the field otherwise.
+    """
     from zpm import validation
 
     names = ", ".join(repr(f) for f in (*model.FORMULATIONS, *model.FORMULATION_ALIASES))

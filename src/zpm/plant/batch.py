@@ -73,7 +73,8 @@ class Estimator(Protocol):
 
 class EstimatorFactory(Protocol):
     """``(controller inertia, orbit rate, samples) →`` a fresh :class:`Estimator`;
-    ``noise``: the sensors its states come from (the Bayesian estimate)."""
+    ``noise``: the sensors its states come from (the Bayesian estimate).
+    """
 
     def __call__(
         self, model_inertia: ArrayLike, orbit_rate: float, samples: int, *, noise: Any = None

@@ -287,7 +287,8 @@ def _checked_flight(
     nominal_name: str = "solution",
 ) -> tuple[float, FloatArray, float, float]:
     """:func:`fly`'s (and :func:`~zpm.correction.guidance.fly_guided`'s) arguments checked
-    (:mod:`zpm.validation`): ``(command interval s, initial state, kp, kd)``."""
+    (:mod:`zpm.validation`): ``(command interval s, initial state, kp, kd)``.
+    """
     from zpm import validation
 
     s = validation.check_scenario(scenario)

@@ -59,7 +59,8 @@ MAX_SCENARIO_BYTES = 1 << 20
 
 def _read_limited(path: Path, source: str) -> bytes:
     """The bytes of a regular file of at most MAX_SCENARIO_BYTES (a device, FIFO or huge
-    file is refused at once instead of being read without end)."""
+    file is refused at once instead of being read without end).
+    """
     # O_NONBLOCK: opening a FIFO must not wait for a writer (no effect on regular files);
     # symlinks are followed, so what a link names is checked.
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))

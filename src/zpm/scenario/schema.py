@@ -169,7 +169,8 @@ FRACTIONS = Kind("list of numbers", lambda v, f, src, ex: v, _toml_vector)
 
 class _Dotted:
     """A dotted TOML path ``"maneuver.initial.omega"``: ``key`` ``"omega"``, ``parent``
-    ``"maneuver.initial"`` (``""``: the top level)."""
+    ``"maneuver.initial"`` (``""``: the top level).
+    """
 
     path: str
 
@@ -237,7 +238,6 @@ def _rad(deg: FloatArray) -> FloatArray:
 
 def _deg_for(rad: FloatArray) -> list[float]:
     """Degrees ``d`` with ``deg2rad(d) == rad`` exactly, when a float within 8 ulp has it."""
-
     # Not always possible: near some values deg2rad steps over more than one ulp, so
     # the round trip of ``realtime_perturbation`` is exact only to 1 ulp.
 

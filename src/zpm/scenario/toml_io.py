@@ -50,7 +50,8 @@ def _where(section: str) -> str:
 
 def _tables(data: Mapping[str, Any], source: str) -> dict[str, Mapping[str, Any]]:
     """Every section present, by path, after the structure checks (missing, not a table,
-    unknown keys)."""
+    unknown keys).
+    """
     found: dict[str, Mapping[str, Any]] = {"": data}
     for section in SECTIONS:
         if section.path:
