@@ -183,6 +183,7 @@ class Navigator:
         self.updates = 0
 
     def start(self, measurement: ArrayLike) -> None:
+        """Initialise the filter at ``measurement`` (S, 10), with a zero bias estimate."""
         z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
         self.q = normalize(z[:, QUATERNION])
         self.bias = np.zeros((self.samples, 3))

@@ -106,6 +106,7 @@ class Options:
 
     @classmethod
     def declaration(cls, name: str) -> Declared:
+        """The :class:`Declared` metadata (doc, unit, flag, JSON key) of field ``name``."""
         return next(d for n, d, _ in cls.declarations() if n == name)
 
     def to_json(self) -> dict[str, Any]:
@@ -367,6 +368,7 @@ class StudySettings(Options):
             raise validation.ValidationError(f"oracle: must be True or False, got {self.oracle!r}")
 
     def to_json(self) -> dict[str, Any]:
+        """The settings as JSON values; ``window_samples`` defaults to ``samples``."""
         out = super().to_json()
         out["window_samples"] = self.window_samples or self.samples
         return out

@@ -170,6 +170,7 @@ class SensorModel:
         return cls.from_items(values.items())
 
     def as_dict(self) -> dict[str, float]:
+        """The model's noise levels by field name, in their units."""
         return asdict(self)
 
     @property

@@ -81,6 +81,7 @@ class StudyResult:
     oracle: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
+        """The study as written to ``study.json``."""
         extra = {} if self.oracle is None else {"oracle": self.oracle}
         return {
             "scenario": self.scenario,
@@ -182,6 +183,7 @@ def _with_declared(choice: dict[str, Any] | None) -> dict[str, Any] | None:
 
 
 def software_versions() -> dict[str, str]:
+    """Versions of zpm, Python, the platform and the numeric packages (or ``not installed``)."""
     out = {"zpm": __version__, "python": sys.version.split()[0], "platform": platform.platform()}
     for pkg in ("numpy", "scipy", "casadi", "matplotlib", "dask", "distributed"):
         try:

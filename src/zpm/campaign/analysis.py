@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike
 
 
 def tolerance_limit(magnitude: ArrayLike, failed: ArrayLike) -> dict[str, Any]:
+    """The tolerance limit of ``magnitude`` (module docstring): ``value`` and ``bounded``."""
     mag = np.asarray(magnitude, dtype=float)
     bad = np.asarray(failed, dtype=bool)
     if mag.size == 0:
@@ -67,6 +68,7 @@ def uncertainty_window(
 def summarize(
     factor: str, columns: dict[str, np.ndarray], magnitude: tuple[str, ...]
 ) -> dict[str, Any]:
+    """Statistics of one ``factor``'s result ``columns`` (docs/method.md §8; module docstring)."""
     failed = np.asarray(columns["saturated"], dtype=bool)
     n = int(failed.size)
     out: dict[str, Any] = {

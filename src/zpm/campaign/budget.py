@@ -333,6 +333,7 @@ class StudyEstimate:
 
     @property
     def seconds(self) -> float:
+        """Estimated run time of the whole study, s (nominal, set-ups and campaigns)."""
         return self.nominal_s + sum(self.setup_s.values()) + sum(c.seconds for c in self.campaigns)
 
     def by_mode(self) -> dict[str, tuple[tuple[int, ...], float]]:

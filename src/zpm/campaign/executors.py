@@ -56,6 +56,7 @@ Task = Callable[[CampaignContext, int, int], dict[str, FloatArray]]
 def run_in_process(
     task: Task, ctx: CampaignContext, chunks: list[Chunk]
 ) -> Iterator[tuple[int, int, Any]]:
+    """Run ``chunks`` one after another in this process, yielding each as it finishes."""
     for start, stop in chunks:
         yield start, stop, task(ctx, start, stop)
 
@@ -87,6 +88,7 @@ def _die_with_parent(parent: int) -> None:
 def run_pool(
     task: Task, ctx: CampaignContext, chunks: list[Chunk], workers: int
 ) -> Iterator[tuple[int, int, Any]]:
+    """Run ``chunks`` on a local pool of ``workers`` processes, yielding each as it finishes."""
     pool = ProcessPoolExecutor(
         max_workers=workers,
         mp_context=_mp_context(),
@@ -330,6 +332,7 @@ def lost_executor(client: Any, exc: BaseException, chunk: Chunk | None = None) -
 def run_dask(
     task: Task, client: Any, ctx: CampaignContext, chunks: list[Chunk]
 ) -> Iterator[tuple[int, int, Any]]:
+    """Run ``chunks`` on Dask's ``client``, yielding each as it finishes (:func:`lost_executor`)."""
     import asyncio
 
     import distributed

@@ -185,6 +185,7 @@ def _dtype_matches(found: np.dtype[Any], wanted: np.dtype[Any] | str) -> bool:
 
 
 def read_member(zf: zipfile.ZipFile, name: str, wanted: ArraySpec) -> np.ndarray:
+    """Array ``name`` of a store file, checked against ``wanted`` before it is read."""
     dtype, shape = wanted
     with zf.open(f"{name}.npy") as fp:
         # the header first: nothing is allocated, nothing unpickled, for a wrong array
@@ -278,6 +279,7 @@ class StoredUpdates:
 
 
 def layout_text(layout: list[list[Any]]) -> str:
+    """``layout`` as JSON text, one entry per line."""
     # one entry per line: a diff of two layouts reads line by line
     return "[\n" + ",\n".join(json.dumps(e, allow_nan=False) for e in layout) + "\n]\n"
 
@@ -528,6 +530,7 @@ def _rebuilt(obj: Any, kind: str, values: list[Any]) -> Any:
 
 
 def context_sha256(arrays: dict[str, FloatArray]) -> str:
+    """SHA-256 hex digest of a campaign context's ``arrays`` (names, shapes, float64 values)."""
     h = hashlib.sha256()
     for name in sorted(arrays):
         arr = np.array(arrays[name], dtype=np.float64, order="C")
@@ -564,6 +567,7 @@ def manifest_for(
 
 
 def relative_difference(stored: FloatArray, new: FloatArray) -> float:
+    """Max |difference| / max |stored|; 0 if equal, inf for other shapes or a zero ``stored``."""
     if stored.shape != new.shape:
         return math.inf
     scale = float(np.max(np.abs(stored), initial=0.0))

@@ -284,7 +284,7 @@ def campaign_cmd(
     Cluster: start `dask scheduler` and `dask worker tcp://HOST:8786
     --nworkers K --nthreads 1` (same zpm installed), then pass --executor dask
     --scheduler tcp://HOST:8786. See docs/campaigns.md.
-    """
+    """  # noqa: D301 -- click's \b (a backspace) keeps a paragraph unwrapped
     from zpm.campaign.budget import check_campaign_budget
     from zpm.campaign.replacement import recover_replaced
     from zpm.report import describe_campaign

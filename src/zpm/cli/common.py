@@ -64,6 +64,7 @@ class SolverFailure(click.ClickException):
 
 
 def one_line(text: object) -> str:
+    """``text`` on one line, its whitespace runs collapsed to single spaces."""
     return " ".join(str(text).split())
 
 
@@ -74,6 +75,7 @@ def advised(err: BaseException) -> str:
 
 
 def error(message: str) -> None:
+    """Print ``message`` on stderr as one ``zpm: error:`` line."""
     click.echo(f"zpm: error: {one_line(message)}", err=True)
 
 
@@ -92,6 +94,7 @@ def input_errors(*types: type[Exception]) -> Iterator[None]:
 
 
 def load_scenario(ref: str) -> Scenario:
+    """The scenario ``ref`` (a file or a bundled name); a bad one is an :class:`InputError`."""
     try:
         return scenario.load(ref)
     except ScenarioError as err:
@@ -99,6 +102,7 @@ def load_scenario(ref: str) -> Scenario:
 
 
 def refuse_existing(paths: Sequence[Path], force: bool) -> None:
+    """Refuse to overwrite ``paths`` unless ``force`` (an :class:`InputError`)."""
     from zpm.outputs import OutputError
     from zpm.outputs import refuse_existing as refuse
 
@@ -168,6 +172,7 @@ def check_intervals(
 
 
 def check_step(s: Scenario, step_s: float | None) -> None:
+    """Check ``--step`` (s) against ``s``'s duration (an :class:`InputError`); ``None``: no step."""
     from zpm.validation import ValidationError, check_step
 
     if step_s is not None:
@@ -176,6 +181,7 @@ def check_step(s: Scenario, step_s: float | None) -> None:
 
 
 def check_perturbation(s: Scenario, perturbation: Perturbation) -> None:
+    """Check ``perturbation`` is within a flyable scale for ``s`` (an :class:`InputError`)."""
     from zpm.validation import ValidationError, check_perturbation
 
     with input_errors(ValidationError):
@@ -205,6 +211,7 @@ def fly(
     command_interval: float | None,
     step: str = "",
 ) -> tuple[SimulationResult, Any]:
+    """Fly ``sol`` open loop from the perturbed state, progress on stderr; ``(result, x0)``."""
     from zpm.workflow import fly_nominal
 
     return fly_nominal(s, sol, perturbation, command_interval, log=progress, step=step)
@@ -244,6 +251,7 @@ def load_nominal(path: Path, s: Scenario, formulation: str | None) -> tuple[Solu
 
 
 def default_dir(s: Scenario, formulation: str, suffix: str = "") -> Path:
+    """The default output directory of ``s`` solved with ``formulation``, with ``suffix``."""
     from zpm.cli.options import DEFAULT_OUT_ROOT
 
     return DEFAULT_OUT_ROOT / f"{s.name}-{formulation}{suffix}"
@@ -262,6 +270,7 @@ def guided_formulation(guidance: str, formulation: str | None) -> str | None:
 
 
 def check_guided_nominal(guidance: str, sol: Solution, file: Path) -> None:
+    """Refuse (an :class:`InputError`) a nominal whose formulation ``guidance`` cannot fly."""
     if modes.get(guidance).needs_slack and sol.formulation != "slack":
         raise InputError(
             f"{file}: nominal has formulation {sol.formulation!r}, but --guidance {guidance} "

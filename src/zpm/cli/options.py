@@ -37,6 +37,7 @@ class Vector3(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> tuple[float, float, float]:
+        """``value`` (``X,Y,Z``) as three finite floats; anything else fails naming the form."""
         if isinstance(value, tuple):
             return value
         parts = str(value).split(",")
@@ -61,6 +62,7 @@ class PositiveSeconds(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> float:
+        """``value`` as a finite number of seconds > 0."""
         try:
             number = float(value)
         except (TypeError, ValueError):
@@ -78,6 +80,7 @@ class RangeItem(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> tuple[str, float]:
+        """``value`` (``KEY=VALUE``) as ``(key, number)``."""
         if isinstance(value, tuple):
             return value
         key, sep, number = str(value).partition("=")
@@ -99,6 +102,7 @@ class UpdateInterval(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> float | None:
+        """``value`` as a time in seconds, or ``None`` for ``initial``."""
         if value is None or isinstance(value, float):
             return value
         text = str(value).strip()
@@ -127,6 +131,7 @@ class Weights(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> tuple[float, ...]:
+        """``value`` (``V[,V...]``) as a tuple of finite floats."""
         if isinstance(value, tuple):
             return value
         try:
@@ -154,6 +159,7 @@ class Formulation(click.Choice):
         super().__init__(FORMULATIONS)
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        """``value`` as its canonical formulation name (an alias is read as its name)."""
         if isinstance(value, str):
             value = FORMULATION_ALIASES.get(value, value)
         return super().convert(value, param, ctx)
@@ -209,10 +215,12 @@ def out_option(help_text: str, default: Path | None = None) -> Callable[[_F], _F
 
 
 def force_option(help_text: str = FORCE_HELP) -> Callable[[_F], _F]:
+    """``--force``: overwrite existing outputs."""
     return click.option("--force", is_flag=True, help=help_text)
 
 
 def resume_option(help_text: str) -> Callable[[_F], _F]:
+    """``--resume``: continue from what an earlier run stored."""
     return click.option("--resume", is_flag=True, help=help_text)
 
 
@@ -298,6 +306,7 @@ class ModeChoice(click.Choice):
 
     @property
     def choices(self) -> tuple[str, ...]:
+        """The registered guidance modes (zpm.modes), read when used."""
         return tuple(GUIDANCE)
 
     @choices.setter
@@ -306,15 +315,18 @@ class ModeChoice(click.Choice):
 
 
 def guidance_option(help_text: str = GUIDANCE_HELP) -> Callable[[_F], _F]:
+    """``--guidance MODE``, default open loop."""
     return _with_default("--guidance", ModeChoice(), OPEN, help_text)
 
 
 def update_interval_option(help_text: str = UPDATE_HELP) -> Callable[[_F], _F]:
+    """``--update-interval SECONDS|initial``, s between guidance updates."""
     default = str(DEFAULT_UPDATE_INTERVAL_S)
     return _with_default("--update-interval", UPDATE_INTERVAL, default, help_text)
 
 
 def seed_option(help_text: str = "Seed.") -> Callable[[_F], _F]:
+    """``--seed S``, default 0."""
     return _with_default("--seed", click.IntRange(min=0), 0, help_text, metavar="S")
 
 
@@ -327,6 +339,7 @@ def samples_option(help_text: str, value_type: click.ParamType | type[int]) -> C
 
 
 def executor_option(help_text: str) -> Callable[[_F], _F]:
+    """``--executor``: where a campaign's chunks run, default local."""
     return _with_default("--executor", click.Choice(CAMPAIGN_EXECUTORS), "local", help_text)
 
 
@@ -341,6 +354,7 @@ def count_option(
 
 
 def workers_option(help_text: str) -> Callable[[_F], _F]:
+    """``--workers K``: worker processes (an integer >= 1)."""
     return count_option("--workers", help_text, metavar="K")
 
 

@@ -209,6 +209,7 @@ class ModelError:
 
     @classmethod
     def zero(cls, samples: int = 1) -> ModelError:
+        """No error (zero inertia and bias, no window) for ``samples`` samples."""
         return cls(
             np.zeros((samples, 3, 3)),
             np.zeros((samples, 3)),
@@ -380,9 +381,11 @@ class Accumulator:
 
     @property
     def window_start(self) -> float:
+        """Start time of the open window, s."""
         return self._t_a
 
     def start(self, t: float, x: ArrayLike) -> None:
+        """Open a window at ``t`` (s) at states ``x`` (S, 10), clearing its integrals."""
         self._t_a = float(t)
         self._x_a = np.array(x, dtype=float).reshape(self.samples, 10)
         self._integral[:] = 0.0

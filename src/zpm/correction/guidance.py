@@ -97,6 +97,7 @@ class Navigation:
         return np.asarray(np.sum(e * sol, axis=1), dtype=float)
 
     def summary(self) -> dict[str, Any]:
+        """Navigation accuracy: final attitude error and σ (deg), rate error (mdeg/s), NEES."""
         e = self.attitude_errors
         sd = np.sqrt(np.einsum("kii->ki", self.attitude_covariance))
         nees = self.nees
@@ -123,16 +124,20 @@ class GuidedFlight:
 
     @property
     def update_times(self) -> list[float]:
+        """Times of the guidance updates, s."""
         return [u.time_s for u in self.updates]
 
     @property
     def compute_times_s(self) -> FloatArray:
+        """Wall time of each successful update, s."""
         return np.array([u.compute_time_s for u in self.updates if u.ok])
 
     def timing_summary(self) -> dict[str, float | int | None]:
+        """Statistics of :attr:`compute_times_s`, s."""
         return timing_stats(self.compute_times_s)
 
     def summary(self, units: dict[str, str] | None = None) -> dict[str, Any]:
+        """The flight's summary with its guidance, updates and navigation (JSON values)."""
         out = self.flight.summary(units)
         out.update(
             {

@@ -60,6 +60,7 @@ class Update:
     fallback: bool = False
 
     def summary(self) -> dict[str, Any]:
+        """The update as JSON values (its estimate included when it has one)."""
         out: dict[str, Any] = {
             "time_s": self.time_s,
             "ok": self.ok,
@@ -127,7 +128,8 @@ class Updater(Protocol):
         reference: FloatArray | None,
         estimate: ModelError | None,
         keep: KeepPrediction,
-    ) -> tuple[Update, Commands | None]: ...
+    ) -> tuple[Update, Commands | None]:
+        """The update from ``x`` at ``t_c`` (s) and commands to fly (``None``: old ones stay)."""
 
 
 @dataclass(frozen=True)

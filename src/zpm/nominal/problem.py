@@ -142,9 +142,11 @@ def default_guess(
 class Trajectory(Protocol):
     """A state and control history: what :func:`solve` accepts as a primal ``guess``."""
 
-    def state_at(self, t: FloatArray) -> FloatArray: ...
+    def state_at(self, t: FloatArray) -> FloatArray:
+        """States ``[ω, h, q, ...]`` (K, >= 10) at times ``t`` (K,), s; past 10 columns ignored."""
 
-    def control_at(self, t: FloatArray) -> FloatArray: ...
+    def control_at(self, t: FloatArray) -> FloatArray:
+        """Controls (K, >= 3) at times ``t`` (K,), s; past 3 columns ignored."""
 
 
 def _primal_guess(

@@ -45,7 +45,8 @@ class BatchUpdate(Protocol):
 
     time_s: float
 
-    def commands(self, states: FloatArray, *estimate: Any) -> Any: ...
+    def commands(self, states: FloatArray, *estimate: Any) -> Any:
+        """Commands of the samples at ``states`` (S, 10), given the guidance's ``estimate``."""
 
 
 class Estimator(Protocol):
@@ -58,17 +59,23 @@ class Estimator(Protocol):
     window_s: float
 
     @property
-    def window_start(self) -> float: ...
+    def window_start(self) -> float:
+        """Start time of the open window, s."""
 
-    def start(self, t: float, x: FloatArray) -> None: ...
+    def start(self, t: float, x: FloatArray) -> None:
+        """Open a window at ``t`` (s) at states ``x`` (S, 10)."""
 
-    def add_rk4(self, h: float, stages: Sequence[FloatArray]) -> None: ...
+    def add_rk4(self, h: float, stages: Sequence[FloatArray]) -> None:
+        """Add one RK4 step of length ``h`` (s) from its four stage states (each (S, 10))."""
 
-    def add_samples(self, times: ArrayLike, states: ArrayLike) -> None: ...
+    def add_samples(self, times: ArrayLike, states: ArrayLike) -> None:
+        """Add measured ``states`` (S, K, 10) at ``times`` (K,) s to the open window."""
 
-    def close(self, t: float, x: FloatArray) -> None: ...
+    def close(self, t: float, x: FloatArray) -> None:
+        """End the open window at ``t`` (s) with states ``x`` (S, 10)."""
 
-    def estimate(self) -> Any: ...
+    def estimate(self) -> Any:
+        """The estimate of all closed windows."""
 
 
 class EstimatorFactory(Protocol):
@@ -78,7 +85,8 @@ class EstimatorFactory(Protocol):
 
     def __call__(
         self, model_inertia: ArrayLike, orbit_rate: float, samples: int, *, noise: Any = None
-    ) -> Estimator: ...
+    ) -> Estimator:
+        """A fresh estimator of ``samples`` samples (controller inertia, orbit rate in rad/s)."""
 
 
 @dataclass(frozen=True)
@@ -115,7 +123,8 @@ def _below_capacity(out: BatchCommands, h_sat: float) -> BatchCommands:
 class Rescue(Protocol):
     """A guidance's decision on the samples it refused, given what keeping their commands flies."""
 
-    def __call__(self, out: BatchCommands, kept: KeptCommands) -> BatchCommands: ...
+    def __call__(self, out: BatchCommands, kept: KeptCommands) -> BatchCommands:
+        """``out`` with the decision on the samples refused, given the ``kept`` commands."""
 
 
 @dataclass(frozen=True)
@@ -183,10 +192,12 @@ class BatchResult:
 
     @property
     def peak_momentum_pct(self) -> FloatArray:
+        """Peak momentum of each sample, % of ``h_sat``."""
         return 100.0 * self.peak_momentum / self.h_sat
 
     @property
     def rate_error_mdeg_s(self) -> FloatArray:
+        """Final rate error of each sample, mdeg/s."""
         return np.degrees(self.rate_error) * 1e3
 
     def __len__(self) -> int:

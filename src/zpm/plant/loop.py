@@ -111,6 +111,7 @@ def inverse3(m: FloatArray) -> FloatArray:
 
 
 def checked_torque_max(torque_max: float | None) -> float | None:
+    """The CMG torque limit ``torque_max`` as a float, or ``None``; refused unless > 0, finite."""
     if torque_max is None:
         return None
     if not (np.isfinite(torque_max) and torque_max > 0.0):
@@ -119,10 +120,12 @@ def checked_torque_max(torque_max: float | None) -> float | None:
 
 
 def scalar_select(cond: Any, a: Any, b: Any) -> Any:
+    """``a`` if ``cond`` else ``b``: the scalar form of ``np.where``."""
     return a if cond else b
 
 
 def scalar_and(a: Any, b: Any) -> Any:
+    """``a and b``: the scalar form of ``np.logical_and``."""
     return a and b
 
 

@@ -62,6 +62,7 @@ class Perturbation:
 
     @property
     def is_zero(self) -> bool:
+        """No perturbation in any component."""
         return not any(self.attitude_deg + self.rate_mdeg_s + self.momentum)
 
     def initial_state(self, x0: Any) -> Any:
@@ -88,6 +89,7 @@ class Perturbation:
         return "; ".join(parts) if parts else "none"
 
     def to_json_dict(self) -> dict[str, list[float]]:
+        """The perturbation as JSON lists, under its field names."""
         return {
             "attitude_deg": list(self.attitude_deg),
             "rate_mdeg_s": list(self.rate_mdeg_s),

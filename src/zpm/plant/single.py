@@ -68,17 +68,21 @@ class SimulationResult:
 
     @property
     def peak_momentum_pct(self) -> float:
+        """Peak momentum, % of ``h_sat``."""
         return 100.0 * self.peak_momentum / self.h_sat
 
     @property
     def rate_error_mdeg_s(self) -> float:
+        """Final rate error ``|ω(t_f) − ω_f|``, mdeg/s."""
         return float(np.degrees(self.rate_error) * 1e3)
 
     @property
     def final_state(self) -> FloatArray:
+        """State ``[ω, h, q]`` at the last output time."""
         return self.states[-1]
 
     def summary(self, units: dict[str, str] | None = None) -> dict[str, Any]:
+        """The flight's results as JSON values, with ``units`` (field name → unit) if given."""
         return {
             "peak_momentum": self.peak_momentum,
             "peak_momentum_pct": self.peak_momentum_pct,
