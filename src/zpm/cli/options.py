@@ -37,6 +37,7 @@ class Vector3(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> tuple[float, float, float]:
+        """``value`` (``X,Y,Z``) as three finite floats; anything else fails naming the form."""
         if isinstance(value, tuple):
             return value
         parts = str(value).split(",")
@@ -61,6 +62,7 @@ class PositiveSeconds(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> float:
+        """``value`` as a finite number of seconds > 0."""
         try:
             number = float(value)
         except (TypeError, ValueError):
@@ -78,6 +80,7 @@ class RangeItem(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> tuple[str, float]:
+        """``value`` (``KEY=VALUE``) as ``(key, number)``."""
         if isinstance(value, tuple):
             return value
         key, sep, number = str(value).partition("=")
@@ -99,6 +102,7 @@ class UpdateInterval(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> float | None:
+        """``value`` as a time in seconds, or ``None`` for ``initial``."""
         if value is None or isinstance(value, float):
             return value
         text = str(value).strip()
@@ -127,6 +131,7 @@ class Weights(click.ParamType):
     def convert(
         self, value: Any, param: click.Parameter | None, ctx: click.Context | None
     ) -> tuple[float, ...]:
+        """``value`` (``V[,V...]``) as a tuple of finite floats."""
         if isinstance(value, tuple):
             return value
         try:
@@ -147,12 +152,14 @@ WEIGHTS = Weights()
 
 class Formulation(click.Choice):
     """A formulation name (zpm.nominal.model.FORMULATIONS); an old alias such as ``zpm``
-    is accepted and read as its canonical name (not listed in the help)."""
+    is accepted and read as its canonical name (not listed in the help).
+    """
 
     def __init__(self) -> None:
         super().__init__(FORMULATIONS)
 
     def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        """``value`` as its canonical formulation name (an alias is read as its name)."""
         if isinstance(value, str):
             value = FORMULATION_ALIASES.get(value, value)
         return super().convert(value, param, ctx)
@@ -208,10 +215,12 @@ def out_option(help_text: str, default: Path | None = None) -> Callable[[_F], _F
 
 
 def force_option(help_text: str = FORCE_HELP) -> Callable[[_F], _F]:
+    """``--force``: overwrite existing outputs."""
     return click.option("--force", is_flag=True, help=help_text)
 
 
 def resume_option(help_text: str) -> Callable[[_F], _F]:
+    """``--resume``: continue from what an earlier run stored."""
     return click.option("--resume", is_flag=True, help=help_text)
 
 
@@ -220,7 +229,8 @@ def declared_option(
 ) -> Callable[[_F], _F]:
     """The option of ``kind``'s field ``name`` as declared (:mod:`zpm.options`): its flag,
     its default (shown unless ``None``) and its doc as the help (``{modes}``: the
-    registered guidance modes)."""
+    registered guidance modes).
+    """
     decl = kind.declaration(name)
     default = next(d for n, _, d in kind.declarations() if n == name)
     assert decl.flag is not None
@@ -251,7 +261,8 @@ def formulation_option(help_text: str, default: str | None = None) -> Callable[[
 
 def order_option(help_text: str = ORDER_HELP) -> Callable[[_F], _F]:
     """``--order N`` (the LGL order), and ``--nodes N``, its deprecated alias (hidden; a
-    one-line warning on stderr); the command receives ``order``."""
+    one-line warning on stderr); the command receives ``order``.
+    """
 
     def decorate(f: _F) -> _F:
         @functools.wraps(f)
@@ -287,13 +298,15 @@ def _with_default(
 
 class ModeChoice(click.Choice):
     """A guidance mode: the choices are the registry's (zpm.modes), read when used, so a
-    registered mode is a choice of every command."""
+    registered mode is a choice of every command.
+    """
 
     def __init__(self) -> None:
         super().__init__(())
 
     @property
     def choices(self) -> tuple[str, ...]:
+        """The registered guidance modes (zpm.modes), read when used."""
         return tuple(GUIDANCE)
 
     @choices.setter
@@ -302,26 +315,31 @@ class ModeChoice(click.Choice):
 
 
 def guidance_option(help_text: str = GUIDANCE_HELP) -> Callable[[_F], _F]:
+    """``--guidance MODE``, default open loop."""
     return _with_default("--guidance", ModeChoice(), OPEN, help_text)
 
 
 def update_interval_option(help_text: str = UPDATE_HELP) -> Callable[[_F], _F]:
+    """``--update-interval SECONDS|initial``, s between guidance updates."""
     default = str(DEFAULT_UPDATE_INTERVAL_S)
     return _with_default("--update-interval", UPDATE_INTERVAL, default, help_text)
 
 
 def seed_option(help_text: str = "Seed.") -> Callable[[_F], _F]:
+    """``--seed S``, default 0."""
     return _with_default("--seed", click.IntRange(min=0), 0, help_text, metavar="S")
 
 
 def samples_option(help_text: str, value_type: click.ParamType | type[int]) -> Callable[[_F], _F]:
     """``--samples N``; ``value_type`` differs on purpose: 'campaign' takes a plain int and
-    checks the range itself (its own message, with the store's upper limit)."""
+    checks the range itself (its own message, with the store's upper limit).
+    """
     default = DEFAULT_CAMPAIGN_SAMPLES
     return _with_default("--samples", value_type, default, help_text, metavar="N")
 
 
 def executor_option(help_text: str) -> Callable[[_F], _F]:
+    """``--executor``: where a campaign's chunks run, default local."""
     return _with_default("--executor", click.Choice(CAMPAIGN_EXECUTORS), "local", help_text)
 
 
@@ -329,12 +347,14 @@ def count_option(
     name: str, help_text: str, default: int | None = None, metavar: str = "N"
 ) -> Callable[[_F], _F]:
     """An integer option >= 1 (``--cases``, ``--repeats``, ``--chunk-size``, ...); a
-    ``default`` other than None is shown in the help."""
+    ``default`` other than None is shown in the help.
+    """
     shown: dict[str, Any] = {} if default is None else {"default": default, "show_default": True}
     return click.option(name, type=click.IntRange(min=1), metavar=metavar, help=help_text, **shown)
 
 
 def workers_option(help_text: str) -> Callable[[_F], _F]:
+    """``--workers K``: worker processes (an integer >= 1)."""
     return count_option("--workers", help_text, metavar="K")
 
 
@@ -347,7 +367,8 @@ def collected(name: str, build: Callable[..., Any], *params: str) -> Callable[[_
     """The command receives ``name=build(**options)`` in place of its options ``params``
     (their click names): the layers below take the run settings as the objects of
     :mod:`zpm.options`, built and checked once, here.  Apply it below the options it
-    collects (nearest the function)."""
+    collects (nearest the function).
+    """
 
     def decorate(f: _F) -> _F:
         @functools.wraps(f)
