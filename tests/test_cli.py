@@ -573,7 +573,8 @@ def test_demo_writes_report_with_tables_figures_and_flights(tmp_path: Path) -> N
     assert any(line.startswith("| NOC every 1000 s |") for line in lines)
     assert any(line.startswith("| re-optimisation (<= 12 iterations") for line in lines)
     timing = json.loads((out / "iss-12a1-yaw90-timing" / "timing.json").read_text())
-    assert set(timing["methods"]) == {"noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt"}
+    methods = {"noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt", "scp"}
+    assert set(timing["methods"]) == methods
     for name in ("iss-12a1-yaw90", "iss-13a1-recovery"):
         study = json.loads((out / f"{name}-study" / "study.json").read_text())
         assert study["settings"]["samples"] == 60

@@ -122,7 +122,7 @@ def test_timing_writes_json_and_table(tmp_path: Path) -> None:
     proc = zpm("timing", ISS12, "--cases", "1", "--out", out, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     data = json.loads((out / "timing.json").read_text())
-    assert set(data["methods"]) == {"noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt"}
+    assert set(data["methods"]) == {"noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt", "scp"}
     for stats in data["methods"].values():
         assert TIMING_KEYS <= set(stats)
         assert stats["count"] > 0

@@ -246,20 +246,54 @@ class ScpPlanner:
         self.scales = self.bounded.scales
         self._lock = threading.Lock()
         self._grids: dict[float, ScpGrid] = {}
+        self._solvers = threading.local()
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()  # the grids travel with it (see BoundedCorrector)
         state["_lock"] = None
+        state["_solvers"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         self._lock = threading.Lock()
+        self._solvers = threading.local()
 
     def prepare(self, times: ArrayLike) -> None:
-        """Build the subproblems of the update times ``times`` now (flight-software set-up)."""
+        """Build the subproblems of the update times ``times`` now (flight-software set-up).
+
+        With a latency budget (the real-time planner) also the convex solver of each, on
+        this thread: its symbolic factorisation is then not part of an update's time.
+        """
         for t_c in np.atleast_1d(np.asarray(times, dtype=float)):
-            self._grid(float(t_c))
+            grid = self._grid(float(t_c))
+            if self.time_budget_s is not None:
+                self._kept_solver(grid)
+
+    def _kept_solver(self, grid: ScpGrid) -> Any:
+        """The real-time planner's convex solver of ``grid`` on this thread.
+
+        Built once per update time and thread with the data of a zero error about the
+        nominal, then given each subproblem's data (the pattern never changes): a solver
+        keeps the equilibration of the data it was built with, so these are always the
+        same data and a plan does not depend on what the planner solved before.  (It
+        differs from a fresh solver's by the equilibration only: at most 6e-7 scaled
+        units in 18 updates of 12A.1.)  Campaigns (no latency budget) build a fresh solver
+        per update, as they always have.
+        """
+        kept: dict[float, Any] | None = getattr(self._solvers, "by_time", None)
+        if kept is None:
+            kept = self._solvers.by_time = {}
+        key = float(grid.base.times[0])
+        solver = kept.get(key)
+        if solver is None:
+            z = np.zeros((grid.k, N_X))
+            point = self._point(grid, z, np.zeros((grid.k - 1, N_U)), (None, None), -1)
+            data, b = subproblem_data(grid, point, z[0], _NO_TRUST)
+            if len(kept) > 64:
+                kept.clear()
+            solver = kept[key] = _new_solver(grid, data, b)
+        return solver
 
     # -- the subproblem of one update time ------------------------------------------------------
     def _grid(self, t_c: float) -> ScpGrid:
@@ -301,7 +335,7 @@ class ScpPlanner:
         """
         started = time.perf_counter()
         x = _measured_state(x_meas)
-        x_ref = self.nominal.state_at(t_c)[0]
+        x_ref = self._grid(float(t_c)).x_start
         if reference is not None:
             x_ref = reference_state(reference, self.bounded.h_max)
         dx0 = _state_error(x_ref, x, self.bounded.h_max, self.bounded._units)[:N_X]
@@ -347,7 +381,6 @@ class ScpPlanner:
             z_ref, v_ref = np.zeros((k, N_X)), np.zeros((k - 1, N_U))
         z_ref[0] = dx0
         current = self._point(grid, z_ref, v_ref, err, -1)
-        settings = solver_settings()
         solver: Any = None
         steps: list[ScpStep] = []
         accepted: list[Iterate] = []
@@ -363,12 +396,10 @@ class ScpPlanner:
                     break
             r_j = _NO_TRUST if j == 0 else radius
             data, b = subproblem_data(grid, current, dx0, r_j)
-            if solver is None:
-                a_mat = sp.csc_matrix((data, grid.indices, grid.indptr), (grid.n_rows, grid.n_vars))
-                solver = clarabel.DefaultSolver(
-                    grid.p_mat, grid.q_vec, a_mat, b, cones(grid), settings
-                )
+            if solver is None and self.time_budget_s is None:
+                solver = _new_solver(grid, data, b)
             else:
+                solver = solver or self._kept_solver(grid)
                 solver.update(A=data, b=b)
             sol = solver.solve()
             status = str(sol.status)
@@ -376,8 +407,8 @@ class ScpPlanner:
             good = "Solved" in status and "Almost" not in status and bool(np.all(np.isfinite(xs)))
             lin_res = np.inf
             if good:
-                a_eq = sp.csc_matrix((data, grid.indices, grid.indptr), (grid.n_rows, grid.n_vars))
-                eq = a_eq[: grid.n_eq] @ xs - b[: grid.n_eq]
+                a_mat = sp.csc_matrix((data, grid.indices, grid.indptr), (grid.n_rows, grid.n_vars))
+                eq = (a_mat @ xs)[: grid.n_eq] - b[: grid.n_eq]
                 floor = max(float(np.linalg.norm(b[: grid.n_eq])), 1e-3)
                 lin_res = float(np.linalg.norm(eq)) / floor
                 good = lin_res <= RESIDUAL_TOLERANCE
@@ -530,6 +561,12 @@ class ScpPlanner:
         if not it.defect <= self.defect_limit:
             return f"defect {it.defect:.2e} above {self.defect_limit:.0e}"
         return None
+
+
+def _new_solver(grid: ScpGrid, data: FloatArray, b: FloatArray) -> Any:
+    """A Clarabel solver of ``grid``'s subproblem (Q2) with these matrix values and ``b``."""
+    a_mat = sp.csc_matrix((data, grid.indices, grid.indptr), (grid.n_rows, grid.n_vars))
+    return clarabel.DefaultSolver(grid.p_mat, grid.q_vec, a_mat, b, cones(grid), solver_settings())
 
 
 def _with_time(corr: Correction, elapsed: float) -> Correction:

@@ -143,6 +143,7 @@ class ScpGrid:
     q_vec: FloatArray
     b0: FloatArray
     check: FloatArray  # LGL mesh → command times (own-peak check)
+    x_start: FloatArray  # the nominal's [ω, h, q, a] at t_c (the default reference)
 
 
 def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: float) -> ScpGrid:
@@ -295,6 +296,7 @@ def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: fl
         q_vec=q_vec,
         b0=b0,
         check=mesh.interpolation_matrix(times[1:]),
+        x_start=np.asarray(bc.nominal.state_at(float(t_c))[0], dtype=float),
     )
 
 

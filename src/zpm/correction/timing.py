@@ -16,6 +16,12 @@ same measured states:
   wall time; when it does not converge the correction is the update (a
   *fallback*, counted in ``fallbacks``).  Its time is the whole update's.
   ``failures`` counts updates that produced nothing to fly.
+* ``scp`` — the recommended mode's update (:data:`zpm.modes.RECOMMENDED`,
+  :mod:`zpm.correction.scp`): sequential convex re-planning from the measured
+  state, from the nominal (every case is timed from the same plan on hand), with
+  its single-flight latency budget, and the verified plan's commands; its grid
+  set-up of an update time is timed apart, as ``bounded``'s.  An update that ends
+  without a verified plan is a failure.
 
 Times are wall-clock on this machine, single-threaded Python; compare
 them as ratios measured in the same run.
@@ -35,13 +41,14 @@ from zpm.correction.corrector import Corrector
 from zpm.correction.guidance import DEFAULT_UPDATE_INTERVAL_S, timing_stats, update_schedule
 from zpm.correction.laws import CorrectionError
 from zpm.correction.reopt import DEFAULT_MAX_ITER, DEFAULT_TIME_BUDGET_S, Reoptimiser
+from zpm.correction.scp import ScpPlanner
 from zpm.nominal import Solution
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
-METHODS = ("noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt")
+METHODS = ("noc", "mpc", "noc_gain", "mpc_gain", "bounded", "reopt", "scp")
 
 
 def measured_states(
@@ -90,13 +97,14 @@ def timing_study(
     times = update_schedule(nominal.t0, nominal.tf, update_interval)
     states = measured_states(scenario, nominal, times, cases, seed)
     samples: dict[str, list[float]] = {m: [] for m in methods}
-    precompute: dict[str, list[float]] = {"noc_gain": [], "mpc_gain": [], "bounded": []}
+    precompute: dict[str, list[float]] = {"noc_gain": [], "mpc_gain": [], "bounded": [], "scp": []}
     failures: dict[str, int] = {m: 0 for m in methods}
     correctors = {law: Corrector(nominal, scenario, law) for law in ("noc", "mpc")}
     for corr in correctors.values():
         corr.correct(float(times[0]), states[0, 0])  # warm caches before timing
     bounded = BoundedCorrector(nominal, scenario)
     reopt = Reoptimiser(scenario, nominal, bounded, max_iter=max_iter, time_budget_s=time_budget_s)
+    scp = ScpPlanner(nominal, scenario)  # the single flight's planner: its latency budget
     fallbacks: list[str] = []
     if "reopt" in methods:  # build the capped IPOPT instance before timing
         reopt.prepare()
@@ -106,6 +114,10 @@ def timing_study(
             t0 = time.perf_counter()
             bounded._grid(float(t_c))
             precompute["bounded"].append(time.perf_counter() - t0)
+        if "scp" in methods:
+            t0 = time.perf_counter()
+            scp.prepare([float(t_c)])
+            precompute["scp"].append(time.perf_counter() - t0)
         gains = {}
         for law in ("noc", "mpc"):
             if f"{law}_gain" in methods:
@@ -149,6 +161,16 @@ def timing_study(
                 if out.fallback:
                     fallbacks.append(out.cause)
                 samples["reopt"].append(out.compute_time_s)
+            if "scp" in methods:
+                cmd_times = command_times[command_times >= t_c - 1e-9]
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    got = scp.plan(float(t_c), x)
+                    if got.correction is None:
+                        failures["scp"] += 1
+                        continue
+                    got.correction.commands(cmd_times, scenario.inertia, scenario.kd)
+                    samples["scp"].append(time.perf_counter() - t0)
     stats = {m: timing_stats(samples[m]) for m in methods}
     ratios = {}
     reopt_median = stats.get("reopt", {}).get("median_s")
