@@ -54,7 +54,9 @@ iterations keep the trust region.
 **Stopping and what flies.**  The iterations stop when an accepted
 iterate's defect (largest ``‖r_g‖``) is under :attr:`ScpPlanner.tolerance`,
 at the iteration cap, at the wall-time budget (single flights; campaigns use
-the cap only so that results do not depend on the machine's load), or when
+the cap only so that results do not depend on the machine's load; the budget
+stops nothing before an accepted iterate passes the defect and chart checks
+below, so the clock alone never leaves an update without a plan), or when
 the radius collapses.  The accepted iterates are verified, best (latest)
 first: Clarabel ``Solved`` and the linear equations met to 1e-6, a finite
 plan inside the chart, a defect under :attr:`ScpPlanner.defect_limit` (the
@@ -387,9 +389,12 @@ class ScpPlanner:
         radius = self.radius
         stop = "iteration cap"
         times: list[float] = []
+        # the budget stops the iterations only once an iterate may fly (defect, chart): an
+        # update does not end without a plan because the clock ran out first
+        flyable = False
         for j in range(self.max_iter):
             t_it = time.perf_counter()
-            if self.time_budget_s is not None and j > 0:
+            if self.time_budget_s is not None and j > 0 and flyable:
                 spent = t_it - started
                 if spent + float(np.median(times)) > self.time_budget_s:
                     stop = "latency budget"
@@ -461,6 +466,7 @@ class ScpPlanner:
             if take:
                 current = trial
                 accepted.append(trial)
+                flyable = flyable or self._refusal(grid, trial) is None
                 if trial.defect <= self.tolerance and (
                     self.step_tolerance is None or (j > 0 and step <= self.step_tolerance)
                 ):

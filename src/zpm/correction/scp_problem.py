@@ -373,7 +373,10 @@ def _new_settings() -> Any:
     settings.direct_solve_method = "qdldl"
     # iterative refinement of the KKT solves: without it, 13A.1 window sample 7 (4.6°,
     # 11.5 mdeg/s) ended its first trust-region step "AlmostSolved" (with it: Solved in
-    # 14 iterations, the plan converged in 5 steps)
+    # 14 iterations, the plan converged in 5 steps).  (Refining to 1e-10 instead of
+    # Clarabel's 1e-13 saved 17 % of the solve time but moved plans by up to 1.5e-8, and
+    # that sent 12A.1 window sample 220 (21°, 17 mdeg/s) down another SCP path that
+    # saturates: docs/experiments/2026-12-22-scp-at-the-limit.md.)
     settings.iterative_refinement_enable = True
     settings.presolve_enable = False  # data updates need it off
     settings.input_sparse_dropzeros = False
