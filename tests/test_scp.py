@@ -302,3 +302,18 @@ def test_bad_settings_are_refused(iss12: scenario.Scenario, nominal12_s: Solutio
         ScpPlanner(nominal12_s, iss12, max_iter=0)
     with pytest.raises(CorrectionError, match="time_budget_s"):
         ScpPlanner(nominal12_s, iss12, time_budget_s=-1.0)
+
+
+def test_the_latency_budget_never_ends_an_update_without_a_plan(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    """A budget that has run out before the first iteration ends stops the iterations only
+    once an iterate may fly: from 8 mdeg/s per axis, iteration 0's plan has a defect above
+    the flight limit, so the planner iterates once more, then stops at the budget."""
+    x = _perturbed(nominal12_s, 0.0, [8.0, -8.0, 8.0])
+    tiny = ScpPlanner(nominal12_s, iss12, time_budget_s=1e-9)
+    plan = tiny.plan(0.0, x)
+    assert plan.steps[0].defect > tiny.defect_limit  # iteration 0 alone could not fly
+    assert plan.verified and plan.correction is not None
+    assert plan.stop == "latency budget" and plan.iterations == 2
+    assert plan.defect <= tiny.defect_limit
