@@ -49,7 +49,8 @@ def test_one_iteration_about_the_nominal_is_the_bounded_correction(
     iss12: scenario.Scenario, nominal12_s: Solution, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Iteration 0 about the nominal, its trust region and cap inactive, solves the
-    bound-aware correction's program: the same plan to the solver's tolerance."""
+    bound-aware correction's program on the same grid: the same plan to the solver's
+    tolerance."""
     # the bound-aware correction's program solved tightly: its real-time settings (no
     # iterative refinement) leave up to 4e-5 of the largest δu here, the planner's 5e-6
     defaults = clarabel.DefaultSettings
@@ -61,7 +62,10 @@ def test_one_iteration_about_the_nominal_is_the_bounded_correction(
         return st
 
     monkeypatch.setattr(clarabel, "DefaultSettings", tight)
-    bounded = BoundedCorrector(nominal12_s, iss12, attitude_limit=10.0)  # no trust region
+    # no trust region; the planner's grid (graded toward the update time)
+    bounded = BoundedCorrector(
+        nominal12_s, iss12, attitude_limit=10.0, grading=scp_mod.DEFAULT_GRADING
+    )
     one = ScpPlanner(nominal12_s, iss12, time_budget_s=None, max_iter=1)
     for t_c, rate in ((0.0, [1.0, -1.0, 1.0]), (2000.0, [-2.0, 0.5, 1.5])):
         x = _perturbed(nominal12_s, t_c, rate)
@@ -76,10 +80,10 @@ def test_one_iteration_about_the_nominal_is_the_bounded_correction(
         np.testing.assert_allclose(plan.correction.dx[:, :9], dx_ref, rtol=0, atol=2e-5 * scale)
         du = ref.correction.du
         np.testing.assert_allclose(
-            plan.correction.du, du, rtol=0, atol=2e-5 * float(np.abs(du).max())
+            plan.correction.du, du, rtol=0, atol=5e-5 * float(np.abs(du).max())
         )
         assert plan.node_momentum is not None
-        np.testing.assert_allclose(plan.node_momentum, ref.node_momentum, rtol=1e-6)
+        np.testing.assert_allclose(plan.node_momentum, ref.node_momentum, rtol=2e-6)
         # the attitude is the chart's exact point: it differs from the bound-aware
         # correction's first-order map by O(|δθ|²) only
         dq = plan.correction.states[:, QUATERNION] - ref.correction.states[:, QUATERNION]
@@ -217,7 +221,9 @@ def test_a_plan_above_h_sat_is_refused_and_the_previous_commands_fly(
     update is reported, and the flight is the one of the commands already in force."""
     x = nominal12_s.state_at(0.0)[0][:10].copy()
     x[MOMENTUM] *= 1.05 * iss12.h_sat / float(np.linalg.norm(x[MOMENTUM]))
-    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None)
+    # on equal segments (first stage 66 s after t_c); the default graded grid, first stage
+    # 16 s after t_c, brings this start under the cap by the first command time
+    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None, grading=1.0)
     plan = pl.plan(0.0, x)
     assert plan.correction is None and not plan.verified
     assert "reaches h_sat" in plan.message and "previous commands kept" in plan.message

@@ -149,6 +149,8 @@ class BoundedCorrector:
     q, r : state and effort weights on the scaled reduced variables (default 0, I)
     h_bound : the bound the plan keeps (default the scenario's ``h_max``)
     time_limit_s : Clarabel's wall-time limit per solve (s); ``None``: none
+    grading : segment grading toward the update time (:class:`~zpm.correction.tpbvp.Mesh`;
+        1: equal segments, this mode's; the sequential convex planner grades)
     """
 
     def __init__(
@@ -164,6 +166,7 @@ class BoundedCorrector:
         order: int = DEFAULT_ORDER,
         segments: int = DEFAULT_SEGMENTS,
         time_limit_s: float | None = DEFAULT_TIME_LIMIT_S,
+        grading: float = 1.0,
     ) -> None:
         if nominal.formulation != "slack":
             raise CorrectionError("corrections need a formulation-S nominal (formulation 'slack')")
@@ -174,6 +177,9 @@ class BoundedCorrector:
         if int(segments) < 1:
             raise CorrectionError(f"segments must be at least 1, got {segments}")
         self.segments = int(segments)
+        if not (math.isfinite(grading) and grading >= 1.0):
+            raise CorrectionError(f"grading must be a number >= 1, got {grading}")
+        self.grading = float(grading)
         self.scales = scales_for(scenario)
         # P = inf: the hard terminal condition δx_N = 0 of (M1), as equality rows
         self.hard_terminal = bool(np.ndim(terminal_weight) == 0 and np.isinf(terminal_weight))
@@ -234,7 +240,9 @@ class BoundedCorrector:
                 f"correction time {t_c} s is outside the maneuver [{nom.t0}, {nom.tf}) s"
             )
         segs = max(1, int(np.ceil(self.segments * (nom.tf - t_c) / (nom.tf - nom.t0) - 1e-9)))
-        return tpbvp.Mesh(t_c / self.scales.time, nom.tf / self.scales.time, segs, self.order)
+        return tpbvp.Mesh(
+            t_c / self.scales.time, nom.tf / self.scales.time, segs, self.order, self.grading
+        )
 
     def _grid(self, t_c: float) -> _Grid:
         key = float(t_c)
@@ -518,7 +526,11 @@ class BoundedCorrector:
             t_c=float(t_c),
             tf=float(self.nominal.tf),
             mesh=tpbvp.Mesh(
-                float(t_c), float(self.nominal.tf), grid.mesh.segments, grid.mesh.order
+                float(t_c),
+                float(self.nominal.tf),
+                grid.mesh.segments,
+                grid.mesh.order,
+                grid.mesh.grading,
             ),
             times=grid.lgl_times,
             states=states,

@@ -93,7 +93,9 @@ class BoundedBatchUpdate:
 
     def __post_init__(self) -> None:
         mesh = self.corrector._grid(self.time_s).mesh
-        phys = tpbvp.Mesh(self.time_s, float(self.corrector.nominal.tf), mesh.segments, mesh.order)
+        phys = tpbvp.Mesh(
+            self.time_s, float(self.corrector.nominal.tf), mesh.segments, mesh.order, mesh.grading
+        )
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:
@@ -159,7 +161,9 @@ class ScpBatchUpdate:
     def __post_init__(self) -> None:
         grid = self.planner._grid(self.time_s)
         mesh = grid.base.mesh
-        phys = tpbvp.Mesh(self.time_s, float(self.planner.nominal.tf), mesh.segments, mesh.order)
+        phys = tpbvp.Mesh(
+            self.time_s, float(self.planner.nominal.tf), mesh.segments, mesh.order, mesh.grading
+        )
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:

@@ -149,6 +149,14 @@ DEFAULT_DEFECT_LIMIT = 1e-2
 #: Largest planned attitude deviation from the nominal, |θ| (2 sin 30°: 60°): the chart
 #: is exact to 180°, but a plan this far from the nominal is no recovery.
 CHART_LIMIT = 1.0
+#: Grading of the plan's segments toward the update time (:class:`zpm.correction.tpbvp.Mesh`):
+#: segment lengths 1 : 3 : 5 : 7 over a whole maneuver.  A plan that absorbs a large error
+#: starts with a fast transient, and Radau IIA collocates the dynamics at the stages only,
+#: not at the update time: on equal 1500-s segments (12A.1, first stage 66 s after t_c) the
+#: flown plan's attitude disagreed with its own rate by 7–20 mdeg/s at t_c in the seven
+#: window samples scp lost that the oracle flies, and the PD loop's answer to that saturated
+#: them (docs/experiments/2026-12-22-scp-at-the-limit.md).
+DEFAULT_GRADING = 2.0
 #: Convex subproblems per update (iteration 0 included) and the wall-time budget (s) of a
 #: single flight's update; campaigns use the cap only.
 DEFAULT_MAX_ITER = 8
@@ -184,6 +192,8 @@ class ScpPlanner:
     tolerance : defect at which the iterations stop
     step_tolerance : with it, also stop only when the last step is this small
     defect_limit : largest defect of a plan that flies
+    grading : segment grading toward the update time (:data:`DEFAULT_GRADING`; 1: the
+        bound-aware correction's equal segments)
     """
 
     def __init__(
@@ -205,10 +215,11 @@ class ScpPlanner:
         tolerance: float = DEFAULT_TOLERANCE,
         step_tolerance: float | None = None,
         defect_limit: float = DEFAULT_DEFECT_LIMIT,
+        grading: float = DEFAULT_GRADING,
     ) -> None:
         self.bounded = BoundedCorrector(
             nominal, scenario, terminal_weight=terminal_weight, q=q, r=r, h_bound=h_bound,
-            excess_weight=excess_weight, order=order, segments=segments,
+            excess_weight=excess_weight, order=order, segments=segments, grading=grading,
         )  # fmt: skip
         self.nominal = nominal
         self.scenario = scenario

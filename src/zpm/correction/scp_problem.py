@@ -200,7 +200,7 @@ def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: fl
         row += 4 * nc
     # the cap between the nodes as well, at CAP_POINTS times in each interval after
     # node 1, on the plan as it flies: the LGL mesh's interpolant of h* + z_h
-    mesh = tpbvp.Mesh(float(t_c), float(bc.nominal.tf), segs, p)
+    mesh = tpbvp.Mesh(float(t_c), float(bc.nominal.tf), segs, p, base.mesh.grading)
     frac = np.arange(1, CAP_POINTS + 1) / (CAP_POINTS + 1)
     t_nodes = base.times
     t_mid = (t_nodes[1:-1, None] + frac[None, :] * np.diff(t_nodes[1:])[:, None]).ravel()

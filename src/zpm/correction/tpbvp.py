@@ -50,12 +50,17 @@ IntArray = NDArray[np.int64]
 
 @dataclass(frozen=True)
 class Mesh:
-    """``S`` equal LGL segments of order ``p`` on ``[t_a, t_b]`` with shared junction nodes."""
+    """``S`` LGL segments of order ``p`` on ``[t_a, t_b]`` with shared junction nodes.
+
+    The segments are equal, or with ``grading`` g ≠ 1 graded toward ``t_a``: segment
+    ``s`` ends at ``t_a + (t_b − t_a) ((s + 1) / S)^g`` (g = 2: lengths 1 : 3 : 5 : …).
+    """
 
     t_a: float
     t_b: float
     segments: int
     order: int
+    grading: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.t_b > self.t_a:
@@ -63,10 +68,17 @@ class Mesh:
         if self.segments < 1:
             raise ValueError(f"mesh needs at least one segment, got {self.segments}")
         lgl(self.order)  # validates the order
+        if not (np.isfinite(self.grading) and self.grading >= 1.0):
+            raise ValueError(f"mesh grading must be a number >= 1, got {self.grading}")
 
     @property
     def bounds(self) -> FloatArray:
-        return np.linspace(self.t_a, self.t_b, self.segments + 1)
+        if self.grading == 1.0:
+            return np.linspace(self.t_a, self.t_b, self.segments + 1)
+        frac = np.linspace(0.0, 1.0, self.segments + 1) ** self.grading
+        out = self.t_a + (self.t_b - self.t_a) * frac
+        out[-1] = self.t_b
+        return np.asarray(out, dtype=float)
 
     @property
     def size(self) -> int:
