@@ -323,3 +323,35 @@ def test_the_latency_budget_never_ends_an_update_without_a_plan(
     assert plan.verified and plan.correction is not None
     assert plan.stop == "latency budget" and plan.iterations == 2
     assert plan.defect <= tiny.defect_limit
+
+
+def _body_rate_mismatch(corr: object, t: float, orbit_rate: float) -> float:
+    """|ω implied by the plan's attitude − the plan's ω| at ``t`` (mdeg/s): the body rate
+    ``2 q⁻¹ q̇`` of the flown attitude (forward difference) against its kinematics."""
+    x = corr.state_at([t, t + 0.5])[:, :10]  # type: ignore[attr-defined]
+    q = x[0, QUATERNION]
+    conj = q * np.array([1.0, -1.0, -1.0, -1.0])
+    from_attitude = 2.0 * attitude.multiply(conj, (x[1, QUATERNION] - q) / 0.5)[1:4]
+    from_rate = 2.0 * attitude.multiply(conj, attitude.quat_rate(q, x[0, OMEGA], orbit_rate))[1:4]
+    return float(np.degrees(np.linalg.norm(from_attitude - from_rate)) * 1e3)
+
+
+def test_graded_segments_collocate_a_large_errors_fast_start(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    """12A.1 window sample 3 (seed 0): 16° and 3.1 mdeg/s at t0.  On equal segments the
+    first stage is 66 s after t_c and the flown plan's attitude moves 17 mdeg/s off its
+    own rate there (the PD loop's answer saturated the flight); on the graded segments
+    the plan is its own motion at t_c to a fraction of a mdeg/s."""
+    x = nominal12_s.state_at(0.0)[0][:10].copy()
+    euler = attitude.to_euler(x[QUATERNION]) + np.radians([9.353, -13.004, -0.133])
+    x[QUATERNION] = attitude.from_euler(*euler)
+    x[OMEGA] += np.radians(np.array([0.041, -3.135, -0.256]) * 1e-3)
+    mismatch = {}
+    for grading in (1.0, scp_mod.DEFAULT_GRADING):
+        pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None, grading=grading, defect_limit=1.0)
+        plan = pl.plan(0.0, x)
+        assert plan.correction is not None
+        mismatch[grading] = _body_rate_mismatch(plan.correction, 0.0, iss12.orbit_rate)
+    assert mismatch[1.0] > 10.0
+    assert mismatch[scp_mod.DEFAULT_GRADING] < 1.0
