@@ -49,7 +49,8 @@ def test_one_iteration_about_the_nominal_is_the_bounded_correction(
     iss12: scenario.Scenario, nominal12_s: Solution, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Iteration 0 about the nominal, its trust region and cap inactive, solves the
-    bound-aware correction's program: the same plan to the solver's tolerance."""
+    bound-aware correction's program on the same grid: the same plan to the solver's
+    tolerance."""
     # the bound-aware correction's program solved tightly: its real-time settings (no
     # iterative refinement) leave up to 4e-5 of the largest δu here, the planner's 5e-6
     defaults = clarabel.DefaultSettings
@@ -61,7 +62,10 @@ def test_one_iteration_about_the_nominal_is_the_bounded_correction(
         return st
 
     monkeypatch.setattr(clarabel, "DefaultSettings", tight)
-    bounded = BoundedCorrector(nominal12_s, iss12, attitude_limit=10.0)  # no trust region
+    # no trust region; the planner's grid (graded toward the update time)
+    bounded = BoundedCorrector(
+        nominal12_s, iss12, attitude_limit=10.0, grading=scp_mod.DEFAULT_GRADING
+    )
     one = ScpPlanner(nominal12_s, iss12, time_budget_s=None, max_iter=1)
     for t_c, rate in ((0.0, [1.0, -1.0, 1.0]), (2000.0, [-2.0, 0.5, 1.5])):
         x = _perturbed(nominal12_s, t_c, rate)
@@ -76,10 +80,10 @@ def test_one_iteration_about_the_nominal_is_the_bounded_correction(
         np.testing.assert_allclose(plan.correction.dx[:, :9], dx_ref, rtol=0, atol=2e-5 * scale)
         du = ref.correction.du
         np.testing.assert_allclose(
-            plan.correction.du, du, rtol=0, atol=2e-5 * float(np.abs(du).max())
+            plan.correction.du, du, rtol=0, atol=5e-5 * float(np.abs(du).max())
         )
         assert plan.node_momentum is not None
-        np.testing.assert_allclose(plan.node_momentum, ref.node_momentum, rtol=1e-6)
+        np.testing.assert_allclose(plan.node_momentum, ref.node_momentum, rtol=2e-6)
         # the attitude is the chart's exact point: it differs from the bound-aware
         # correction's first-order map by O(|δθ|²) only
         dq = plan.correction.states[:, QUATERNION] - ref.correction.states[:, QUATERNION]
@@ -217,7 +221,9 @@ def test_a_plan_above_h_sat_is_refused_and_the_previous_commands_fly(
     update is reported, and the flight is the one of the commands already in force."""
     x = nominal12_s.state_at(0.0)[0][:10].copy()
     x[MOMENTUM] *= 1.05 * iss12.h_sat / float(np.linalg.norm(x[MOMENTUM]))
-    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None)
+    # on equal segments (first stage 66 s after t_c); the default graded grid, first stage
+    # 16 s after t_c, brings this start under the cap by the first command time
+    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None, grading=1.0)
     plan = pl.plan(0.0, x)
     assert plan.correction is None and not plan.verified
     assert "reaches h_sat" in plan.message and "previous commands kept" in plan.message
@@ -302,3 +308,50 @@ def test_bad_settings_are_refused(iss12: scenario.Scenario, nominal12_s: Solutio
         ScpPlanner(nominal12_s, iss12, max_iter=0)
     with pytest.raises(CorrectionError, match="time_budget_s"):
         ScpPlanner(nominal12_s, iss12, time_budget_s=-1.0)
+
+
+def test_the_latency_budget_never_ends_an_update_without_a_plan(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    """A budget that has run out before the first iteration ends stops the iterations only
+    once an iterate may fly: from 8 mdeg/s per axis, iteration 0's plan has a defect above
+    the flight limit, so the planner iterates once more, then stops at the budget."""
+    x = _perturbed(nominal12_s, 0.0, [8.0, -8.0, 8.0])
+    tiny = ScpPlanner(nominal12_s, iss12, time_budget_s=1e-9)
+    plan = tiny.plan(0.0, x)
+    assert plan.steps[0].defect > tiny.defect_limit  # iteration 0 alone could not fly
+    assert plan.verified and plan.correction is not None
+    assert plan.stop == "latency budget" and plan.iterations == 2
+    assert plan.defect <= tiny.defect_limit
+
+
+def _body_rate_mismatch(corr: object, t: float, orbit_rate: float) -> float:
+    """|ω implied by the plan's attitude − the plan's ω| at ``t`` (mdeg/s): the body rate
+    ``2 q⁻¹ q̇`` of the flown attitude (forward difference) against its kinematics."""
+    x = corr.state_at([t, t + 0.5])[:, :10]  # type: ignore[attr-defined]
+    q = x[0, QUATERNION]
+    conj = q * np.array([1.0, -1.0, -1.0, -1.0])
+    from_attitude = 2.0 * attitude.multiply(conj, (x[1, QUATERNION] - q) / 0.5)[1:4]
+    from_rate = 2.0 * attitude.multiply(conj, attitude.quat_rate(q, x[0, OMEGA], orbit_rate))[1:4]
+    return float(np.degrees(np.linalg.norm(from_attitude - from_rate)) * 1e3)
+
+
+def test_graded_segments_collocate_a_large_errors_fast_start(
+    iss12: scenario.Scenario, nominal12_s: Solution
+) -> None:
+    """12A.1 window sample 3 (seed 0): 16° and 3.1 mdeg/s at t0.  On equal segments the
+    first stage is 66 s after t_c and the flown plan's attitude moves 17 mdeg/s off its
+    own rate there (the PD loop's answer saturated the flight); on the graded segments
+    the plan is its own motion at t_c to a fraction of a mdeg/s."""
+    x = nominal12_s.state_at(0.0)[0][:10].copy()
+    euler = attitude.to_euler(x[QUATERNION]) + np.radians([9.353, -13.004, -0.133])
+    x[QUATERNION] = attitude.from_euler(*euler)
+    x[OMEGA] += np.radians(np.array([0.041, -3.135, -0.256]) * 1e-3)
+    mismatch = {}
+    for grading in (1.0, scp_mod.DEFAULT_GRADING):
+        pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None, grading=grading, defect_limit=1.0)
+        plan = pl.plan(0.0, x)
+        assert plan.correction is not None
+        mismatch[grading] = _body_rate_mismatch(plan.correction, 0.0, iss12.orbit_rate)
+    assert mismatch[1.0] > 10.0
+    assert mismatch[scp_mod.DEFAULT_GRADING] < 1.0

@@ -141,6 +141,7 @@ class ScpGrid:
     q_vec: FloatArray
     b0: FloatArray
     check: FloatArray  # LGL mesh → command times (own-peak check)
+    x_start: FloatArray  # the nominal's [ω, h, q, a] at t_c (the default reference)
 
 
 def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: float) -> ScpGrid:
@@ -197,7 +198,7 @@ def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: fl
         row += 4 * nc
     # the cap between the nodes as well, at CAP_POINTS times in each interval after
     # node 1, on the plan as it flies: the LGL mesh's interpolant of h* + z_h
-    mesh = tpbvp.Mesh(float(t_c), float(bc.nominal.tf), segs, p)
+    mesh = tpbvp.Mesh(float(t_c), float(bc.nominal.tf), segs, p, base.mesh.grading)
     frac = np.arange(1, CAP_POINTS + 1) / (CAP_POINTS + 1)
     t_nodes = base.times
     t_mid = (t_nodes[1:-1, None] + frac[None, :] * np.diff(t_nodes[1:])[:, None]).ravel()
@@ -293,6 +294,7 @@ def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: fl
         q_vec=q_vec,
         b0=b0,
         check=mesh.interpolation_matrix(times[1:]),
+        x_start=np.asarray(bc.nominal.state_at(float(t_c))[0], dtype=float),
     )
 
 
@@ -369,7 +371,10 @@ def _new_settings() -> Any:
     settings.direct_solve_method = "qdldl"
     # iterative refinement of the KKT solves: without it, 13A.1 window sample 7 (4.6°,
     # 11.5 mdeg/s) ended its first trust-region step "AlmostSolved" (with it: Solved in
-    # 14 iterations, the plan converged in 5 steps)
+    # 14 iterations, the plan converged in 5 steps).  (Refining to 1e-10 instead of
+    # Clarabel's 1e-13 saved 17 % of the solve time but moved plans by up to 1.5e-8, and
+    # that sent 12A.1 window sample 220 (21°, 17 mdeg/s) down another SCP path that
+    # saturates: docs/experiments/2026-12-22-scp-at-the-limit.md.)
     settings.iterative_refinement_enable = True
     settings.presolve_enable = False  # data updates need it off
     settings.input_sparse_dropzeros = False
