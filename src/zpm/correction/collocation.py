@@ -47,10 +47,12 @@ class CollocationPattern:
 
     @property
     def a_slice(self) -> slice:
+        """Where the ``−h_s A_g`` entries sit in :meth:`values`."""
         return slice(self.n_fixed, self.n_fixed + (self.k - 1) * N_X * N_X)
 
     @property
     def b_slice(self) -> slice:
+        """Where the ``−h_s B_g`` entries sit in :meth:`values`."""
         start = self.n_fixed + (self.k - 1) * N_X * N_X
         return slice(start, start + (self.k - 1) * N_X * N_U)
 
@@ -70,6 +72,7 @@ class CollocationPattern:
         )
 
     def values(self, hs: FloatArray, diff: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
+        """All nonzero values of the collocation rows, in the pattern's order."""
         return np.concatenate([self.fixed_values(diff), self.block_values(hs, a, b)])
 
 

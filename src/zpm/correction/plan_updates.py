@@ -51,7 +51,8 @@ def _batch(
 ) -> BatchCommands:
     """Plan every sample (``plan_one(i, its estimate)``: its plan and planned peak, or None)
     and fly the plans: a sample whose plan fails (:class:`CorrectionError`) or is refused
-    keeps its commands."""
+    keeps its commands.
+    """
     n, m = states.shape[0], interp.shape[0]
     q = np.zeros((n, m, 4))
     w = np.zeros((n, m, 3))
@@ -99,6 +100,7 @@ class BoundedBatchUpdate:
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:
+        """Each sample's commands from its state ``states`` (S, 10) and model-error estimate."""
         c = self.corrector
 
         def plan_one(i: int, err: ModelError | None) -> tuple[Correction, float]:
@@ -127,9 +129,11 @@ class PlanMemory:
         self._local = threading.local()
 
     def reset(self, samples: int) -> None:
+        """Forget every plan: a new batch of ``samples`` flights starts."""
         self._local.plans = [None] * samples
 
     def plans(self, samples: int) -> list[ScpPlan | None]:
+        """This thread's plan in flight per sample (reset if the batch size changed)."""
         plans: list[ScpPlan | None] | None = getattr(self._local, "plans", None)
         if plans is None or len(plans) != samples:
             self.reset(samples)
@@ -167,6 +171,7 @@ class ScpBatchUpdate:
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:
+        """Each sample's re-planned commands from ``states`` (S, 10), warm from its last plan."""
         pl = self.planner
         if self.first:
             self.memory.reset(states.shape[0])

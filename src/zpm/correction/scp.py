@@ -602,6 +602,7 @@ class ScpFlight:
         reference: ArrayLike | None = None,
         estimate: ModelError | None = None,
     ) -> ScpPlan:
+        """Re-plan at ``t_c`` (s) from ``x``, warm from the plan in flight; the plan to fly."""
         plan = self.planner.plan(t_c, x, reference=reference, error=estimate, warm=self.latest)
         if plan.correction is not None:
             self.latest = plan

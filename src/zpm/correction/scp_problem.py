@@ -88,6 +88,7 @@ class ScpPlan:
 
     @property
     def iterations(self) -> int:
+        """Convex subproblems solved."""
         return len(self.steps)
 
     @property
@@ -98,6 +99,8 @@ class ScpPlan:
 
 @dataclass
 class Iterate:
+    """One SCP iterate: states, virtual control, chart point and residual at the nodes."""
+
     z: FloatArray  # (K, 9)
     v: FloatArray  # (K − 1, 3)
     f: Any  # ChartPoint at the collocation nodes
@@ -384,6 +387,7 @@ def _new_settings() -> Any:
 
 
 def cones(grid: ScpGrid) -> list[Any]:
+    """Clarabel's cones of the subproblem on ``grid``, in its row order."""
     nc = grid.k - 1
     return [
         clarabel.ZeroConeT(grid.n_eq),
