@@ -132,6 +132,8 @@ if TYPE_CHECKING:
     "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>)."
 )
 @force_option()
+# 16 parameters: click passes one per option (the guidance's become one GuidanceOptions in
+# cli.common.fly_guided); the campaign and study commands collect theirs (cli.options.collected).
 def simulate_cmd(
     scenario_ref: str,
     nominal_path: Path | None,

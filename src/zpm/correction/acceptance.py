@@ -57,6 +57,8 @@ def plan_accepted(
     return np.asarray(planned_peak, dtype=float) <= allowed
 
 
+# 14 parameters: the keep prediction's inputs, passed by keyword from its two callers
+# (the single flight and the batched plant), each a distinct quantity of the flight.
 def keep_peak(
     commands: Commands,
     quaternions: FloatArray,

@@ -195,6 +195,7 @@ class BoundedCorrector(GridCache[_Grid]):
         1: equal segments, this mode's; the sequential convex planner grades)
     """
 
+    # 12 parameters: the corrector's settings, each a documented keyword with its default.
     def __init__(
         self,
         nominal: Solution,

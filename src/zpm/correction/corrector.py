@@ -290,6 +290,7 @@ class Corrector:
         lin = self._linearizer(times)
         return mesh, times, law_matrices(lin, self.law, self.q, self.r, validated=True), lin
 
+    # 9 parameters: the linear system's pieces, built by the caller just above; one call.
     def _assemble(
         self,
         t_c: float,

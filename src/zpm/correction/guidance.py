@@ -185,6 +185,7 @@ def update_schedule(t0: float, tf: float, interval: float | None) -> FloatArray:
     return command_times(t0, tf, interval)
 
 
+# 10 parameters: fly_guided's arguments, checked in one place before any work.
 def _checked_arguments(
     scenario: object,
     nominal: object,
@@ -392,7 +393,7 @@ class _Sensed:
     navigation: Navigation
 
 
-# the flight's loop state, passed whole: no defaults, one caller
+# 14 parameters: fly_guided's loop state, passed whole from its one caller; no defaults.
 def _fly_sensed(
     sensing: Sensing,
     law: Updater | None,

@@ -77,7 +77,6 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import clarabel
@@ -192,6 +191,8 @@ class ScpPlanner:
         bound-aware correction's equal segments)
     """
 
+    # 17 parameters: the planner's settings, each a documented keyword with its default
+    # (the class docstring); callers set one or two (zpm.campaign.setup, zpm.correction.timing).
     def __init__(
         self,
         nominal: Solution,
@@ -586,24 +587,3 @@ def _with_time(corr: Correction, elapsed: float) -> Correction:
     from dataclasses import replace
 
     return replace(corr, compute_time_s=elapsed)
-
-
-@dataclass
-class ScpFlight:
-    """One flight's re-planning: the planner and the plan in flight (the warm start)."""
-
-    planner: ScpPlanner
-    latest: ScpPlan | None = None
-
-    def update(
-        self,
-        t_c: float,
-        x: ArrayLike,
-        reference: ArrayLike | None = None,
-        estimate: ModelError | None = None,
-    ) -> ScpPlan:
-        """Re-plan at ``t_c`` (s) from ``x``, warm from the plan in flight; the plan to fly."""
-        plan = self.planner.plan(t_c, x, reference=reference, error=estimate, warm=self.latest)
-        if plan.correction is not None:
-            self.latest = plan
-        return plan

@@ -76,6 +76,7 @@ def measured_states(
     return out
 
 
+# 9 parameters: zpm timing's options, each a keyword with its default (docs/cli.md).
 def timing_study(
     scenario: Scenario,
     nominal: Solution,

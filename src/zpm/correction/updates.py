@@ -23,7 +23,7 @@ from zpm.correction.bounded import BoundedCorrector
 from zpm.correction.corrector import Correction, Corrector, reference_state
 from zpm.correction.estimate import ModelError
 from zpm.correction.reopt import Reoptimiser
-from zpm.correction.scp import ScpFlight, ScpPlanner
+from zpm.correction.scp import ScpPlan, ScpPlanner
 from zpm.modes import Mode
 from zpm.nominal import Solution
 from zpm.plant.loop import Target
@@ -273,6 +273,27 @@ def reopt_updater(setup: FlightSetup) -> _ReoptUpdater:
         law = Reoptimiser(setup.scenario, setup.nominal, corrector)
     law.prepare()  # set-up, not an update: the capped IPOPT instance
     return _ReoptUpdater(law, setup.scenario)
+
+
+@dataclass
+class ScpFlight:
+    """One flight's re-planning: the planner and the plan in flight (the warm start)."""
+
+    planner: ScpPlanner
+    latest: ScpPlan | None = None
+
+    def update(
+        self,
+        t_c: float,
+        x: ArrayLike,
+        reference: ArrayLike | None = None,
+        estimate: ModelError | None = None,
+    ) -> ScpPlan:
+        """Re-plan at ``t_c`` (s) from ``x``, warm from the plan in flight; the plan to fly."""
+        plan = self.planner.plan(t_c, x, reference=reference, error=estimate, warm=self.latest)
+        if plan.correction is not None:
+            self.latest = plan
+        return plan
 
 
 @dataclass(frozen=True)

@@ -327,6 +327,8 @@ class _Navigated:
 DEFAULT_BATCH_STEP_S = 10.0
 
 
+# 16 parameters: the batched plant's inputs (arrays per sample and the loop's constants),
+# one numeric kernel called by the campaign runner, every argument a distinct quantity.
 def simulate_batch(
     commands: Commands,
     x0: ArrayLike,

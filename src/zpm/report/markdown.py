@@ -259,6 +259,7 @@ def _figures(title: str, figs: Mapping[str, Path], base: Path) -> list[str]:
     return lines
 
 
+# 12 parameters: one optional keyword per report section; zpm.report.write_report forwards them.
 def render_report(
     report_path: str | os.PathLike[str],
     nominals: Sequence[NominalRow],
