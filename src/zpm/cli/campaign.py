@@ -40,6 +40,7 @@ from zpm.cli.options import (
     force_option,
     formulation_option,
     guidance_option,
+    noise_option,
     nominal_option,
     order_option,
     out_option,
@@ -209,17 +210,12 @@ def campaign_request(**given: Any) -> CampaignRequest:
     default=None,
     help="Progress bar on stderr. Default: only when stderr is a terminal.",
 )
-@click.option(
-    "--noise",
-    "noise_items",
-    type=RANGE_ITEM,
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Sensor noise of a guided campaign (repeatable; docs/method.md §12), each sample's "
+@noise_option(
+    "Sensor noise of a guided campaign (repeatable; docs/method.md §12), each sample's "
     "seeded by (scenario, factor, seed, index): the guidance sees navigated measurements, "
     "the plant keeps the true state. Keys as zpm simulate --noise: attitude_deg, "
     "rate_mdeg_s, gyro_bias_mdeg_s, momentum, rate_hz. Stored in the campaign's identity: "
-    "a noisy campaign never resumes a noise-free store. Default: perfect sensors.",
+    "a noisy campaign never resumes a noise-free store. Default: perfect sensors."
 )
 @click.option(
     "--oracle",

@@ -219,6 +219,14 @@ def force_option(help_text: str = FORCE_HELP) -> Callable[[_F], _F]:
     return click.option("--force", is_flag=True, help=help_text)
 
 
+def noise_option(help_text: str) -> Callable[[_F], _F]:
+    """``--noise KEY=VALUE`` (repeatable): the sensor model's keys (docs/method.md §12)."""
+    return click.option(
+        "--noise", "noise_items", type=RANGE_ITEM, multiple=True, metavar="KEY=VALUE",
+        help=help_text,
+    )  # fmt: skip
+
+
 def resume_option(help_text: str) -> Callable[[_F], _F]:
     """``--resume``: continue from what an earlier run stored."""
     return click.option("--resume", is_flag=True, help=help_text)

@@ -28,13 +28,13 @@ from zpm.cli.common import (
 from zpm.cli.options import (
     COMMAND_INTERVAL_OPTION,
     ORDER_HELP,
-    RANGE_ITEM,
     SCENARIO_ARGUMENT,
     VECTOR3,
     force_option,
     formulation_option,
     guidance_option,
     mpc_weight_option,
+    noise_option,
     order_option,
     out_option,
     update_interval_option,
@@ -115,17 +115,12 @@ if TYPE_CHECKING:
     help="TPBVP solver of the NOC/MPC corrections: fast (segmented LGL, real time) or "
     "reference (one LGL segment, least squares).",
 )
-@click.option(
-    "--noise",
-    "noise_items",
-    type=RANGE_ITEM,
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Sensor noise of a guided flight (repeatable; docs/method.md §12): the guidance "
+@noise_option(
+    "Sensor noise of a guided flight (repeatable; docs/method.md §12): the guidance "
     "sees navigated measurements, the plant keeps the true state. Keys: attitude_deg (star "
     "tracker, deg per axis), rate_mdeg_s (gyro white noise, mdeg/s), gyro_bias_mdeg_s "
     "(constant gyro bias drawn once, mdeg/s), momentum (CMG telemetry, momentum unit), "
-    "rate_hz (measurements per second, default 1). Default: perfect sensors.",
+    "rate_hz (measurements per second, default 1). Default: perfect sensors."
 )
 @out_option(
     "Output directory (may be the nominal's). Default: "

@@ -25,12 +25,12 @@ from zpm.cli.common import (
 from zpm.cli.options import (
     DEFAULT_OUT_ROOT,
     GUIDANCE_MODES,
-    RANGE_ITEM,
     SCENARIO_ARGUMENT,
     collected,
     declared_option,
     executor_option,
     force_option,
+    noise_option,
     nominal_option,
     out_option,
     resume_option,
@@ -102,14 +102,9 @@ def study_settings(**given: Any) -> StudySettings:
     help="The full study: re-optimisation campaigns fly as many samples as the others "
     "(--samples). Several times longer: the estimate printed at the start says how long.",
 )
-@click.option(
-    "--noise",
-    "noise_items",
-    type=RANGE_ITEM,
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Sensor noise of every guided campaign (repeatable; keys as zpm simulate --noise; "
-    "docs/method.md §12); open-loop campaigns measure nothing. Default: perfect sensors.",
+@noise_option(
+    "Sensor noise of every guided campaign (repeatable; keys as zpm simulate --noise; "
+    "docs/method.md §12); open-loop campaigns measure nothing. Default: perfect sensors."
 )
 @resume_option("Continue the study stored in DIR (same settings).")
 @force_option(

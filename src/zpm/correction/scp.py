@@ -93,6 +93,7 @@ from zpm.correction.bounded import (
     N_X,
     RESIDUAL_TOLERANCE,
     BoundedCorrector,
+    GridCache,
 )
 from zpm.correction.corrector import (
     Correction,
@@ -171,7 +172,7 @@ ETA_GROW = 0.75
 _NO_TRUST = 10.0
 
 
-class ScpPlanner:
+class ScpPlanner(GridCache[ScpGrid]):
     """Sequential convex re-planning about the latest plan (see the module docstring).
 
     Parameters
@@ -254,19 +255,16 @@ class ScpPlanner:
         self.step_tolerance = None if step_tolerance is None else float(step_tolerance)
         self.defect_limit = float(defect_limit)
         self.scales = self.bounded.scales
-        self._lock = threading.Lock()
-        self._grids: dict[float, ScpGrid] = {}
+        self._init_grids()
         self._solvers = threading.local()
 
     def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()  # the grids travel with it (see BoundedCorrector)
-        state["_lock"] = None
+        state = super().__getstate__()  # the grids travel with it (GridCache)
         state["_solvers"] = None
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._lock = threading.Lock()
+        super().__setstate__(state)
         self._solvers = threading.local()
 
     def prepare(self, times: ArrayLike) -> None:
@@ -306,18 +304,6 @@ class ScpPlanner:
         return solver
 
     # -- the subproblem of one update time ------------------------------------------------------
-    def _grid(self, t_c: float) -> ScpGrid:
-        key = float(t_c)
-        with self._lock:
-            grid = self._grids.get(key)
-        if grid is None:
-            grid = self._build(key)
-            with self._lock:
-                if len(self._grids) > 64:
-                    self._grids.clear()
-                self._grids[key] = grid
-        return grid
-
     def _build(self, t_c: float) -> ScpGrid:
         return build_grid(self.bounded, t_c, self.h_cap, self.defect_weight)
 
