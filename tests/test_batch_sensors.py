@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -59,9 +58,7 @@ def test_zero_noise_is_the_noise_free_batch_bit_for_bit(ctx: CampaignContext) ->
 def test_a_samples_noise_and_flight_are_the_same_alone_or_in_a_chunk(
     ctx: CampaignContext,
 ) -> None:
-    started = time.perf_counter()
     chunk = _fly(ctx, [0, 1, 2, 3, 4], FINE)
-    chunk_s = time.perf_counter() - started
     alone = _fly(ctx, [2], FINE)  # one sample flies on Python floats
     pair = _fly(ctx, [4, 2], FINE)  # another chunk, another order
     _rows_equal(chunk, 2, alone, 0)
@@ -71,7 +68,6 @@ def test_a_samples_noise_and_flight_are_the_same_alone_or_in_a_chunk(
     # the sensors change what the guidance does, not whether the samples fly
     assert not np.array_equal(chunk.final_states, noise_free.final_states)
     assert not chunk.saturated.any()
-    print(f"chunk of 5 with sensors: {chunk_s:.1f} s")
 
 
 def test_a_noisy_campaign_is_the_same_in_any_chunking_and_never_resumes_a_noise_free_store(
