@@ -54,7 +54,7 @@ from zpm.correction.reopt import Reoptimiser
 from zpm.correction.scp import ScpPlanner
 from zpm.correction.updates import FlightSetup, KeepPrediction, Update, Updater
 from zpm.dynamics import PlantModel
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, RECOMMENDED, Mode
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, RECOMMENDED
 from zpm.navigation import Sensing, attitude_error
 from zpm.nominal import ConvergenceError, Solution
 from zpm.nominal.check import check_nominal_for
@@ -309,49 +309,30 @@ def fly_guided(
             f"got shape {np.shape(reference)}"
         )
     stops = np.concatenate([schedule[schedule > t0], [tf]])
-    if sensing is not None:
-        noisy = _fly_sensed(
-            sensing, law, mode, scenario, commands, x, t0, tf, stops, schedule, reference,
-            plant_, target, interval,
-        )  # fmt: skip
-        return GuidedFlight(
-            guidance=guidance,
-            update_interval_s=update_interval if mode.corrects else None,
-            flight=noisy.flight,
-            updates=noisy.updates,
-            navigation=noisy.navigation,
-        )
+    nav = None if sensing is None else _Navigated(sensing, t0, tf, x)
     pieces: list[SimulationResult] = []
     t_now = t0
-    for t_next in np.concatenate([[t0], stops])[1:]:
+    for t_next in stops:
         pending: Update | None = None
         if law is not None and np.any(np.isclose(schedule, t_now)):
+            known = x if nav is None else nav.state  # what the guidance knows of the plant
             ref = None
             if reference is not None:
                 ref = reference[int(np.argmin(np.abs(schedule - t_now)))]
             estimate = None
-            if mode.estimator and pieces:
-                history = _join(pieces, target, interval)
-                estimate = estimate_flight(
-                    history.times, history.states, scenario.inertia, scenario.orbit_rate,
-                    DEFAULT_WINDOW_S,
-                )  # fmt: skip
-            keep = KeepPrediction(commands, x, t_now, tf, scenario, target)
-            pending, new = _update(law, t_now, x, grid, ref, estimate, keep)
+            if mode.estimator:
+                estimate = _estimate(pieces, nav, scenario, target, interval)
+            keep = KeepPrediction(commands, known, t_now, tf, scenario, target)
+            pending, new = _update(law, t_now, known, grid, ref, estimate, keep)
             if new is not None:
                 commands = commands.replaced_from(new, t_now)
+        inside = None if nav is None else nav.times_in(t_now, float(t_next))
         piece = simulate(
-            commands,
-            x,
-            t_now,
-            float(t_next),
-            plant_,
-            scenario.inertia,
-            scenario.kp,
-            scenario.kd,
-            target,
-            command_interval=interval,
-        )
+            commands, x, t_now, float(t_next), plant_, scenario.inertia, scenario.kp,
+            scenario.kd, target, command_interval=interval, sample_times=inside,
+        )  # fmt: skip
+        if nav is not None:
+            nav.observe(inside, piece.samples)
         pieces.append(piece)
         if pending is not None:
             updates.append(dataclasses.replace(pending, flown_peak=float(piece.peak_momentum)))
@@ -362,7 +343,34 @@ def fly_guided(
         update_interval_s=update_interval if mode.corrects else None,
         flight=_join(pieces, target, interval),
         updates=tuple(updates),
+        navigation=None if nav is None else nav.record(),
     )
+
+
+def _estimate(
+    pieces: list[SimulationResult],
+    nav: _Navigated | None,
+    scenario: Scenario,
+    target: Target,
+    interval: float,
+) -> ModelError | None:
+    """The model-error estimate at an update: from the flown history without sensors, the
+    Bayesian one of the navigated history (shrunk to what is significant) with them.
+    """
+    if nav is None:
+        if not pieces:
+            return None
+        history = _join(pieces, target, interval)
+        return estimate_flight(
+            history.times, history.states, scenario.inertia, scenario.orbit_rate,
+            DEFAULT_WINDOW_S,
+        )  # fmt: skip
+    if len(nav.times) < 2:
+        return None
+    return estimate_flight(
+        np.array(nav.times), np.array(nav.states), scenario.inertia, scenario.orbit_rate,
+        DEFAULT_WINDOW_S, noise=nav.sensing.model,
+    ).significant()  # fmt: skip
 
 
 def _sensing(sensors: object, scenario: Scenario) -> Sensing | None:
@@ -386,95 +394,52 @@ def _sensing(sensors: object, scenario: Scenario) -> Sensing | None:
     return None if sensing.model.is_zero else sensing
 
 
-@dataclass(frozen=True)
-class _Sensed:
-    flight: SimulationResult
-    updates: tuple[Update, ...]
-    navigation: Navigation
-
-
-# 14 parameters: fly_guided's loop state, passed whole from its one caller; no defaults.
-def _fly_sensed(
-    sensing: Sensing,
-    law: Updater | None,
-    mode: Mode,
-    scenario: Scenario,
-    commands: Commands,
-    x: FloatArray,
-    t0: float,
-    tf: float,
-    stops: FloatArray,
-    schedule: FloatArray,
-    reference: FloatArray | None,
-    plant: PlantModel,
-    target: Target,
-    interval: float,
-) -> _Sensed:
-    """:func:`fly_guided`'s loop with sensors: the guidance sees navigated states only.
-
-    The plant is integrated with the true state (the PD loop flies on it,
-    docs/method.md §12.4); at each measurement time ``t_0 + k / rate_hz`` its true
-    state (the integrator's dense output) is measured and filtered.  An update
-    at ``t_c`` plans from the navigated state of the latest measurement at or
-    before ``t_c``, checks and keep-predicts from it, and the model-error estimate
-    is the Bayesian regression of the navigated history (noise-weighted), shrunk
-    to its significant part.
+class _Navigated:
+    """What a flight with sensors knows (docs/method.md §12.4): the plant is integrated
+    with the true state (the PD loop flies on it); at each measurement time
+    ``t_0 + k / rate_hz`` its true state (the integrator's dense output) is measured and
+    filtered, and an update plans from the navigated state of the latest measurement.
     """
-    model = sensing.model
-    dt = sensing.interval
-    count = int(np.floor((tf - t0) / dt * (1.0 + 1e-12))) + 1
-    meas_t = t0 + dt * np.arange(count)
-    nav_t: list[float] = []
-    nav_x: list[FloatArray] = []
-    true_x: list[FloatArray] = []
-    covs: list[FloatArray] = []
 
-    def observe(ts: FloatArray, xs: FloatArray) -> None:
-        if ts.size:
-            navigated, cov = sensing.observe_history(xs[None])
-            nav_t.extend(float(t) for t in ts)
-            nav_x.extend(navigated[0])
-            true_x.extend(np.asarray(xs, dtype=float))
-            covs.extend(cov[0])
+    def __init__(self, sensing: Sensing, t0: float, tf: float, x0: FloatArray) -> None:
+        self.sensing = sensing
+        dt = sensing.interval
+        count = int(np.floor((tf - t0) / dt * (1.0 + 1e-12))) + 1
+        self.measured = t0 + dt * np.arange(count)
+        self.times: list[float] = []
+        self.states: list[FloatArray] = []
+        self.truth: list[FloatArray] = []
+        self.covariances: list[FloatArray] = []
+        self.observe(self.measured[:1], x0[None])
 
-    observe(meas_t[:1], x[None])
-    grid = commands.times
-    pieces: list[SimulationResult] = []
-    updates: list[Update] = []
-    t_now = t0
-    for t_next in stops:
-        pending: Update | None = None
-        if law is not None and np.any(np.isclose(schedule, t_now)):
-            x_nav = nav_x[-1]
-            ref = None
-            if reference is not None:
-                ref = reference[int(np.argmin(np.abs(schedule - t_now)))]
-            estimate = None
-            if mode.estimator and len(nav_t) > 1:
-                estimate = estimate_flight(
-                    np.array(nav_t), np.array(nav_x), scenario.inertia, scenario.orbit_rate,
-                    DEFAULT_WINDOW_S, noise=model,
-                ).significant()  # fmt: skip
-            keep = KeepPrediction(commands, x_nav, t_now, tf, scenario, target)
-            pending, new = _update(law, t_now, x_nav, grid, ref, estimate, keep)
-            if new is not None:
-                commands = commands.replaced_from(new, t_now)
-        inside = meas_t[(meas_t > t_now) & (meas_t <= float(t_next))]
-        piece = simulate(
-            commands, x, t_now, float(t_next), plant, scenario.inertia, scenario.kp,
-            scenario.kd, target, command_interval=interval, sample_times=inside,
-        )  # fmt: skip
-        assert piece.samples is not None
-        observe(inside, piece.samples)
-        pieces.append(piece)
-        if pending is not None:
-            updates.append(dataclasses.replace(pending, flown_peak=float(piece.peak_momentum)))
-        x = piece.final_state.copy()
-        t_now = float(t_next)
-    navigation = Navigation(
-        model, np.array(nav_t), np.array(nav_x), np.array(true_x), np.array(covs)
-    )
-    return _Sensed(_join(pieces, target, interval), tuple(updates), navigation)
+    @property
+    def state(self) -> FloatArray:
+        """The navigated state of the latest measurement, ``[ω̂, h̃, q̂]``."""
+        return self.states[-1]
+
+    def times_in(self, t_a: float, t_b: float) -> FloatArray:
+        """The measurement times in ``(t_a, t_b]``."""
+        return self.measured[(self.measured > t_a) & (self.measured <= t_b)]
+
+    def observe(self, times: FloatArray | None, truth: FloatArray | None) -> None:
+        """Measure and filter the true states ``truth`` at ``times``."""
+        if times is None or truth is None or not times.size:
+            return
+        navigated, cov = self.sensing.observe_history(truth[None])
+        self.times.extend(float(t) for t in times)
+        self.states.extend(navigated[0])
+        self.truth.extend(np.asarray(truth, dtype=float))
+        self.covariances.extend(cov[0])
+
+    def record(self) -> Navigation:
+        """The flight's :class:`Navigation`."""
+        return Navigation(
+            self.sensing.model,
+            np.array(self.times),
+            np.array(self.states),
+            np.array(self.truth),
+            np.array(self.covariances),
+        )
 
 
 def _update(
