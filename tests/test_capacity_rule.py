@@ -16,7 +16,7 @@ from zpm import scenario
 from zpm.control import Commands, nominal_commands
 from zpm.correction import guidance
 from zpm.correction.acceptance import below_capacity
-from zpm.correction.updates import KeepPrediction, Update
+from zpm.correction.updates import KeepPrediction, Update, UpdateRequest
 from zpm.nominal import Solution
 from zpm.plant.batch import BatchCommands, simulate_batch
 from zpm.plant.loop import Target
@@ -41,8 +41,8 @@ class _Law:
     peak: float
     commands: Commands
 
-    def update(self, t_c, x, times, reference, estimate, keep):  # type: ignore[no-untyped-def]
-        return Update(t_c, 0.001, True, "ok", None, self.peak), self.commands
+    def update(self, ask: UpdateRequest) -> tuple[Update, Commands]:
+        return Update(ask.t_c, 0.001, True, "ok", None, self.peak), self.commands
 
 
 @pytest.mark.parametrize("fraction", [1.0, 1.5, 4.6])
@@ -52,14 +52,14 @@ def test_single_flight_refuses_a_plan_at_or_above_h_sat(
     cmd = nominal_commands(nominal12_z, iss12.inertia, iss12.kd, iss12.command_interval)
     x = iss12.initial.vector()
     keep = KeepPrediction(cmd, x, iss12.t0, iss12.tf, iss12, _target(iss12))
-    grid = cmd.times
+    ask = UpdateRequest(iss12.t0, x, cmd.times, None, None, keep)
     law = _Law(fraction * iss12.h_sat, cmd)
-    update, commands = guidance._update(law, iss12.t0, x, grid, None, None, keep)
+    update, commands = guidance._update(law, ask)
     assert commands is None and update.ok is False
     assert update.message.startswith("plan refused: planned peak |h|")
     assert "reaches h_sat" in update.message
     below = _Law(0.99 * iss12.h_sat, cmd)
-    update, commands = guidance._update(below, iss12.t0, x, grid, None, None, keep)
+    update, commands = guidance._update(below, ask)
     assert update.ok is True and commands is cmd
 
 

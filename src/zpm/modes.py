@@ -6,7 +6,7 @@ study, the reports, the docs' table and the command line all read the modes from
 :data:`REGISTRY`: adding a mode is one :func:`register` call.
 
 Every mode but ``open`` builds its updates through two factories with one
-interface (``update(t_c, x, times, reference, estimate, keep) -> (Update, commands)``
+interface (``update(UpdateRequest) -> (Update, commands)``
 for a single flight, a tuple of batch updates for a campaign), named as
 ``"module:function"`` so this module imports nothing numerical:
 

@@ -52,7 +52,7 @@ from zpm.correction.laws import CorrectionError
 from zpm.correction.reference import expected_flight
 from zpm.correction.reopt import Reoptimiser
 from zpm.correction.scp import ScpPlanner
-from zpm.correction.updates import FlightSetup, KeepPrediction, Update, Updater
+from zpm.correction.updates import FlightSetup, KeepPrediction, Update, Updater, UpdateRequest
 from zpm.dynamics import PlantModel
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, RECOMMENDED
 from zpm.navigation import Sensing, attitude_error
@@ -323,7 +323,8 @@ def fly_guided(
             if mode.estimator:
                 estimate = _estimate(pieces, nav, scenario, target, interval)
             keep = KeepPrediction(commands, known, t_now, tf, scenario, target)
-            pending, new = _update(law, t_now, known, grid, ref, estimate, keep)
+            times = np.concatenate([[t_now], grid[grid > t_now + 1e-9]])
+            pending, new = _update(law, UpdateRequest(t_now, known, times, ref, estimate, keep))
             if new is not None:
                 commands = commands.replaced_from(new, t_now)
         inside = None if nav is None else nav.times_in(t_now, float(t_next))
@@ -442,24 +443,15 @@ class _Navigated:
         )
 
 
-def _update(
-    law: Updater,
-    t_c: float,
-    x: FloatArray,
-    grid: FloatArray,
-    reference: FloatArray | None,
-    estimate: ModelError | None,
-    keep: KeepPrediction,
-) -> tuple[Update, Commands | None]:
+def _update(law: Updater, ask: UpdateRequest) -> tuple[Update, Commands | None]:
     """One update of ``law``; a failed correction is recorded, the previous commands stay."""
     started = time.perf_counter()
-    times = np.concatenate([[t_c], grid[grid > t_c + 1e-9]])
     try:
-        update, commands = law.update(t_c, x, times, reference, estimate, keep)
+        update, commands = law.update(ask)
     except (CorrectionError, ConvergenceError, ValueError) as err:
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        return Update(t_c, time.perf_counter() - started, False, msg, None), None
-    h_sat = float(keep.scenario.h_sat)
+        return Update(ask.t_c, time.perf_counter() - started, False, msg, None), None
+    h_sat = float(ask.keep.scenario.h_sat)
     if commands is not None and update.planned_peak is not None:
         if not below_capacity(update.planned_peak, h_sat):
             refused = dataclasses.replace(

@@ -2,22 +2,24 @@
 
 The single-flight factories of :data:`zpm.modes.REGISTRY`
 (:attr:`zpm.modes.Mode.single`) live here: each takes a :class:`FlightSetup` and
-returns an :class:`Updater`, whose ``update(t_c, x, times, reference, estimate, keep)``
-gives the :class:`Update` record and the commands to fly from ``t_c`` (``None``: the
-previous commands stay).  :func:`zpm.correction.guidance.fly_guided` flies them.
+returns an :class:`Updater`, whose ``update(ask)`` (an :class:`UpdateRequest`: ``t_c, x,
+times, reference, estimate, keep``) gives the :class:`Update` record and the commands to
+fly from ``t_c`` (``None``: the previous commands stay).
+:func:`zpm.correction.guidance.fly_guided` flies them.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from zpm.control import Commands
+from zpm.control import Commands, feedforward_commands
 from zpm.correction.acceptance import PLAN_MARGIN, keep_peak, plan_accepted, plan_rescued
 from zpm.correction.bounded import BoundedCorrector
 from zpm.correction.corrector import Correction, Corrector, reference_state
@@ -117,19 +119,28 @@ class FlightSetup:
     scp: ScpPlanner | None = None
 
 
+@dataclass(frozen=True)
+class UpdateRequest:
+    """What one update is asked: plan from ``x`` at ``t_c`` (s) for the command ``times``.
+
+    ``reference`` the expected flight's state at ``t_c`` (``None``: the nominal's),
+    ``estimate`` the model-error estimate of the flight so far, ``keep`` what keeping
+    the commands in force would fly.
+    """
+
+    t_c: float
+    x: FloatArray
+    times: FloatArray
+    reference: FloatArray | None
+    estimate: ModelError | None
+    keep: KeepPrediction
+
+
 class Updater(Protocol):
     """One mode's single-flight updates: the plan from ``x`` at ``t_c`` and its commands."""
 
-    def update(
-        self,
-        t_c: float,
-        x: FloatArray,
-        times: FloatArray,
-        reference: FloatArray | None,
-        estimate: ModelError | None,
-        keep: KeepPrediction,
-    ) -> tuple[Update, Commands | None]:
-        """The update from ``x`` at ``t_c`` (s) and commands to fly (``None``: old ones stay)."""
+    def update(self, ask: UpdateRequest) -> tuple[Update, Commands | None]:
+        """The update asked for and the commands to fly (``None``: the old ones stay)."""
 
 
 @dataclass(frozen=True)
@@ -141,35 +152,28 @@ class _LinearUpdater:
     margin: float | None
     gains: dict[float, Any] | None
 
-    def update(
-        self,
-        t_c: float,
-        x: FloatArray,
-        times: FloatArray,
-        reference: FloatArray | None,
-        estimate: ModelError | None,
-        keep: KeepPrediction,
-    ) -> tuple[Update, Commands | None]:
+    def update(self, ask: UpdateRequest) -> tuple[Update, Commands | None]:
+        """The linear law's correction, flown unless the plan check refuses it."""
         started = time.perf_counter()
-        scenario, gains = self.scenario, self.gains
+        scenario, gains, t_c, x = self.scenario, self.gains, ask.t_c, ask.x
         h_meas = float(np.linalg.norm(x[MOMENTUM]))
         if gains is not None and t_c in gains:
             cmap = gains[t_c].command_map  # flight-software mode: one matrix–vector product
-            if reference is not None:  # measured against the expected flight, as below
-                x_ref = reference_state(reference, float(scenario.h_max))
+            if ask.reference is not None:  # measured against the expected flight, as below
+                x_ref = reference_state(ask.reference, float(scenario.h_max))
                 cmap = dataclasses.replace(cmap, x_star_c=x_ref)
             new = cmap.for_state(x)
             peak = float(cmap.planned_peaks(x[None])[0])
             linear: Correction | None = None
         else:
-            linear = self.law.correct(t_c, x, reference=reference)
-            new = linear.commands(times, scenario.inertia, scenario.kd)
+            linear = self.law.correct(t_c, x, reference=ask.reference)
+            new = linear.commands(ask.times, scenario.inertia, scenario.kd)
             peak = float(np.linalg.norm(linear.states[:, MOMENTUM], axis=1).max())
         msg = "ok"
         if self.margin is not None and not plan_accepted(
             peak, h_meas, scenario.h_max, scenario.h_sat, self.margin
         ):
-            kept = keep.peak()
+            kept = ask.keep.peak()
             if not plan_rescued(peak, kept, float(scenario.h_sat)):
                 elapsed = time.perf_counter() - started
                 refused = _refused(peak, scenario, kept)
@@ -193,146 +197,101 @@ def linear_updater(setup: FlightSetup) -> _LinearUpdater:
 
 
 @dataclass(frozen=True)
-class _BoundedUpdater:
-    """``bounded``: the bound-aware convex correction, fed the model-error estimate."""
+class _PlanningUpdater:
+    """``bounded``, ``reopt``, ``scp``: the mode's plan recorded, its commands flown if any.
 
-    law: BoundedCorrector
+    ``plan`` maps the request to the :class:`Update` (``flown_peak`` still unset) whose
+    ``correction`` flies: a :class:`Correction` by its own commands, a
+    :class:`~zpm.nominal.Solution` by its feed-forward ones; ``None`` keeps the old ones.
+    """
+
+    plan: Callable[[UpdateRequest], Update]
     scenario: Scenario
 
-    def update(
-        self,
-        t_c: float,
-        x: FloatArray,
-        times: FloatArray,
-        reference: FloatArray | None,
-        estimate: ModelError | None,
-        keep: KeepPrediction,
-    ) -> tuple[Update, Commands | None]:
-        scenario = self.scenario
-        plan = self.law.correct(t_c, x, reference=reference, error=estimate)
-        corr = plan.correction
-        new = corr.commands(times, scenario.inertia, scenario.kd)
-        msg = "ok"
-        if plan.excess > 1e-6 * float(scenario.h_max):
-            msg = f"ok, plan above h_max (soft bound): planned peak {plan.planned_peak:.6g}"
-        return (
-            Update(t_c, corr.compute_time_s, True, msg, corr, plan.planned_peak, None, estimate),
-            new,
-        )
+    def update(self, ask: UpdateRequest) -> tuple[Update, Commands | None]:
+        """The mode's plan at ``ask.t_c`` and the commands it flies."""
+        update, s, times = self.plan(ask), self.scenario, ask.times
+        flown = update.correction
+        if flown is None:
+            return update, None
+        if isinstance(flown, Solution):
+            x, u = flown.state_at(times), flown.control_at(times)
+            return update, feedforward_commands(
+                times, x[:, QUATERNION], x[:, OMEGA], u[:, 0:3], s.inertia, s.kd
+            )
+        return update, flown.commands(times, s.inertia, s.kd)
 
 
-def bounded_updater(setup: FlightSetup) -> _BoundedUpdater:
+def bounded_updater(setup: FlightSetup) -> _PlanningUpdater:
     """The bound-aware correction's updates (a configured corrector, or a fresh one)."""
     law = setup.bounded or BoundedCorrector(setup.nominal, setup.scenario)
-    return _BoundedUpdater(law, setup.scenario)
+    h_max = float(setup.scenario.h_max)
+
+    def plan(ask: UpdateRequest) -> Update:
+        out = law.correct(ask.t_c, ask.x, reference=ask.reference, error=ask.estimate)
+        corr, peak = out.correction, out.planned_peak
+        msg = "ok"
+        if out.excess > 1e-6 * h_max:
+            msg = f"ok, plan above h_max (soft bound): planned peak {peak:.6g}"
+        return Update(ask.t_c, corr.compute_time_s, True, msg, corr, peak, None, ask.estimate)
+
+    return _PlanningUpdater(plan, setup.scenario)
 
 
-@dataclass(frozen=True)
-class _ReoptUpdater:
-    """``reopt``: the re-optimised plan, else the correction's, else none."""
+def reopt_updater(setup: FlightSetup) -> _PlanningUpdater:
+    """Re-optimisation's updates; its capped IPOPT instance is built here (set-up).
 
-    law: Reoptimiser
-    scenario: Scenario
-
-    def update(
-        self,
-        t_c: float,
-        x: FloatArray,
-        times: FloatArray,
-        reference: FloatArray | None,
-        estimate: ModelError | None,
-        keep: KeepPrediction,
-    ) -> tuple[Update, Commands | None]:
-        scenario = self.scenario
-        out = self.law.update(t_c, x, reference=reference, estimate=estimate)
-        if isinstance(out.plan, Solution):
-            sol = out.plan
-            new = _commands_from(times, sol.state_at(times), sol.control_at(times), scenario)
-            return Update(t_c, out.compute_time_s, True, "ok", sol, out.planned_peak), new
-        if out.plan is None:
-            msg = (
-                f"re-optimisation failed ({out.reason}) and so did the correction "
-                f"({out.correction_message}); previous commands kept"
-            )
-            return Update(t_c, out.compute_time_s, False, msg, None, None, None, estimate), None
-        corr = out.plan.correction
-        msg = f"re-optimisation not flown ({out.reason}); bound-aware correction flown"
-        return (
-            Update(
-                t_c, out.compute_time_s, True, msg, corr, out.planned_peak, None, estimate, True
-            ),
-            corr.commands(times, scenario.inertia, scenario.kd),
-        )
-
-
-def reopt_updater(setup: FlightSetup) -> _ReoptUpdater:
-    """Re-optimisation's updates; its capped IPOPT instance is built here (set-up)."""
+    The re-optimised plan flies, else the bound-aware correction's (a fallback), else none.
+    """
     law = setup.reoptimiser
     if law is None:
         corrector = setup.bounded or BoundedCorrector(setup.nominal, setup.scenario)
         law = Reoptimiser(setup.scenario, setup.nominal, corrector)
     law.prepare()  # set-up, not an update: the capped IPOPT instance
-    return _ReoptUpdater(law, setup.scenario)
 
-
-@dataclass
-class ScpFlight:
-    """One flight's re-planning: the planner and the plan in flight (the warm start)."""
-
-    planner: ScpPlanner
-    latest: ScpPlan | None = None
-
-    def update(
-        self,
-        t_c: float,
-        x: ArrayLike,
-        reference: ArrayLike | None = None,
-        estimate: ModelError | None = None,
-    ) -> ScpPlan:
-        """Re-plan at ``t_c`` (s) from ``x``, warm from the plan in flight; the plan to fly."""
-        plan = self.planner.plan(t_c, x, reference=reference, error=estimate, warm=self.latest)
-        if plan.correction is not None:
-            self.latest = plan
-        return plan
-
-
-@dataclass(frozen=True)
-class _ScpUpdater:
-    """``scp``: the best verified iterate flies, else the previous commands stay."""
-
-    law: ScpFlight
-    scenario: Scenario
-
-    def update(
-        self,
-        t_c: float,
-        x: FloatArray,
-        times: FloatArray,
-        reference: FloatArray | None,
-        estimate: ModelError | None,
-        keep: KeepPrediction,
-    ) -> tuple[Update, Commands | None]:
-        plan = self.law.update(t_c, x, reference=reference, estimate=estimate)
-        corr = plan.correction
-        if corr is None:
-            return (
-                Update(t_c, plan.compute_time_s, False, plan.message, None, None, None, estimate),
-                None,
+    def plan(ask: UpdateRequest) -> Update:
+        t_c, estimate = ask.t_c, ask.estimate
+        out = law.update(t_c, ask.x, reference=ask.reference, estimate=estimate)
+        if isinstance(out.plan, Solution):
+            return Update(t_c, out.compute_time_s, True, "ok", out.plan, out.planned_peak)
+        if out.plan is None:
+            msg = (
+                f"re-optimisation failed ({out.reason}) and so did the correction "
+                f"({out.correction_message}); previous commands kept"
             )
-        update = Update(
-            t_c, plan.compute_time_s, True, plan.message, corr, plan.planned_peak, None,
-            estimate, plan.fallback,
+            return Update(t_c, out.compute_time_s, False, msg, None, None, None, estimate)
+        msg = f"re-optimisation not flown ({out.reason}); bound-aware correction flown"
+        corr = out.plan.correction
+        return Update(
+            t_c, out.compute_time_s, True, msg, corr, out.planned_peak, None, estimate, True
+        )
+
+    return _PlanningUpdater(plan, setup.scenario)
+
+
+def scp_updater(setup: FlightSetup) -> _PlanningUpdater:
+    """Sequential convex re-planning's updates; the subproblems' patterns built here.
+
+    Each update re-plans warm from the plan in flight; the best verified iterate flies,
+    else the previous commands stay.
+    """
+    planner = setup.scp if setup.scp is not None else ScpPlanner(setup.nominal, setup.scenario)
+    planner.prepare(setup.schedule)  # set-up, not an update: the subproblems' patterns
+    latest: ScpPlan | None = None  # the latest plan with a correction: the warm start
+
+    def plan(ask: UpdateRequest) -> Update:
+        nonlocal latest
+        out = planner.plan(ask.t_c, ask.x, reference=ask.reference, error=ask.estimate, warm=latest)
+        corr, t_c, estimate = out.correction, ask.t_c, ask.estimate
+        if corr is None:
+            return Update(t_c, out.compute_time_s, False, out.message, None, None, None, estimate)
+        latest = out
+        return Update(
+            t_c, out.compute_time_s, True, out.message, corr, out.planned_peak, None, estimate,
+            out.fallback,
         )  # fmt: skip
-        return update, corr.commands(times, self.scenario.inertia, self.scenario.kd)
 
-
-def scp_updater(setup: FlightSetup) -> _ScpUpdater:
-    """Sequential convex re-planning's updates; the subproblems' patterns built here."""
-    law = ScpFlight(
-        setup.scp if setup.scp is not None else ScpPlanner(setup.nominal, setup.scenario)
-    )
-    law.planner.prepare(setup.schedule)  # set-up, not an update: the subproblems' patterns
-    return _ScpUpdater(law, setup.scenario)
+    return _PlanningUpdater(plan, setup.scenario)
 
 
 def _refused(peak: float, scenario: Scenario, kept: float | None = None) -> str:
@@ -364,11 +323,3 @@ class KeepPrediction:
                 torque_max=s.torque_max,
             )[0]
         )  # fmt: skip
-
-
-def _commands_from(times: FloatArray, x: FloatArray, u: FloatArray, scenario: Scenario) -> Commands:
-    from zpm.control import feedforward_commands
-
-    return feedforward_commands(
-        times, x[:, QUATERNION], x[:, OMEGA], u[:, 0:3], scenario.inertia, scenario.kd
-    )
