@@ -11,7 +11,7 @@ from zpm import scenario
 from zpm.correction import bounded as bd
 from zpm.correction import tpbvp
 from zpm.correction.acceptance import plan_accepted
-from zpm.correction.bounded import BoundedCorrector
+from zpm.correction.bounded import BoundedCorrector, PlanSettings
 from zpm.correction.corrector import measured_error
 from zpm.correction.estimate import estimate_flight
 from zpm.correction.guidance import fly_guided
@@ -59,9 +59,10 @@ def test_the_bound_binds_where_the_unbounded_plan_breaks_it(
     cone, the same error is planned at h_max exactly (the constraint is active)."""
     x = nominal12_s.state_at(0.0)[0][:10].copy()
     x[0:3] += np.radians([5e-3, -5e-3, 5e-3])
-    free = BoundedCorrector(nominal12_s, iss12, h_bound=1e9, attitude_limit=10.0)
+    free = BoundedCorrector(nominal12_s, iss12, PlanSettings(h_bound=1e9, attitude_limit=10.0))
     assert free.correct(0.0, x).planned_peak > iss12.h_max * 1.001
-    stiff = BoundedCorrector(nominal12_s, iss12, excess_weight=1e6)  # an exact penalty
+    exact = PlanSettings(excess_weight=1e6)  # an exact penalty
+    stiff = BoundedCorrector(nominal12_s, iss12, exact)
     plan = stiff.correct(0.0, x)
     assert plan.planned_peak == pytest.approx(iss12.h_max, rel=1e-5)
     assert plan.excess == 0.0
@@ -110,10 +111,11 @@ def test_bound_inactive_hard_terminal_equals_mpc_from_its_necessary_conditions(
     du_ref = out @ -np.einsum("kji,kj->ki", b, ref.lam)
     errors = []
     for order in (3, 4, 6):
-        bc = BoundedCorrector(
-            nominal12_s, iss12, terminal_weight=float("inf"), h_bound=1e9,
-            attitude_limit=10.0, order=order, segments=15,
+        hard = PlanSettings(
+            terminal_weight=float("inf"), h_bound=1e9, attitude_limit=10.0, order=order,
+            segments=15,
         )  # fmt: skip
+        bc = BoundedCorrector(nominal12_s, iss12, hard)
         plan = bc.correct(0.0, x0)
         at = plan.correction.mesh.interpolation_matrix(t)
         errors.append(np.abs(at @ plan.correction.dx[:, :9] - dx_ref).max())
@@ -213,8 +215,8 @@ def test_guided_summary_records_planned_and_flown_peaks(
 
 def test_bad_weights_are_refused(iss12: scenario.Scenario, nominal12_s: Solution) -> None:
     with pytest.raises(CorrectionError, match="terminal weight P"):
-        BoundedCorrector(nominal12_s, iss12, terminal_weight=-1.0)
+        BoundedCorrector(nominal12_s, iss12, PlanSettings(terminal_weight=-1.0))
     with pytest.raises(CorrectionError, match="attitude limit"):
-        BoundedCorrector(nominal12_s, iss12, attitude_limit=0.0)
+        BoundedCorrector(nominal12_s, iss12, PlanSettings(attitude_limit=0.0))
     with pytest.raises(CorrectionError, match="momentum bound"):
-        BoundedCorrector(nominal12_s, iss12, h_bound=float("nan"))
+        BoundedCorrector(nominal12_s, iss12, PlanSettings(h_bound=float("nan")))

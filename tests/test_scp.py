@@ -13,12 +13,12 @@ import pytest
 from zpm import attitude, scenario
 from zpm.control import command_times
 from zpm.correction import scp as scp_mod
-from zpm.correction.bounded import BoundedCorrector
+from zpm.correction.bounded import BoundedCorrector, PlanSettings
 from zpm.correction.estimate import ModelError
 from zpm.correction.guidance import fly_guided
 from zpm.correction.laws import CorrectionError
 from zpm.correction.linearize import N_CHART, N_CHART_CONTROLS, chart_rhs
-from zpm.correction.scp import ScpPlanner
+from zpm.correction.scp import ScpPlanner, ScpSettings
 from zpm.correction.scp_problem import ScpPlan
 from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
@@ -41,7 +41,9 @@ def _estimate(delta_inertia: np.ndarray, bias: np.ndarray) -> ModelError:
 def tight12(iss12: scenario.Scenario, nominal12_s: Solution) -> ScpPlanner:
     """Iterated to the convex solver's accuracy: defect 1e-10, last step 1e-7 (no clock)."""
     return ScpPlanner(
-        nominal12_s, iss12, time_budget_s=None, max_iter=30, tolerance=1e-10, step_tolerance=1e-7
+        nominal12_s,
+        iss12,
+        ScpSettings(time_budget_s=None, max_iter=30, tolerance=1e-10, step_tolerance=1e-7),
     )
 
 
@@ -64,9 +66,9 @@ def test_one_iteration_about_the_nominal_is_the_bounded_correction(
     monkeypatch.setattr(clarabel, "DefaultSettings", tight)
     # no trust region; the planner's grid (graded toward the update time)
     bounded = BoundedCorrector(
-        nominal12_s, iss12, attitude_limit=10.0, grading=scp_mod.DEFAULT_GRADING
+        nominal12_s, iss12, PlanSettings(attitude_limit=10.0, grading=scp_mod.DEFAULT_GRADING)
     )
-    one = ScpPlanner(nominal12_s, iss12, time_budget_s=None, max_iter=1)
+    one = ScpPlanner(nominal12_s, iss12, ScpSettings(time_budget_s=None, max_iter=1))
     for t_c, rate in ((0.0, [1.0, -1.0, 1.0]), (2000.0, [-2.0, 0.5, 1.5])):
         x = _perturbed(nominal12_s, t_c, rate)
         ref = bounded.correct(t_c, x)
@@ -195,7 +197,7 @@ def test_trust_region_rejects_a_step_the_model_mispredicts_and_shrinks(
     """Trust radius 1 (60° of attitude) from 17.7° and 11.5 mdeg/s (13A.1): the linear
     model promises steps the nonlinear merit does not deliver; they are rejected, the
     radius halves below the rejected step, the iterate stays, and the plan converges."""
-    pl = ScpPlanner(nominal13_s, iss13, time_budget_s=None, radius=1.0, max_iter=20)
+    pl = ScpPlanner(nominal13_s, iss13, ScpSettings(time_budget_s=None, radius=1.0, max_iter=20))
     x = nominal13_s.state_at(0.0)[0][:10].copy()
     euler = attitude.to_euler(x[QUATERNION]) + np.radians([16.49471897, -6.32325796, -1.54122164])
     x[QUATERNION] = attitude.from_euler(*euler)
@@ -223,7 +225,9 @@ def test_a_plan_above_h_sat_is_refused_and_the_previous_commands_fly(
     x[MOMENTUM] *= 1.05 * iss12.h_sat / float(np.linalg.norm(x[MOMENTUM]))
     # on equal segments (first stage 66 s after t_c); the default graded grid, first stage
     # 16 s after t_c, brings this start under the cap by the first command time
-    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None, grading=1.0)
+    pl = ScpPlanner(
+        nominal12_s, iss12, ScpSettings(plan=PlanSettings(grading=1.0), time_budget_s=None)
+    )
     plan = pl.plan(0.0, x)
     assert plan.correction is None and not plan.verified
     assert "reaches h_sat" in plan.message and "previous commands kept" in plan.message
@@ -240,7 +244,7 @@ def test_a_start_above_h_max_is_replanned(iss12: scenario.Scenario, nominal12_s:
     t_c = 1000.0
     x = nominal12_s.state_at(t_c)[0][:10].copy()
     x[MOMENTUM] *= 1.05 * iss12.h_max / float(np.linalg.norm(x[MOMENTUM]))
-    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None)
+    pl = ScpPlanner(nominal12_s, iss12, ScpSettings(time_budget_s=None))
     plan = pl.plan(t_c, x)
     assert plan.verified and plan.correction is not None and plan.node_momentum is not None
     assert plan.node_momentum[0] == pytest.approx(1.05 * iss12.h_max, rel=1e-12)
@@ -267,7 +271,7 @@ def test_with_the_true_model_error_the_plant_flies_the_plan(
         momentum=np.asarray(iss12.final.momentum),
         quaternion=np.asarray(iss12.final.quaternion),
     )
-    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None)
+    pl = ScpPlanner(nominal12_s, iss12, ScpSettings(time_budget_s=None))
     times = command_times(iss12.t0, iss12.tf, iss12.command_interval)
     gaps = []
     for est in (_estimate(dj, bias), None):
@@ -289,7 +293,7 @@ def test_warm_start_from_the_plan_in_flight(
 ) -> None:
     """At the next update from exactly the state the plan predicted, the warm start is
     already the answer: the first step changes nothing to the solver's tolerance."""
-    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None, tolerance=1e-9)
+    pl = ScpPlanner(nominal12_s, iss12, ScpSettings(time_budget_s=None, tolerance=1e-9))
     x = _perturbed(nominal12_s, 0.0, [4.0, -4.0, 4.0])
     first = pl.plan(0.0, x)
     assert first.converged and first.correction is not None
@@ -303,11 +307,11 @@ def test_warm_start_from_the_plan_in_flight(
 
 def test_bad_settings_are_refused(iss12: scenario.Scenario, nominal12_s: Solution) -> None:
     with pytest.raises(CorrectionError, match="h_cap"):
-        ScpPlanner(nominal12_s, iss12, h_cap=iss12.h_sat)
+        ScpPlanner(nominal12_s, iss12, ScpSettings(h_cap=iss12.h_sat))
     with pytest.raises(CorrectionError, match="max_iter"):
-        ScpPlanner(nominal12_s, iss12, max_iter=0)
+        ScpPlanner(nominal12_s, iss12, ScpSettings(max_iter=0))
     with pytest.raises(CorrectionError, match="time_budget_s"):
-        ScpPlanner(nominal12_s, iss12, time_budget_s=-1.0)
+        ScpPlanner(nominal12_s, iss12, ScpSettings(time_budget_s=-1.0))
 
 
 def test_the_latency_budget_never_ends_an_update_without_a_plan(
@@ -317,7 +321,7 @@ def test_the_latency_budget_never_ends_an_update_without_a_plan(
     once an iterate may fly: from 8 mdeg/s per axis, iteration 0's plan has a defect above
     the flight limit, so the planner iterates once more, then stops at the budget."""
     x = _perturbed(nominal12_s, 0.0, [8.0, -8.0, 8.0])
-    tiny = ScpPlanner(nominal12_s, iss12, time_budget_s=1e-9)
+    tiny = ScpPlanner(nominal12_s, iss12, ScpSettings(time_budget_s=1e-9))
     plan = tiny.plan(0.0, x)
     assert plan.steps[0].defect > tiny.defect_limit  # iteration 0 alone could not fly
     assert plan.verified and plan.correction is not None
@@ -349,7 +353,11 @@ def test_graded_segments_collocate_a_large_errors_fast_start(
     x[OMEGA] += np.radians(np.array([0.041, -3.135, -0.256]) * 1e-3)
     mismatch = {}
     for grading in (1.0, scp_mod.DEFAULT_GRADING):
-        pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None, grading=grading, defect_limit=1.0)
+        pl = ScpPlanner(
+            nominal12_s,
+            iss12,
+            ScpSettings(plan=PlanSettings(grading=grading), time_budget_s=None, defect_limit=1.0),
+        )
         plan = pl.plan(0.0, x)
         assert plan.correction is not None
         mismatch[grading] = _body_rate_mismatch(plan.correction, 0.0, iss12.orbit_rate)

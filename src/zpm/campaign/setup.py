@@ -118,10 +118,10 @@ def linear_updates(setup: BatchSetup) -> Prepared:
 
 def bounded_updates(setup: BatchSetup) -> Prepared:
     """The bound-aware correction: one convex solve per sample and update, no clock."""
-    from zpm.correction.bounded import BoundedCorrector
+    from zpm.correction.bounded import BoundedCorrector, PlanSettings
     from zpm.correction.plan_updates import BoundedBatchUpdate
 
-    bounded = BoundedCorrector(setup.nominal, setup.scenario, time_limit_s=None)
+    bounded = BoundedCorrector(setup.nominal, setup.scenario, PlanSettings(time_limit_s=None))
     bounded.prepare(setup.schedule)  # stored with the context: every worker flies these grids
     assert setup.reference is not None
     return tuple(
@@ -133,9 +133,9 @@ def bounded_updates(setup: BatchSetup) -> Prepared:
 def scp_updates(setup: BatchSetup) -> Prepared:
     """Per-sample re-planning, an iteration cap and no clock."""
     from zpm.correction.plan_updates import PlanMemory, ScpBatchUpdate
-    from zpm.correction.scp import ScpPlanner
+    from zpm.correction.scp import ScpPlanner, ScpSettings
 
-    planner = ScpPlanner(setup.nominal, setup.scenario, time_budget_s=None)
+    planner = ScpPlanner(setup.nominal, setup.scenario, ScpSettings(time_budget_s=None))
     planner.prepare(setup.schedule)  # stored with the context: every worker flies these
     memory = PlanMemory()
     assert setup.reference is not None
@@ -147,9 +147,9 @@ def scp_updates(setup: BatchSetup) -> Prepared:
 
 def reopt_updates(setup: BatchSetup) -> Prepared:
     """Re-optimisation flies sample by sample: its fallback correction, grids built once."""
-    from zpm.correction.bounded import BoundedCorrector
+    from zpm.correction.bounded import BoundedCorrector, PlanSettings
 
-    fallback = BoundedCorrector(setup.nominal, setup.scenario, time_limit_s=None)
+    fallback = BoundedCorrector(setup.nominal, setup.scenario, PlanSettings(time_limit_s=None))
     fallback.prepare(setup.schedule)
     return (), (setup.scenario, setup.nominal, fallback, setup.reference)
 

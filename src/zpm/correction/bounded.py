@@ -178,84 +178,106 @@ class _Grid:
     n_eq: int
 
 
-class BoundedCorrector(GridCache[_Grid]):
-    """Bound-aware correction about a formulation-S nominal (see module docstring).
+@dataclass(frozen=True)
+class PlanSettings:
+    """The bound-aware plan's settings: its cost, grid and cone, each with its default.
 
-    Parameters
-    ----------
+    :class:`BoundedCorrector` plans with them, and so does the sequential convex planner
+    (:attr:`zpm.correction.scp.ScpSettings.plan`); the corrector checks them when built.
+
     terminal_weight : ``P`` (scalar → ``p I``, 9-vector → diagonal, or 9×9; ``inf``: the
         hard terminal condition ``δx_N = 0``)
+    q, r : state and effort weights on the scaled reduced variables (default 0, I)
+    h_bound : the bound the plan keeps (default the scenario's ``h_max``)
     attitude_limit : largest planned attitude deviation from the nominal (rad)
     excess_weight : exact-penalty weight of the planned excess σ over the bound
         (scaled momentum); a small one trades excess against effort
-    q, r : state and effort weights on the scaled reduced variables (default 0, I)
-    h_bound : the bound the plan keeps (default the scenario's ``h_max``)
+    order, segments : Radau order per segment, segments per maneuver
     time_limit_s : Clarabel's wall-time limit per solve (s); ``None``: none
     grading : segment grading toward the update time (:class:`~zpm.correction.tpbvp.Mesh`;
         1: equal segments, this mode's; the sequential convex planner grades)
     """
 
-    # 12 parameters: the corrector's settings, each a documented keyword with its default.
+    terminal_weight: ArrayLike = DEFAULT_TERMINAL_WEIGHT
+    q: ArrayLike | None = None
+    r: ArrayLike | None = None
+    h_bound: float | None = None
+    attitude_limit: float = DEFAULT_ATTITUDE_LIMIT
+    excess_weight: float = DEFAULT_EXCESS_WEIGHT
+    order: int = DEFAULT_ORDER
+    segments: int = DEFAULT_SEGMENTS
+    time_limit_s: float | None = DEFAULT_TIME_LIMIT_S
+    grading: float = 1.0
+
+
+class BoundedCorrector(GridCache[_Grid]):
+    """Bound-aware correction about a formulation-S nominal (see module docstring).
+
+    ``settings`` (:class:`PlanSettings`, default its defaults) are the plan's cost, grid
+    and cone; a bad one raises :class:`CorrectionError` naming it.
+    """
+
     def __init__(
-        self,
-        nominal: Solution,
-        scenario: Scenario,
-        terminal_weight: ArrayLike = DEFAULT_TERMINAL_WEIGHT,
-        q: ArrayLike | None = None,
-        r: ArrayLike | None = None,
-        h_bound: float | None = None,
-        attitude_limit: float = DEFAULT_ATTITUDE_LIMIT,
-        excess_weight: float = DEFAULT_EXCESS_WEIGHT,
-        order: int = DEFAULT_ORDER,
-        segments: int = DEFAULT_SEGMENTS,
-        time_limit_s: float | None = DEFAULT_TIME_LIMIT_S,
-        grading: float = 1.0,
+        self, nominal: Solution, scenario: Scenario, settings: PlanSettings | None = None
     ) -> None:
+        st = PlanSettings() if settings is None else settings
         if nominal.formulation != "slack":
             raise CorrectionError("corrections need a formulation-S nominal (formulation 'slack')")
         self.nominal = nominal
         self.scenario = scenario
-        self.order = int(order)
+        self.order = int(st.order)
         lgl(self.order)
-        if int(segments) < 1:
-            raise CorrectionError(f"segments must be at least 1, got {segments}")
-        self.segments = int(segments)
-        if not (math.isfinite(grading) and grading >= 1.0):
-            raise CorrectionError(f"grading must be a number >= 1, got {grading}")
-        self.grading = float(grading)
+        if int(st.segments) < 1:
+            raise CorrectionError(f"segments must be at least 1, got {st.segments}")
+        self.segments = int(st.segments)
+        if not (math.isfinite(st.grading) and st.grading >= 1.0):
+            raise CorrectionError(f"grading must be a number >= 1, got {st.grading}")
+        self.grading = float(st.grading)
         self.scales = scales_for(scenario)
         # P = inf: the hard terminal condition δx_N = 0 of (M1), as equality rows
-        self.hard_terminal = bool(np.ndim(terminal_weight) == 0 and np.isinf(terminal_weight))
+        self.hard_terminal = bool(np.ndim(st.terminal_weight) == 0 and np.isinf(st.terminal_weight))
         self.terminal = (
             np.zeros((N_X, N_X))
             if self.hard_terminal
-            else _matrix(terminal_weight, N_X, "terminal weight P", psd=True)
+            else _matrix(st.terminal_weight, N_X, "terminal weight P", psd=True)
         )
-        self.q = _matrix(0.0 if q is None else q, N_X, "state weight Q", psd=True)
-        self.r = _matrix(1.0 if r is None else r, N_U, "effort weight R", psd=True, pd=True)
+        self.q = _matrix(0.0 if st.q is None else st.q, N_X, "state weight Q", psd=True)
+        self.r = _matrix(1.0 if st.r is None else st.r, N_U, "effort weight R", psd=True, pd=True)
         self.h_max = float(scenario.h_max)
-        bound = self.h_max if h_bound is None else float(h_bound)
+        bound = self.h_max if st.h_bound is None else float(st.h_bound)
         if not (math.isfinite(bound) and bound > 0.0):
-            raise CorrectionError(f"momentum bound must be a positive number, got {h_bound}")
+            raise CorrectionError(f"momentum bound must be a positive number, got {st.h_bound}")
         self.h_bound = bound
-        if not (math.isfinite(attitude_limit) and attitude_limit > 0.0):
+        if not (math.isfinite(st.attitude_limit) and st.attitude_limit > 0.0):
             raise CorrectionError(
-                f"attitude limit must be a positive angle in rad, got {attitude_limit}"
+                f"attitude limit must be a positive angle in rad, got {st.attitude_limit}"
             )
-        self.attitude_limit = float(attitude_limit)
-        if not (math.isfinite(excess_weight) and excess_weight > 0.0):
-            raise CorrectionError(f"excess weight must be a positive number, got {excess_weight}")
-        self.excess_weight = float(excess_weight)
-        if time_limit_s is not None and not (math.isfinite(time_limit_s) and time_limit_s > 0.0):
+        self.attitude_limit = float(st.attitude_limit)
+        if not (math.isfinite(st.excess_weight) and st.excess_weight > 0.0):
             raise CorrectionError(
-                f"time limit must be a positive number of seconds or None, got {time_limit_s}"
+                f"excess weight must be a positive number, got {st.excess_weight}"
             )
-        self.time_limit_s = None if time_limit_s is None else float(time_limit_s)
+        self.excess_weight = float(st.excess_weight)
+        limit = st.time_limit_s
+        if limit is not None and not (math.isfinite(limit) and limit > 0.0):
+            raise CorrectionError(
+                f"time limit must be a positive number of seconds or None, got {limit}"
+            )
+        self.time_limit_s = None if limit is None else float(limit)
         self._linearizer = Linearizer(nominal, scenario)
         self._units = error_units(scenario)
         self._x_unit = self.scales.state("slack")
         self._u_unit = self.scales.control("slack")
         self._init_grids()
+
+    @property
+    def settings(self) -> PlanSettings:
+        """The settings as checked (weights as matrices, ``inf`` for the hard terminal)."""
+        return PlanSettings(
+            np.inf if self.hard_terminal else self.terminal, self.q, self.r, self.h_bound,
+            self.attitude_limit, self.excess_weight, self.order, self.segments,
+            self.time_limit_s, self.grading,
+        )  # fmt: skip
 
     # -- grid of one update time -------------------------------------------------------------
     def mesh(self, t_c: float) -> tpbvp.Mesh:

@@ -177,20 +177,7 @@ class Reoptimiser:
         law = self._latest_correction
         if law is None or law.nominal is not self.latest:
             assert self.latest is not None
-            c = self.correction
-            law = BoundedCorrector(
-                self.latest,
-                self.scenario,
-                terminal_weight=np.inf if c.hard_terminal else c.terminal,
-                q=c.q,
-                r=c.r,
-                h_bound=c.h_bound,
-                attitude_limit=c.attitude_limit,
-                excess_weight=c.excess_weight,
-                order=c.order,
-                segments=c.segments,
-                time_limit_s=c.time_limit_s,
-            )
+            law = BoundedCorrector(self.latest, self.scenario, self.correction.settings)
             self._latest_correction = law
         return law
 

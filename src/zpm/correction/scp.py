@@ -77,6 +77,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import clarabel
@@ -85,15 +86,12 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from zpm.correction.bounded import (
-    DEFAULT_EXCESS_WEIGHT,
-    DEFAULT_ORDER,
-    DEFAULT_SEGMENTS,
-    DEFAULT_TERMINAL_WEIGHT,
     N_U,
     N_X,
     RESIDUAL_TOLERANCE,
     BoundedCorrector,
     GridCache,
+    PlanSettings,
 )
 from zpm.correction.corrector import (
     Correction,
@@ -172,13 +170,13 @@ ETA_GROW = 0.75
 _NO_TRUST = 10.0
 
 
-class ScpPlanner(GridCache[ScpGrid]):
-    """Sequential convex re-planning about the latest plan (see the module docstring).
+@dataclass(frozen=True)
+class ScpSettings:
+    """The sequential convex planner's settings, each with its default.
 
-    Parameters
-    ----------
-    terminal_weight, q, r, h_bound, excess_weight, order, segments :
-        as :class:`~zpm.correction.bounded.BoundedCorrector` (same cost, grid, cone)
+    plan : the bound-aware plan's cost, grid and cone
+        (:class:`~zpm.correction.bounded.PlanSettings`; graded by :data:`DEFAULT_GRADING`
+        toward the update time, 1: the bound-aware correction's equal segments)
     h_cap : hard cap on the planned |h| at every node k ≥ 1 (momentum unit; default
         :data:`DEFAULT_CAP_FRACTION` · h_sat); must lie in (h_bound, h_sat)
     defect_weight : μ, exact-penalty weight of the collocation residual
@@ -188,72 +186,65 @@ class ScpPlanner(GridCache[ScpGrid]):
     tolerance : defect at which the iterations stop
     step_tolerance : with it, also stop only when the last step is this small
     defect_limit : largest defect of a plan that flies
-    grading : segment grading toward the update time (:data:`DEFAULT_GRADING`; 1: the
-        bound-aware correction's equal segments)
     """
 
-    # 17 parameters: the planner's settings, each a documented keyword with its default
-    # (the class docstring); callers set one or two (zpm.campaign.setup, zpm.correction.timing).
+    plan: PlanSettings = field(default_factory=lambda: PlanSettings(grading=DEFAULT_GRADING))
+    h_cap: float | None = None
+    defect_weight: float = DEFAULT_DEFECT_WEIGHT
+    radius: float = DEFAULT_RADIUS
+    max_iter: int = DEFAULT_MAX_ITER
+    time_budget_s: float | None = DEFAULT_TIME_BUDGET_S
+    tolerance: float = DEFAULT_TOLERANCE
+    step_tolerance: float | None = None
+    defect_limit: float = DEFAULT_DEFECT_LIMIT
+
+
+class ScpPlanner(GridCache[ScpGrid]):
+    """Sequential convex re-planning about the latest plan (see the module docstring).
+
+    ``settings`` (:class:`ScpSettings`, default its defaults; callers set one or two:
+    zpm.campaign.setup, zpm.correction.timing); a bad one raises :class:`CorrectionError`.
+    """
+
     def __init__(
-        self,
-        nominal: Solution,
-        scenario: Scenario,
-        terminal_weight: ArrayLike = DEFAULT_TERMINAL_WEIGHT,
-        q: ArrayLike | None = None,
-        r: ArrayLike | None = None,
-        h_bound: float | None = None,
-        excess_weight: float = DEFAULT_EXCESS_WEIGHT,
-        order: int = DEFAULT_ORDER,
-        segments: int = DEFAULT_SEGMENTS,
-        h_cap: float | None = None,
-        defect_weight: float = DEFAULT_DEFECT_WEIGHT,
-        radius: float = DEFAULT_RADIUS,
-        max_iter: int = DEFAULT_MAX_ITER,
-        time_budget_s: float | None = DEFAULT_TIME_BUDGET_S,
-        tolerance: float = DEFAULT_TOLERANCE,
-        step_tolerance: float | None = None,
-        defect_limit: float = DEFAULT_DEFECT_LIMIT,
-        grading: float = DEFAULT_GRADING,
+        self, nominal: Solution, scenario: Scenario, settings: ScpSettings | None = None
     ) -> None:
-        self.bounded = BoundedCorrector(
-            nominal, scenario, terminal_weight=terminal_weight, q=q, r=r, h_bound=h_bound,
-            excess_weight=excess_weight, order=order, segments=segments, grading=grading,
-        )  # fmt: skip
+        st = ScpSettings() if settings is None else settings
+        self.bounded = BoundedCorrector(nominal, scenario, st.plan)
         self.nominal = nominal
         self.scenario = scenario
         self.h_sat = float(scenario.h_sat)
-        cap = DEFAULT_CAP_FRACTION * self.h_sat if h_cap is None else float(h_cap)
+        cap = DEFAULT_CAP_FRACTION * self.h_sat if st.h_cap is None else float(st.h_cap)
         if not (math.isfinite(cap) and self.bounded.h_bound < cap < self.h_sat):
             raise CorrectionError(
                 f"h_cap must lie between the plan's bound {self.bounded.h_bound:g} and "
-                f"h_sat {self.h_sat:g}, got {h_cap}"
+                f"h_sat {self.h_sat:g}, got {st.h_cap}"
             )
         self.h_cap = cap
         for name, value in (
-            ("defect_weight", defect_weight),
-            ("radius", radius),
-            ("tolerance", tolerance),
-            ("defect_limit", defect_limit),
+            ("defect_weight", st.defect_weight),
+            ("radius", st.radius),
+            ("tolerance", st.tolerance),
+            ("defect_limit", st.defect_limit),
         ):
             if not (math.isfinite(value) and value > 0.0):
                 raise CorrectionError(f"{name} must be a positive number, got {value}")
-        if step_tolerance is not None and not (
-            math.isfinite(step_tolerance) and step_tolerance > 0.0
-        ):
-            raise CorrectionError(f"step_tolerance must be a positive number, got {step_tolerance}")
-        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1:
-            raise CorrectionError(f"max_iter must be a positive integer, got {max_iter!r}")
-        if time_budget_s is not None and not (math.isfinite(time_budget_s) and time_budget_s > 0.0):
+        step, budget = st.step_tolerance, st.time_budget_s
+        if step is not None and not (math.isfinite(step) and step > 0.0):
+            raise CorrectionError(f"step_tolerance must be a positive number, got {step}")
+        if isinstance(st.max_iter, bool) or not isinstance(st.max_iter, int) or st.max_iter < 1:
+            raise CorrectionError(f"max_iter must be a positive integer, got {st.max_iter!r}")
+        if budget is not None and not (math.isfinite(budget) and budget > 0.0):
             raise CorrectionError(
-                f"time_budget_s must be a positive number of seconds or None, got {time_budget_s}"
+                f"time_budget_s must be a positive number of seconds or None, got {budget}"
             )
-        self.defect_weight = float(defect_weight)
-        self.radius = float(radius)
-        self.max_iter = int(max_iter)
-        self.time_budget_s = None if time_budget_s is None else float(time_budget_s)
-        self.tolerance = float(tolerance)
-        self.step_tolerance = None if step_tolerance is None else float(step_tolerance)
-        self.defect_limit = float(defect_limit)
+        self.defect_weight = float(st.defect_weight)
+        self.radius = float(st.radius)
+        self.max_iter = int(st.max_iter)
+        self.time_budget_s = None if budget is None else float(budget)
+        self.tolerance = float(st.tolerance)
+        self.step_tolerance = None if step is None else float(step)
+        self.defect_limit = float(st.defect_limit)
         self.scales = self.bounded.scales
         self._init_grids()
         self._solvers = threading.local()
