@@ -342,13 +342,7 @@ def check_command_interval(value: object, duration: float) -> float:
     number = _number(value)
     if number is None or not 0.0 < number <= duration:
         raise ValidationError(f"command_interval: must be in (0, {duration:g}] s, got {value!r}")
-    count = math.ceil(duration / number - 1e-9)
-    if count > MAX_COMMANDS:
-        raise ValidationError(
-            f"command_interval: {number:g} s gives {count:,} commands over the {duration:g}-s "
-            f"maneuver, more than {MAX_COMMANDS:,}; use at least {duration / MAX_COMMANDS:.3g} s"
-        )
-    return number
+    return _at_most(number, duration, MAX_COMMANDS, "command_interval", "commands")
 
 
 def check_step(value: object, duration: float) -> float:
@@ -356,11 +350,16 @@ def check_step(value: object, duration: float) -> float:
     number = _number(value)
     if number is None or number <= 0.0:
         raise ValidationError(f"step: must be a positive finite RK4 step in s, got {value!r}")
+    return _at_most(number, duration, MAX_STEPS, "step", "RK4 steps")
+
+
+def _at_most(number: float, duration: float, most: int, name: str, what: str) -> float:
+    """``number`` s, unless it cuts the ``duration``-s maneuver into more than ``most``."""
     count = math.ceil(duration / number - 1e-9)
-    if count > MAX_STEPS:
+    if count > most:
         raise ValidationError(
-            f"step: {number:g} s gives {count:,} RK4 steps over the {duration:g}-s maneuver, "
-            f"more than {MAX_STEPS:,}; use at least {duration / MAX_STEPS:.3g} s"
+            f"{name}: {number:g} s gives {count:,} {what} over the {duration:g}-s maneuver, "
+            f"more than {most:,}; use at least {duration / most:.3g} s"
         )
     return number
 
