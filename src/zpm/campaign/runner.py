@@ -63,7 +63,7 @@ from zpm.campaign.perturbations import FACTORS, RANGE_UNITS, CampaignError, vali
 from zpm.campaign.setup import guidance_setup
 from zpm.campaign.store import ChunkStore, missing_ranges
 from zpm.files import atomic_write
-from zpm.locking import OutputLockedError, output_lock
+from zpm.locking import OutputLockedError
 from zpm.modes import OPEN
 from zpm.options import (
     ExecutorOptions,
@@ -72,6 +72,7 @@ from zpm.options import (
     check_executor,
     check_sample_count,
 )
+from zpm.outputs import OutputError, output_dir
 from zpm.plant.batch import DEFAULT_BATCH_STEP_S
 from zpm.plant.loop import Target
 from zpm.types import FloatArray
@@ -412,27 +413,15 @@ def run_campaign(
     t_start = time.perf_counter()
     run = _executor_options(ctx, samples, options, executor)
     n = int(samples)
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise CampaignError(f"out: {out} exists and is not a directory", reason=errors.ANOTHER_OUT)
-    created = not out.exists()
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CampaignError(
-            f"out: cannot create {out} ({exc.strerror or exc})", reason=errors.ANOTHER_OUT
-        ) from None
-    try:
-        # One writer per directory, from the store check to the last write (zpm.locking).
-        with output_lock(out):
+        # Created and locked: one writer per directory, from the store check to the last
+        # write (zpm.locking); removed again if this run created it and leaves it empty.
+        with output_dir(out_dir, (), replace=True) as out:
             return _run_locked(ctx, n, out, run, bool(resume), t_start)
     except OutputLockedError as err:
         raise CampaignError(str(err)) from None
-    except BaseException:
-        if created:
-            with contextlib.suppress(OSError):
-                out.rmdir()  # only if this run left it empty
-        raise
+    except OutputError as err:
+        raise CampaignError(f"out: {err}", reason=err.reason or errors.ANOTHER_OUT) from None
 
 
 def _run_locked(
