@@ -58,8 +58,8 @@ from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, RECOMMENDED
 from zpm.navigation import Sensing, attitude_error
 from zpm.nominal import ConvergenceError, Solution
 from zpm.nominal.check import check_nominal_for
-from zpm.plant.loop import Target, final_errors
-from zpm.plant.single import SimulationResult, simulate
+from zpm.plant.loop import Target
+from zpm.plant.single import SimulationResult, joined, simulate
 from zpm.sensors import SensorModel
 
 if TYPE_CHECKING:
@@ -342,7 +342,7 @@ def fly_guided(
     return GuidedFlight(
         guidance=guidance,
         update_interval_s=update_interval if mode.corrects else None,
-        flight=_join(pieces, target, interval),
+        flight=joined(pieces, target, interval),
         updates=tuple(updates),
         navigation=None if nav is None else nav.record(),
     )
@@ -361,7 +361,7 @@ def _estimate(
     if nav is None:
         if not pieces:
             return None
-        history = _join(pieces, target, interval)
+        history = joined(pieces, target, interval)
         return estimate_flight(
             history.times, history.states, scenario.inertia, scenario.orbit_rate,
             DEFAULT_WINDOW_S,
@@ -459,25 +459,3 @@ def _update(law: Updater, ask: UpdateRequest) -> tuple[Update, Commands | None]:
             )
             return refused, None
     return update, commands
-
-
-def _join(pieces: list[SimulationResult], target: Target, interval: float) -> SimulationResult:
-    times = np.concatenate([pieces[0].times] + [p.times[1:] for p in pieces[1:]])
-    states = np.concatenate([pieces[0].states] + [p.states[1:] for p in pieces[1:]])
-    torques = np.concatenate([pieces[0].torques] + [p.torques[1:] for p in pieces[1:]])
-    sat = [float(p.saturation_time_s) for p in pieces if p.saturation_time_s is not None]
-    h_sat = pieces[0].h_sat
-    att, rate, mom = final_errors(states[-1], target)
-    return SimulationResult(
-        times=times,
-        states=states,
-        torques=torques,
-        h_sat=h_sat,
-        peak_momentum=h_sat if sat else max(p.peak_momentum for p in pieces),
-        saturated=bool(sat),
-        saturation_time_s=sat[0] if sat else None,
-        attitude_error_deg=att,
-        rate_error=rate,
-        momentum_error=mom,
-        command_interval=interval,
-    )

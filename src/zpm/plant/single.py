@@ -15,6 +15,7 @@ torque, so that the histories show what happens next.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -239,7 +240,6 @@ def simulate(
     peak_norm = max(peak_norm, float(h_norm.max()))
     if sat_time is None and peak_norm >= h_sat:
         sat_time = float(times[int(np.argmax(h_norm >= h_sat))])
-    saturated = sat_time is not None
     idx = np.concatenate(k_list)  # the command flown over each output point
     torques = saturate_torque(
         limit_torque(
@@ -257,20 +257,53 @@ def simulate(
         states[:, MOMENTUM],
         h_sat,
     )
+    samples = None if wanted is None else _normalized_samples(got)
+    return _flown(
+        times, states, torques, h_sat, peak_norm, sat_time, target, command_interval, samples
+    )
+
+
+def joined(pieces: Sequence[SimulationResult], target: Target, interval: float) -> SimulationResult:
+    """One flight of consecutive ``pieces`` (each starting where the one before ended)."""
+    times = np.concatenate([pieces[0].times] + [p.times[1:] for p in pieces[1:]])
+    states = np.concatenate([pieces[0].states] + [p.states[1:] for p in pieces[1:]])
+    torques = np.concatenate([pieces[0].torques] + [p.torques[1:] for p in pieces[1:]])
+    sat = [float(p.saturation_time_s) for p in pieces if p.saturation_time_s is not None]
+    peak = max(p.peak_momentum for p in pieces)
+    h_sat = pieces[0].h_sat
+    return _flown(times, states, torques, h_sat, peak, sat[0] if sat else None, target, interval)
+
+
+# 9 parameters: the record's measured fields; the rest are derived here, in one place.
+def _flown(
+    times: FloatArray,
+    states: FloatArray,
+    torques: FloatArray,
+    h_sat: float,
+    peak: float,
+    sat_time: float | None,
+    target: Target,
+    command_interval: float | None,
+    samples: FloatArray | None = None,
+) -> SimulationResult:
+    """The :class:`SimulationResult` of a flight: its peak ``h_sat`` when it saturated (at
+    ``sat_time``), its final errors against ``target``.
+    """
     att, rate, mom = final_errors(states[-1], target)
+    saturated = sat_time is not None
     return SimulationResult(
         times=times,
         states=states,
         torques=torques,
         h_sat=h_sat,
-        peak_momentum=h_sat if saturated else peak_norm,
+        peak_momentum=h_sat if saturated else peak,
         saturated=saturated,
         saturation_time_s=sat_time,
         attitude_error_deg=att,
         rate_error=rate,
         momentum_error=mom,
         command_interval=command_interval,
-        samples=None if wanted is None else _normalized_samples(got),
+        samples=samples,
     )
 
 
