@@ -26,6 +26,7 @@ __all__ = [
     "GuidedRow",
     "NominalRow",
     "StudyLink",
+    "WrittenRow",
     "campaign_row",
     "flight_row",
     "guided_row",
@@ -56,8 +57,17 @@ class NominalRow:
     figures: Mapping[str, Path] = field(default_factory=dict)
 
 
+@dataclass(frozen=True, kw_only=True)
+class WrittenRow:
+    """A row of results written to ``json_path``, with their ``figures`` and a ``note``."""
+
+    json_path: Path
+    figures: Mapping[str, Path] = field(default_factory=dict)
+    note: str = ""
+
+
 @dataclass(frozen=True)
-class FlightRow:
+class FlightRow(WrittenRow):
     """One flight in the report (momentum in ``momentum_unit``)."""
 
     label: str
@@ -74,13 +84,10 @@ class FlightRow:
     rate_error_mdeg_s: float
     momentum_error: float
     momentum_unit: str
-    json_path: Path
-    figures: Mapping[str, Path] = field(default_factory=dict)
-    note: str = ""
 
 
 @dataclass(frozen=True)
-class CampaignRow:
+class CampaignRow(WrittenRow):
     """One robustness campaign in the report (docs/method.md §8); texts carry their units."""
 
     label: str
@@ -96,9 +103,6 @@ class CampaignRow:
     tolerance_limit: str
     window: str
     wall_time_s: float
-    json_path: Path
-    figures: Mapping[str, Path] = field(default_factory=dict)
-    note: str = ""
 
 
 def nominal_row(
