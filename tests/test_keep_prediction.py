@@ -17,7 +17,7 @@ from zpm.campaign.runner import build_context
 from zpm.correction.acceptance import keep_peak, plan_rescued
 from zpm.correction.guidance import fly_guided
 from zpm.nominal import Solution
-from zpm.plant.batch import simulate_batch
+from zpm.plant.batch import DEFAULT_BATCH_STEP_S, KeptCommands, simulate_batch
 from zpm.plant.loop import Target
 from zpm.plant.perturbation import perturbed_state
 
@@ -33,6 +33,22 @@ def _target(s: scenario.Scenario) -> Target:
         momentum=np.asarray(s.final.momentum),
         quaternion=np.asarray(s.final.quaternion),
     )
+
+
+def _kept(
+    s: scenario.Scenario,
+    cmds: control.Commands,
+    q: np.ndarray,
+    w: np.ndarray,
+    states: np.ndarray,
+    t_c: float,
+    t_stop: float,
+) -> KeptCommands:
+    """Keeping ``q``, ``w`` in force from ``states`` at ``t_c`` to ``t_stop`` in ``s``."""
+    return KeptCommands(
+        np.arange(len(states)), cmds, q, w, states, t_c, t_stop, np.asarray(s.inertia),
+        s.orbit_rate, s.h_sat, s.kp, s.kd, _target(s), DEFAULT_BATCH_STEP_S, None,
+    )  # fmt: skip
 
 
 def test_plan_rescued_only_when_keeping_saturates() -> None:
@@ -62,9 +78,7 @@ def test_keep_peak_flies_each_samples_own_commands(
     # sample 1 gets the commands of 50 s later: its own flight, not sample 0's
     q = np.stack([cmds.quaternions, np.roll(cmds.quaternions, -5, axis=0)])
     w = np.stack([cmds.rates, np.roll(cmds.rates, -5, axis=0)])
-    both = keep_peak(
-        cmds, q, w, states, t_c, t_stop, s.inertia, s.orbit_rate, s.h_sat, s.kp, s.kd, _target(s)
-    )
+    both = keep_peak(_kept(s, cmds, q, w, states, t_c, t_stop))
     for i in range(2):
         alone = simulate_batch(
             control.Commands(cmds.times, q[i], w[i]), states[i : i + 1], t_c, t_stop,
@@ -73,8 +87,7 @@ def test_keep_peak_flies_each_samples_own_commands(
         assert both[i] == pytest.approx(alone.peak_momentum[0], rel=1e-12)
     assert both[0] != pytest.approx(both[1], rel=1e-6)
     with pytest.raises(ValueError, match="per-sample commands"):
-        keep_peak(cmds, q[:1], w, states, t_c, t_stop, s.inertia, s.orbit_rate, s.h_sat,
-                  s.kp, s.kd, _target(s))  # fmt: skip
+        keep_peak(_kept(s, cmds, q[:1], w, states, t_c, t_stop))
 
 
 def test_refused_plan_flown_when_keeping_saturates(

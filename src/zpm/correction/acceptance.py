@@ -15,9 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from zpm.control import Commands
-from zpm.plant.batch import DEFAULT_BATCH_STEP_S, BatchCommands, KeptCommands, simulate_batch
-from zpm.plant.loop import Target
+from zpm.plant.batch import BatchCommands, KeptCommands, simulate_batch
 from zpm.types import FloatArray
 
 #: Per-law margin over h_max, as a fraction of h_sat − h_max, that a linear plan may ask for.
@@ -57,38 +55,23 @@ def plan_accepted(
     return np.asarray(planned_peak, dtype=float) <= allowed
 
 
-# 14 parameters: the keep prediction's inputs, passed by keyword from its two callers
-# (the single flight and the batched plant), each a distinct quantity of the flight.
-def keep_peak(
-    commands: Commands,
-    quaternions: FloatArray,
-    rates: FloatArray,
-    states: FloatArray,
-    t_c: float,
-    t_stop: float,
-    inertia: ArrayLike,
-    orbit_rate: float,
-    h_sat: float,
-    kp: float,
-    kd: float,
-    target: Target,
-    max_step: float = DEFAULT_BATCH_STEP_S,
-    torque_max: float | None = None,
-) -> FloatArray:
-    """Peak ``|h|`` predicted for keeping the commands in force, per sample (S,).
+def keep_peak(kept: KeptCommands) -> FloatArray:
+    """Peak ``|h|`` predicted for keeping the commands in force, per kept sample (R,).
 
-    The guidance's own model (``inertia`` known exactly, no disturbance) flies
-    each sample's commands (``quaternions`` (S, M, 4), ``rates`` (S, M, 3) at
-    ``commands.times``) from ``states`` (S, 10) over ``[t_c, t_stop]``; ``h_sat``
-    where that flight saturates (:func:`plan_rescued` decides what it means for
-    a refused plan).  The guidance predicts to the end of the maneuver: keeping
+    The guidance's own model (``kept.inertia`` known exactly, no disturbance) flies
+    each sample's commands (``kept.quaternions`` (R, M, 4), ``kept.rates`` (R, M, 3) at
+    ``kept.commands.times``) from ``kept.states`` (R, 10) over ``[t_c, t_stop]``;
+    ``h_sat`` where that flight saturates (:func:`plan_rescued` decides what it means
+    for a refused plan).  The guidance predicts to the end of the maneuver: keeping
     the commands with no correction after this one, whatever the update
     schedule, so that more updates cannot make the decision worse.  One sample
     costs about 15 ms per 1,000 s of flight (one core).
     """
+    k = kept
     pred = simulate_batch(
-        commands, states, t_c, t_stop, inertia, np.zeros(3), orbit_rate, h_sat, inertia,
-        kp, kd, target, max_step, torque_max=torque_max, per_sample=(quaternions, rates),
+        k.commands, k.states, k.t_c, k.t_stop, k.inertia, np.zeros(3), k.orbit_rate, k.h_sat,
+        k.inertia, k.kp, k.kd, k.target, k.max_step, torque_max=k.torque_max,
+        per_sample=(k.quaternions, k.rates),
     )  # fmt: skip
     return pred.peak_momentum
 
@@ -120,11 +103,7 @@ def rescue_refused(out: BatchCommands, kept: KeptCommands) -> BatchCommands:
     """
     if out.accepted is None or out.planned_peak is None:
         return out
-    peak = keep_peak(
-        kept.commands, kept.quaternions, kept.rates, kept.states, kept.t_c, kept.t_stop,
-        kept.inertia, kept.orbit_rate, kept.h_sat, kept.kp, kept.kd, kept.target,
-        kept.max_step, kept.torque_max,
-    )  # fmt: skip
+    peak = keep_peak(kept)
     worse = plan_rescued(out.planned_peak[kept.samples], peak, kept.h_sat)
     accepted = out.accepted.copy()
     accepted[kept.samples[worse]] = True

@@ -28,6 +28,7 @@ from zpm.correction.reopt import Reoptimiser
 from zpm.correction.scp import ScpPlan, ScpPlanner
 from zpm.modes import Mode
 from zpm.nominal import Solution
+from zpm.plant.batch import DEFAULT_BATCH_STEP_S, KeptCommands
 from zpm.plant.loop import Target
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -316,10 +317,9 @@ class KeepPrediction:
     def peak(self) -> float:
         """Predicted peak ``|h|`` (:func:`zpm.correction.acceptance.keep_peak`, as campaigns do)."""
         s, c = self.scenario, self.commands
-        return float(
-            keep_peak(
-                c, c.quaternions[None], c.rates[None], self.x[None], self.t_c, self.t_stop,
-                s.inertia, s.orbit_rate, s.h_sat, s.kp, s.kd, self.target,
-                torque_max=s.torque_max,
-            )[0]
+        kept = KeptCommands(
+            np.array([0]), c, c.quaternions[None], c.rates[None], self.x[None], self.t_c,
+            self.t_stop, np.asarray(s.inertia), s.orbit_rate, s.h_sat, s.kp, s.kd, self.target,
+            DEFAULT_BATCH_STEP_S, s.torque_max,
         )  # fmt: skip
+        return float(keep_peak(kept)[0])
