@@ -218,21 +218,15 @@ def fly(
 
 
 def fly_guided(
-    s: Scenario, sol: Solution, x0: Any, command_interval: float | None, **guidance: Any
+    s: Scenario, sol: Solution, x0: Any, guidance: GuidanceOptions, command_interval: float | None
 ) -> Any:
-    """:func:`zpm.workflow.fly_with_guidance` with progress on stderr; exit 2 on a bad law.
-
-    ``guidance``: the fields of :class:`~zpm.options.GuidanceOptions` (the mode as
-    ``guidance``, ``update_interval``, ``q``, ``r``, ``solver``), collected into one.
-    """
+    """:func:`zpm.workflow.fly_with_guidance` with progress on stderr; exit 2 on a bad law."""
     from zpm.correction.laws import CorrectionError
-    from zpm.options import GuidanceOptions
     from zpm.validation import ValidationError
     from zpm.workflow import fly_with_guidance
 
     with input_errors(CorrectionError, ValidationError):
-        options = GuidanceOptions(guidance.pop("guidance"), **guidance)
-        return fly_with_guidance(s, sol, x0, options, command_interval, log=progress)
+        return fly_with_guidance(s, sol, x0, guidance, command_interval, log=progress)
 
 
 def load_nominal(path: Path, s: Scenario, formulation: str | None) -> tuple[Solution, Path]:

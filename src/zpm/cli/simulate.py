@@ -30,6 +30,7 @@ from zpm.cli.options import (
     ORDER_HELP,
     SCENARIO_ARGUMENT,
     VECTOR3,
+    collected,
     force_option,
     formulation_option,
     guidance_option,
@@ -44,8 +45,49 @@ if TYPE_CHECKING:
     from zpm.command_table import CommandTable
     from zpm.control import Commands
     from zpm.nominal import Solution
+    from zpm.options import GuidanceOptions
     from zpm.plant.perturbation import Perturbation
     from zpm.scenario import Scenario
+
+
+def simulate_guidance(
+    guidance: str,
+    update_interval: float | None,
+    mpc_q: tuple[float, ...] | None,
+    mpc_r: tuple[float, ...] | None,
+    solver: str,
+    noise_items: tuple[tuple[str, float], ...],
+) -> GuidanceOptions:
+    """The guidance flags as one :class:`~zpm.options.GuidanceOptions`; exit 2 naming a
+    bad flag (weights or ``--solver`` without their laws, ``--noise`` open loop).
+    """
+    from zpm.options import GuidanceOptions
+    from zpm.validation import ValidationError, check_solver
+
+    q, r = mpc_weights(guidance, mpc_q, mpc_r)
+    try:
+        check_solver(solver, guidance)
+    except ValidationError as err:
+        raise click.UsageError("--solver applies only with the linear laws (noc, mpc)") from err
+    sensors = noise_model(noise_items, modes.get(guidance).corrects)
+    noise = None if sensors is None else sensors.as_dict()
+    with input_errors(ValidationError):
+        return GuidanceOptions(guidance, update_interval, q, r, solver, noise)
+
+
+def perturbation_of(
+    perturb_attitude: tuple[float, float, float] | None,
+    perturb_rate: tuple[float, float, float] | None,
+    perturb_momentum: tuple[float, float, float] | None,
+) -> Perturbation:
+    """The ``--perturb-*`` flags as one :class:`~zpm.plant.perturbation.Perturbation`."""
+    from zpm.plant.perturbation import Perturbation
+
+    return Perturbation(
+        attitude_deg=perturb_attitude or (0.0, 0.0, 0.0),
+        rate_mdeg_s=perturb_rate or (0.0, 0.0, 0.0),
+        momentum=perturb_momentum or (0.0, 0.0, 0.0),
+    )
 
 
 @click.command("simulate")
@@ -127,24 +169,26 @@ if TYPE_CHECKING:
     "zpm-out/<scenario>-<formulation>-flight (with guidance: ...-flight-<guidance>)."
 )
 @force_option()
-# 16 parameters: click passes one per option (the guidance's become one GuidanceOptions in
-# cli.common.fly_guided); the campaign and study commands collect theirs (cli.options.collected).
+@collected("perturbation", perturbation_of, "perturb_attitude", "perturb_rate", "perturb_momentum")
+@collected(
+    "guidance",
+    simulate_guidance,
+    "guidance",
+    "update_interval",
+    "mpc_q",
+    "mpc_r",
+    "solver",
+    "noise_items",
+)
 def simulate_cmd(
     scenario_ref: str,
     nominal_path: Path | None,
     commands_path: Path | None,
     formulation: str | None,
     order: int | None,
-    perturb_attitude: tuple[float, float, float] | None,
-    perturb_rate: tuple[float, float, float] | None,
-    perturb_momentum: tuple[float, float, float] | None,
+    perturbation: Perturbation,
     command_interval: float | None,
-    guidance: str,
-    update_interval: float | None,
-    mpc_q: tuple[float, ...] | None,
-    mpc_r: tuple[float, ...] | None,
-    solver: str,
-    noise_items: tuple[tuple[str, float], ...],
+    guidance: GuidanceOptions,
     out: Path | None,
     force: bool,
 ) -> None:
@@ -182,38 +226,26 @@ def simulate_cmd(
     guidance flies on sensors (docs/method.md §12.4); simulation.json then also
     holds sensors, navigation and each update's estimate with its std.
     """  # noqa: D301 -- click's \b (a backspace) keeps a paragraph unwrapped
-    from zpm.plant.perturbation import Perturbation
     from zpm.report import FlightProvenance, flight_paths, write_flight
     from zpm.report.command_figures import COMMAND_FIGURE, command_figure
-    from zpm.validation import ValidationError, check_solver
 
     s = load_scenario(scenario_ref)
-    weights = mpc_weights(guidance, mpc_q, mpc_r)
-    try:
-        check_solver(solver, guidance)
-    except ValidationError as err:
-        raise click.UsageError("--solver applies only with the linear laws (noc, mpc)") from err
-    solve_form = guided_formulation(guidance, formulation)  # exit 2: zpm with guidance
-    table = _read_table(commands_path, s, guidance, command_interval)
+    mode = guidance.mode
+    solve_form = guided_formulation(mode, formulation)  # exit 2: zpm with guidance
+    table = _read_table(commands_path, s, mode, command_interval)
     sol: Solution | None = None
     source = ""
     if nominal_path is not None:
         if order is not None:
             raise click.UsageError("--order applies only when solving; drop it with --nominal")
         sol, file = load_nominal(nominal_path, s, formulation)
-        check_guided_nominal(guidance, sol, file)
+        check_guided_nominal(mode, sol, file)
         source = str(file)
     form = sol.formulation if sol is not None else (solve_form or "inequality")
-    perturbation = Perturbation(
-        attitude_deg=perturb_attitude or (0.0, 0.0, 0.0),
-        rate_mdeg_s=perturb_rate or (0.0, 0.0, 0.0),
-        momentum=perturb_momentum or (0.0, 0.0, 0.0),
-    )
-    guided = modes.get(guidance).corrects
-    sensors = noise_model(noise_items, guided)
-    check_intervals(s, command_interval, update_interval, guided=guided)
+    guided = modes.get(mode).corrects
+    check_intervals(s, command_interval, guidance.update_interval, guided=guided)
     check_perturbation(s, perturbation)
-    suffix = f"-flight-{guidance}" if guided else "-flight"
+    suffix = f"-flight-{mode}" if guided else "-flight"
     out_dir = out if out is not None else default_dir(s, form, suffix)
     planned = flight_paths(out_dir, guided=guided) + ([] if guided else [out_dir / COMMAND_FIGURE])
     with output_dir(out_dir, planned, force):
@@ -231,18 +263,7 @@ def simulate_cmd(
         flight = None
         result = open_loop
         if guided:
-            flight = fly_guided(
-                s,
-                sol,
-                x0,
-                guidance=guidance,
-                update_interval=update_interval,
-                command_interval=command_interval,
-                q=weights[0],
-                r=weights[1],
-                solver=solver,
-                noise=None if sensors is None else sensors.as_dict(),
-            )
+            flight = fly_guided(s, sol, x0, guidance, command_interval)
             result = flight.flight
         figure = None
         if not guided:
