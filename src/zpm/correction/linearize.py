@@ -339,6 +339,13 @@ def chart_sparsity() -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     return masks[0], masks[1]
 
 
+#: A model error in the chart's scaled units, ``(ΔĴ (3, 3), τ̂ (3,))``; ``None`` for a part
+#: the estimate does not have (:meth:`zpm.correction.scp.ScpPlanner.scaled_error`).
+ScaledError = tuple[FloatArray | None, FloatArray | None]
+#: No model error.
+NO_ERROR: ScaledError = (None, None)
+
+
 @dataclass(frozen=True)
 class ChartPoint:
     """``F`` (K, 9), ``∂F/∂z`` (K, 9, 9) and ``∂F/∂v`` (K, 9, 3) at K nodes (scaled)."""
@@ -368,16 +375,11 @@ class ChartModel:
         zero = np.zeros((self.k, N_CHART))
         # ω̇* of the model itself: F's ω rows at z = 0, v = 0 with no error and ω̇* = 0
         self.ws_dot = np.zeros((self.k, 3))
-        self.ws_dot = self.evaluate(zero, zero[:, :3], None, None).f[:, 0:3].copy()
+        self.ws_dot = self.evaluate(zero, zero[:, :3]).f[:, 0:3].copy()
 
-    def evaluate(
-        self,
-        z: FloatArray,
-        v: FloatArray,
-        delta_inertia: FloatArray | None = None,
-        bias: FloatArray | None = None,
-    ) -> ChartPoint:
-        """``F`` and its Jacobians at ``z`` (K, 9), ``v`` (K, 3); errors scaled, or ``None``."""
+    def evaluate(self, z: FloatArray, v: FloatArray, error: ScaledError = NO_ERROR) -> ChartPoint:
+        """``F`` and its Jacobians at ``z`` (K, 9), ``v`` (K, 3) with the model ``error``."""
+        delta_inertia, bias = error
         j = self.j_model if delta_inertia is None else self.j_model + delta_inertia
         b = np.zeros(3) if bias is None else np.asarray(bias, dtype=float)
         k = self.k

@@ -311,7 +311,7 @@ def evaluate_point(
     it: int,
 ) -> Iterate:
     """The iterate ``(z, v)`` with its model evaluation, residual and merit."""
-    pt = grid.chart.evaluate(z[1:], v, *error)
+    pt = grid.chart.evaluate(z[1:], v, error)
     zs = z[grid.seg_nodes]  # (S, p + 1, 9)
     slope = np.einsum("jl,slc->sjc", grid.diff, zs).reshape(grid.k - 1, N_X)
     residual = slope - grid.h_node[:, None] * pt.f
