@@ -110,14 +110,14 @@ def solve_nominal(
     return sol
 
 
-def _saturation(s: Scenario, res: SimulationResult) -> str:
+def flown_text(s: Scenario, res: SimulationResult) -> str:
+    """A flight's outcome in one phrase: peak ``|h|``, saturation and final errors."""
+    saturation = "not saturated"
     if res.saturated:
-        return f"SATURATED at t = {res.saturation_time_s:.0f} {s.units.time}"
-    return "not saturated"
-
-
-def _final_errors(s: Scenario, res: SimulationResult) -> str:
+        saturation = f"SATURATED at t = {res.saturation_time_s:.0f} {s.units.time}"
     return (
+        f"peak |h| {res.peak_momentum:,.0f} {s.units.momentum} "
+        f"({res.peak_momentum_pct:.1f} % of h_sat), {saturation}; final errors: "
         f"attitude {res.attitude_error_deg:.3g} deg, rate {res.rate_error_mdeg_s:.3g} mdeg/s, "
         f"momentum {res.momentum_error:,.0f} {s.units.momentum}"
     )
@@ -142,11 +142,7 @@ def fly_nominal(
     )
     x0 = perturbation.initial_state(s.initial.vector())
     result = fly(s, sol, x0=None if perturbation.is_zero else x0, command_interval=interval)
-    log(
-        f"  peak |h| {result.peak_momentum:,.0f} {s.units.momentum} "
-        f"({result.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, result)}; final errors: "
-        + _final_errors(s, result)
-    )
+    log(f"  {flown_text(s, result)}")
     return result, x0
 
 
@@ -180,14 +176,11 @@ def fly_with_guidance(
         solver=guidance.solver,
         sensors=guidance.sensors,
     )
-    res = g.flight
     t = g.timing_summary()
     failed = sum(1 for u in g.updates if not u.ok)
     log(
         f"  {len(g.updates)} updates ({failed} failed), correction time median "
-        f"{_ms(t['median_s'])}, p99 {_ms(t['p99_s'])}; peak |h| {res.peak_momentum:,.0f} "
-        f"{s.units.momentum} ({res.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, res)}; "
-        "final errors: " + _final_errors(s, res)
+        f"{_ms(t['median_s'])}, p99 {_ms(t['p99_s'])}; {flown_text(s, g.flight)}"
     )
     return g
 

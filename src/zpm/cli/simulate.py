@@ -313,7 +313,7 @@ def _read_table(
 def _fly_table(s: Scenario, table: CommandTable, perturbation: Perturbation) -> tuple[Any, Any]:
     """Fly the --commands table from the perturbed initial state, with progress lines."""
     from zpm.command_table import fly_table
-    from zpm.workflow import _final_errors, _saturation
+    from zpm.workflow import flown_text
 
     progress(
         f"flying {s.name}: {len(table)} commands from {table.source}, perturbation: "
@@ -321,11 +321,7 @@ def _fly_table(s: Scenario, table: CommandTable, perturbation: Perturbation) -> 
     )
     x0 = perturbation.initial_state(s.initial.vector())
     result = fly_table(s, table, x0=None if perturbation.is_zero else x0)
-    progress(
-        f"  peak |h| {result.peak_momentum:,.0f} {s.units.momentum} "
-        f"({result.peak_momentum_pct:.1f} % of h_sat), {_saturation(s, result)}; final errors: "
-        + _final_errors(s, result)
-    )
+    progress(f"  {flown_text(s, result)}")
     return result, x0
 
 
