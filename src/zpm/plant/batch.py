@@ -19,12 +19,11 @@ from numpy.typing import ArrayLike, NDArray
 from zpm import attitude
 from zpm.control import Commands
 from zpm.plant.loop import (
+    Derivative,
     Target,
+    batch_derivative,
     checked_torque_max,
-    loop_derivative,
     loop_parameters,
-    scalar_and,
-    scalar_select,
 )
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -419,12 +418,8 @@ def simulate_batch(
     hh = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     peak2 = hh
     sat_time = np.where(hh >= hs2, t0, np.nan)
-    where, both, root = (
-        (scalar_select, scalar_and, math.sqrt) if scalar else (np.where, np.logical_and, np.sqrt)
-    )
-
-    def f(state: tuple[Any, ...], qc: tuple[Any, ...], wc: tuple[Any, ...]) -> tuple[Any, ...]:
-        return loop_derivative(state, qc, wc, prm, where, both, root)[0]
+    root = math.sqrt if scalar else np.sqrt
+    f: Derivative = batch_derivative(prm, xs.shape[0])  # Python floats when scalar
 
     def hh_rate(state: tuple[Any, ...], d: tuple[Any, ...]) -> Any:
         return 2.0 * (state[3] * d[3] + state[4] * d[4] + state[5] * d[5])  # d|h|²/dt

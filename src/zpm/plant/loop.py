@@ -8,7 +8,9 @@ floats) and :mod:`zpm.plant.batch` (``(S,)`` arrays) fly the same equations.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -215,6 +217,74 @@ def loop_derivative(
         0.5 * (q0 * rz + q1 * ry - q2 * rx),
     )
     return dx, (ux, uy, uz)
+
+
+#: Largest batch whose derivative is taken sample by sample on Python floats
+#: (:func:`batch_derivative`): below it NumPy's per-call overhead on ``(S,)`` arrays costs
+#: more than the samples' own arithmetic (``python benchmarks/plant.py`` measures both).
+SMALL_BATCH = 24
+
+Derivative = Callable[[tuple[Any, ...], tuple[Any, ...], tuple[Any, ...]], tuple[Any, ...]]
+
+
+def batch_derivative(p: LoopParameters, samples: int) -> Derivative:
+    """``ẋ = f(x, q_c, ω_c)`` of a batch of ``samples`` samples: :func:`loop_derivative` on arrays.
+
+    ``x`` is ten ``(S,)`` arrays, ``q_c`` and ``ω_c`` floats (one command for all) or
+    ``(S,)`` arrays; ``p`` scalar or per sample (:func:`loop_parameters`).  A batch of
+    at most :data:`SMALL_BATCH` samples is flown sample by sample on Python floats,
+    a larger one on NumPy arrays; both take only ``+ − × ÷`` and correctly rounded
+    square roots, so either gives each sample the same bits.  A batch of one is all
+    Python floats, ``x`` too (:func:`zpm.plant.batch.simulate_batch`'s, as the single run).
+    """
+    if samples == 1:
+
+        def floats(x: tuple[Any, ...], qc: tuple[Any, ...], wc: tuple[Any, ...]) -> Any:
+            return loop_derivative(x, qc, wc, p)[0]
+
+        return floats
+    if samples > SMALL_BATCH:
+
+        def vectorised(x: tuple[Any, ...], qc: tuple[Any, ...], wc: tuple[Any, ...]) -> Any:
+            return loop_derivative(x, qc, wc, p, np.where, np.logical_and, np.sqrt)[0]
+
+        return vectorised
+    return _PerSample(p, samples)
+
+
+class _PerSample:
+    """:func:`loop_derivative` of a small batch, one sample at a time on Python floats."""
+
+    def __init__(self, p: LoopParameters, samples: int) -> None:
+        def one(values: tuple[Any, ...], s: int) -> tuple[Any, ...]:
+            return tuple(float(np.broadcast_to(v, (samples,))[s]) for v in values)
+
+        self._params = [
+            dataclasses.replace(p, j=one(p.j, s), jinv=one(p.jinv, s), bias=one(p.bias, s))
+            for s in range(samples)
+        ]
+        self._samples = samples
+        self._commands: tuple[Any, Any] | None = None  # (q_c, ω_c) of the last call
+        self._per_sample: list[tuple[tuple[float, ...], tuple[float, ...]]] = []
+
+    def _commands_of(self, qc: tuple[Any, ...], wc: tuple[Any, ...]) -> list[Any]:
+        # the plant calls with one (q_c, ω_c) over a command interval: split them once
+        last = self._commands
+        if last is None or last[0] is not qc or last[1] is not wc:
+            n = self._samples
+            cols = np.array([np.broadcast_to(v, (n,)) for v in (*qc, *wc)]).T.tolist()
+            self._per_sample = [(tuple(c[:4]), tuple(c[4:])) for c in cols]
+            self._commands = (qc, wc)
+        return self._per_sample
+
+    def __call__(self, x: tuple[Any, ...], qc: tuple[Any, ...], wc: tuple[Any, ...]) -> Any:
+        out = [
+            loop_derivative(tuple(r), c[0], c[1], p)[0]
+            for r, c, p in zip(
+                np.array(x).T.tolist(), self._commands_of(qc, wc), self._params, strict=True
+            )
+        ]
+        return tuple(np.ascontiguousarray(np.array(out).T))
 
 
 def final_errors(x: FloatArray, target: Target) -> tuple[float, float, float]:
