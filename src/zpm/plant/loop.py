@@ -3,7 +3,9 @@
 The rigid body and CMG momentum of :mod:`zpm.dynamics`, the PD law of
 :mod:`zpm.control` and CMG saturation (docs/method.md §2–3), component by
 component (:func:`loop_derivative`), so that :mod:`zpm.plant.single` (Python
-floats) and :mod:`zpm.plant.batch` (``(S,)`` arrays) fly the same equations.
+floats) and :mod:`zpm.plant.batch` (``(S,)`` arrays) fly the same equations;
+:func:`batch_derivative` takes a small batch sample by sample on Python floats, with
+the same bits as on arrays.
 """
 
 from __future__ import annotations
