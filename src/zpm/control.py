@@ -149,9 +149,15 @@ def command_times(t0: float, tf: float, interval: float) -> FloatArray:
 def nominal_commands(solution: object, inertia: ArrayLike, kd: float, interval: float) -> Commands:
     """Feed-forward commands sampled from a nominal solution every ``interval`` seconds.
 
+    A command-level design (:class:`zpm.nominal.commands.CommandSolution`) gives its own
+    commands instead: at each time tag the designed command in force.
+
     ``solution`` is any object with ``t0``, ``tf``, ``state_at(t)`` and
     ``control_at(t)`` (a :class:`zpm.nominal.Solution`).
     """
+    designed = getattr(solution, "commands_every", None)
+    if callable(designed):  # a command-level design flies its own commands (method.md §13)
+        return designed(interval)
     t = command_times(solution.t0, solution.tf, interval)  # type: ignore[attr-defined]
     x = solution.state_at(t)  # type: ignore[attr-defined]
     u = solution.control_at(t)[:, 0:3]  # type: ignore[attr-defined]

@@ -162,6 +162,10 @@ def _quat_product(q: ca.SX, p: ca.SX) -> ca.SX:
     return ca.vertcat(q0 * p0 - ca.dot(qv, pv), q0 * pv + p0 * qv + ca.cross(qv, pv))
 
 
+#: The Hamilton product of docs/method.md §1 on symbolic quaternions (public name).
+quat_product = _quat_product
+
+
 def _dcm_columns(q: ca.SX) -> tuple[ca.SX, ca.SX]:
     """Columns C2 and C3 of (A2)."""
     q0, q1, q2, q3 = q[0], q[1], q[2], q[3]

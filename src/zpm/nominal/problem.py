@@ -307,6 +307,7 @@ def solve(
     max_iter: int | None = None,
     time_budget_s: float | None = None,
     bias_torque: FloatArray | None = None,
+    command_interval: float | None = None,
 ) -> Solution:
     """Optimal nominal maneuver of ``scenario`` (docs/method.md §5).
 
@@ -336,6 +337,11 @@ def solve(
     bias_torque : a constant body-frame disturbance torque ``τ_d`` (3,) in (D1), in
         the scenario's torque unit; default none (a nominal design, docs/method.md §9).
         The recoverability oracle (docs/method.md §11) designs with the true plant's bias.
+    command_interval : with ``formulation="commands"`` (the command-level design,
+        docs/method.md §13, :func:`zpm.nominal.commands.solve_commands`) the hold of the
+        designed commands, s; default the scenario's.  ``order`` is then each segment's
+        LGL order and ``warm_start`` a previous command design; the result is a
+        :class:`~zpm.nominal.commands.CommandSolution` carrying its ``commands``.
 
     Raises
     ------
@@ -352,6 +358,18 @@ def solve(
     zpm.nominal.solution.NominalError
         if ``warm_start`` is of another formulation or scenario (within a millisecond).
     """
+    if formulation == "commands":
+        return _solve_commands(
+            scenario, order, warm_start, mesh, guess, max_iter, time_budget_s, bias_torque,
+            command_interval,
+        )  # fmt: skip
+    if command_interval is not None:
+        from zpm.validation import ValidationError
+
+        raise ValidationError(
+            f"command_interval: applies to formulation 'commands' only, not {formulation!r}; "
+            "drop it or pass formulation='commands'"
+        )
     formulation, grid = _checked_arguments(
         scenario, formulation, order, mesh, max_iter, time_budget_s
     )
@@ -405,6 +423,41 @@ def solve(
     if bias_torque is not None and np.any(bias_torque != 0.0):
         sol = dataclasses.replace(sol, bias_torque=bias_torque.copy())
     return verify.check(scenario, sol)
+
+
+def _solve_commands(
+    scenario: Scenario,
+    order: int | None,
+    warm_start: Solution | None,
+    mesh: Mesh | None,
+    guess: Trajectory | None,
+    max_iter: int | None,
+    time_budget_s: float | None,
+    bias_torque: FloatArray | None,
+    command_interval: float | None,
+) -> Solution:
+    """:func:`solve` with ``formulation="commands"`` (:mod:`zpm.nominal.commands`)."""
+    from zpm import validation
+    from zpm.nominal.commands import CommandSolution, solve_commands
+
+    for name, value in (("mesh", mesh), ("guess", guess), ("bias_torque", bias_torque)):
+        if value is not None:
+            raise validation.ValidationError(
+                f"{name}: not used by formulation 'commands' (its mesh has a segment boundary "
+                "at every command time); drop it"
+            )
+    if warm_start is not None and not isinstance(warm_start, CommandSolution):
+        raise validation.ValidationError(
+            "warm_start: formulation 'commands' warm-starts from a previous command design, "
+            f"got a {warm_start.formulation!r} solution"
+        )
+    if max_iter is not None:
+        validation.check_count(max_iter, "max_iter")
+    if time_budget_s is not None:
+        validation.check_seconds(time_budget_s, "time_budget_s")
+    return solve_commands(
+        scenario, command_interval, order, None, None, warm_start, max_iter, time_budget_s
+    )
 
 
 def _to_solution(
