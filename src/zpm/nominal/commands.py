@@ -48,13 +48,13 @@ if TYPE_CHECKING:
 
 #: The formulation's name (``zpm solve --formulation commands``, ``zpm.solve(formulation=...)``).
 FORMULATION = "commands"
-#: Default LGL order of each segment: 4 for holds longer than 30 s, else 3.
+#: Default LGL order of each segment: 4 for holds longer than 30 s, else 2.
 LONG_HOLD_S = 30.0
 
 
 def default_order(interval: float) -> int:
     """LGL order per segment for a hold of ``interval`` s (measured: docs/method.md §13)."""
-    return 4 if interval > LONG_HOLD_S else 3
+    return 4 if interval > LONG_HOLD_S else 2
 
 
 @dataclass(frozen=True)
