@@ -8,9 +8,13 @@ its own flight, and the command table's round trip.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import zpm_here
 
 import zpm
 from zpm import scenario
@@ -162,16 +166,15 @@ def test_necessary_conditions(s12: scenario.Scenario, design: commands.CommandSo
 
 
 def test_command_table_round_trip(
-    tmp_path: object, s12: scenario.Scenario, design: commands.CommandSolution
+    tmp_path: Path, s12: scenario.Scenario, design: commands.CommandSolution
 ) -> None:
     """solve → commands.csv / commands.json → read back → flown: the design's own flight."""
     import dataclasses
-    from pathlib import Path
 
     s90 = dataclasses.replace(s12, command_interval=INTERVAL)
     table = nominal_table(design, s90)
     assert len(table) == 67
-    out = Path(str(tmp_path))
+    out = tmp_path
     write_tables(out, s90, table)
     direct = commands.fly_design(s12, design)
     for name in ("commands.csv", "commands.json"):
@@ -195,3 +198,32 @@ def test_warm_start_and_bad_arguments(
         zpm.solve(s12, formulation="commands", command_interval=-1.0)
     with pytest.raises(ValidationError, match="^mesh: not used by formulation 'commands'"):
         zpm.solve(s12, formulation="commands", mesh=zpm.lgl.mesh([4, 4]))
+
+
+def test_cli_solve_then_simulate_the_table(
+    tmp_path: Path, s12: scenario.Scenario, design: commands.CommandSolution
+) -> None:
+    """``zpm solve --formulation commands`` → commands.csv → ``zpm simulate --commands``:
+    the flight reported is the design's own (peak and final errors to 1e-9)."""
+    out = tmp_path / "design"
+    proc = zpm_here(
+        "solve", s12.name, "--formulation", "commands", "--command-interval", "90",
+        "--out", out, cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "formulation commands, 90-s commands" in proc.stderr
+    proc = zpm_here(
+        "simulate", s12.name, "--commands", out / "commands.csv", "--out", tmp_path / "flight",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    flown = json.loads((tmp_path / "flight" / "simulation.json").read_text())
+    direct = commands.fly_design(s12, design)
+    assert abs(flown["peak_momentum"] - direct.peak_momentum) <= 1e-9 * s12.h_max
+    assert abs(flown["attitude_error_deg"] - direct.attitude_error_deg) <= 1e-9
+    assert abs(flown["rate_error_mdeg_s"] - direct.rate_error_mdeg_s) <= 1e-9
+    assert flown["command_interval_s"] == INTERVAL
+    proc = zpm_here("solve", s12.name, "--command-interval", "90", "--out", tmp_path / "x",
+                    cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 2
+    assert "--command-interval applies only with --formulation commands" in proc.stderr

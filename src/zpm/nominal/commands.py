@@ -65,8 +65,9 @@ class CommandSolution(Solution):
     command's); :meth:`control_at` evaluates the PD law on the interpolated state with the
     command in force, and :attr:`effort` integrates each segment's own torques.
     ``segment_torques`` ``(S, N+1, 3)`` and ``segment_costates`` ``(S, N+1, 10)`` are each
-    segment's values (both sides of a command time), ``command_gradient`` ``(M, 3)`` the
-    NLP's stationarity residual per command (docs/method.md §13).
+    segment's values (both sides of a command time), the costates by (H2) with the
+    segment's own weights (docs/method.md §13, (K2)).  ``primal`` and ``duals`` are the
+    NLP's solution and multipliers (``lam_g``, ``lam_x``), for a warm start.
     """
 
     commands: Commands | None = field(default=None, compare=False)
@@ -91,7 +92,7 @@ class CommandSolution(Solution):
         tt = np.atleast_1d(np.asarray(t, dtype=float))
         x = self.state_at(tt)
         cmd = self._commands()
-        k = np.clip(np.searchsorted(cmd.times, tt, side="right") - 1, 0, len(cmd) - 1)
+        k = in_force(cmd, tt)
         return pd_torque(
             x[:, QUATERNION], x[:, OMEGA], cmd.quaternions[k], cmd.rates[k],
             self._inertia(), self.kp, self.kd,
@@ -123,7 +124,7 @@ class CommandSolution(Solution):
         """
         cmd = self._commands()
         t = command_times(self.t0, self.tf, interval)
-        k = np.clip(np.searchsorted(cmd.times, t, side="right") - 1, 0, len(cmd) - 1)
+        k = in_force(cmd, t)
         q = cmd.quaternions[k]
         return Commands(times=t, quaternions=np.where(q[:, :1] < 0.0, -q, q), rates=cmd.rates[k])
 
