@@ -196,6 +196,8 @@ def test_warm_start_and_bad_arguments(
         zpm.solve(s12, command_interval=INTERVAL)
     with pytest.raises(ValidationError, match="^command_interval: must be in"):
         zpm.solve(s12, formulation="commands", command_interval=-1.0)
+    with pytest.raises(ValidationError, match="^order: must be an integer LGL order per command"):
+        zpm.solve(s12, formulation="commands", order=1)
     with pytest.raises(ValidationError, match="^mesh: not used by formulation 'commands'"):
         zpm.solve(s12, formulation="commands", mesh=zpm.lgl.mesh([4, 4]))
 
@@ -227,3 +229,15 @@ def test_cli_solve_then_simulate_the_table(
                     cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 2
     assert "--command-interval applies only with --formulation commands" in proc.stderr
+
+
+def test_command_mesh_with_several_segments_per_command() -> None:
+    """``sub`` equal segments per hold: every command time is still a boundary, and the
+    last, shorter hold is split too."""
+    grid = commands.command_mesh(0.0, 6000.0, 90.0, 4, sub=2)
+    bounds = grid.bounds(0.0, 6000.0)
+    tc = command_times(0.0, 6000.0, 90.0)
+    assert grid.segments == 2 * tc.size
+    np.testing.assert_allclose(bounds[::2][:-1], tc, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(bounds[-3:], [5940.0, 5970.0, 6000.0], rtol=0, atol=1e-9)
+    assert grid.size == 4 * grid.segments + 1

@@ -244,6 +244,23 @@ def check_order(value: object, name: str = "order") -> int:
     return int(value)  # type: ignore[call-overload]
 
 
+#: LGL orders of one segment of the command-level design (one segment per command hold).
+COMMAND_ORDER_RANGE = (2, 30)
+
+
+def check_command_order(value: object, name: str = "order") -> int:
+    """The LGL order of each segment of the command-level design, in
+    :data:`COMMAND_ORDER_RANGE` (a short hold needs fewer nodes than a whole maneuver).
+    """
+    lo, hi = COMMAND_ORDER_RANGE
+    if not _is_int(value) or not lo <= int(value) <= hi:  # type: ignore[call-overload]
+        raise ValidationError(
+            f"{name}: must be an integer LGL order per command segment in [{lo}, {hi}] "
+            f"(formulation 'commands'), got {_shown(value)}"
+        )
+    return int(value)  # type: ignore[call-overload]
+
+
 def check_mesh(value: object) -> Mesh:
     """A :class:`~zpm.lgl.Mesh` (from :func:`zpm.lgl.mesh`) whose total order ``Σ N_s``
     is at most the largest order (:data:`zpm.scenario.NODES_RANGE`), as a scenario's

@@ -214,7 +214,7 @@ def check_arguments(
     interval = validation.check_command_interval(
         s.command_interval if command_interval is None else command_interval, s.duration
     )
-    n = default_order(interval) if order is None else validation.check_order(order)
+    n = default_order(interval) if order is None else validation.check_command_order(order)
     segments = 1 if sub is None else validation.check_count(sub, "segments_per_command")
     return s, interval, int(n), int(segments)
 
