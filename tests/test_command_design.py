@@ -192,6 +192,8 @@ def test_warm_start_and_bad_arguments(
     warm = zpm.solve(s12, formulation="commands", command_interval=INTERVAL, warm_start=design)
     assert warm.iterations <= 3
     assert warm.effort == pytest.approx(design.effort, rel=1e-8)
+    with pytest.raises(ValidationError, match="^warm_start: a command design of another"):
+        zpm.solve(s12, formulation="commands", command_interval=120.0, warm_start=design)
     with pytest.raises(ValidationError, match="^command_interval: applies to formulation"):
         zpm.solve(s12, command_interval=INTERVAL)
     with pytest.raises(ValidationError, match="^command_interval: must be in"):

@@ -242,12 +242,11 @@ def solve_commands(
     s, interval, n, segments = check_arguments(scenario, command_interval, order, sub)
     t_start = time.perf_counter()
     guess_time = 0.0
-    if nominal is None:
-        nominal = _torque_nominal(s)
-        guess_time = time.perf_counter() - t_start
     tc = command_times(s.t0, s.tf, interval)
     grid = command_mesh(s.t0, s.tf, interval, n, segments)
     layout = Layout(tc.size, segments, n, s.torque_max is not None, s.peak_weight is not None)
+    if warm_start is not None:
+        _check_warm(warm_start, s, layout)
     cached = command_nlp.cache_info().currsize
     nlp = command_nlp(layout)
     was_cached = command_nlp.cache_info().currsize == cached
@@ -255,13 +254,14 @@ def solve_commands(
     times = grid.times(s.t0, s.tf)
     kd_hat = s.kd / sc.orbit_rate
     args: dict[str, Any] = {"lbg": nlp.rows.lbg, "ubg": nlp.rows.ubg}
-    if warm_start is not None and warm_start.primal is not None and warm_start.duals is not None:
-        if warm_start.primal.size != layout.n_z or warm_start.commands is None:
-            raise ValueError("warm_start: a command design of another structure")
-        q_ref = warm_start.commands.quaternions
-        args.update(x0=warm_start.primal, lam_g0=warm_start.duals[0], lam_x0=warm_start.duals[1])
+    if warm_start is not None and warm_start.duals is not None:  # checked by _check_warm
+        q_ref = warm_start._commands().quaternions
+        lam_g, lam_x = warm_start.duals
+        args.update(x0=warm_start.primal, lam_g0=lam_g, lam_x0=lam_x)
     else:
         t_guess = time.perf_counter()
+        if nominal is None:
+            nominal = _torque_nominal(s)
         q_ref, rates, states = _guess(s, nominal, tc, times)
         guess_time += time.perf_counter() - t_guess
         parts: list[FloatArray] = [
@@ -290,6 +290,23 @@ def solve_commands(
     if found:
         raise ConvergenceError(sol.status, sol.iterations, condition="; ".join(found))
     return sol
+
+
+def _check_warm(warm: CommandSolution, s: Scenario, layout: Layout) -> None:
+    """Refuse a warm start that is not a command design of this scenario and structure."""
+    from zpm import validation
+
+    if (
+        warm.scenario_name != s.name
+        or warm.primal is None
+        or warm.duals is None
+        or warm.commands is None
+        or warm.primal.size != layout.n_z
+    ):
+        raise validation.ValidationError(
+            "warm_start: a command design of another scenario, command interval or order; "
+            "warm-start from a design of this structure, or omit it"
+        )
 
 
 def _to_solution(
