@@ -243,3 +243,31 @@ def test_command_mesh_with_several_segments_per_command() -> None:
     np.testing.assert_allclose(bounds[::2][:-1], tc, rtol=0, atol=1e-9)
     np.testing.assert_allclose(bounds[-3:], [5940.0, 5970.0, 6000.0], rtol=0, atol=1e-9)
     assert grid.size == 4 * grid.segments + 1
+
+
+def test_torque_limit_and_lowest_peak(
+    s12: scenario.Scenario, design: commands.CommandSolution
+) -> None:
+    """The torque limit bounds the controller's output on both sides of every command time
+    (so the plant never saturates the torque); the lowest-peak weight lowers the bound γ."""
+    import dataclasses
+
+    assert design.segment_torques is not None
+    u_max = float(np.linalg.norm(design.segment_torques, axis=2).max())
+    limited = dataclasses.replace(s12, torque_max=0.98 * u_max)
+    sol = zpm.solve(limited, formulation="commands", command_interval=INTERVAL)
+    assert isinstance(sol, commands.CommandSolution) and sol.segment_torques is not None
+    u = np.linalg.norm(sol.segment_torques, axis=2)
+    assert u.max() <= (1 + 1e-6) * limited.torque_max
+    assert u.max() >= (1 - 1e-3) * limited.torque_max  # it binds
+    flown = commands.fly_design(limited, sol)
+    assert flown.peak_momentum <= 1.005 * s12.h_max
+    assert flown.attitude_error_deg <= 0.005
+    low = dataclasses.replace(s12, peak_weight=0.05)
+    sol = zpm.solve(low, formulation="commands", command_interval=INTERVAL)
+    assert sol.gamma is not None
+    bound = float(np.sqrt(sol.gamma))
+    assert bound < 0.9 * s12.h_max  # measured 8,344 ft*lbf*s
+    assert sol.momentum_norm.max() <= (1 + 1e-5) * bound
+    assert commands.fly_design(low, sol).peak_momentum <= 1.005 * bound
+    assert sol.effort > design.effort  # a lower peak costs effort
