@@ -17,6 +17,7 @@ from zpm.cli.common import (
     solve,
 )
 from zpm.cli.options import (
+    ORDER_HELP,
     SCENARIO_ARGUMENT,
     Formulation,
     force_option,
@@ -51,7 +52,10 @@ class SolveFormulation(Formulation):
     "state); commands: the command-level design, the PD loop inside the dynamics, one "
     "held rate command per command interval (docs/method.md §13).",
 )
-@order_option()
+@order_option(
+    ORDER_HELP + " With --formulation commands: the LGL order of each command's segment "
+    "(default 4 for holds longer than 30 s, else 2)."
+)
 @click.option(
     "--command-interval",
     type=click.FloatRange(min=0.0, min_open=True),
