@@ -296,7 +296,7 @@ def _checked_arguments(
     return form, grid
 
 
-# 9 parameters: zpm.solve's public keywords, each optional and a distinct knob (docs/nominal.md).
+# 10 parameters: zpm.solve's public keywords, each optional and a distinct knob (docs/nominal.md).
 def solve(
     scenario: Scenario,
     formulation: str = "inequality",
@@ -449,7 +449,7 @@ def _solve_commands(
     if warm_start is not None and not isinstance(warm_start, CommandSolution):
         raise validation.ValidationError(
             "warm_start: formulation 'commands' warm-starts from a previous command design, "
-            f"got a {warm_start.formulation!r} solution"
+            f"got {getattr(warm_start, 'formulation', type(warm_start).__name__)!r}"
         )
     if max_iter is not None:
         validation.check_count(max_iter, "max_iter")
