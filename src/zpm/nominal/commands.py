@@ -436,9 +436,6 @@ BOUNDARY_RTOL = 1e-6
 ATTITUDE_TOL_RAD = 1e-6
 BOUND_RTOL = 1e-5
 TORQUE_RTOL = 1e-6
-#: Largest ``|x_flown − x_design|`` at the nodes, per state, relative to its scale
-#: (ω_orb, h_max, 1), before the design is refused: the plan must be the flight.
-FLIGHT_RTOL = 1e-3
 
 
 def violations(s: Scenario, sol: CommandSolution) -> list[str]:
