@@ -227,6 +227,11 @@ def test_cli_solve_then_simulate_the_table(
     assert abs(flown["attitude_error_deg"] - direct.attitude_error_deg) <= 1e-9
     assert abs(flown["rate_error_mdeg_s"] - direct.rate_error_mdeg_s) <= 1e-9
     assert flown["command_interval_s"] == INTERVAL
+    text = (out / "commands.csv").read_text()
+    assert "the command-level design's own" in text and "feed-forward bias" not in text
+    proc = zpm_here("simulate", s12.name, "--nominal", out, "--out", tmp_path / "n", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "command-level design" in proc.stderr and "--commands DIR/commands.csv" in proc.stderr
     proc = zpm_here("solve", s12.name, "--command-interval", "90", "--out", tmp_path / "x",
                     cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 2

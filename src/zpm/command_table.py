@@ -13,8 +13,9 @@ a ``units`` object):
 * ``time`` — when the command takes effect (the scenario's time unit, s);
 * ``q0..q3`` — commanded attitude, body relative to LVLH, scalar first (method.md §1);
 * ``roll, pitch, yaw`` — the same attitude as yaw-pitch-roll Euler angles (deg);
-* ``wx, wy, wz`` — commanded body rate ``ω_c`` (inertial, body axes), which includes
-  the feed-forward bias ``−(K_d J)⁻¹ u*`` of method.md §3 (mdeg/s);
+* ``wx, wy, wz`` — commanded body rate ``ω_c`` (inertial, body axes), which for a
+  torque-level nominal includes the feed-forward bias ``−(K_d J)⁻¹ u*`` of method.md §3
+  and for a command-level design is the designed rate (§13) (mdeg/s);
 * ``hx, hy, hz`` — CMG momentum the nominal expects at the time tag (scenario unit).
 
 A table read back needs ``time``, the rate and the attitude (quaternion, Euler angles
@@ -111,6 +112,7 @@ class CommandTable:
     rates: FloatArray  # (M, 3) rad per time unit
     momentum: FloatArray | None  # (M, 3)
     source: str = ""
+    designed: bool = False  # the commands of a command-level design (method.md §13)
 
     def __len__(self) -> int:
         return int(self.times.size)
@@ -156,7 +158,10 @@ def nominal_table(
     dt = scenario.command_interval if interval is None else interval
     cmd = nominal_commands(solution, scenario.inertia, scenario.kd, dt)
     momentum = solution.state_at(cmd.times)[:, MOMENTUM]
-    return CommandTable(cmd.times, cmd.quaternions, cmd.rates, np.asarray(momentum, dtype=float))
+    designed = callable(getattr(solution, "commands_every", None))
+    return CommandTable(
+        cmd.times, cmd.quaternions, cmd.rates, np.asarray(momentum, dtype=float), designed=designed
+    )
 
 
 def command_table_paths(out_dir: str | os.PathLike[str]) -> list[Path]:
@@ -188,15 +193,21 @@ def _file_values(table: CommandTable) -> dict[str, FloatArray]:
     return values
 
 
-def _conventions(scenario: Scenario) -> dict[str, str]:
+def _conventions(scenario: Scenario, table: CommandTable) -> dict[str, str]:
     t = scenario.units.time
+    rate = (
+        "commanded body rate w_c (inertial, body axes), the command-level design's own "
+        "(docs/method.md §13)"
+        if table.designed
+        else "commanded body rate w_c (inertial, body axes), including the "
+        "feed-forward bias -(Kd J)^-1 u* of docs/method.md §3"
+    )
     return {
         "quaternion": "attitude of the body frame relative to LVLH, scalar first "
         "[q0, q1, q2, q3] (docs/method.md §1)",
         "euler": "the same attitude as yaw-pitch-roll angles (yaw about z, pitch about "
         "the new y, roll about the new x), listed roll, pitch, yaw",
-        "rate": "commanded body rate w_c (inertial, body axes), including the "
-        "feed-forward bias -(Kd J)^-1 u* of docs/method.md §3",
+        "rate": rate,
         "momentum": "CMG momentum (body axes) the nominal expects at the time tag",
         "hold": f"each command holds from its time until the next one (zero-order hold), "
         f"the last until tf = {scenario.tf:g} {t}",
@@ -223,7 +234,7 @@ def write_tables(
         "rows": len(table),
     }
     lines = [f"# {key}: {'none' if v is None else v}" for key, v in header.items()]
-    lines += [f"# {key}: {text}" for key, text in _conventions(scenario).items()]
+    lines += [f"# {key}: {text}" for key, text in _conventions(scenario, table).items()]
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(_cell(col, units[group]) for group in values for col in COLUMN_GROUPS[group])
@@ -240,7 +251,7 @@ def write_tables(
     data = {
         **header,
         "units": {group: units[group] for group in values},
-        "conventions": _conventions(scenario),
+        "conventions": _conventions(scenario, table),
         "commands": rows,
     }
     atomic_write_json(json_path, data)

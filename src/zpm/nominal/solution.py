@@ -303,6 +303,11 @@ class Solution(NodeTrajectory):
         ):
             raise NominalError(f"holds a failed solve (status {_short(status)})")
         formulation = _field(d, "formulation")
+        if formulation == "commands":
+            raise NominalError(
+                "holds a command-level design (formulation commands), which is flown from "
+                "its table: use 'zpm simulate SCENARIO --commands DIR/commands.csv'"
+            )
         if not isinstance(formulation, str) or formulation not in (
             *FORMULATIONS,
             *FORMULATION_ALIASES,
