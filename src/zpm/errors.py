@@ -17,6 +17,7 @@ from __future__ import annotations
 __all__ = [
     "ANOTHER_OUT",
     "CLUSTER_BACK",
+    "COMMAND_DESIGN",
     "EXECUTOR_LOCAL",
     "EXISTS",
     "FORCE",
@@ -65,6 +66,8 @@ STALE = "stale"
 OTHER_SCENARIO = "other-scenario"
 #: A directory without a nominal: solve one first.
 SOLVE_FIRST = "solve-first"
+#: A command-level design where a torque-level nominal is needed: fly its table.
+COMMAND_DESIGN = "command-design"
 #: A campaign store holding foreign files: it is not deleted.
 FOREIGN_STORE = "foreign-store"
 

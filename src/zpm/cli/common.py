@@ -45,6 +45,8 @@ ADVICE = {
     errors.STALE: ": re-run 'zpm solve'",
     errors.OTHER_SCENARIO: " or re-run 'zpm solve'",
     errors.SOLVE_FIRST: "; run 'zpm solve' first",
+    errors.COMMAND_DESIGN: "; fly its table with 'zpm simulate SCENARIO --commands "
+    "DIR/commands.csv'",
     errors.FOREIGN_STORE: (
         "; --force will not delete it: remove it yourself or choose another --out"
     ),

@@ -306,7 +306,8 @@ class Solution(NodeTrajectory):
         if formulation == "commands":
             raise NominalError(
                 "holds a command-level design (formulation commands), which is flown from "
-                "its table: use 'zpm simulate SCENARIO --commands DIR/commands.csv'"
+                "its command table (commands.csv beside it), not as a torque-level nominal",
+                reason=errors.COMMAND_DESIGN,
             )
         if not isinstance(formulation, str) or formulation not in (
             *FORMULATIONS,
