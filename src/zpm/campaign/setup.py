@@ -136,6 +136,8 @@ def scp_updates(setup: BatchSetup) -> Prepared:
     from zpm.correction.scp import ScpPlanner
 
     planner = ScpPlanner(setup.nominal, setup.scenario, time_budget_s=None)
+    if setup.schedule.size > 1:  # the cap's margin covers the flight to the next update
+        planner.margin_horizon_s = float(np.diff(setup.schedule).max())
     planner.prepare(setup.schedule)  # stored with the context: every worker flies these
     memory = PlanMemory()
     assert setup.reference is not None

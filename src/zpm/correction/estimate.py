@@ -169,6 +169,8 @@ class ModelError:
     ``θ = [ΔJ_xx, ΔJ_yy, ΔJ_zz, ΔJ_xy, ΔJ_xz, ΔJ_yz, τ_x, τ_y, τ_z]`` (physical units),
     ``None`` for the plain least squares.  ``posterior`` (S, 9) is the posterior
     mean ``θ̂`` when the values are :meth:`significant`'s shrunk ones, else ``None``.
+    ``momentum_std`` is the per-axis σ of the measured momentum the plans start from
+    (the sensors' telemetry noise; 0 without sensors), for :func:`momentum_margin`.
     """
 
     delta_inertia: FloatArray
@@ -178,6 +180,7 @@ class ModelError:
     trusted: NDArray[np.bool_]
     covariance: FloatArray | None = None
     posterior: FloatArray | None = None
+    momentum_std: float = 0.0
 
     def significant(self) -> ModelError:
         """The estimate as far as it is significant (docs/method.md §12.4).
@@ -205,6 +208,7 @@ class ModelError:
             self.trusted,
             self.covariance,
             theta if self.posterior is None else self.posterior,
+            self.momentum_std,
         )
 
     @classmethod
@@ -254,6 +258,7 @@ class ModelError:
             self.trusted[i : i + 1],
             None if self.covariance is None else self.covariance[i : i + 1],
             None if self.posterior is None else self.posterior[i : i + 1],
+            self.momentum_std,
         )
 
 
@@ -545,7 +550,55 @@ class Accumulator:
             cond,
             np.full(self.samples, self.windows > 0),
             cov,
+            momentum_std=0.0 if self.noise is None else float(self.noise.sigma_momentum),
         )
+
+
+#: Posterior σ's of the momentum error a plan keeps clear of the cap (docs/method.md §12.5).
+MARGIN_SIGMAS = 2.0
+
+
+def momentum_sensitivity(times: ArrayLike, states: ArrayLike, orbit_rate: float) -> FloatArray:
+    """``Φ(t)`` (T, 3, 9): the momentum error per unit error of ``θ``, from ``times[0]`` on.
+
+    A flight that tracks the planned rate ``ω(t)`` with a model whose inertia and bias are
+    off by ``δθ = θ − θ̂`` carries the momentum error ``e = h − h_plan`` with
+    ``ė + ω × e = −δJ ω̇ − ω × (δJ ω) + 3 ω_orb² c₃ × (δJ c₃) + δτ`` (the difference of
+    (D1) for the plant and for the plan's model).  Integrated from the update, dropping
+    the rotation ``ω × e`` (it turns the error, first order in ``|ω| t``), this is
+    ``e(t) = −Φ(t) δθ`` with ``Φ`` the window regressor of :meth:`Accumulator.close` over
+    ``[times[0], t]``: columns ``E_i (ω(t) − ω(t₀)) + ∫ row_i``, then ``−(t − t₀) I``.
+    ``states`` (T, ≥10) are the planned (nominal) states at ``times`` (trapezoid rule).
+    """
+    t = np.asarray(times, dtype=float)
+    x = np.asarray(states, dtype=float)[:, :10]
+    g = integrand(x, orbit_rate)  # (T, 7, 3)
+    inc = 0.5 * np.diff(t)[:, None, None] * (g[1:] + g[:-1])
+    cum = np.concatenate([np.zeros((1, N_INTEGRANDS, 3)), np.cumsum(inc, axis=0)])
+    phi = np.empty((t.size, 3, N_PARAMETERS))
+    phi[:, :, 0:6] = np.swapaxes(_basis_times(x[:, OMEGA] - x[0, OMEGA]) + cum[:, 0:6], 1, 2)
+    phi[:, :, 6:9] = -(t - t[0])[:, None, None] * np.eye(3)
+    return phi
+
+
+def momentum_margin(
+    error: ModelError | None, sensitivity: ArrayLike, sigmas: float = MARGIN_SIGMAS
+) -> FloatArray:
+    """The cap's margin (momentum units) at each row of ``sensitivity`` (…, 3, 9), sample 0.
+
+    ``sigmas · rms|e|`` with ``E|e|² = 3 σ_h² + tr(Φ Σ Φᵀ)``: the measured momentum's
+    telemetry noise (``momentum_std``) plus the momentum error the posterior covariance
+    ``Σ`` implies along the plan (:func:`momentum_sensitivity`).  Zero without either (the
+    noise-free flight): the cap is then exactly the configured one.
+    """
+    phi = np.asarray(sensitivity, dtype=float)
+    shape = phi.shape[:-2]
+    if error is None or (error.covariance is None and error.momentum_std == 0.0):
+        return np.zeros(shape)
+    total = np.full(shape, 3.0 * float(error.momentum_std) ** 2)
+    if error.covariance is not None:
+        total = total + np.einsum("...aj,jl,...al->...", phi, error.covariance[0], phi)
+    return np.asarray(sigmas * np.sqrt(np.maximum(total, 0.0)), dtype=float)
 
 
 def estimate_flight(

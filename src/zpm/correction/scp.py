@@ -74,6 +74,7 @@ so (Q2) is feasible for any measured ``|h|`` (also above ``h_max`` or
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -102,7 +103,7 @@ from zpm.correction.corrector import (
     _state_error,
     reference_state,
 )
-from zpm.correction.estimate import ModelError
+from zpm.correction.estimate import ModelError, momentum_margin
 from zpm.correction.laws import CorrectionError
 from zpm.correction.scp_problem import (
     NONLINEAR,
@@ -111,6 +112,7 @@ from zpm.correction.scp_problem import (
     ScpPlan,
     ScpStep,
     build_grid,
+    capped_b0,
     cones,
     evaluate_point,
     objective,
@@ -118,6 +120,7 @@ from zpm.correction.scp_problem import (
     solver_settings,
     subproblem_data,
 )
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 from zpm.nominal.solution import Solution
 from zpm.state import MOMENTUM
 from zpm.types import FloatArray
@@ -191,6 +194,11 @@ class ScpPlanner(GridCache[ScpGrid]):
     grading : segment grading toward the update time (:data:`DEFAULT_GRADING`; 1: the
         bound-aware correction's equal segments)
     """
+
+    #: How long along the plan the cap's margin grows (s; docs/method.md §12.5): the time
+    #: to the next update, which re-plans with a narrower posterior.  A campaign sets its
+    #: update interval (zpm.campaign.setup) before the grids are built.
+    margin_horizon_s: float = DEFAULT_UPDATE_INTERVAL_S
 
     # 17 parameters: the planner's settings, each a documented keyword with its default
     # (the class docstring); callers set one or two (zpm.campaign.setup, zpm.correction.timing).
@@ -305,7 +313,7 @@ class ScpPlanner(GridCache[ScpGrid]):
 
     # -- the subproblem of one update time ------------------------------------------------------
     def _build(self, t_c: float) -> ScpGrid:
-        return build_grid(self.bounded, t_c, self.h_cap, self.defect_weight)
+        return build_grid(self.bounded, t_c, self.h_cap, self.defect_weight, self.margin_horizon_s)
 
     # -- pieces of an iteration -----------------------------------------------------------------
     def _point(
@@ -371,6 +379,11 @@ class ScpPlanner(GridCache[ScpGrid]):
         grid = self._grid(t_c)
         k = grid.k
         err = self.scaled_error(error)
+        # the cap less the momentum error the estimate's uncertainty implies (§12.5)
+        margin = np.zeros(0)
+        if grid.sensitivity is not None:
+            margin = momentum_margin(error, grid.sensitivity)
+        b0 = capped_b0(grid, self.bounded, self.h_cap, margin)
         if warm is not None and warm.z is not None and warm.t_c <= t_c:
             z_ref, v_ref = resample(warm.z, warm.v, warm.bounds, warm.order, grid.base.times)
         else:
@@ -394,7 +407,7 @@ class ScpPlanner(GridCache[ScpGrid]):
                     stop = "latency budget"
                     break
             r_j = _NO_TRUST if j == 0 else radius
-            data, b = subproblem_data(grid, current, dx0, r_j)
+            data, b = subproblem_data(grid, current, dx0, r_j, b0)
             if solver is None and self.time_budget_s is None:
                 solver = _new_solver(grid, data, b)
             else:
@@ -469,7 +482,13 @@ class ScpPlanner(GridCache[ScpGrid]):
             if radius < MIN_RADIUS:
                 stop = "trust region collapsed"
                 break
-        return self._choose(grid, t_c, accepted, steps, stop, started)
+        plan = self._choose(grid, t_c, accepted, steps, stop, started)
+        if margin.size and float(margin.max()) > 0.0:
+            top = float(margin.max())
+            plan = dataclasses.replace(
+                plan, margin=top, message=f"{plan.message}; cap lowered by up to {top:.4g}"
+            )
+        return plan
 
     def _choose(
         self,

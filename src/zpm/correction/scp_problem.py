@@ -23,8 +23,10 @@ from zpm.correction import tpbvp
 from zpm.correction.bounded import DEFAULT_ORDER, BoundedCorrector, _Grid
 from zpm.correction.collocation import N_U, N_X, IntArray, collocation_pattern
 from zpm.correction.corrector import Correction
+from zpm.correction.estimate import momentum_sensitivity
 from zpm.correction.linearize import ChartModel, chart_sparsity
 from zpm.lgl import interpolation_matrix, radau
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 from zpm.state import MOMENTUM
 from zpm.types import FloatArray
 
@@ -85,6 +87,7 @@ class ScpPlan:
     v: FloatArray | None = None
     bounds: FloatArray | None = None
     order: int = DEFAULT_ORDER
+    margin: float = 0.0  # largest margin taken off the cap (momentum unit; 0 without sensors)
 
     @property
     def iterations(self) -> int:
@@ -145,10 +148,27 @@ class ScpGrid:
     b0: FloatArray
     check: FloatArray  # LGL mesh → command times (own-peak check)
     x_start: FloatArray  # the nominal's [ω, h, q, a] at t_c (the default reference)
+    #: Φ (K − 1 + n_between, 3, 9) of the cap's points, nodes then between, over the
+    #: margin's horizon (:func:`zpm.correction.estimate.momentum_sensitivity`)
+    sensitivity: FloatArray | None = None
 
 
-def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: float) -> ScpGrid:
-    """The subproblem (Q2) of the update at ``t_c`` about the bound-aware grid of ``bc``."""
+#: Step (s) of the nominal samples the margin's sensitivity is integrated on.
+MARGIN_STEP_S = 10.0
+
+
+def build_grid(
+    bc: BoundedCorrector,
+    t_c: float,
+    h_cap: float,
+    defect_weight: float,
+    margin_horizon_s: float = DEFAULT_UPDATE_INTERVAL_S,
+) -> ScpGrid:
+    """The subproblem (Q2) of the update at ``t_c`` about the bound-aware grid of ``bc``.
+
+    ``margin_horizon_s``: the cap's margin grows along the plan for this long (the time
+    to the next update, which re-plans with a narrower posterior), then stays.
+    """
     base = bc._grid(t_c)
     sc = bc.scales
     k = base.times.size
@@ -298,7 +318,40 @@ def build_grid(bc: BoundedCorrector, t_c: float, h_cap: float, defect_weight: fl
         b0=b0,
         check=mesh.interpolation_matrix(times[1:]),
         x_start=np.asarray(bc.nominal.state_at(float(t_c))[0], dtype=float),
+        sensitivity=_cap_sensitivity(
+            bc, float(t_c), np.concatenate([t_nodes[1:], t_mid]), margin_horizon_s
+        ),
     )
+
+
+def _cap_sensitivity(
+    bc: BoundedCorrector, t_c: float, t_cap: FloatArray, horizon_s: float
+) -> FloatArray:
+    """Φ (M, 3, 9) at the cap's times ``t_cap``, each clipped to ``t_c + horizon_s``."""
+    t_end = min(t_c + float(horizon_s), float(bc.nominal.tf))
+    ts = np.union1d(np.arange(t_c, t_end, MARGIN_STEP_S), [t_end])
+    phi = momentum_sensitivity(ts, bc.nominal.state_at(ts), float(bc.scenario.orbit_rate))
+    flat = phi.reshape(ts.size, -1)
+    tq = np.clip(t_cap, t_c, t_end)
+    out = np.column_stack([np.interp(tq, ts, flat[:, j]) for j in range(flat.shape[1])])
+    return out.reshape(t_cap.size, 3, -1)
+
+
+def capped_b0(grid: ScpGrid, bc: BoundedCorrector, h_cap: float, margin: FloatArray) -> FloatArray:
+    """(Q2)'s constant right-hand side with the cap lowered by ``margin`` (momentum unit).
+
+    ``margin`` holds one value per cap point (nodes 1..K−1, then the points between);
+    the cap never goes below the soft bound ``h_bound``.  Zero margin gives ``grid.b0``.
+    """
+    if not np.any(margin > 0.0):
+        return grid.b0
+    sc = bc.scales
+    nc = grid.k - 1
+    cap = np.maximum(h_cap - margin, bc.h_bound) / sc.momentum
+    b0 = grid.b0.copy()
+    b0[grid.offsets["cap"] : grid.offsets["cap"] + 4 * nc : 4] = cap[:nc]
+    b0[grid.offsets["between"] : grid.offsets["between"] + 4 * grid.n_between : 4] = cap[nc:]
+    return b0
 
 
 def evaluate_point(
@@ -326,9 +379,13 @@ def evaluate_point(
 
 
 def subproblem_data(
-    grid: ScpGrid, it: Iterate, z0: FloatArray, radius: float
+    grid: ScpGrid, it: Iterate, z0: FloatArray, radius: float, b0: FloatArray | None = None
 ) -> tuple[FloatArray, FloatArray]:
-    """CSC values of (Q2)'s matrix and its right-hand side about iterate ``it``."""
+    """CSC values of (Q2)'s matrix and its right-hand side about iterate ``it``.
+
+    ``b0`` replaces the grid's constant right-hand side (the cap with a margin,
+    :func:`capped_b0`).
+    """
     nc = grid.k - 1
     fz, fv = it.f.fz, it.f.fv
     hn = grid.h_node[:, None, None]
@@ -339,7 +396,7 @@ def subproblem_data(
     vals = grid.values.copy()
     vals[grid.slots] = block  # the pattern's order: every node's A, then every node's B
     data = np.asarray(np.bincount(grid.position, weights=vals, minlength=grid.nnz), dtype=float)
-    b = grid.b0.copy()
+    b = (grid.b0 if b0 is None else b0).copy()
     b[0:N_X] = z0
     affine = it.f.f - np.einsum("gij,gj->gi", fz, it.z[1:]) - np.einsum("gij,gj->gi", fv, it.v)
     b[N_X : N_X * grid.k] = (grid.h_node[:, None] * affine).ravel()
