@@ -12,6 +12,7 @@ from zpm import scenario
 from zpm.campaign.evaluate import CampaignContext, initial_states
 from zpm.campaign.perturbations import CampaignError, sample
 from zpm.campaign.runner import build_context, run_campaign
+from zpm.correction.estimate import POSTERIOR_COLUMNS, posterior_columns
 from zpm.navigation import Sensing
 from zpm.nominal.solution import Solution
 from zpm.plant.batch import BatchResult, simulate_batch
@@ -79,6 +80,19 @@ def test_a_noisy_campaign_is_the_same_in_any_chunking_and_never_resumes_a_noise_
     split = run_campaign(noisy, 3, tmp_path / "split", workers=1, chunk_size=1, progress=False)
     for name, col in one.columns.items():
         assert np.array_equal(col, split.columns[name], equal_nan=True), name
+    # the last estimate's posterior errors and σ are campaign columns (NaN without sensors)
+    for name in POSTERIOR_COLUMNS:
+        assert np.all(np.isfinite(one.columns[name])), name
+    assert np.all(one.columns["estimate_bias_std"] > 0.0)
+    assert np.all(one.columns["estimate_inertia_std"] > 0.0)
+    within = one.columns["estimate_within_2sigma"]
+    assert np.all((within >= 0.0) & (within <= 1.0))
+    header = (tmp_path / "one" / "samples.csv").read_text().splitlines()[0].split(",")
+    assert set(POSTERIOR_COLUMNS) <= set(header)
+    assert one.summary["estimate_bias_std_median"] > 0.0
+    dj = np.zeros((2, 3, 3))
+    none = posterior_columns(None, None, dj, np.zeros((2, 3)), iss12.inertia)
+    assert all(np.all(np.isnan(v)) for v in none.values())
     stored = json.loads((tmp_path / "one" / "store" / "manifest.json").read_text())
     assert stored["sensors"] == FINE.as_dict()
     assert one.summary["sensors"] == FINE.as_dict()  # campaign.json's settings

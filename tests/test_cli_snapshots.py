@@ -9,7 +9,8 @@ here as explicit substitutions (CHANGELOG.md):
 * ``--nodes`` is now ``--order`` (``--nodes`` still works, with a deprecation warning);
 * formulation Z is now named ``inequality`` (``zpm`` is still accepted as an alias);
 * campaigns have one more column (``updates_fallback``), so the result sizes of the
-  two budget refusals in ``errors.json`` grew (9.8 to 10.1 GB, 4.8e3 to 4.94e3 GB);
+  two budget refusals in ``errors.json`` grew (9.8 to 11.5 GB, 4.8e3 to 5.63e3 GB; the
+  Bayesian estimate's five columns of issue 20 are counted too);
 * a guidance mode was added, ``scp`` (listed after ``reopt``).
 
 Re-recorded for issue 17 (a default study that answers in minutes): ``help-study.txt``
@@ -66,7 +67,7 @@ RENAMES: tuple[tuple[str, str], ...] = (
     ("bounded,reopt,noc-thesis", "bounded,reopt,scp,noc-thesis"),
     (
         "49 campaigns (4,200,000,175 samples in all) would assemble about 4.23e+03 GB",
-        "56 campaigns (4,900,000,175 samples in all) would assemble about 4.94e+03 GB",
+        "56 campaigns (4,900,000,175 samples in all) would assemble about 5.63e+03 GB",
     ),
     # re-optimisation campaigns fly the full sample count unless told otherwise
     (

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from zpm.correction.estimate import POSTERIOR_COLUMNS
+
 
 def tolerance_limit(magnitude: ArrayLike, failed: ArrayLike) -> dict[str, Any]:
     """The tolerance limit of ``magnitude`` (module docstring): ``value`` and ``bounded``."""
@@ -91,10 +93,14 @@ def summarize(
     if n and np.isfinite(fallback).any():
         out["updates_fallback"] = int(np.nansum(fallback))
         out["samples_with_fallback"] = int(np.sum(fallback > 0))
-    for col in ("estimate_inertia_error", "estimate_bias_error"):
+    for col in ("estimate_inertia_error", "estimate_bias_error", *POSTERIOR_COLUMNS):
         vals = np.asarray(columns.get(col, np.full(n, np.nan)), dtype=float)
         if n and np.isfinite(vals).any():
-            out[f"{col}_median"] = float(np.nanmedian(vals))
+            # the 2σ share is pooled over the samples (the consistency check), else medians
+            if col == "estimate_within_2sigma":
+                out[f"{col}_mean"] = float(np.nanmean(vals))
+            else:
+                out[f"{col}_median"] = float(np.nanmedian(vals))
     limits = {}
     for col in magnitude:
         limits[col] = tolerance_limit(columns[col], failed)

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from zpm import attitude
 from zpm.campaign.perturbations import Perturbations, sample
 from zpm.control import Commands
+from zpm.correction.estimate import POSTERIOR_COLUMNS, posterior_columns
 from zpm.plant.batch import DEFAULT_BATCH_STEP_S, BatchResult, simulate_batch
 from zpm.plant.loop import Target
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
@@ -34,7 +35,7 @@ COLUMNS = (
     "peak_momentum", "peak_momentum_pct", "saturated", "saturation_time_s",
     "attitude_error_deg", "rate_error_mdeg_s", "momentum_error",
     "planned_peak_momentum", "updates_refused", "updates_fallback",
-    "estimate_inertia_error", "estimate_bias_error",
+    "estimate_inertia_error", "estimate_bias_error", *POSTERIOR_COLUMNS,
 )  # fmt: skip
 
 #: The perturbation-magnitude column(s) each factor is judged by (docs/method.md §8).
@@ -256,4 +257,5 @@ def _guidance_columns(
         diff = np.abs(res.estimate_delta_inertia - dj).reshape(n, 9).max(axis=1)
         out["estimate_inertia_error"] = diff / j_ref
         out["estimate_bias_error"] = np.linalg.norm(res.estimate_bias_torque - bias, axis=1)
+    out.update(posterior_columns(res.estimate_posterior, res.estimate_std, dj, bias, inertia))
     return out

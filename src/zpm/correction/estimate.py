@@ -554,6 +554,56 @@ class Accumulator:
         )
 
 
+#: The campaign columns of a Bayesian estimate (:func:`posterior_columns`).
+POSTERIOR_COLUMNS = (
+    "posterior_inertia_error",
+    "posterior_bias_error",
+    "estimate_inertia_std",
+    "estimate_bias_std",
+    "estimate_within_2sigma",
+)
+
+
+def _elements(dj: FloatArray) -> FloatArray:
+    """(S, 3, 3) → (S, 6): xx, yy, zz, xy, xz, yz."""
+    return np.stack([dj[:, r, c] for r, c in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))], -1)
+
+
+def posterior_columns(
+    posterior: FloatArray | None,
+    std: FloatArray | None,
+    delta_inertia: ArrayLike,
+    bias_torque: ArrayLike,
+    model_inertia: ArrayLike,
+) -> dict[str, FloatArray]:
+    """Campaign columns of the last Bayesian estimate against the truth (NaN without one).
+
+    ``posterior`` and ``std`` (S, 9) are the posterior mean and σ of ``θ``; the truth is the
+    sample's ``delta_inertia`` (S, 3, 3) and ``bias_torque`` (S, 3).  Inertia columns are
+    fractions of ``J_ref`` (the mean principal moment), bias columns torque units:
+
+    * ``posterior_inertia_error``: largest |θ̂ − θ| over the six inertia elements / J_ref;
+    * ``posterior_bias_error``: |τ̂ − τ| (norm over the axes);
+    * ``estimate_inertia_std``: largest posterior σ of an inertia element / J_ref;
+    * ``estimate_bias_std``: the norm of the bias axes' σ (the rms error norm);
+    * ``estimate_within_2sigma``: the share of the 9 parameters within 2σ of the truth.
+    """
+    dj = np.asarray(delta_inertia, dtype=float)
+    n = dj.shape[0]
+    if posterior is None or std is None:
+        return {name: np.full(n, np.nan) for name in POSTERIOR_COLUMNS}
+    truth = np.concatenate([_elements(dj), np.asarray(bias_torque, dtype=float)], axis=-1)
+    j_ref = float(np.trace(np.asarray(model_inertia, dtype=float))) / 3.0
+    err = np.abs(posterior - truth)
+    return {
+        "posterior_inertia_error": err[:, :6].max(axis=1) / j_ref,
+        "posterior_bias_error": np.linalg.norm(posterior[:, 6:] - truth[:, 6:], axis=1),
+        "estimate_inertia_std": std[:, :6].max(axis=1) / j_ref,
+        "estimate_bias_std": np.linalg.norm(std[:, 6:], axis=1),
+        "estimate_within_2sigma": np.mean(err <= 2.0 * std, axis=1),
+    }
+
+
 #: Posterior σ's of the momentum error a plan keeps clear of the cap (docs/method.md §12.5).
 MARGIN_SIGMAS = 2.0
 

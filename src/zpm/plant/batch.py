@@ -189,6 +189,9 @@ class BatchResult:
     updates_fallback: FloatArray | None = None  # reopt: correction flown for a failed solve
     estimate_delta_inertia: FloatArray | None = None
     estimate_bias_torque: FloatArray | None = None
+    #: with sensors, the last estimate's posterior mean θ̂ (before shrinking) and σ (S, 9)
+    estimate_posterior: FloatArray | None = None
+    estimate_std: FloatArray | None = None
 
     @property
     def peak_momentum_pct(self) -> FloatArray:
@@ -571,4 +574,6 @@ def simulate_batch(
         updates_refused=refused if updates else None,
         estimate_delta_inertia=None if estimate is None else estimate.delta_inertia,
         estimate_bias_torque=None if estimate is None else estimate.bias_torque,
+        estimate_posterior=None if estimate is None else estimate.posterior,
+        estimate_std=None if estimate is None else estimate.std,
     )
