@@ -120,6 +120,12 @@ def summary_table(campaigns: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
             row.update(
                 tolerance_column=col, tolerance_limit=lim["value"], tolerance_bounded=lim["bounded"]
             )
+        free = s.get("noise_free")
+        if free is not None:
+            row.update(
+                failures_noise_free=free["failures"],
+                failure_fraction_noise_free=free["failure_fraction"],
+            )
         rows.append(row)
     return rows
 
@@ -378,6 +384,8 @@ def _run_study(scenario: Scenario, out: Path, run: _Run, nominal: Solution | Non
         summary["guidance"] = spec.guidance
         summary["nominal"] = {"formulation": nom.formulation, "order": nom.order}
         summary["label"] = spec.label
+        if ctx.sensors is not None:  # the same campaign on perfect sensors, beside it
+            summary["noise_free"] = _noise_free(scenario, nom, spec, st.seed, flown, n, out, run)
         result.campaigns[spec.key] = summary
         result.columns[spec.key] = res.columns
     if st.oracle:  # docs/method.md §11: which failed samples could still be saved
@@ -395,6 +403,51 @@ def _run_study(scenario: Scenario, out: Path, run: _Run, nominal: Solution | Non
     return result
 
 
+#: Where a study with sensor noise keeps its guided campaigns flown on perfect sensors.
+NOISE_FREE_DIR = "noise-free"
+
+
+def _noise_free(
+    scenario: Scenario,
+    nom: Solution,
+    spec: CampaignSpec,
+    seed: int,
+    flown: GuidanceOptions,
+    samples: int,
+    out: Path,
+    run: _Run,
+) -> dict[str, Any]:
+    """The noise-free twin of a noisy campaign, from ``out/noise-free/<key>``: its stored
+    chunks reused when they are this campaign's, run otherwise (a store of another
+    campaign, an older zpm's say, is replaced).  Returns what the report sets beside the
+    noisy campaign: failures, samples, failure fraction, wall time, directory.
+    """
+    from zpm.campaign.replacement import check_store_is_ours
+
+    ctx = build_context(
+        scenario, nom, spec.factor, seed, spec.ranges, guidance=flown, sensors=None
+    )  # fmt: skip
+    where = out / NOISE_FREE_DIR / spec.key
+    try:
+        res = run_campaign(ctx, samples, where, run.executor, resume=True)
+    except CampaignError as err:
+        if not str(err).startswith("resume:"):
+            raise
+        check_store_is_ours(where / "store")
+        shutil.rmtree(where)
+        res = run_campaign(ctx, samples, where, run.executor)
+    s = res.summary
+    return {
+        "failures": int(s["failures"]),
+        "samples": int(s["samples"]),
+        "failure_fraction": float(s["failure_fraction"]),
+        "wall_time_s": float(s["wall_time_s"]),
+        "chunks_reused": int(s.get("chunks_reused", 0)),
+        "planned_peak_momentum_max": s.get("planned_peak_momentum_max"),
+        "directory": str(Path(NOISE_FREE_DIR) / spec.key),
+    }
+
+
 def _jsonable(value: Any) -> Any:
     if hasattr(value, "tolist"):
         return value.tolist()
@@ -405,7 +458,9 @@ def _jsonable(value: Any) -> Any:
 
 def study_outputs(scenario: Scenario, out_dir: Path) -> list[Path]:
     """What replacing a study in ``out_dir`` may remove: the campaign directories of every
-    mode's plan, ``study.json`` and ``report.html``.
+    mode's plan, ``study.json`` and ``report.html``.  A noisy study's noise-free twins
+    (``out_dir/noise-free``) stay: they are reused when they are still the same
+    campaigns, and replaced when not.
     """
     return [out_dir / spec.key for spec in study_plan(scenario, GUIDANCE_MODES)] + [
         out_dir / STUDY_JSON,
@@ -433,6 +488,7 @@ def clear_study(scenario: Scenario, out_dir: Path) -> None:
 __all__ = [
     "DEFAULT_REOPT_SAMPLES",
     "GUIDANCE_MODES",
+    "NOISE_FREE_DIR",
     "REFERENCE_SAMPLES",
     "STUDY_JSON",
     "STUDY_REPORT",

@@ -253,11 +253,42 @@ def what_this_shows(study: Mapping[str, Any], columns: Columns) -> list[str]:
         out.append(
             _factor_sentence(study, columns, group, "Model error the optimiser did not see — ")
         )
+    out.extend(_noise_sentences(study))
     samples = study.get("settings", {}).get("samples")
     if isinstance(samples, int) and samples < _REFERENCE_SAMPLES:
         out.append(
             f"This study flies {samples} samples per campaign (the docs/method.md §8 reference is "
             f"{_REFERENCE_SAMPLES}): differences of a few failures are within sampling noise."
+        )
+    return out
+
+
+def _noise_sentences(study: Mapping[str, Any]) -> list[str]:
+    """Per guided mode of a study with sensor noise: its failures with and without noise."""
+    out = []
+    for mode in sf.study_modes(study):
+        pairs = [
+            (group, s, s["noise_free"])
+            for group in sf.study_groups(study)
+            if (s := study["campaigns"].get(sf.campaign_key(group, mode))) is not None
+            and s.get("noise_free") is not None
+        ]
+        if not pairs:
+            continue
+        noisy = sum(int(s["failures"]) for _, s, _ in pairs)
+        clean = sum(int(f["failures"]) for _, _, f in pairs)
+        group, s, f = max(pairs, key=lambda p: abs(int(p[1]["failures"]) - int(p[2]["failures"])))
+        diff = int(s["failures"]) - int(f["failures"])
+        worst = (
+            "every campaign failed as many samples as on perfect sensors"
+            if diff == 0
+            else f"the largest difference was {diff:+d} samples "
+            f"({100.0 * diff / max(int(s['samples']), 1):+.1f} % of them) in "
+            f"{sf.group_label(study, group)}"
+        )
+        out.append(
+            f"With sensor noise {_mode_label(mode)} failed {noisy} samples over its "
+            f"{len(pairs)} campaigns, against {clean} on perfect sensors; {worst}."
         )
     return out
 
