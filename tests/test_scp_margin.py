@@ -97,3 +97,16 @@ def test_the_sensitivity_is_the_window_regressor(
     # the accumulator's normal matrix of one window is (Φ s)ᵀ (Φ s)
     expected = (phi[-1] * scale).T @ (phi[-1] * scale)
     assert np.allclose(acc.normal[0], expected, rtol=1e-10, atol=1e-12 * np.abs(expected).max())
+
+
+def test_before_the_first_window_only_the_telemetry_counts(planner: ScpPlanner) -> None:
+    """The batched plant asks for an estimate at t0 too: no window, the prior's covariance."""
+    grid = planner._grid(T_C)
+    assert grid.sensitivity is not None
+    prior = _estimate(1.0, 10.0)
+    prior = ModelError(
+        prior.delta_inertia, prior.bias_torque, 0, prior.condition, np.zeros(1, dtype=bool),
+        prior.covariance, None, 10.0,
+    )  # fmt: skip
+    margin = momentum_margin(prior, grid.sensitivity)
+    assert np.allclose(margin, 2.0 * np.sqrt(3.0) * 10.0)

@@ -638,15 +638,18 @@ def momentum_margin(
 
     ``sigmas · rms|e|`` with ``E|e|² = 3 σ_h² + tr(Φ Σ Φᵀ)``: the measured momentum's
     telemetry noise (``momentum_std``) plus the momentum error the posterior covariance
-    ``Σ`` implies along the plan (:func:`momentum_sensitivity`).  Zero without either (the
-    noise-free flight): the cap is then exactly the configured one.
+    ``Σ`` implies along the plan (:func:`momentum_sensitivity`).  The covariance counts
+    only for an estimate of data the plan uses (trusted, at least one window): before the
+    first window ``Σ`` is the prior, and a plan that uses no estimate is the noise-free
+    flight's, which has no margin either.  Zero without sensors: the cap is then exactly
+    the configured one.
     """
     phi = np.asarray(sensitivity, dtype=float)
     shape = phi.shape[:-2]
     if error is None or (error.covariance is None and error.momentum_std == 0.0):
         return np.zeros(shape)
     total = np.full(shape, 3.0 * float(error.momentum_std) ** 2)
-    if error.covariance is not None:
+    if error.covariance is not None and error.windows > 0 and bool(error.trusted[0]):
         total = total + np.einsum("...aj,jl,...al->...", phi, error.covariance[0], phi)
     return np.asarray(sigmas * np.sqrt(np.maximum(total, 0.0)), dtype=float)
 
