@@ -36,6 +36,7 @@ bench: $(STAMP) browser
 	$(BIN)/python benchmarks/corrections.py
 	$(BIN)/python benchmarks/mesh.py
 	$(BIN)/python benchmarks/feedback.py
+	$(BIN)/python benchmarks/sensors.py
 	$(BIN)/python benchmarks/updates.py iss-12a1-yaw90
 	$(BIN)/python benchmarks/updates.py iss-13a1-recovery
 	$(BIN)/python -m pytest -q -m slow
