@@ -37,6 +37,7 @@ bench: $(STAMP) browser
 	$(BIN)/python benchmarks/mesh.py
 	$(BIN)/python benchmarks/feedback.py
 	$(BIN)/python benchmarks/plant.py
+	$(BIN)/python benchmarks/sensors.py
 	$(BIN)/python benchmarks/updates.py iss-12a1-yaw90
 	$(BIN)/python benchmarks/updates.py iss-13a1-recovery
 	$(BIN)/python -m pytest -q -m slow
