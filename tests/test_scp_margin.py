@@ -7,7 +7,7 @@ import pytest
 
 from zpm import scenario
 from zpm.correction.estimate import ModelError, momentum_margin, momentum_sensitivity
-from zpm.correction.scp import ScpPlanner
+from zpm.correction.scp import ScpPlanner, ScpSettings
 from zpm.correction.scp_problem import capped_b0
 from zpm.nominal.solution import Solution
 
@@ -24,7 +24,7 @@ def _estimate(bias_std: float, momentum_std: float, inertia_std: float = 0.0) ->
 
 @pytest.fixture(scope="module")
 def planner(iss12: scenario.Scenario, nominal12_s: Solution) -> ScpPlanner:
-    pl = ScpPlanner(nominal12_s, iss12, time_budget_s=None)
+    pl = ScpPlanner(nominal12_s, iss12, ScpSettings(time_budget_s=None))
     pl.prepare([T_C])
     return pl
 
