@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from zpm.lgl import lgl
 from zpm.nominal import model
-from zpm.nominal.nlp_functions import node_polynomial_slopes
+from zpm.nominal.nlp_functions import ipopt_solver, node_polynomial_slopes
 from zpm.state import OMEGA, QUATERNION
 from zpm.types import FloatArray
 
@@ -196,23 +196,14 @@ class CommandNLP:
         """IPOPT on this NLP, one instance per (warm, caps), all sharing its functions."""
         key = (warm, max_iter, max_wall_time_s)
         if key not in self._solvers:
-            ipopt = {**IPOPT_OPTIONS, **(IPOPT_WARM if warm else {})}
-            if max_iter is not None:
-                ipopt["max_iter"] = int(max_iter)
-            if max_wall_time_s is not None:
-                ipopt["max_wall_time"] = float(max_wall_time_s)
-            fns = self.functions
-            opts: dict[str, Any] = {
-                "ipopt": ipopt,
-                "print_time": False,
-                "error_on_fail": False,
-                "grad_f": fns[1],
-                "jac_g": fns[2],
-                "hess_lag": fns[3],
-                "calc_lam_p": False,
-                "no_nlp_grad": True,
-            }
-            self._solvers[key] = ca.nlpsol("command_nlp", "ipopt", fns[0], opts)
+            oracle, grad_f, jac_g, hess_lag = self.functions
+            self._solvers[key] = ipopt_solver(
+                "command_nlp",
+                (oracle, grad_f, jac_g, hess_lag),
+                {**IPOPT_OPTIONS, **(IPOPT_WARM if warm else {})},
+                max_iter,
+                max_wall_time_s,
+            )
         return self._solvers[key]
 
 

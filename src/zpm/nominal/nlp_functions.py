@@ -33,7 +33,7 @@ Jacobian 10 % faster, the Hessian 8 % slower, measured per call).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
@@ -93,6 +93,38 @@ class NLPFunctions:
             ):
                 return None
         return cls(*functions)
+
+
+def ipopt_solver(
+    name: str,
+    functions: tuple[ca.Function, ca.Function, ca.Function, ca.Function],
+    ipopt: dict[str, Any],
+    max_iter: int | None = None,
+    max_wall_time_s: float | None = None,
+) -> ca.Function:
+    """IPOPT on the NLP of ``functions`` (oracle, grad_f, jac_g, hess_lag), with the caps.
+
+    Every instance built on the same functions shares them: a new one costs milliseconds.
+    """
+    options = dict(ipopt)
+    if max_iter is not None:
+        options["max_iter"] = int(max_iter)
+    if max_wall_time_s is not None:
+        options["max_wall_time"] = float(max_wall_time_s)
+    oracle, grad_f, jac_g, hess_lag = functions
+    opts: dict[str, Any] = {
+        "ipopt": options,
+        "print_time": False,
+        "error_on_fail": False,
+        "grad_f": grad_f,
+        "jac_g": jac_g,
+        "hess_lag": hess_lag,
+        # the parameters' multipliers are not used; without them CasADi needs no
+        # extra gradient function (f, g, the multipliers come from IPOPT)
+        "calc_lam_p": False,
+        "no_nlp_grad": True,
+    }
+    return ca.nlpsol(name, "ipopt", oracle, opts)
 
 
 def node_polynomial_slopes(order: int) -> FloatArray:

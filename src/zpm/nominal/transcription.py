@@ -326,25 +326,14 @@ class Transcription:
         """
         key = (warm, max_iter, max_wall_time_s)
         if key not in self._solvers:
-            ipopt = {**self._options, **(_IPOPT_WARM if warm else {})}
-            if max_iter is not None:
-                ipopt["max_iter"] = int(max_iter)
-            if max_wall_time_s is not None:
-                ipopt["max_wall_time"] = float(max_wall_time_s)
             fns = self._functions
-            opts: dict[str, Any] = {
-                "ipopt": ipopt,
-                "print_time": False,
-                "error_on_fail": False,
-                "grad_f": fns.grad_f,
-                "jac_g": fns.jac_g,
-                "hess_lag": fns.hess_lag,
-                # the parameters' multipliers are not used; without them CasADi needs no
-                # extra gradient function (f, g, the multipliers come from IPOPT)
-                "calc_lam_p": False,
-                "no_nlp_grad": True,
-            }
-            self._solvers[key] = ca.nlpsol("lgl_nlp", "ipopt", fns.oracle, opts)
+            self._solvers[key] = nlp_functions.ipopt_solver(
+                "lgl_nlp",
+                (fns.oracle, fns.grad_f, fns.jac_g, fns.hess_lag),
+                {**self._options, **(_IPOPT_WARM if warm else {})},
+                max_iter,
+                max_wall_time_s,
+            )
         return self._solvers[key]
 
     def solver_for(
