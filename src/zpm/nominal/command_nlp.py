@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zpm.lgl import lgl
-from zpm.nominal import model
+from zpm.nominal import model, nlp_functions
 from zpm.nominal.nlp_functions import ipopt_solver, node_polynomial_slopes
 from zpm.state import OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -48,23 +48,6 @@ IntArray = NDArray[np.int64]
 #: of formulation Z (J, J⁻¹, h_max², x0, xf, τ_d) and the scaled gains K̂_p, K̂_d.
 N_MODEL = model.n_params("inequality") + 2
 N_COMMAND = 3  # K̂_d ω̂_c
-
-IPOPT_OPTIONS: dict[str, Any] = {
-    "print_level": 0,
-    "sb": "yes",
-    "tol": 1e-10,
-    "acceptable_tol": 1e-8,
-    "acceptable_iter": 5,
-    "max_iter": 500,
-    "mu_strategy": "adaptive",
-}
-IPOPT_WARM: dict[str, Any] = {
-    "warm_start_init_point": "yes",
-    "warm_start_bound_push": 1e-9,
-    "warm_start_slack_bound_push": 1e-9,
-    "warm_start_mult_bound_push": 1e-9,
-    "mu_init": 1e-6,
-}
 
 
 def rate_command(c: Any, kd: Any) -> Any:
@@ -200,7 +183,7 @@ class CommandNLP:
             self._solvers[key] = ipopt_solver(
                 "command_nlp",
                 (oracle, grad_f, jac_g, hess_lag),
-                {**IPOPT_OPTIONS, **(IPOPT_WARM if warm else {})},
+                {**nlp_functions.IPOPT_OPTIONS, **(nlp_functions.IPOPT_WARM if warm else {})},
                 max_iter,
                 max_wall_time_s,
             )

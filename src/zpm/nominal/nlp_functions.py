@@ -48,6 +48,26 @@ if TYPE_CHECKING:
 
 IntArray = NDArray[np.int64]
 
+#: IPOPT's settings for every NLP of zpm (torque level and command level): tight
+#: tolerances, since the costates are read from the multipliers (docs/method.md §5.5).
+IPOPT_OPTIONS: dict[str, Any] = {
+    "print_level": 0,
+    "sb": "yes",
+    "tol": 1e-10,
+    "acceptable_tol": 1e-8,
+    "acceptable_iter": 5,
+    "max_iter": 500,
+    "mu_strategy": "adaptive",
+}
+#: Added for a warm start from a previous solution's primal and dual point.
+IPOPT_WARM: dict[str, Any] = {
+    "warm_start_init_point": "yes",
+    "warm_start_bound_push": 1e-9,
+    "warm_start_slack_bound_push": 1e-9,
+    "warm_start_mult_bound_push": 1e-9,
+    "mu_init": 1e-6,
+}
+
 
 @dataclass(frozen=True)
 class NLPFunctions:

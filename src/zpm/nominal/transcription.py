@@ -50,23 +50,6 @@ from zpm.nominal.nlp_functions import NLPFunctions
 from zpm.nominal.ocp import OCP
 from zpm.types import FloatArray
 
-_IPOPT_COMMON: dict[str, Any] = {
-    "print_level": 0,
-    "sb": "yes",
-    "tol": 1e-10,
-    "acceptable_tol": 1e-8,
-    "acceptable_iter": 5,
-    "max_iter": 500,
-    "mu_strategy": "adaptive",
-}
-_IPOPT_WARM: dict[str, Any] = {
-    "warm_start_init_point": "yes",
-    "warm_start_bound_push": 1e-9,
-    "warm_start_slack_bound_push": 1e-9,
-    "warm_start_mult_bound_push": 1e-9,
-    "mu_init": 1e-6,
-}
-
 
 class ConvergenceError(ZpmError, RuntimeError):
     """The NLP solver did not converge; carries its status and statistics.
@@ -202,7 +185,7 @@ class Transcription:
         self._n_aug = 0 if self.grid is not None else n * self.mesh.segments
         self._shape = (n, m, k)
         self._layout()
-        self._options = {**_IPOPT_COMMON, **(ipopt_options or {})}
+        self._options = {**nlp_functions.IPOPT_OPTIONS, **(ipopt_options or {})}
         #: whether the NLP's functions came from the cross-process cache
         #: (:mod:`zpm.nominal.cache`) rather than being built here
         self.from_cache = False
@@ -330,7 +313,7 @@ class Transcription:
             self._solvers[key] = nlp_functions.ipopt_solver(
                 "lgl_nlp",
                 (fns.oracle, fns.grad_f, fns.jac_g, fns.hess_lag),
-                {**self._options, **(_IPOPT_WARM if warm else {})},
+                {**self._options, **(nlp_functions.IPOPT_WARM if warm else {})},
                 max_iter,
                 max_wall_time_s,
             )
