@@ -46,12 +46,12 @@ from zpm.correction import tpbvp
 from zpm.correction.collocation import N_U, N_X, collocation_pattern
 from zpm.correction.corrector import (
     Correction,
+    _given_error,
     _measured_state,
     _single_thread_blas,
-    _state_error,
+    _start_error,
     error_units,
     first_order_attitude,
-    reference_state,
     varied_states,
 )
 from zpm.correction.estimate import ModelError
@@ -436,9 +436,7 @@ class BoundedCorrector(GridCache[_Grid]):
         started = time.perf_counter()
         x = _measured_state(x_meas)
         x_ref = self.nominal.state_at(t_c)[0]
-        if reference is not None:
-            x_ref = reference_state(reference, self.h_max)
-        dx0 = _state_error(x_ref, x, self.h_max, self._units)[:N_X]
+        dx0 = _start_error(x_ref, x, reference, self.h_max, self._units)
         with _single_thread_blas():
             return self._solve(float(t_c), dx0, error, started)
 
@@ -447,11 +445,9 @@ class BoundedCorrector(GridCache[_Grid]):
     ) -> BoundedPlan:
         """Plan for a given scaled reduced error ``δx_c`` (9 or 10 numbers; δa ignored)."""
         started = time.perf_counter()
-        d = np.asarray(dx0, dtype=float).ravel()
-        if d.size not in (N_X, N_X + 1) or not np.all(np.isfinite(d)):
-            raise CorrectionError(f"state error must be {N_X} finite numbers")
+        d = _given_error(dx0)
         with _single_thread_blas():
-            return self._solve(float(t_c), d[:N_X], error, started)
+            return self._solve(float(t_c), d, error, started)
 
     def _solve(
         self, t_c: float, dx0: FloatArray, error: ModelError | None, started: float

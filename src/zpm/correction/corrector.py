@@ -28,6 +28,7 @@ from zpm import attitude
 from zpm.control import Commands, feedforward_commands
 from zpm.correction import tpbvp
 from zpm.correction.acceptance import plan_accepted, rescue_refused
+from zpm.correction.collocation import N_X
 from zpm.correction.laws import LAWS, CorrectionError, LawMatrices, check_weights, law_matrices
 from zpm.correction.linearize import N_CONTROLS, N_REDUCED, Linearizer, attitude_map
 from zpm.lgl import lgl
@@ -193,6 +194,28 @@ def _measured_state(x_meas: ArrayLike) -> FloatArray:
     if x.shape != (10,) or not np.isfinite(x).all():
         raise CorrectionError("measured state must be 10 finite numbers [omega, h, q]")
     return x
+
+
+def _start_error(
+    x_default: FloatArray,
+    x: FloatArray,
+    reference: ArrayLike | None,
+    h_max: float,
+    units: FloatArray,
+) -> FloatArray:
+    """The planners' ``δx_c`` (9 numbers, no ``δa``) of a measured ``x`` from ``reference``
+    (the expected ``[ω, h, q]``), or from ``x_default`` (``[ω, h, q, a]``) without one.
+    """
+    x_ref = x_default if reference is None else reference_state(reference, h_max)
+    return _state_error(x_ref, x, h_max, units)[:N_X]
+
+
+def _given_error(dx0: ArrayLike) -> FloatArray:
+    """A given scaled reduced error ``δx_c`` checked: its 9 numbers (a 10th, ``δa``, ignored)."""
+    d = np.asarray(dx0, dtype=float).ravel()
+    if d.size not in (N_X, N_X + 1) or not np.all(np.isfinite(d)):
+        raise CorrectionError(f"state error must be {N_X} finite numbers")
+    return d[:N_X]
 
 
 def measured_error(

@@ -96,10 +96,10 @@ from zpm.correction.bounded import (
 )
 from zpm.correction.corrector import (
     Correction,
+    _given_error,
     _measured_state,
     _single_thread_blas,
-    _state_error,
-    reference_state,
+    _start_error,
 )
 from zpm.correction.estimate import ModelError, momentum_margin
 from zpm.correction.laws import CorrectionError
@@ -331,9 +331,7 @@ class ScpPlanner(GridCache[ScpGrid]):
         started = time.perf_counter()
         x = _measured_state(x_meas)
         x_ref = self._grid(float(t_c)).x_start
-        if reference is not None:
-            x_ref = reference_state(reference, self.bounded.h_max)
-        dx0 = _state_error(x_ref, x, self.bounded.h_max, self.bounded._units)[:N_X]
+        dx0 = _start_error(x_ref, x, reference, self.bounded.h_max, self.bounded._units)
         with _single_thread_blas():
             return self._plan(float(t_c), dx0, error, warm, started)
 
@@ -346,11 +344,9 @@ class ScpPlanner(GridCache[ScpGrid]):
     ) -> ScpPlan:
         """:meth:`plan` for a given scaled reduced error ``δx_c`` (9 numbers)."""
         started = time.perf_counter()
-        d = np.asarray(dx0, dtype=float).ravel()
-        if d.size not in (N_X, N_X + 1) or not np.all(np.isfinite(d)):
-            raise CorrectionError(f"state error must be {N_X} finite numbers")
+        d = _given_error(dx0)
         with _single_thread_blas():
-            return self._plan(float(t_c), d[:N_X], error, warm, started)
+            return self._plan(float(t_c), d, error, warm, started)
 
     def scaled_error(self, error: ModelError | None) -> tuple[Any, Any]:
         """``(ΔĴ, τ̂)`` of a trusted estimate in scaled units, else ``(None, None)``."""
