@@ -96,8 +96,26 @@ def _check_scales(s: Any, duration: float, source: str) -> None:
 # dataclasses
 
 
-@dataclass(frozen=True)
-class BoundaryState:
+class _ContentEquality:
+    """Equality and hash by ``_key()``, the record's content as plain tuples (its arrays
+    compared by value, which the dataclass's own ``__eq__`` cannot do); the dataclasses
+    using it are declared ``eq=False`` so that these are kept.
+    """
+
+    def _key(self) -> tuple[Any, ...]:
+        raise NotImplementedError
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, type(self)):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+
+@dataclass(frozen=True, eq=False)
+class BoundaryState(_ContentEquality):
     """State at one end of the maneuver, docs/method.md §2 order ``x = [ω; h; q]``.
 
     ``omega``: body inertial angular velocity (rad/s, body axes);
@@ -142,14 +160,6 @@ class BoundaryState:
             tuple(self.momentum.tolist()),
             tuple(self.quaternion.tolist()),
         )
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, BoundaryState):
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self) -> int:
-        return hash(self._key())
 
 
 @dataclass(frozen=True)
@@ -233,8 +243,8 @@ class CampaignRanges:
         return dict(table[factor])
 
 
-@dataclass(frozen=True)
-class Scenario:
+@dataclass(frozen=True, eq=False)
+class Scenario(_ContentEquality):
     """A maneuver design problem (docs/method.md §9); build with :func:`load` / :func:`loads`.
 
     Units follow :attr:`units` (labels only); angles and rates are radians.
@@ -377,6 +387,7 @@ class Scenario:
         return self.tf - self.t0
 
     def _key(self) -> tuple[Any, ...]:
+        """Content equality: every field but ``source``."""
         out: list[Any] = []
         for f in fields(self):
             if f.name == "source":
@@ -386,15 +397,6 @@ class Scenario:
                 value = (value.shape, tuple(value.ravel().tolist()))
             out.append(value)
         return tuple(out)
-
-    def __eq__(self, other: object) -> bool:
-        """Content equality; ``source`` is ignored."""
-        if not isinstance(other, Scenario):
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self) -> int:
-        return hash(self._key())
 
 
 def _check_mesh(
