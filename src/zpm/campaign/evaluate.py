@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zpm import attitude
-from zpm.campaign.perturbations import Perturbations, sample
+from zpm.campaign.perturbations import FACTOR_RANGES, Perturbations, sample
 from zpm.control import Commands
 from zpm.correction.estimate import POSTERIOR_COLUMNS, posterior_columns
 from zpm.plant.batch import DEFAULT_BATCH_STEP_S, BatchResult, simulate_batch
@@ -38,14 +38,15 @@ COLUMNS = (
     "estimate_inertia_error", "estimate_bias_error", *POSTERIOR_COLUMNS,
 )  # fmt: skip
 
-#: The perturbation-magnitude column(s) each factor is judged by (docs/method.md §8).
+#: The column of :data:`COLUMNS` recording each range key's drawn magnitude, where the
+#: two names differ (a vector range is recorded as its norm).
+_MAGNITUDE_OF_RANGE = {"momentum": "momentum_norm", "bias_torque": "bias_norm"}
+
+#: The perturbation-magnitude column(s) each factor is judged by (docs/method.md §8):
+#: those of the ranges it draws (:data:`~zpm.campaign.perturbations.FACTOR_RANGES`).
 MAGNITUDE: dict[str, tuple[str, ...]] = {
-    "attitude": ("attitude_deg",),
-    "rate": ("rate_mdeg_s",),
-    "momentum": ("momentum_norm",),
-    "window": ("attitude_deg", "rate_mdeg_s"),
-    "inertia": ("inertia_frac",),
-    "bias": ("bias_norm",),
+    factor: tuple(_MAGNITUDE_OF_RANGE.get(key, key) for key in keys)
+    for factor, keys in FACTOR_RANGES.items()
 }
 
 
