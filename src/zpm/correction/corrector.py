@@ -342,7 +342,7 @@ class Corrector:
             law=self.law,
             t_c=float(t_c),
             tf=float(self.nominal.tf),
-            mesh=tpbvp.Mesh(float(t_c), float(self.nominal.tf), mesh.segments, mesh.order),
+            mesh=mesh.spanning(float(t_c), float(self.nominal.tf)),
             times=times,
             states=states,
             controls=controls,
@@ -559,7 +559,7 @@ def _command_map(
 ) -> CommandGain:
     """Linear map ``δx_c ↦`` command increments at ``command_times`` (docs/method.md §3 rule)."""
     sc = corrector.scales
-    phys = tpbvp.Mesh(float(times[0]), float(times[-1]), mesh.segments, mesh.order)
+    phys = mesh.spanning(float(times[0]), float(times[-1]))
     interp = phys.interpolation_matrix(command_times)  # (M, K)
     z_gain = np.concatenate([gain.dx_gain, gain.lam_gain], axis=1)  # (K, 2n, n)
     du_gain = np.einsum("kij,kjl->kil", mats.G[:, :N_CONTROLS, :], z_gain)  # (K, 4, n)

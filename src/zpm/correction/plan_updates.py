@@ -15,7 +15,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from zpm.correction import tpbvp
 from zpm.correction.bounded import BoundedCorrector
 from zpm.correction.corrector import Correction
 from zpm.correction.estimate import Accumulator, ModelError
@@ -94,9 +93,7 @@ class BoundedBatchUpdate:
 
     def __post_init__(self) -> None:
         mesh = self.corrector._grid(self.time_s).mesh
-        phys = tpbvp.Mesh(
-            self.time_s, float(self.corrector.nominal.tf), mesh.segments, mesh.order, mesh.grading
-        )
+        phys = mesh.spanning(self.time_s, float(self.corrector.nominal.tf))
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:
@@ -164,10 +161,7 @@ class ScpBatchUpdate:
 
     def __post_init__(self) -> None:
         grid = self.planner._grid(self.time_s)
-        mesh = grid.base.mesh
-        phys = tpbvp.Mesh(
-            self.time_s, float(self.planner.nominal.tf), mesh.segments, mesh.order, mesh.grading
-        )
+        phys = grid.base.mesh.spanning(self.time_s, float(self.planner.nominal.tf))
         self.command_interp = phys.interpolation_matrix(self.command_times)
 
     def commands(self, states: FloatArray, estimate: ModelError | None = None) -> Any:

@@ -19,7 +19,6 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from zpm.control import command_times
-from zpm.correction import tpbvp
 from zpm.correction.bounded import DEFAULT_ORDER, BoundedCorrector, _Grid
 from zpm.correction.collocation import N_U, N_X, IntArray, collocation_pattern
 from zpm.correction.corrector import Correction
@@ -221,7 +220,7 @@ def build_grid(
         row += 4 * nc
     # the cap between the nodes as well, at CAP_POINTS times in each interval after
     # node 1, on the plan as it flies: the LGL mesh's interpolant of h* + z_h
-    mesh = tpbvp.Mesh(float(t_c), float(bc.nominal.tf), segs, p, base.mesh.grading)
+    mesh = base.mesh.spanning(float(t_c), float(bc.nominal.tf))
     frac = np.arange(1, CAP_POINTS + 1) / (CAP_POINTS + 1)
     t_nodes = base.times
     t_mid = (t_nodes[1:-1, None] + frac[None, :] * np.diff(t_nodes[1:])[:, None]).ravel()

@@ -34,7 +34,7 @@ Three solvers, tested against each other:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -70,6 +70,12 @@ class Mesh:
         lgl(self.order)  # validates the order
         if not (np.isfinite(self.grading) and self.grading >= 1.0):
             raise ValueError(f"mesh grading must be a number >= 1, got {self.grading}")
+
+    def spanning(self, t_a: float, t_b: float) -> Mesh:
+        """The same segments, order and grading on ``[t_a, t_b]`` (a plan's scaled-time mesh
+        in seconds, say).
+        """
+        return replace(self, t_a=t_a, t_b=t_b)
 
     @property
     def bounds(self) -> FloatArray:
