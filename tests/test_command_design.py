@@ -202,6 +202,9 @@ def test_warm_start_and_bad_arguments(
         zpm.solve(s12, formulation="commands", order=1)
     with pytest.raises(ValidationError, match="^mesh: not used by formulation 'commands'"):
         zpm.solve(s12, formulation="commands", mesh=zpm.lgl.mesh([4, 4]))
+    # the library call below zpm.solve is given its torque-level guess, or refuses
+    with pytest.raises(ValidationError, match="^nominal: a command design without a warm_start"):
+        commands.solve_commands(s12, INTERVAL)
 
 
 def test_cli_solve_then_simulate_the_table(

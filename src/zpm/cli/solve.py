@@ -105,8 +105,9 @@ def _design(s: Scenario, order: int | None, interval: float | None) -> tuple[Sce
     """The command design of ``s`` (progress on stderr) and ``s`` at its command interval."""
     import dataclasses
 
+    from zpm import nominal
     from zpm.nominal import ConvergenceError
-    from zpm.nominal.commands import check_arguments, solve_commands
+    from zpm.nominal.commands import check_arguments
     from zpm.validation import ValidationError
 
     with input_errors(ValidationError):
@@ -115,7 +116,7 @@ def _design(s: Scenario, order: int | None, interval: float | None) -> tuple[Sce
     progress(f"solving {s.name}: formulation commands, {dt:g}-{s.units.time} commands, "
              f"one LGL segment of order {n} per command")  # fmt: skip
     try:
-        sol: Any = solve_commands(s, dt, n)
+        sol: Any = nominal.solve(s, "commands", order=n, command_interval=dt)
     except ConvergenceError as err:
         raise SolverFailure(f"{s.name}: command design did not converge: {err}") from err
     progress(

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -142,12 +143,6 @@ def command_mesh(t0: float, tf: float, interval: float, order: int, sub: int = 1
     return Mesh(orders=(int(order),) * (tc.size * sub), breaks=tuple(float(b) for b in breaks))
 
 
-def _torque_nominal(scenario: Scenario) -> Solution:
-    from zpm.nominal.problem import solve
-
-    return solve(scenario, "inequality")
-
-
 def _guess(
     scenario: Scenario, nominal: Solution, tc: FloatArray, times: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -225,7 +220,7 @@ def solve_commands(
     command_interval: float | None = None,
     order: int | None = None,
     sub: int | None = None,
-    nominal: Solution | None = None,
+    nominal: Solution | Callable[[], Solution] | None = None,
     warm_start: CommandSolution | None = None,
     max_iter: int | None = None,
     time_budget_s: float | None = None,
@@ -234,10 +229,12 @@ def solve_commands(
 
     ``order`` is the LGL order of each segment (default :func:`default_order`), ``sub``
     the segments per command interval (default 1); ``nominal`` the torque-level
-    formulation-Z design used as the guess and for the attitude commands (solved here
-    when not given); ``warm_start`` a previous design of the same structure (its states,
-    commands and multipliers seed IPOPT).  Raises :class:`ConvergenceError` when IPOPT
-    fails or the result breaks a condition of the problem (:func:`violations`).
+    formulation-Z design used as the guess and for the attitude commands, or a function
+    that solves it, called only when there is no ``warm_start`` (its time counts as the
+    guess's; :func:`zpm.nominal.solve` passes one); ``warm_start`` a previous design of
+    the same structure (its states, commands and multipliers seed IPOPT).  Raises
+    :class:`ConvergenceError` when IPOPT fails or the result breaks a condition of the
+    problem (:func:`violations`).
     """
     s, interval, n, segments = check_arguments(scenario, command_interval, order, sub)
     t_start = time.perf_counter()
@@ -261,8 +258,14 @@ def solve_commands(
     else:
         t_guess = time.perf_counter()
         if nominal is None:
-            nominal = _torque_nominal(s)
-        q_ref, rates, states = _guess(s, nominal, tc, times)
+            from zpm import validation
+
+            raise validation.ValidationError(
+                "nominal: a command design without a warm_start needs the torque-level "
+                "design (or a function solving it) as its guess; pass nominal"
+            )
+        torque = nominal if isinstance(nominal, Solution) else nominal()
+        q_ref, rates, states = _guess(s, torque, tc, times)
         guess_time += time.perf_counter() - t_guess
         parts: list[FloatArray] = [
             (states / sc.state("inequality")).ravel(),

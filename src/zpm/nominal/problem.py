@@ -455,8 +455,12 @@ def _solve_commands(
         validation.check_count(max_iter, "max_iter")
     if time_budget_s is not None:
         validation.check_seconds(time_budget_s, "time_budget_s")
+
+    def torque_level() -> Solution:  # the guess: only without a warm start
+        return solve(scenario, "inequality")
+
     return solve_commands(
-        scenario, command_interval, order, None, None, warm_start, max_iter, time_budget_s
+        scenario, command_interval, order, None, torque_level, warm_start, max_iter, time_budget_s
     )
 
 
