@@ -50,8 +50,8 @@ import numpy as np
 from zpm import attitude, scenario
 from zpm._version import __version__
 from zpm.nominal import problem, solve
+from zpm.nominal.flight import fly
 from zpm.plant.perturbation import perturbed_state
-from zpm.plant.single import fly
 
 TARGETS = {  # issue "Nominal ZPM design and flight", 12A.1 at the default order
     ("iss-12a1-yaw90", "cold build+solve"): 0.5,

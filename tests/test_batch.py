@@ -9,10 +9,10 @@ from zpm import scenario
 from zpm.control import nominal_commands
 from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
+from zpm.nominal.flight import fly
 from zpm.plant.batch import simulate_batch
 from zpm.plant.loop import Target
 from zpm.plant.perturbation import perturbed_state
-from zpm.plant.single import fly
 
 
 def _target(sc: scenario.Scenario) -> Target:

@@ -19,8 +19,8 @@ from zpm.correction.laws import CorrectionError
 from zpm.correction.linearize import Linearizer
 from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
+from zpm.nominal.flight import fly
 from zpm.plant.perturbation import perturbed_state
-from zpm.plant.single import fly
 
 #: The real-time case of 12A.1 (docs/method.md §9.1): attitude perturbation (rad).
 ATT = np.radians([2.23, -2.48, -2.98])

@@ -22,7 +22,7 @@ from zpm.command_reading import read_table
 from zpm.command_table import CommandTableError, fly_table, nominal_table
 from zpm.control import nominal_commands
 from zpm.nominal import Solution
-from zpm.plant.single import fly
+from zpm.nominal.flight import fly
 from zpm.report.command_figures import COMMAND_FIGURE, plot_commands
 from zpm.scenario import Scenario
 
@@ -167,7 +167,7 @@ def test_table_at_90_s_from_a_perturbed_start_flies_as_the_nominal(
     tmp_path: Path, iss12: Scenario, nominal12_z: Solution
 ) -> None:
     """At the flight's 90-s spacing and off the initial state the table still flies
-    exactly what :func:`zpm.plant.single.fly` flies."""
+    exactly what :func:`zpm.nominal.flight.fly` flies."""
     x0 = iss12.initial.vector()
     x0[0:3] += np.radians([2.0, -1.0, 1.5]) * 1e-3  # mdeg/s
     table = nominal_table(nominal12_z, iss12, 90.0)

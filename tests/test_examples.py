@@ -60,8 +60,8 @@ def test_every_public_name_resolves_to_the_object_where_it_is_defined() -> None:
     assert zpm.Scenario is scenario.Scenario
     assert zpm.solve is solve
     from zpm.correction.guidance import fly_guided
+    from zpm.nominal.flight import fly
     from zpm.plant.perturbation import Perturbation
-    from zpm.plant.single import fly
 
     assert (zpm.fly, zpm.fly_guided, zpm.Perturbation) == (fly, fly_guided, Perturbation)
     for err in ("ScenarioError", "ConvergenceError", "CorrectionError", "CampaignError"):

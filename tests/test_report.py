@@ -15,8 +15,9 @@ import pytest
 from zpm import attitude, report
 from zpm import files as report_files
 from zpm.nominal import Solution
+from zpm.nominal.flight import fly
 from zpm.plant.perturbation import Perturbation
-from zpm.plant.single import SimulationResult, fly
+from zpm.plant.single import SimulationResult
 from zpm.report.figures import FLIGHT_FIGURES, NOMINAL_FIGURES
 from zpm.scenario import Scenario
 

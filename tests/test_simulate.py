@@ -8,6 +8,7 @@ from numpy.testing import assert_allclose
 
 from zpm import attitude, control, dynamics
 from zpm.dynamics import PlantModel
+from zpm.nominal.flight import fly
 from zpm.plant import loop, single
 from zpm.plant.perturbation import perturbed_state
 
@@ -94,7 +95,7 @@ def test_closed_loop_rhs_matches_vectorised_reference(iss12, with_errors: bool) 
 @pytest.mark.parametrize("which", ["nominal12_z", "nominal12_s"])
 def test_fly_12a1_nominal(which: str, request, iss12) -> None:
     nominal = request.getfixturevalue(which)
-    res = single.fly(iss12, nominal)
+    res = fly(iss12, nominal)
     node_peak = float(nominal.momentum_norm.max())
     track = np.abs(res.states[:, 3:6] - nominal.state_at(res.times)[:, 3:6]).max()
     print(
@@ -166,7 +167,7 @@ def test_fly_tolerance_study(which: str, request, iss12) -> None:
         assert d_mom < 1e-5
         assert abs(r.peak_momentum - ref.peak_momentum) < 1e-5
     # from the nominal's own start the flown maneuver matches the scenario-start run
-    flown = single.fly(iss12, nominal)
+    flown = fly(iss12, nominal)
     assert abs(flown.attitude_error_deg - ref.attitude_error_deg) < 1e-6
 
 
@@ -182,7 +183,7 @@ def test_fly_tolerance_study(which: str, request, iss12) -> None:
 )
 def test_saturating_run(perturbation: dict, iss12, nominal12_z) -> None:
     x0 = perturbed_state(iss12.initial.vector(), **perturbation)
-    res = single.fly(iss12, nominal12_z, x0=x0)
+    res = fly(iss12, nominal12_z, x0=x0)
     h_sat = iss12.h_sat
     h_norm = np.linalg.norm(res.states[:, 3:6], axis=1)
     print(
@@ -208,7 +209,7 @@ def test_saturating_run(perturbation: dict, iss12, nominal12_z) -> None:
 
 def test_unsaturated_perturbed_run_reports_true_peak(iss12, nominal12_z) -> None:
     x0 = perturbed_state(iss12.initial.vector(), momentum=(3000.0, 3000.0, 3000.0))
-    res = single.fly(iss12, nominal12_z, x0=x0)
+    res = fly(iss12, nominal12_z, x0=x0)
     h_norm = np.linalg.norm(res.states[:, 3:6], axis=1)
     print(f"\n+3000 momentum: peak {res.peak_momentum_pct:.1f} % of h_sat")
     assert not res.saturated
@@ -256,7 +257,7 @@ def test_perturbed_state(scn_name: str, request) -> None:
 )
 def test_bad_initial_state_raises(x0: np.ndarray, iss12, nominal12_z) -> None:
     with pytest.raises(ValueError):
-        single.fly(iss12, nominal12_z, x0=x0)
+        fly(iss12, nominal12_z, x0=x0)
 
 
 def test_bad_horizon_raises(iss12, nominal12_z) -> None:
@@ -281,7 +282,7 @@ def test_bad_horizon_raises(iss12, nominal12_z) -> None:
 @pytest.mark.parametrize("which", ["nominal13_z", "nominal13_s"])
 def test_fly_13a1_nominal(which: str, request, iss13) -> None:
     nominal = request.getfixturevalue(which)
-    res = single.fly(iss13, nominal)
+    res = fly(iss13, nominal)
     node_peak = float(nominal.momentum_norm.max())
     print(
         f"\n{which}: attitude error {res.attitude_error_deg:.5f} deg, "
@@ -299,14 +300,14 @@ def test_fly_13a1_nominal(which: str, request, iss13) -> None:
 
 def test_fly_with_unmodelled_inertia_error_and_bias(iss12, nominal12_z) -> None:
     """The plant flies J + ΔJ and a bias torque; the PD law keeps the optimiser's J."""
-    exact = single.fly(iss12, nominal12_z)
-    same = single.fly(iss12, nominal12_z, plant=_plant(iss12))
+    exact = fly(iss12, nominal12_z)
+    same = fly(iss12, nominal12_z, plant=_plant(iss12))
     # (equal to round-off only: the commands come from BLAS-evaluated interpolation)
     assert same.attitude_error_deg == pytest.approx(exact.attitude_error_deg, rel=1e-8)
     assert same.peak_momentum == pytest.approx(exact.peak_momentum, rel=1e-12)
     j = np.asarray(iss12.inertia)
     plant = _plant(iss12, inertia_error=0.05 * j, bias_torque=np.array([0.5, -0.5, 0.5]))
-    res = single.fly(iss12, nominal12_z, plant=plant)
+    res = fly(iss12, nominal12_z, plant=plant)
     print(
         f"\n+5 % inertia, 0.5 ft·lbf bias: attitude error {res.attitude_error_deg:.4f} deg, "
         f"momentum error {res.momentum_error:.1f}, peak {res.peak_momentum_pct:.1f} %"
@@ -332,7 +333,7 @@ def test_start_above_capacity_is_saturated_at_t0(iss12, nominal12_z) -> None:
     saturated" is the first time |h| ≥ h_sat; SimulationResult: "first time it did")."""
     x0 = iss12.initial.vector().copy()
     x0[3:6] *= 1.01 * iss12.h_sat / np.linalg.norm(x0[3:6])
-    res = single.fly(iss12, nominal12_z, x0=x0)
+    res = fly(iss12, nominal12_z, x0=x0)
     h_norm = np.linalg.norm(res.states[:, 3:6], axis=1)
     assert res.saturated
     assert res.saturation_time_s == nominal12_z.t0

@@ -19,7 +19,7 @@ import pytest
 from zpm import scenario
 from zpm.dynamics import limit_torque
 from zpm.nominal import Solution, solve, verify
-from zpm.plant.single import fly
+from zpm.nominal.flight import fly
 from zpm.scenario.checks import MAX_TORQUE_SWEEP
 
 ISS12 = "iss-12a1-yaw90"

@@ -44,7 +44,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "solve": ("zpm.nominal.problem", "solve"),
     "Solution": ("zpm.nominal.solution", "Solution"),
     # flights
-    "fly": ("zpm.plant.single", "fly"),
+    "fly": ("zpm.nominal.flight", "fly"),
     "SimulationResult": ("zpm.plant.single", "SimulationResult"),
     "PlantModel": ("zpm.dynamics", "PlantModel"),
     "Perturbation": ("zpm.plant.perturbation", "Perturbation"),
@@ -126,13 +126,14 @@ if TYPE_CHECKING:
     from zpm.errors import ZpmError
     from zpm.locking import OutputLockedError
     from zpm.modes import ModeError
+    from zpm.nominal.flight import fly
     from zpm.nominal.problem import solve
     from zpm.nominal.solution import NominalError, Solution
     from zpm.nominal.transcription import ConvergenceError
     from zpm.oracle import Recoverability, recoverable
     from zpm.outputs import OutputError, WriteError
     from zpm.plant.perturbation import Perturbation
-    from zpm.plant.single import SimulationResult, fly
+    from zpm.plant.single import SimulationResult
     from zpm.scenario import BoundaryState, Scenario, ScenarioError
     from zpm.scenario import builtins as builtin_scenarios
     from zpm.scenario import load as load_scenario

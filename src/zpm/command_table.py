@@ -38,14 +38,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from zpm import attitude
-from zpm.control import Commands, nominal_commands
+from zpm.control import Commands, Nominal, nominal_commands
 from zpm.errors import ZpmError
 from zpm.files import atomic_write_json, atomic_write_text
 from zpm.state import MOMENTUM
 from zpm.types import FloatArray
 
 if TYPE_CHECKING:
-    from zpm.nominal.solution import Solution
     from zpm.plant.single import SimulationResult
     from zpm.scenario import Scenario
 
@@ -149,9 +148,9 @@ class CommandTable:
 
 
 def nominal_table(
-    solution: Solution, scenario: Scenario, interval: float | None = None
+    solution: Nominal, scenario: Scenario, interval: float | None = None
 ) -> CommandTable:
-    """The commands :func:`zpm.plant.single.fly` flies ``solution`` with (the
+    """The commands :func:`zpm.nominal.flight.fly` flies ``solution`` with (the
     feed-forward rule of docs/method.md §3, every ``interval``, default the scenario's),
     and the nominal's momentum at each time tag.
     """
@@ -267,7 +266,7 @@ def _cell(column: str, unit: str) -> str:
 
 
 def fly_table(scenario: Scenario, table: CommandTable, x0: object = None) -> SimulationResult:
-    """Fly ``table`` open loop in the plant, as :func:`zpm.plant.single.fly` flies a
+    """Fly ``table`` open loop in the plant, as :func:`zpm.nominal.flight.fly` flies a
     nominal: from the scenario's initial state (or ``x0``), with its gains, in a plant
     that is the optimiser's model, errors against the scenario's final state.
     """

@@ -20,6 +20,7 @@ On the nominal state ``ε = 0`` and ``ω_e = (K_d J)⁻¹ u*``, so (C2) returns
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -31,6 +32,27 @@ from zpm.types import FloatArray
 #: Gains published for the ISS zero-propellant maneuvers (docs/method.md §3).
 DEFAULT_KP = 1.28e-4  # s⁻²
 DEFAULT_KD = 1.5846e-2  # s⁻¹
+
+
+class Nominal(Protocol):
+    """What the command rule reads of a nominal: its span (s) and its state and control
+    histories.  A :class:`zpm.nominal.Solution` is one; this module sits below
+    :mod:`zpm.nominal` and names no type of it.
+    """
+
+    @property
+    def t0(self) -> float:
+        """Start time, s."""
+
+    @property
+    def tf(self) -> float:
+        """Final time, s."""
+
+    def state_at(self, t: FloatArray) -> FloatArray:
+        """States ``[ω, h, q, ...]`` (K, >= 10) at times ``t`` (K,), s."""
+
+    def control_at(self, t: FloatArray) -> FloatArray:
+        """Controls (K, >= 3) at times ``t`` (K,), s; the torque first."""
 
 
 def attitude_error(q: ArrayLike, q_c: ArrayLike) -> FloatArray:
@@ -146,19 +168,18 @@ def command_times(t0: float, tf: float, interval: float) -> FloatArray:
     return np.asarray(t0 + interval * np.arange(max(count, 1)), dtype=float)
 
 
-def nominal_commands(solution: object, inertia: ArrayLike, kd: float, interval: float) -> Commands:
+def nominal_commands(solution: Nominal, inertia: ArrayLike, kd: float, interval: float) -> Commands:
     """Feed-forward commands sampled from a nominal solution every ``interval`` seconds.
 
     A command-level design (:class:`zpm.nominal.commands.CommandSolution`) gives its own
     commands instead: at each time tag the designed command in force.
 
-    ``solution`` is any object with ``t0``, ``tf``, ``state_at(t)`` and
-    ``control_at(t)`` (a :class:`zpm.nominal.Solution`).
+    ``solution`` is any :class:`Nominal` (a :class:`zpm.nominal.Solution`).
     """
     designed = getattr(solution, "commands_every", None)
     if callable(designed):  # a command-level design flies its own commands (method.md §13)
         return designed(interval)
-    t = command_times(solution.t0, solution.tf, interval)  # type: ignore[attr-defined]
-    x = solution.state_at(t)  # type: ignore[attr-defined]
-    u = solution.control_at(t)[:, 0:3]  # type: ignore[attr-defined]
+    t = command_times(solution.t0, solution.tf, interval)
+    x = solution.state_at(t)
+    u = solution.control_at(t)[:, 0:3]
     return feedforward_commands(t, x[:, QUATERNION], x[:, OMEGA], u, inertia, kd)

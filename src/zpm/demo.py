@@ -319,8 +319,8 @@ def _realtime(
     progress: Log,
 ) -> Any:
     """docs/method.md §9.1 real-time case: every realtime flight from the perturbed start."""
+    from zpm.nominal.flight import fly
     from zpm.plant.perturbation import perturbed_state
-    from zpm.plant.single import fly
     from zpm.report import atomic_write_json, guidance_label, guided_row, units_of
     from zpm.report.guidance import guidance_figures
     from zpm.report.plotting import FigureLabels

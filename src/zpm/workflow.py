@@ -133,7 +133,7 @@ def fly_nominal(
     step: str = "",
 ) -> tuple[SimulationResult, Any]:
     """Fly ``sol`` open loop from the perturbed initial state; ``(result, x0)``."""
-    from zpm.plant.single import fly
+    from zpm.nominal.flight import fly
 
     interval = s.command_interval if command_interval is None else command_interval
     log(

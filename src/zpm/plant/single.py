@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -29,10 +29,6 @@ from zpm.dynamics import PlantModel, limit_torque, saturate_torque
 from zpm.plant.loop import Target, final_errors, loop_derivative, loop_parameters
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
-
-if TYPE_CHECKING:
-    from zpm.nominal.solution import Solution
-    from zpm.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -337,54 +333,3 @@ def _checked_flight(
     start = s.initial.vector() if x0 is None else validation.check_state(x0, s)
     kp_, kd_ = validation.check_gains(s, kp, kd)
     return interval, start, kp_, kd_
-
-
-def fly(
-    scenario: Scenario,
-    solution: Solution,
-    x0: ArrayLike | None = None,
-    command_interval: float | None = None,
-    plant: PlantModel | None = None,
-    kp: float | None = None,
-    kd: float | None = None,
-) -> SimulationResult:
-    """Fly a nominal ``solution`` of ``scenario`` in the plant (open loop, docs/method.md §3).
-
-    Defaults: the scenario's initial state, command interval and gains, and a
-    plant that is exactly the optimiser's model (no inertia error, no
-    disturbance) — pass ``plant`` to fly a different vehicle.
-
-    Every argument is checked first (:mod:`zpm.validation`, the command line's
-    checks): a bad one raises :class:`~zpm.validation.ValidationError` naming it.
-    """
-    from zpm.control import nominal_commands
-    from zpm.nominal.check import check_nominal_for
-
-    interval, start, kp_, kd_ = _checked_flight(
-        scenario, solution, x0, command_interval, plant, kp, kd
-    )
-    check_nominal_for(scenario, solution)  # NominalError: another scenario's, or not a solution
-    plant_ = plant or PlantModel(
-        inertia=np.asarray(scenario.inertia),
-        orbit_rate=scenario.orbit_rate,
-        h_sat=scenario.h_sat,
-        torque_max=getattr(scenario, "torque_max", None),
-    )
-    commands = nominal_commands(solution, scenario.inertia, kd_, interval)
-    target = Target(
-        omega=np.asarray(scenario.final.omega),
-        momentum=np.asarray(scenario.final.momentum),
-        quaternion=np.asarray(scenario.final.quaternion),
-    )
-    return simulate(
-        commands,
-        start,
-        solution.t0,
-        solution.tf,
-        plant_,
-        scenario.inertia,
-        kp_,
-        kd_,
-        target,
-        command_interval=interval,
-    )
