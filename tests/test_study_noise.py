@@ -76,7 +76,7 @@ def test_a_noisy_study_sets_each_guided_campaign_beside_its_noise_free_twin(
 
 
 def test_a_noise_free_study_has_no_twins_table() -> None:
-    from zpm.report.study_html import _noise_html
+    from zpm.report.noise_html import noise_html
 
     study = {"campaigns": {"attitude-bounded": {"factor": "attitude", "guidance": "bounded"}}}
-    assert _noise_html(study) == ""
+    assert noise_html(study) == ""
