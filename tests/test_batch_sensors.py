@@ -12,7 +12,7 @@ from zpm import scenario
 from zpm.campaign.evaluate import CampaignContext, initial_states
 from zpm.campaign.perturbations import CampaignError, sample
 from zpm.campaign.runner import build_context, run_campaign
-from zpm.correction.estimate import POSTERIOR_COLUMNS, posterior_columns
+from zpm.correction.uncertainty import POSTERIOR_COLUMNS, posterior_columns
 from zpm.navigation import Sensing
 from zpm.nominal.solution import Solution
 from zpm.plant.batch import BatchResult, simulate_batch

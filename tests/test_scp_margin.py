@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from zpm import scenario
-from zpm.correction.estimate import ModelError, momentum_margin, momentum_sensitivity
+from zpm.correction.estimate import ModelError
 from zpm.correction.scp import ScpPlanner, ScpSettings
 from zpm.correction.scp_problem import capped_b0
+from zpm.correction.uncertainty import momentum_margin, momentum_sensitivity
 from zpm.nominal.solution import Solution
 
 T_C = 1000.0

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from zpm.correction.estimate import POSTERIOR_COLUMNS
+from zpm.correction.uncertainty import POSTERIOR_COLUMNS
 
 
 def tolerance_limit(magnitude: ArrayLike, failed: ArrayLike) -> dict[str, Any]:

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from zpm import attitude
 from zpm.campaign.perturbations import FACTOR_RANGES, Perturbations, sample
 from zpm.control import Commands
-from zpm.correction.estimate import POSTERIOR_COLUMNS, posterior_columns
+from zpm.correction.uncertainty import POSTERIOR_COLUMNS, posterior_columns
 from zpm.plant.batch import DEFAULT_BATCH_STEP_S, BatchResult, simulate_batch
 from zpm.plant.loop import Target
 from zpm.state import MOMENTUM, OMEGA, QUATERNION

@@ -101,7 +101,7 @@ from zpm.correction.corrector import (
     _single_thread_blas,
     _start_error,
 )
-from zpm.correction.estimate import ModelError, momentum_margin
+from zpm.correction.estimate import ModelError
 from zpm.correction.laws import CorrectionError
 from zpm.correction.scp_problem import (
     NONLINEAR,
@@ -118,6 +118,7 @@ from zpm.correction.scp_problem import (
     solver_settings,
     subproblem_data,
 )
+from zpm.correction.uncertainty import momentum_margin
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 from zpm.nominal.solution import Solution
 from zpm.state import MOMENTUM

@@ -22,8 +22,8 @@ from zpm.control import command_times
 from zpm.correction.bounded import DEFAULT_ORDER, BoundedCorrector, _Grid
 from zpm.correction.collocation import N_U, N_X, IntArray, collocation_pattern
 from zpm.correction.corrector import Correction
-from zpm.correction.estimate import momentum_sensitivity
 from zpm.correction.linearize import ChartModel, chart_sparsity
+from zpm.correction.uncertainty import momentum_sensitivity
 from zpm.lgl import interpolation_matrix, radau
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S
 from zpm.state import MOMENTUM
@@ -148,7 +148,7 @@ class ScpGrid:
     check: FloatArray  # LGL mesh → command times (own-peak check)
     x_start: FloatArray  # the nominal's [ω, h, q, a] at t_c (the default reference)
     #: Φ (K − 1 + n_between, 3, 9) of the cap's points, nodes then between, over the
-    #: margin's horizon (:func:`zpm.correction.estimate.momentum_sensitivity`)
+    #: margin's horizon (:func:`zpm.correction.uncertainty.momentum_sensitivity`)
     sensitivity: FloatArray | None = None
 
 
