@@ -135,7 +135,7 @@ def campaign_errors() -> Iterator[None]:
         raise CampaignError(str(err), reason=err.reason) from None
 
 
-# 9 parameters: the documented call (README, docs/campaigns.md); the guidance travels as
+# 10 parameters: the documented call (README, docs/campaigns.md); the guidance travels as
 # one GuidanceOptions (a mode name stands for its defaults), prepared is the study's memo.
 def build_context(
     scenario: Scenario,

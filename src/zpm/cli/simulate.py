@@ -180,6 +180,8 @@ def perturbation_of(
     "solver",
     "noise_items",
 )
+# 10 parameters: click passes one per option; the perturbation and the guidance arrive
+# already collected into one object each (the flags above).
 def simulate_cmd(
     scenario_ref: str,
     nominal_path: Path | None,

@@ -219,7 +219,7 @@ def _checked_arguments(
     return interval, x
 
 
-# 15 parameters: the documented public call (docs/corrections.md); all but three optional.
+# 16 parameters: the documented public call (docs/corrections.md); all but three optional.
 def fly_guided(
     scenario: Scenario,
     nominal: Solution,

@@ -312,6 +312,7 @@ def _check_warm(warm: CommandSolution, s: Scenario, layout: Layout) -> None:
         )
 
 
+# 10 parameters: the solve's pieces, built by solve_commands just above; one call.
 def _to_solution(
     s: Scenario,
     nlp: CommandNLP,

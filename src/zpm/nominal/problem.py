@@ -425,6 +425,7 @@ def solve(
     return verify.check(scenario, sol)
 
 
+# 9 parameters: zpm.solve's keywords, passed on by its one call.
 def _solve_commands(
     scenario: Scenario,
     order: int | None,

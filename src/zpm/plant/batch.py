@@ -329,7 +329,7 @@ class _Navigated:
 DEFAULT_BATCH_STEP_S = 10.0
 
 
-# 16 parameters: the batched plant's inputs (arrays per sample and the loop's constants),
+# 17 parameters: the batched plant's inputs (arrays per sample and the loop's constants),
 # one numeric kernel called by the campaign runner, every argument a distinct quantity.
 def simulate_batch(
     commands: Commands,

@@ -120,7 +120,7 @@ def _closed_loop_rhs(
     return rhs
 
 
-# 12 parameters: the integrator's inputs, called positionally from correction/ and tests.
+# 13 parameters: the integrator's inputs, called positionally from correction/ and tests.
 def simulate(
     commands: Commands,
     x0: ArrayLike,
