@@ -29,6 +29,9 @@ The filter starts from the first star-tracker measurement with
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
@@ -38,7 +41,14 @@ from zpm.sensors import SensorModel
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
 
-__all__ = ["ATTITUDE_FLOOR_RAD", "Navigator", "Sensing", "attitude_error", "transition"]
+__all__ = [
+    "ATTITUDE_FLOOR_RAD",
+    "FLOAT_SAMPLES",
+    "Navigator",
+    "Sensing",
+    "attitude_error",
+    "transition",
+]
 
 #: The star tracker's σ in the filter is at least this (rad): a noise-free star
 #: tracker with a noisy gyro would otherwise give a singular innovation covariance.
@@ -50,7 +60,6 @@ _SMALL_ANGLE = 1e-6
 
 
 _DIAG = np.arange(3)
-_DIAG6 = np.arange(6)
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 
 
@@ -158,6 +167,137 @@ def transition(rate: ArrayLike, dt: float) -> FloatArray:
     return phi
 
 
+#: Largest batch whose attitude and bias arithmetic the filter does sample by sample on
+#: Python floats (``Navigator(floats=None)``): below it NumPy's per-call overhead on
+#: ``(S, 3)`` arrays costs more than the samples' own arithmetic
+#: (``python benchmarks/sensors.py --paths`` measures both).
+FLOAT_SAMPLES = 12
+
+# The float path (``Navigator(floats=True)``) gives the NumPy path's bits: its own
+# arithmetic is ``+ − × ÷`` and correctly rounded square roots in the same order (NumPy's
+# sum of four squares is sequential, left to right), its sines, cosines and arctangents
+# are NumPy's on ``(S,)`` arrays laid out as the NumPy path's, and everything that goes
+# through BLAS or LAPACK (``[ω̂×]²``, ``Φ P Φᵀ``, the gain's solve, the Joseph form)
+# is the same NumPy call on the same arrays: OpenBLAS's small products use fused
+# multiply-adds, which Python floats cannot reproduce.
+
+Quat = tuple[float, float, float, float]
+Vec = tuple[float, float, float]
+
+
+def _qmul_floats(a: Sequence[float], b: Sequence[float]) -> Quat:
+    """:func:`_qmul` of one sample on Python floats."""
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    return (
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    )
+
+
+def _exp_floats(vs: Sequence[Sequence[float]]) -> list[Quat]:
+    """:func:`_exp` of ``S`` rotation vectors on Python floats (NumPy's sine and cosine)."""
+    theta = [math.sqrt(x * x + y * y + z * z) for x, y, z in vs]
+    half = np.array([0.5 * t for t in theta])
+    sines, cosines = np.sin(half).tolist(), np.cos(half).tolist()
+    out: list[Quat] = []
+    for (x, y, z), t, s, c in zip(vs, theta, sines, cosines, strict=True):
+        k = 0.5 - t * t / 48.0 if t < _SMALL_ANGLE else s / t
+        out.append((c, k * x, k * y, k * z))
+    return out
+
+
+def _turned_floats(qs: Sequence[Sequence[float]], vs: Sequence[Sequence[float]]) -> list[Quat]:
+    """:func:`_turned` of ``S`` samples on Python floats."""
+    out: list[Quat] = []
+    for q, e in zip(qs, _exp_floats(vs), strict=True):
+        o0, o1, o2, o3 = _qmul_floats(q, e)
+        n = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2 + o3 * o3)
+        out.append((o0 / n, o1 / n, o2 / n, o3 / n))
+    return out
+
+
+def _relative_floats(w: Sequence[float], q: Sequence[float], orbit_rate: float) -> Vec:
+    """``ω̂ + ω_orb C₂(q)`` (:func:`_lvlh_column`) of one sample on Python floats."""
+    q0, q1, q2, q3 = q
+    return (
+        w[0] + orbit_rate * (2.0 * (q1 * q2 + q0 * q3)),
+        w[1] + orbit_rate * (1.0 - 2.0 * (q1 * q1 + q3 * q3)),
+        w[2] + orbit_rate * (2.0 * (q2 * q3 - q0 * q1)),
+    )
+
+
+def _rotvec_floats(es: Sequence[Sequence[float]]) -> FloatArray:
+    """:func:`_rotvec` of ``S`` unit quaternions on Python floats (NumPy's arctangent)."""
+    es = [(-a, -b, -c, -d) if a < 0.0 else (a, b, c, d) for a, b, c, d in es]
+    vn = [math.sqrt(b * b + c * c + d * d) for _, b, c, d in es]
+    # the arctangent's arguments laid out as the NumPy path's: a fresh (S,) array and
+    # the first column of an (S, 4) one
+    atan = np.arctan2(np.array(vn), np.array(es)[:, 0]).tolist()
+    out = []
+    for (a, b, c, d), n, t in zip(es, vn, atan, strict=True):
+        k = 2.0 / a if n < 0.5 * _SMALL_ANGLE else 2.0 * t / n
+        out.append((k * b, k * c, k * d))
+    return np.array(out)
+
+
+def _transition_floats(ws: Sequence[Sequence[float]], dt: float) -> FloatArray:
+    """:func:`transition` of ``S`` held rates on Python floats, ``[ω̂×]²`` NumPy's."""
+    wx = np.array([((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)) for x, y, z in ws])
+    wx2 = (wx @ wx).tolist()
+    theta2 = []
+    for x, y, z in ws:
+        vx, vy, vz = -(x * dt), -(y * dt), -(z * dt)
+        theta2.append(vx * vx + vy * vy + vz * vz)
+    theta = np.sqrt(np.array(theta2))
+    sines, cosines = np.sin(theta).tolist(), np.cos(theta).tolist()
+    ndt, dt2, half, sixth = -dt, dt * dt, dt / 2.0, dt * dt / 6.0
+    out = []
+    for (x, y, z), q, t2, t, s, c in zip(
+        ws, wx2, theta2, theta.tolist(), sines, cosines, strict=True
+    ):
+        if t < _SMALL_ANGLE:
+            a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+        else:
+            a, b = s / t, (1.0 - c) / (t * t)
+
+        (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = q
+        # [v×] = −Δt [ω̂×] of v = −ω̂ Δt, entry by entry (its zeros: −Δt · 0.0)
+        n0, nx, ny, nz = ndt * 0.0, ndt * x, ndt * y, ndt * z
+        mx, my, mz = ndt * -x, ndt * -y, ndt * -z
+        # Rodrigues' a [v×] + b [v×]² (+ I on the diagonal only: x + 0.0 would turn a −0.0
+        # into +0.0), then Φ₁₂ = −Δt (I − [ω̂×] Δt / 2 + [ω̂×]² Δt² / 6)
+        out.append(
+            [
+                [
+                    a * n0 + b * (dt2 * q00) + 1.0, a * mz + b * (dt2 * q01),
+                    a * ny + b * (dt2 * q02),
+                    ndt * (1.0 - 0.0 * half + q00 * sixth), ndt * (0.0 - -z * half + q01 * sixth),
+                    ndt * (0.0 - y * half + q02 * sixth),
+                ],
+                [
+                    a * nz + b * (dt2 * q10), a * n0 + b * (dt2 * q11) + 1.0,
+                    a * mx + b * (dt2 * q12),
+                    ndt * (0.0 - z * half + q10 * sixth), ndt * (1.0 - 0.0 * half + q11 * sixth),
+                    ndt * (0.0 - -x * half + q12 * sixth),
+                ],
+                [
+                    a * my + b * (dt2 * q20), a * nx + b * (dt2 * q21),
+                    a * n0 + b * (dt2 * q22) + 1.0,
+                    ndt * (0.0 - -y * half + q20 * sixth), ndt * (0.0 - x * half + q21 * sixth),
+                    ndt * (1.0 - 0.0 * half + q22 * sixth),
+                ],
+                *_PHI_LOWER,
+            ]
+        )  # fmt: skip
+    return np.array(out)
+
+
+_PHI_LOWER = [[0.0] * 3 + [1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+
+
 class Navigator:
     """The MEKF of ``S`` samples (module docstring) for sensors ``model``.
 
@@ -167,12 +307,19 @@ class Navigator:
     updates with the new star-tracker sample.  :meth:`state` gives the navigated
     state ``[ω̂, h̃, q̂]`` (S, 10) the guidance should see; ``q``, ``bias`` and
     ``covariance`` (S, 6, 6) are the filter's own.
+
+    ``floats`` chooses how the attitude and bias arithmetic runs: sample by sample on
+    Python floats (``True``) or on ``(S, ·)`` arrays (``False``); both give the same
+    bits.  ``None``: floats for at most :data:`FLOAT_SAMPLES` samples.
     """
 
-    def __init__(self, model: SensorModel, orbit_rate: float, samples: int) -> None:
+    def __init__(
+        self, model: SensorModel, orbit_rate: float, samples: int, floats: bool | None = None
+    ) -> None:
         self.model = model
         self.orbit_rate = float(orbit_rate)
         self.samples = int(samples)
+        self.floats = self.samples <= FLOAT_SAMPLES if floats is None else bool(floats)
         sq = max(model.sigma_attitude, ATTITUDE_FLOOR_RAD)
         self._r = sq**2
         self.q = np.zeros((self.samples, 4))
@@ -180,6 +327,7 @@ class Navigator:
         self.bias = np.zeros((self.samples, 3))
         self.covariance = np.zeros((self.samples, 6, 6))
         self._last = np.zeros((self.samples, 10))
+        self._identity = np.broadcast_to(np.eye(6), (self.samples, 6, 6)).copy()
         self.updates = 0
 
     def start(self, measurement: ArrayLike) -> None:
@@ -214,40 +362,84 @@ class Navigator:
         """Propagate over ``dt`` (module docstring): with the latest gyro sample held, or,
         given the ``measurement`` that ends the interval, with the mean of the two.
         """
-        w = self.rate
-        if measurement is not None:
-            z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
-            w = 0.5 * (self._last[:, OMEGA] + z[:, OMEGA]) - self.bias
-        # ω_LVLH(q̂) = −ω_orb C₂(q̂) turns with the attitude over the step: Heun's rule
-        # (the relative rate at both ends; holding it leaves ~1e-6 rad a step at 13A.1's
-        # rates, which the star tracker's small steady gain turns into several σ)
-        q = self.q
-        rel0 = w + self.orbit_rate * _lvlh_column(q)
-        ahead = _turned(q, rel0 * dt)
-        rel1 = w + self.orbit_rate * _lvlh_column(ahead)
-        self.q = _turned(q, (0.5 * dt) * (rel0 + rel1))
-        phi = transition(w, dt)
-        p = phi @ self.covariance @ np.swapaxes(phi, 1, 2)
-        p[:, _DIAG, _DIAG] += (self.model.sigma_rate * dt) ** 2
-        self.covariance = 0.5 * (p + np.swapaxes(p, 1, 2))
+        z = None if measurement is None else np.asarray(measurement, dtype=float)
+        if self.floats:
+            phi = self._propagate_floats(dt, z)
+        else:
+            w = self.rate
+            if z is not None:
+                z = z.reshape(self.samples, 10)
+                w = 0.5 * (self._last[:, OMEGA] + z[:, OMEGA]) - self.bias
+            # ω_LVLH(q̂) = −ω_orb C₂(q̂) turns with the attitude over the step: Heun's rule
+            # (the relative rate at both ends; holding it leaves ~1e-6 rad a step at
+            # 13A.1's rates, which the star tracker's small steady gain turns into several σ)
+            q = self.q
+            rel0 = w + self.orbit_rate * _lvlh_column(q)
+            ahead = _turned(q, rel0 * dt)
+            rel1 = w + self.orbit_rate * _lvlh_column(ahead)
+            self.q = _turned(q, (0.5 * dt) * (rel0 + rel1))
+            phi = transition(w, dt)
+        p = phi @ self.covariance @ phi.swapaxes(1, 2)
+        # Q on δθ's diagonal, (0, 0), (1, 1), (2, 2): a view of the fresh product
+        p.reshape(self.samples, 36)[:, 0:15:7] += (self.model.sigma_rate * dt) ** 2
+        self.covariance = 0.5 * (p + p.swapaxes(1, 2))
+
+    def _propagate_floats(self, dt: float, z: FloatArray | None) -> FloatArray:
+        """The attitude of :meth:`propagate` on Python floats; returns ``Φ``."""
+        last, bias = self._last[:, OMEGA].tolist(), self.bias.tolist()
+        if z is None:
+            ws = [(a - d, b - e, c - f) for (a, b, c), (d, e, f) in zip(last, bias, strict=True)]
+        else:
+            new = z.reshape(self.samples, 10)[:, OMEGA].tolist()
+            ws = [
+                (0.5 * (a + g) - d, 0.5 * (b + h) - e, 0.5 * (c + i) - f)
+                for (a, b, c), (g, h, i), (d, e, f) in zip(last, new, bias, strict=True)
+            ]
+        om = self.orbit_rate
+        qs = self.q.tolist()
+        rel0 = [_relative_floats(w, q, om) for w, q in zip(ws, qs, strict=True)]
+        ahead = _turned_floats(qs, [(x * dt, y * dt, z * dt) for x, y, z in rel0])
+        half = 0.5 * dt
+        turn = []
+        for w, q, (a0, a1, a2) in zip(ws, ahead, rel0, strict=True):
+            b0, b1, b2 = _relative_floats(w, q, om)
+            turn.append((half * (a0 + b0), half * (a1 + b1), half * (a2 + b2)))
+        self.q = np.array(_turned_floats(qs, turn))
+        return _transition_floats(ws, dt)
 
     def update(self, measurement: ArrayLike) -> None:
         """Star-tracker update and reset with measurement ``[ω̃, h̃, q̃]`` (S, 10)."""
         z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
-        innovation = _rotvec(_qmul(self.q * _CONJ, z[:, QUATERNION]))
+        if self.floats:
+            conj = [(a, -b, -c, -d) for a, b, c, d in self.q.tolist()]
+            seen = z[:, QUATERNION].tolist()
+            innovation = _rotvec_floats(
+                [_qmul_floats(a, b) for a, b in zip(conj, seen, strict=True)]
+            )
+        else:
+            innovation = _rotvec(_qmul(self.q * _CONJ, z[:, QUATERNION]))
         p = self.covariance
         s = p[:, :3, :3].copy()
-        s[:, _DIAG, _DIAG] += self._r
+        s.reshape(self.samples, 9)[:, ::4] += self._r  # the diagonal (a view: s is a copy)
         gain = np.swapaxes(np.linalg.solve(s, p[:, :3, :]), 1, 2)  # P Hᵀ S⁻¹ (P symmetric)
         dx = (gain @ innovation[:, :, None])[:, :, 0]
-        ikh = np.zeros_like(p)
-        ikh[:, _DIAG6, _DIAG6] = 1.0
+        ikh = self._identity.copy()
         ikh[:, :, :3] -= gain
-        gt = np.swapaxes(gain, 1, 2)
-        p = ikh @ p @ np.swapaxes(ikh, 1, 2) + self._r * (gain @ gt)
-        self.covariance = 0.5 * (p + np.swapaxes(p, 1, 2))
-        self.q = _turned(self.q, dx[:, :3])
-        self.bias = self.bias + dx[:, 3:]
+        gt = gain.swapaxes(1, 2)
+        p = ikh @ p @ ikh.swapaxes(1, 2) + self._r * (gain @ gt)
+        self.covariance = 0.5 * (p + p.swapaxes(1, 2))
+        if self.floats:
+            d = dx.tolist()
+            self.q = np.array(_turned_floats(self.q.tolist(), [r[:3] for r in d]))
+            self.bias = np.array(
+                [
+                    (a + r[3], b + r[4], c + r[5])
+                    for (a, b, c), r in zip(self.bias.tolist(), d, strict=True)
+                ]
+            )
+        else:
+            self.q = _turned(self.q, dx[:, :3])
+            self.bias = self.bias + dx[:, 3:]
         self._last = z.copy()
         self.updates += 1
 
