@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import zpm
-from zpm.attitude import from_scipy
+from zpm.attitude import from_scipy, multiply
 from zpm.navigation import attitude_error
 from zpm.sensors import BLOCK, SensorError, SensorModel
 
@@ -94,3 +94,46 @@ def test_a_samples_noise_is_the_same_in_any_chunk_and_order() -> None:
     assert not np.array_equal(
         FINE.stream("iss-12a1-yaw90", "bias", 5, range(8)).measure_history(xs), whole
     )
+
+
+@pytest.mark.parametrize(
+    "model",
+    [
+        FINE,
+        SensorModel(gyro_bias_mdeg_s=0.1),  # σ_ω = 0: the rate term is ±0.0, added all the same
+        SensorModel(attitude_deg=0.1),
+        SensorModel(momentum=3.0, rate_hz=2.0),
+    ],
+    ids=["fine", "bias", "attitude", "momentum"],
+)
+def test_measurements_are_the_documented_formula_of_the_noise_bit_for_bit(
+    model: SensorModel,
+) -> None:
+    """``[ω + b + σ_ω η, h + σ_h η, q ⊗ δq(σ_q η)]`` of :meth:`SensorStream.noise`, with
+    :func:`zpm.attitude.multiply` and SciPy's rotation vector: the stream's block-wise terms
+    and written-out product give the same bits, whatever the measurements asked for."""
+    x = _history(2 * BLOCK + 10)
+    x[:40, 6:10] = [1.0, 0.0, 0.0, 0.0]  # exact zeros in the product
+    x[:20, 0:6] = 0.0
+    xs = np.stack([x, x[::-1]])
+    stream = model.stream("iss-12a1-yaw90", "flight", 3, [4, 9])
+    ks = np.arange(x.shape[0])
+    eta = stream.noise(ks)
+    want = xs.copy()
+    if model.sigma_rate > 0.0 or model.sigma_bias > 0.0:
+        want[..., 0:3] = (
+            xs[..., 0:3] + stream.gyro_bias[:, None, :] + model.sigma_rate * eta[..., 3:6]
+        )
+    if model.sigma_momentum > 0.0:
+        want[..., 3:6] = xs[..., 3:6] + model.sigma_momentum * eta[..., 6:9]
+    if model.sigma_attitude > 0.0:
+        rotvec = (model.sigma_attitude * eta[..., 0:3]).reshape(-1, 3)
+        dq = from_scipy(Rotation.from_rotvec(rotvec)).reshape(xs.shape[:2] + (4,))
+        want[..., 6:10] = multiply(xs[..., 6:10], dq)
+    got = stream.measure_history(xs)
+    assert got.tobytes() == want.tobytes()
+    for first, count in ((BLOCK - 3, 7), (2 * BLOCK, 10), (5, 0)):
+        part = stream.measure_history(xs[:, first : first + count], first=first)
+        assert part.tobytes() == want[:, first : first + count].tobytes()
+    for k in (2 * BLOCK + 9, BLOCK, 17, 0):
+        assert stream.measure(k, xs[:, k]).tobytes() == want[:, k].tobytes()

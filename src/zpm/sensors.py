@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from zpm.attitude import from_scipy, multiply
+from zpm.attitude import from_scipy
 from zpm.errors import ZpmError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -235,6 +235,7 @@ class SensorStream:
         self._key = _stream_key(str(scenario), str(factor))
         self._seed = int(seed)
         self._blocks: dict[int, FloatArray] = {}
+        self._terms: dict[int, tuple[FloatArray, FloatArray, FloatArray]] = {}
         self.gyro_bias = np.zeros((self.samples, 3))
         if model.sigma_bias > 0.0:
             for row, i in enumerate(self.indices):
@@ -256,6 +257,41 @@ class SensorStream:
             self._blocks = {m: got}
         return got
 
+    def _block_terms(self, m: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Block ``m``'s noise as :meth:`_apply` adds it: ``σ_ω η_ω`` and ``σ_h η_h``
+        (S, BLOCK, 3) and ``δq(σ_q η_q)`` (S, BLOCK, 4); only the latest block is kept.
+
+        Computed once a block rather than once a call: each is elementwise (SciPy's
+        ``from_rotvec`` row by row), so a block's rows are the bits a call's would be.
+        """
+        got = self._terms.get(m)
+        if got is None:
+            eta, mdl = self._block(m), self.model
+            rotvec = mdl.sigma_attitude * eta[..., 0:3]
+            dq = from_scipy(Rotation.from_rotvec(rotvec.reshape(-1, 3))).reshape(
+                rotvec.shape[:-1] + (4,)
+            )
+            got = (mdl.sigma_rate * eta[..., 3:6], mdl.sigma_momentum * eta[..., 6:9], dq)
+            self._terms = {m: got}
+        return got
+
+    def _terms_of(self, first: int, count: int) -> tuple[FloatArray, ...]:
+        """:meth:`_block_terms` of measurements ``first, ..., first + count − 1`` (S, K, ·)."""
+        if first < 0:
+            raise SensorError("noise: measurement numbers start at 0")
+        if count == 0:
+            return tuple(t[:, :0] for t in self._block_terms(first // BLOCK))
+        parts: list[tuple[FloatArray, ...]] = []
+        k, stop = first, first + count
+        while k < stop:
+            m = k // BLOCK
+            end = min(stop, (m + 1) * BLOCK)
+            parts.append(tuple(t[:, k - m * BLOCK : end - m * BLOCK] for t in self._block_terms(m)))
+            k = end
+        if len(parts) == 1:
+            return parts[0]
+        return tuple(np.concatenate(ts, axis=1) for ts in zip(*parts, strict=True))
+
     def noise(self, k: int | ArrayLike) -> FloatArray:
         """Unit normals of measurement(s) ``k``: (S, 9) for an int, (S, K, 9) for an array."""
         ks = np.asarray(k, dtype=np.int64)
@@ -271,7 +307,7 @@ class SensorStream:
     def measure(self, k: int, x: ArrayLike) -> FloatArray:
         """Measurement ``k`` of the true states ``x`` (S, 10): ``[ω̃, h̃, q̃]`` (S, 10)."""
         xs = np.asarray(x, dtype=float).reshape(self.samples, 10)
-        return self._apply(self.noise(int(k)), xs)
+        return self._apply(self._terms_of(int(k), 1), xs[:, None])[:, 0]
 
     def measure_one(self, k: int, x: ArrayLike) -> FloatArray:
         """Single-flight form of :meth:`measure`: (10,) → (10,) (a one-sample stream)."""
@@ -294,23 +330,34 @@ class SensorStream:
                     f"noise: a (K, 10) history needs a one-sample stream, this has {self.samples}"
                 )
             xs = xs[None]
-        ks = np.arange(first, first + xs.shape[1])
-        out = self._apply(self.noise(ks), xs)
+        out = self._apply(self._terms_of(int(first), xs.shape[1]), xs)
         return out[0] if single else out
 
-    def _apply(self, eta: FloatArray, x: FloatArray) -> FloatArray:
-        """``[ω + b + σ_ω η, h + σ_h η, q ⊗ δq(σ_q η)]``; a zero σ leaves its part untouched."""
+    def _apply(self, terms: tuple[FloatArray, ...], x: FloatArray) -> FloatArray:
+        """``[ω + b + σ_ω η, h + σ_h η, q ⊗ δq(σ_q η)]`` of states (S, K, 10), given
+        :meth:`_terms_of`; a zero σ leaves its part untouched.
+        """
         m = self.model
+        rate, momentum, dq = terms
         out = np.array(x, dtype=float, copy=True)
         if m.sigma_rate > 0.0 or m.sigma_bias > 0.0:
-            bias = self.gyro_bias.reshape((self.samples,) + (1,) * (x.ndim - 2) + (3,))
-            out[..., OMEGA] = x[..., OMEGA] + bias + m.sigma_rate * eta[..., 3:6]
+            out[..., OMEGA] = x[..., OMEGA] + self.gyro_bias[:, None, :] + rate
         if m.sigma_momentum > 0.0:
-            out[..., MOMENTUM] = x[..., MOMENTUM] + m.sigma_momentum * eta[..., 6:9]
+            out[..., MOMENTUM] = x[..., MOMENTUM] + momentum
         if m.sigma_attitude > 0.0:
-            rotvec = m.sigma_attitude * eta[..., 0:3]
-            dq = from_scipy(Rotation.from_rotvec(rotvec.reshape(-1, 3))).reshape(
-                rotvec.shape[:-1] + (4,)
-            )
-            out[..., QUATERNION] = multiply(x[..., QUATERNION], dq)
+            out[..., QUATERNION] = _multiply(x[..., QUATERNION], dq)
         return out
+
+
+def _multiply(a: FloatArray, b: FloatArray) -> FloatArray:
+    """:func:`zpm.attitude.multiply` of (..., 4) arrays written out, the same bits (its sum
+    of three products is NumPy's left to right, its cross product ``a₁b₂ − a₂b₁``).
+    """
+    a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    b0, b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a0 * b0 - (a1 * b1 + a2 * b2 + a3 * b3)
+    out[..., 1] = a0 * b1 + b0 * a1 + (a2 * b3 - a3 * b2)
+    out[..., 2] = a0 * b2 + b0 * a2 + (a3 * b1 - a1 * b3)
+    out[..., 3] = a0 * b3 + b0 * a3 + (a1 * b2 - a2 * b1)
+    return out
