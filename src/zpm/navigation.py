@@ -25,6 +25,11 @@ into ``b̂`` so that the error state is zero again after each update.
 The filter starts from the first star-tracker measurement with
 ``P₀ = diag(σ_q² I, σ_b² I)`` and ``b̂ = 0``.  Momentum needs no filter:
 :meth:`Navigator.state` reports the telemetry ``h̃``.
+
+A batch of at most :data:`FLOAT_SAMPLES` samples (a single flight, a small campaign
+chunk) does the attitude, rate and bias arithmetic sample by sample on Python floats, a
+larger one on ``(S, ·)`` arrays; the two give the same bits
+(``tests/test_navigation_paths.py``, and the notes above :data:`FLOAT_SAMPLES`).
 """
 
 from __future__ import annotations
@@ -243,59 +248,58 @@ def _rotvec_floats(es: Sequence[Sequence[float]]) -> FloatArray:
     return np.array(out)
 
 
-def _transition_floats(ws: Sequence[Sequence[float]], dt: float) -> FloatArray:
-    """:func:`transition` of ``S`` held rates on Python floats, ``[ω̂×]²`` NumPy's."""
-    wx = np.array([((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)) for x, y, z in ws])
-    wx2 = (wx @ wx).tolist()
+def _transition_floats(
+    ws: Sequence[Sequence[float]], dt: float, template: FloatArray
+) -> FloatArray:
+    """:func:`transition` of ``S`` held rates on Python floats, ``[ω̂×]²`` NumPy's;
+    ``template`` (S, 6, 6) is zero but for the identity of ``Φ₂₂``.
+    """
+    samples = len(ws)
+    # arrays from flat lists (half the cost of nested ones), C-ordered as the NumPy path's
+    wx = np.array([(0.0, -z, y, z, 0.0, -x, -y, x, 0.0) for x, y, z in ws]).reshape(samples, 3, 3)
+    wx2 = (wx @ wx).reshape(samples, 9).tolist()
     theta2 = []
     for x, y, z in ws:
         vx, vy, vz = -(x * dt), -(y * dt), -(z * dt)
         theta2.append(vx * vx + vy * vy + vz * vz)
-    theta = np.sqrt(np.array(theta2))
-    sines, cosines = np.sin(theta).tolist(), np.cos(theta).tolist()
+    theta = [math.sqrt(t2) for t2 in theta2]
+    angles = np.array(theta)
+    sines, cosines = np.sin(angles).tolist(), np.cos(angles).tolist()
     ndt, dt2, half, sixth = -dt, dt * dt, dt / 2.0, dt * dt / 6.0
     out = []
-    for (x, y, z), q, t2, t, s, c in zip(
-        ws, wx2, theta2, theta.tolist(), sines, cosines, strict=True
-    ):
+    for (x, y, z), q, t2, t, s, c in zip(ws, wx2, theta2, theta, sines, cosines, strict=True):
         if t < _SMALL_ANGLE:
             a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
         else:
             a, b = s / t, (1.0 - c) / (t * t)
 
-        (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = q
+        q00, q01, q02, q10, q11, q12, q20, q21, q22 = q
         # [v×] = −Δt [ω̂×] of v = −ω̂ Δt, entry by entry (its zeros: −Δt · 0.0)
         n0, nx, ny, nz = ndt * 0.0, ndt * x, ndt * y, ndt * z
         mx, my, mz = ndt * -x, ndt * -y, ndt * -z
         # Rodrigues' a [v×] + b [v×]² (+ I on the diagonal only: x + 0.0 would turn a −0.0
         # into +0.0), then Φ₁₂ = −Δt (I − [ω̂×] Δt / 2 + [ω̂×]² Δt² / 6)
         out.append(
-            [
-                [
-                    a * n0 + b * (dt2 * q00) + 1.0, a * mz + b * (dt2 * q01),
-                    a * ny + b * (dt2 * q02),
-                    ndt * (1.0 - 0.0 * half + q00 * sixth), ndt * (0.0 - -z * half + q01 * sixth),
-                    ndt * (0.0 - y * half + q02 * sixth),
-                ],
-                [
-                    a * nz + b * (dt2 * q10), a * n0 + b * (dt2 * q11) + 1.0,
-                    a * mx + b * (dt2 * q12),
-                    ndt * (0.0 - z * half + q10 * sixth), ndt * (1.0 - 0.0 * half + q11 * sixth),
-                    ndt * (0.0 - -x * half + q12 * sixth),
-                ],
-                [
-                    a * my + b * (dt2 * q20), a * nx + b * (dt2 * q21),
-                    a * n0 + b * (dt2 * q22) + 1.0,
-                    ndt * (0.0 - -y * half + q20 * sixth), ndt * (0.0 - x * half + q21 * sixth),
-                    ndt * (1.0 - 0.0 * half + q22 * sixth),
-                ],
-                *_PHI_LOWER,
-            ]
+            (
+                a * n0 + b * (dt2 * q00) + 1.0, a * mz + b * (dt2 * q01),
+                a * ny + b * (dt2 * q02),
+                ndt * (1.0 - 0.0 * half + q00 * sixth), ndt * (0.0 - -z * half + q01 * sixth),
+                ndt * (0.0 - y * half + q02 * sixth),
+                a * nz + b * (dt2 * q10), a * n0 + b * (dt2 * q11) + 1.0,
+                a * mx + b * (dt2 * q12),
+                ndt * (0.0 - z * half + q10 * sixth), ndt * (1.0 - 0.0 * half + q11 * sixth),
+                ndt * (0.0 - -x * half + q12 * sixth),
+                a * my + b * (dt2 * q20), a * nx + b * (dt2 * q21),
+                a * n0 + b * (dt2 * q22) + 1.0,
+                ndt * (0.0 - -y * half + q20 * sixth), ndt * (0.0 - x * half + q21 * sixth),
+                ndt * (1.0 - 0.0 * half + q22 * sixth),
+            )
         )  # fmt: skip
-    return np.array(out)
-
-
-_PHI_LOWER = [[0.0] * 3 + [1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+    # the first three rows; the last three, [0 I], are a copy's (+0.0 and 1.0 as np.zeros
+    # and np.eye give them)
+    phi = template.copy()
+    phi[:, :3, :] = np.array(out).reshape(samples, 3, 6)
+    return phi
 
 
 class Navigator:
@@ -328,6 +332,8 @@ class Navigator:
         self.covariance = np.zeros((self.samples, 6, 6))
         self._last = np.zeros((self.samples, 10))
         self._identity = np.broadcast_to(np.eye(6), (self.samples, 6, 6)).copy()
+        self._phi = np.zeros((self.samples, 6, 6))  # Φ's last rows [0 I] (the float path)
+        self._phi[:, 3:, 3:] = np.eye(3)
         self.updates = 0
 
     def start(self, measurement: ArrayLike) -> None:
@@ -405,7 +411,7 @@ class Navigator:
             b0, b1, b2 = _relative_floats(w, q, om)
             turn.append((half * (a0 + b0), half * (a1 + b1), half * (a2 + b2)))
         self.q = np.array(_turned_floats(qs, turn))
-        return _transition_floats(ws, dt)
+        return _transition_floats(ws, dt, self._phi)
 
     def update(self, measurement: ArrayLike) -> None:
         """Star-tracker update and reset with measurement ``[ω̃, h̃, q̃]`` (S, 10)."""
@@ -429,17 +435,10 @@ class Navigator:
         p = ikh @ p @ ikh.swapaxes(1, 2) + self._r * (gain @ gt)
         self.covariance = 0.5 * (p + p.swapaxes(1, 2))
         if self.floats:
-            d = dx.tolist()
-            self.q = np.array(_turned_floats(self.q.tolist(), [r[:3] for r in d]))
-            self.bias = np.array(
-                [
-                    (a + r[3], b + r[4], c + r[5])
-                    for (a, b, c), r in zip(self.bias.tolist(), d, strict=True)
-                ]
-            )
+            self.q = np.array(_turned_floats(self.q.tolist(), dx[:, :3].tolist()))
         else:
             self.q = _turned(self.q, dx[:, :3])
-            self.bias = self.bias + dx[:, 3:]
+        self.bias = self.bias + dx[:, 3:]
         self._last = z.copy()
         self.updates += 1
 
