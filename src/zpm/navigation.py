@@ -175,8 +175,10 @@ def transition(rate: ArrayLike, dt: float) -> FloatArray:
 #: Largest batch whose attitude and bias arithmetic the filter does sample by sample on
 #: Python floats (``Navigator(floats=None)``): below it NumPy's per-call overhead on
 #: ``(S, 3)`` arrays costs more than the samples' own arithmetic
-#: (``python benchmarks/sensors.py --paths`` measures both).
-FLOAT_SAMPLES = 12
+#: (``python benchmarks/sensors.py --paths`` measures both: at a load average of 4 a step
+#: cost 109 / 172 / 317 / 415 µs on floats and 311 / 334 / 365 / 377 µs on arrays for
+#: 1 / 5 / 16 / 24 samples).
+FLOAT_SAMPLES = 16
 
 # The float path (``Navigator(floats=True)``) gives the NumPy path's bits: its own
 # arithmetic is ``+ − × ÷`` and correctly rounded square roots in the same order (NumPy's
