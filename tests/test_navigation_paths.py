@@ -72,6 +72,24 @@ def test_float_and_numpy_paths_give_the_same_bits(
     for name in ("q", "bias", "covariance", "_last"):
         _bits(getattr(navs[0], name), getattr(navs[1], name))
     _bits(navs[0].state(), navs[1].state())
+    assert navs[0].updates == navs[1].updates == 60
+
+
+@pytest.mark.parametrize("samples", [1, 3])
+def test_sensing_gives_the_same_bits_on_either_path(samples: int) -> None:
+    """:meth:`Sensing.observe_history` in pieces and :meth:`Sensing.observe` one by one."""
+    truth = _measurements(samples, 40, seed=9)
+    truth[..., 6:10] /= np.linalg.norm(truth[..., 6:10], axis=-1, keepdims=True)
+    got = []
+    for floats in (False, True):
+        sensing = Sensing(COARSE, 1.13e-3, "analytic", "paths", 2, range(samples))
+        sensing.navigator = Navigator(COARSE, 1.13e-3, samples, floats=floats)
+        a = sensing.observe_history(truth[:, :1])
+        b = sensing.observe_history(truth[:, 1:25])
+        c = [sensing.observe(truth[:, k]) for k in range(25, 40)]
+        got.append((*a, *b, np.array(c), sensing.navigator.covariance))
+    for a, b in zip(*got, strict=True):
+        _bits(a, b)
 
 
 def test_small_batches_take_the_float_path() -> None:
