@@ -100,3 +100,52 @@ def test_sensing_is_the_stream_and_filter_in_step_and_the_identity_without_noise
     exact = Sensing(SensorModel.none(), 0.0, "analytic", "navigation", 0, [4, 1, 7])
     for k in range(5):
         assert np.array_equal(exact.observe(xs[:, k]), xs[:, k])
+
+
+def _gyro_only(rates: np.ndarray, sigma_rate: float) -> Navigator:
+    """A filter fed gyro samples ``rates`` (K, S, 3) at 1 Hz, star tracker at identity."""
+    from zpm.navigation import PLANNING_RATE_WINDOW_S
+
+    assert PLANNING_RATE_WINDOW_S >= 2.0
+    model = SensorModel(attitude_deg=0.01, rate_mdeg_s=sigma_rate, rate_hz=1.0)
+    k, samples, _ = rates.shape
+    nav = Navigator(model, orbit_rate=0.0, samples=samples)
+    z = np.zeros((samples, 10))
+    z[:, 6] = 1.0
+    for j in range(k):
+        z[:, 0:3] = rates[j]
+        if j == 0:
+            nav.start(z)
+        else:
+            nav.propagate(1.0, z)
+            nav.update(z)
+    return nav
+
+
+def test_the_planning_rate_is_the_gyros_line_at_the_latest_sample() -> None:
+    # an exactly linear rate: the line fit returns it at the latest sample (no lag), while
+    # the filter's own bias estimate is taken off both rates alike
+    t = np.arange(100, dtype=float)
+    truth = 1e-4 + 3e-7 * t
+    rates = np.repeat(truth[:, None, None], 3, axis=2)
+    nav = _gyro_only(rates, 0.05)
+    np.testing.assert_allclose(nav.planning_rate() + nav.bias, truth[-1], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(nav.rate + nav.bias, truth[-1], rtol=1e-15, atol=0)
+    # with one sample there is no line: the latest gyro sample
+    first = _gyro_only(rates[:1], 0.05)
+    np.testing.assert_array_equal(first.planning_rate(), first.rate)
+
+
+def test_the_planning_rate_cuts_the_gyros_white_noise_by_the_lines_factor() -> None:
+    from zpm.navigation import PLANNING_RATE_WINDOW_S
+
+    n = int(round(PLANNING_RATE_WINDOW_S))  # samples in the window at 1 Hz
+    rng = np.random.default_rng(5)
+    sigma = 1e-5  # rad/s
+    rates = sigma * rng.standard_normal((n + 10, 4000, 3))
+    nav = _gyro_only(rates, np.degrees(sigma) * 1e3)
+    line = (nav.planning_rate() + nav.bias).ravel() / sigma
+    raw = (nav.rate + nav.bias).ravel() / sigma
+    expected = np.sqrt((4 * n - 2) / (n * (n + 1)))  # the LS line's σ at its end, per σ_ω
+    assert abs(np.std(raw) - 1.0) < 0.03
+    assert abs(np.std(line) / expected - 1.0) < 0.03

@@ -35,7 +35,9 @@ larger one on ``(S, ·)`` arrays; the two give the same bits
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -49,6 +51,7 @@ from zpm.types import FloatArray
 __all__ = [
     "ATTITUDE_FLOOR_RAD",
     "FLOAT_SAMPLES",
+    "PLANNING_RATE_WINDOW_S",
     "Navigator",
     "Sensing",
     "attitude_error",
@@ -58,6 +61,11 @@ __all__ = [
 #: The star tracker's σ in the filter is at least this (rad): a noise-free star
 #: tracker with a noisy gyro would otherwise give a singular innovation covariance.
 ATTITUDE_FLOOR_RAD = 1e-9
+
+#: Span (s) of the gyro samples whose least-squares line gives the rate an update plans
+#: from (:meth:`Navigator.planning_rate`, docs/method.md §12.4): half the PD loop's time
+#: constant 1/K_d (63 s at the ISS gains), so the rate is close to a line over it.
+PLANNING_RATE_WINDOW_S = 30.0
 
 
 #: Below this angle (rad) the exponential and logarithm maps use their series.
@@ -136,6 +144,18 @@ def _rodrigues(v: FloatArray, vx: FloatArray, vx2: FloatArray) -> FloatArray:
     out = a[:, None, None] * vx + b[:, None, None] * vx2
     out[:, _DIAG, _DIAG] += 1.0
     return out
+
+
+@lru_cache(maxsize=8)
+def _line_end_weights(n: int) -> FloatArray:
+    """Weights (n,) of ``n`` equally spaced samples, oldest first, whose sum is the value
+    of their least-squares line at the latest sample.
+    """
+    x = np.arange(n, dtype=float) - (n - 1)
+    design = np.column_stack([np.ones(n), x])
+    weights = np.linalg.pinv(design)[0]
+    weights.flags.writeable = False
+    return weights
 
 
 def attitude_error(q_est: ArrayLike, q_true: ArrayLike) -> FloatArray:
@@ -337,6 +357,8 @@ class Navigator:
         self._phi = np.zeros((self.samples, 6, 6))  # Φ's last rows [0 I] (the float path)
         self._phi[:, 3:, 3:] = np.eye(3)
         self.updates = 0
+        span = max(1, int(round(PLANNING_RATE_WINDOW_S / model.interval)))
+        self._gyro: deque[FloatArray] = deque(maxlen=span)  # the latest gyro samples (S, 3)
 
     def start(self, measurement: ArrayLike) -> None:
         """Initialise the filter at ``measurement`` (S, 10), with a zero bias estimate."""
@@ -348,6 +370,8 @@ class Navigator:
         p0[3:, 3:] = self.model.sigma_bias**2 * np.eye(3)
         self.covariance = np.broadcast_to(p0, (self.samples, 6, 6)).copy()
         self._last = z.copy()
+        self._gyro.clear()
+        self._gyro.append(self._last[:, OMEGA])
 
     @property
     def rate(self) -> FloatArray:
@@ -360,6 +384,34 @@ class Navigator:
         out[:, OMEGA] = self.rate
         out[:, MOMENTUM] = self._last[:, MOMENTUM]
         out[:, QUATERNION] = self.q
+        return out
+
+    def planning_rate(self) -> FloatArray:
+        """The rate an update plans from (S, 3): the least-squares line through the gyro
+        samples of the last :data:`PLANNING_RATE_WINDOW_S`, at the latest, less ``b̂``.
+
+        :attr:`rate` is one gyro sample, its white noise whole; a plan that starts from
+        it steers out a rate error that is not there, the more the less time is left
+        (docs/method.md §12.4).  The line's value at its end has the variance
+        ``σ_ω² (4n − 2) / (n (n + 1))`` of ``n`` samples (0.13 σ_ω² for 30), and no lag
+        while the rate changes linearly.  With one sample it is :attr:`rate`.
+        """
+        n = len(self._gyro)
+        if n < 2:
+            return self.rate
+        # term by term, not a BLAS product: a sample's bits must not depend on its batch
+        weights = _line_end_weights(n).tolist()
+        total = weights[0] * self._gyro[0]
+        for w, g in zip(weights[1:], list(self._gyro)[1:], strict=True):
+            total = total + w * g
+        return total - self.bias
+
+    def planning_state(self) -> FloatArray:
+        """The state an update plans from ``[ω̂_plan, h̃, q̂]`` (S, 10): :meth:`state`
+        with :meth:`planning_rate`.
+        """
+        out = self.state()
+        out[:, OMEGA] = self.planning_rate()
         return out
 
     def attitude_sigma(self) -> FloatArray:
@@ -442,6 +494,7 @@ class Navigator:
             self.q = _turned(self.q, dx[:, :3])
         self.bias = self.bias + dx[:, 3:]
         self._last = z.copy()
+        self._gyro.append(self._last[:, OMEGA])
         self.updates += 1
 
     def step(self, dt: float, measurement: ArrayLike) -> FloatArray:
@@ -499,6 +552,17 @@ class Sensing:
     def interval(self) -> float:
         """Time between measurements (s)."""
         return self.model.interval
+
+    def planning_state(self) -> FloatArray:
+        """What an update plans from after the latest measurement (S, 10):
+        :meth:`Navigator.planning_state`.  A noise-free model runs no filter: there the
+        guidance plans from the true state, which the caller holds.
+        """
+        if self.model.is_zero:
+            raise ValueError(
+                "planning_state: noise-free sensors run no filter; plan from the true state"
+            )
+        return self.navigator.planning_state()
 
     def observe_history(self, states: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """:meth:`observe` of the next ``K`` measurements of true states (S, K, 10) at once.

@@ -315,7 +315,7 @@ def fly_guided(
     for t_next in stops:
         pending: Update | None = None
         if law is not None and np.any(np.isclose(schedule, t_now)):
-            known = x if nav is None else nav.state  # what the guidance knows of the plant
+            known = x if nav is None else nav.planning_state()  # what the guidance knows
             ref = None
             if reference is not None:
                 ref = reference[int(np.argmin(np.abs(schedule - t_now)))]
@@ -417,6 +417,12 @@ class _Navigated:
     def state(self) -> FloatArray:
         """The navigated state of the latest measurement, ``[ω̂, h̃, q̂]``."""
         return self.states[-1]
+
+    def planning_state(self) -> FloatArray:
+        """What an update plans from: the latest measurement's navigated state with the
+        rate of :meth:`~zpm.navigation.Navigator.planning_rate` (docs/method.md §12.4).
+        """
+        return self.sensing.planning_state()[0]
 
     def times_in(self, t_a: float, t_b: float) -> FloatArray:
         """The measurement times in ``(t_a, t_b]``."""

@@ -323,6 +323,13 @@ class _Navigated:
         self.state = navigated[:, -1]
         self._t, self._x = [], []
 
+    @property
+    def planning(self) -> FloatArray:
+        """What an update plans from (S, 10): the latest measurement's navigated state with
+        the line-fitted rate (:meth:`zpm.navigation.Navigator.planning_rate`, method.md §12.4).
+        """
+        return np.asarray(self.sensing.planning_state(), dtype=float)
+
 
 #: Longest step of the batched RK4 (s): ω_n h ≈ 0.11 keeps RK4's error near 1e-5 relative.
 #: Measured: docs/experiments/2026-12-22-tuned-constants.md#default_batch_step_s.
@@ -465,7 +472,7 @@ def simulate_batch(
             if per_q is None or per_w is None:
                 per_q = np.repeat(commands.quaternions[None], n_samples, axis=0)
                 per_w = np.repeat(commands.rates[None], n_samples, axis=0)
-            seen = np.column_stack(x) if nav is None else nav.state
+            seen = np.column_stack(x) if nav is None else nav.planning
             if _estimator_of(upd) is not None and acc is not None:
                 estimate = acc.estimate()
                 if nav is not None:
