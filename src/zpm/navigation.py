@@ -29,14 +29,12 @@ The filter starts from the first star-tracker measurement with
 A batch of at most :data:`FLOAT_SAMPLES` samples (a single flight, a small campaign
 chunk) does the attitude, rate and bias arithmetic sample by sample on Python floats, a
 larger one on ``(S, ·)`` arrays; the two give the same bits
-(``tests/test_navigation_paths.py``, and the notes above :data:`FLOAT_SAMPLES`).
+(``tests/test_navigation_paths.py``, and the notes in :mod:`zpm.navigation_floats`).
 """
 
 from __future__ import annotations
 
-import math
 from collections import deque
-from collections.abc import Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -44,6 +42,14 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from zpm.attitude import conjugate, multiply, normalize
+from zpm.navigation_floats import (
+    _SMALL_ANGLE,
+    _qmul_floats,
+    _relative_floats,
+    _rotvec_floats,
+    _transition_floats,
+    _turned_floats,
+)
 from zpm.sensors import SensorModel
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -66,10 +72,6 @@ ATTITUDE_FLOOR_RAD = 1e-9
 #: from (:meth:`Navigator.planning_rate`, docs/method.md §12.4): half the PD loop's time
 #: constant 1/K_d (63 s at the ISS gains), so the rate is close to a line over it.
 PLANNING_RATE_WINDOW_S = 30.0
-
-
-#: Below this angle (rad) the exponential and logarithm maps use their series.
-_SMALL_ANGLE = 1e-6
 
 
 _DIAG = np.arange(3)
@@ -199,129 +201,6 @@ def transition(rate: ArrayLike, dt: float) -> FloatArray:
 #: cost 109 / 172 / 317 / 415 µs on floats and 311 / 334 / 365 / 377 µs on arrays for
 #: 1 / 5 / 16 / 24 samples).
 FLOAT_SAMPLES = 16
-
-# The float path (``Navigator(floats=True)``) gives the NumPy path's bits: its own
-# arithmetic is ``+ − × ÷`` and correctly rounded square roots in the same order (NumPy's
-# sum of four squares is sequential, left to right), its sines, cosines and arctangents
-# are NumPy's on ``(S,)`` arrays laid out as the NumPy path's, and everything that goes
-# through BLAS or LAPACK (``[ω̂×]²``, ``Φ P Φᵀ``, the gain's solve, the Joseph form)
-# is the same NumPy call on the same arrays: OpenBLAS's small products use fused
-# multiply-adds, which Python floats cannot reproduce.
-
-Quat = tuple[float, float, float, float]
-Vec = tuple[float, float, float]
-
-
-def _qmul_floats(a: Sequence[float], b: Sequence[float]) -> Quat:
-    """:func:`_qmul` of one sample on Python floats."""
-    a0, a1, a2, a3 = a
-    b0, b1, b2, b3 = b
-    return (
-        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
-    )
-
-
-def _exp_floats(vs: Sequence[Sequence[float]]) -> list[Quat]:
-    """:func:`_exp` of ``S`` rotation vectors on Python floats (NumPy's sine and cosine)."""
-    theta = [math.sqrt(x * x + y * y + z * z) for x, y, z in vs]
-    half = np.array([0.5 * t for t in theta])
-    sines, cosines = np.sin(half).tolist(), np.cos(half).tolist()
-    out: list[Quat] = []
-    for (x, y, z), t, s, c in zip(vs, theta, sines, cosines, strict=True):
-        k = 0.5 - t * t / 48.0 if t < _SMALL_ANGLE else s / t
-        out.append((c, k * x, k * y, k * z))
-    return out
-
-
-def _turned_floats(qs: Sequence[Sequence[float]], vs: Sequence[Sequence[float]]) -> list[Quat]:
-    """:func:`_turned` of ``S`` samples on Python floats."""
-    out: list[Quat] = []
-    for q, e in zip(qs, _exp_floats(vs), strict=True):
-        o0, o1, o2, o3 = _qmul_floats(q, e)
-        n = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2 + o3 * o3)
-        out.append((o0 / n, o1 / n, o2 / n, o3 / n))
-    return out
-
-
-def _relative_floats(w: Sequence[float], q: Sequence[float], orbit_rate: float) -> Vec:
-    """``ω̂ + ω_orb C₂(q)`` (:func:`_lvlh_column`) of one sample on Python floats."""
-    q0, q1, q2, q3 = q
-    return (
-        w[0] + orbit_rate * (2.0 * (q1 * q2 + q0 * q3)),
-        w[1] + orbit_rate * (1.0 - 2.0 * (q1 * q1 + q3 * q3)),
-        w[2] + orbit_rate * (2.0 * (q2 * q3 - q0 * q1)),
-    )
-
-
-def _rotvec_floats(es: Sequence[Sequence[float]]) -> FloatArray:
-    """:func:`_rotvec` of ``S`` unit quaternions on Python floats (NumPy's arctangent)."""
-    es = [(-a, -b, -c, -d) if a < 0.0 else (a, b, c, d) for a, b, c, d in es]
-    vn = [math.sqrt(b * b + c * c + d * d) for _, b, c, d in es]
-    # the arctangent's arguments laid out as the NumPy path's: a fresh (S,) array and
-    # the first column of an (S, 4) one
-    atan = np.arctan2(np.array(vn), np.array(es)[:, 0]).tolist()
-    out = []
-    for (a, b, c, d), n, t in zip(es, vn, atan, strict=True):
-        k = 2.0 / a if n < 0.5 * _SMALL_ANGLE else 2.0 * t / n
-        out.append((k * b, k * c, k * d))
-    return np.array(out)
-
-
-def _transition_floats(
-    ws: Sequence[Sequence[float]], dt: float, template: FloatArray
-) -> FloatArray:
-    """:func:`transition` of ``S`` held rates on Python floats, ``[ω̂×]²`` NumPy's;
-    ``template`` (S, 6, 6) is zero but for the identity of ``Φ₂₂``.
-    """
-    samples = len(ws)
-    # arrays from flat lists (half the cost of nested ones), C-ordered as the NumPy path's
-    wx = np.array([(0.0, -z, y, z, 0.0, -x, -y, x, 0.0) for x, y, z in ws]).reshape(samples, 3, 3)
-    wx2 = (wx @ wx).reshape(samples, 9).tolist()
-    theta2 = []
-    for x, y, z in ws:
-        vx, vy, vz = -(x * dt), -(y * dt), -(z * dt)
-        theta2.append(vx * vx + vy * vy + vz * vz)
-    theta = [math.sqrt(t2) for t2 in theta2]
-    angles = np.array(theta)
-    sines, cosines = np.sin(angles).tolist(), np.cos(angles).tolist()
-    ndt, dt2, half, sixth = -dt, dt * dt, dt / 2.0, dt * dt / 6.0
-    out = []
-    for (x, y, z), q, t2, t, s, c in zip(ws, wx2, theta2, theta, sines, cosines, strict=True):
-        if t < _SMALL_ANGLE:
-            a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
-        else:
-            a, b = s / t, (1.0 - c) / (t * t)
-
-        q00, q01, q02, q10, q11, q12, q20, q21, q22 = q
-        # [v×] = −Δt [ω̂×] of v = −ω̂ Δt, entry by entry (its zeros: −Δt · 0.0)
-        n0, nx, ny, nz = ndt * 0.0, ndt * x, ndt * y, ndt * z
-        mx, my, mz = ndt * -x, ndt * -y, ndt * -z
-        # Rodrigues' a [v×] + b [v×]² (+ I on the diagonal only: x + 0.0 would turn a −0.0
-        # into +0.0), then Φ₁₂ = −Δt (I − [ω̂×] Δt / 2 + [ω̂×]² Δt² / 6)
-        out.append(
-            (
-                a * n0 + b * (dt2 * q00) + 1.0, a * mz + b * (dt2 * q01),
-                a * ny + b * (dt2 * q02),
-                ndt * (1.0 - 0.0 * half + q00 * sixth), ndt * (0.0 - -z * half + q01 * sixth),
-                ndt * (0.0 - y * half + q02 * sixth),
-                a * nz + b * (dt2 * q10), a * n0 + b * (dt2 * q11) + 1.0,
-                a * mx + b * (dt2 * q12),
-                ndt * (0.0 - z * half + q10 * sixth), ndt * (1.0 - 0.0 * half + q11 * sixth),
-                ndt * (0.0 - -x * half + q12 * sixth),
-                a * my + b * (dt2 * q20), a * nx + b * (dt2 * q21),
-                a * n0 + b * (dt2 * q22) + 1.0,
-                ndt * (0.0 - -y * half + q20 * sixth), ndt * (0.0 - x * half + q21 * sixth),
-                ndt * (1.0 - 0.0 * half + q22 * sixth),
-            )
-        )  # fmt: skip
-    # the first three rows; the last three, [0 I], are a copy's (+0.0 and 1.0 as np.zeros
-    # and np.eye give them)
-    phi = template.copy()
-    phi[:, :3, :] = np.array(out).reshape(samples, 3, 6)
-    return phi
 
 
 class Navigator:
