@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -96,14 +97,15 @@ def _check_scales(s: Any, duration: float, source: str) -> None:
 # dataclasses
 
 
-class _ContentEquality:
+class _ContentEquality(ABC):
     """Equality and hash by ``_key()``, the record's content as plain tuples (its arrays
     compared by value, which the dataclass's own ``__eq__`` cannot do); the dataclasses
     using it are declared ``eq=False`` so that these are kept.
     """
 
+    @abstractmethod
     def _key(self) -> tuple[Any, ...]:
-        raise NotImplementedError
+        """The record's content as plain, hashable tuples."""
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, type(self)):
