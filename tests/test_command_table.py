@@ -166,8 +166,15 @@ def test_round_trip_reproduces_the_nominal_flight(written12: Path, tmp_path: Pat
 def test_table_at_90_s_from_a_perturbed_start_flies_as_the_nominal(
     tmp_path: Path, iss12: Scenario, nominal12_z: Solution
 ) -> None:
-    """At the flight's 90-s spacing and off the initial state the table still flies
-    exactly what :func:`zpm.nominal.flight.fly` flies."""
+    """At the flight's 90-s spacing and off the initial state the table flies exactly what
+    :func:`zpm.nominal.flight.fly` flies, and the table read back from its file the same
+    to the adaptive flight's accuracy.
+
+    Not every rate in rad/s is a product of an mdeg/s number and the unit's factor, so a
+    read-back rate may differ from the written one by one ulp; the adaptive integrator
+    carries that to about 3e-11 of the 2,162 ft·lbf·s momentum error here (measured),
+    inside ``rel=1e-9``.
+    """
     x0 = iss12.initial.vector()
     x0[0:3] += np.radians([2.0, -1.0, 1.5]) * 1e-3  # mdeg/s
     table = nominal_table(nominal12_z, iss12, 90.0)
@@ -176,9 +183,11 @@ def test_table_at_90_s_from_a_perturbed_start_flies_as_the_nominal(
     assert len(back) == 67 and back.uniform_interval() == pytest.approx(90.0, rel=1e-12)
     mine = fly_table(iss12, back, x0=x0)
     ref = fly(iss12, nominal12_z, x0=x0, command_interval=90.0)
+    same = fly_table(iss12, table, x0=x0)
     assert mine.command_interval == pytest.approx(90.0, rel=1e-12)
     for key in ("peak_momentum", "attitude_error_deg", "rate_error_mdeg_s", "momentum_error"):
-        assert getattr(mine, key) == pytest.approx(getattr(ref, key), rel=0.0, abs=1e-9), key
+        assert getattr(same, key) == getattr(ref, key), key
+        assert getattr(mine, key) == pytest.approx(getattr(ref, key), rel=1e-9, abs=1e-9), key
 
 
 # -- tables written by hand ------------------------------------------------------------------

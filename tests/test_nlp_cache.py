@@ -465,3 +465,35 @@ def test_pruning_removes_the_least_recently_used_entries(tmp_path: Path) -> None
         f"{i:02d}{cache.SUFFIX}" for i in (3, 4, 5)
     ]
     assert not stale_tmp.exists() and fresh_tmp.exists()
+
+
+_BLAS_THREADS = textwrap.dedent(
+    """
+    import json, threadpoolctl
+    from zpm import scenario
+    from zpm.nominal import problem
+    problem.solve(scenario.load("iss-12a1-yaw90"), "slack")
+    info = threadpoolctl.threadpool_info()
+    print(json.dumps({i["internal_api"]: i["num_threads"] for i in info}))
+    """
+)
+
+
+@pytest.mark.parametrize("variable", [None, "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"])
+def test_casadis_blas_runs_on_one_thread_unless_the_user_says(variable: str | None) -> None:
+    """After a solve CasADi's BLAS (IPOPT's MUMPS) runs on one thread (docs/nominal.md
+    "Threads"); with a thread variable set zpm leaves the threads alone: it does not
+    even register its controller for CasADi's library."""
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+    }
+    if variable is not None:
+        env[variable] = "2"
+    proc = subprocess.run(
+        [sys.executable, "-c", _BLAS_THREADS], capture_output=True, text=True, env=env, check=True
+    )
+    threads = json.loads(proc.stdout.strip().splitlines()[-1])
+    if variable is None:
+        assert threads["casadi-openblas"] == 1
+    else:
+        assert "casadi-openblas" not in threads

@@ -32,11 +32,14 @@ Jacobian 10 % faster, the Hessian 8 % slower, measured per call).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import numpy as np
+import threadpoolctl
 from numpy.typing import NDArray
 
 from zpm.lgl import lgl
@@ -144,7 +147,36 @@ def ipopt_solver(
         "calc_lam_p": False,
         "no_nlp_grad": True,
     }
-    return ca.nlpsol(name, "ipopt", oracle, opts)
+    solver = ca.nlpsol(name, "ipopt", oracle, opts)
+    _one_thread_for_casadi_blas()  # after nlpsol: IPOPT's plugin has loaded CasADi's BLAS
+    return solver
+
+
+class _CasadiOpenBLAS(threadpoolctl.OpenBLASController):
+    """CasADi's own OpenBLAS, which its MUMPS factorises IPOPT's KKT systems with."""
+
+    internal_api = "casadi-openblas"
+    filename_prefixes = ("libcasadi-tp-openblas",)
+
+
+#: Environment variables by which a user sets BLAS threads; zpm then leaves them alone.
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+@lru_cache(maxsize=1)
+def _one_thread_for_casadi_blas() -> None:
+    """Run CasADi's BLAS on one thread, once per process, unless the user chose a number.
+
+    zpm's KKT systems (up to about 2,500 rows, 13A.1) gain no wall time from a second
+    BLAS thread, which spins and doubles the CPU a solve takes (13A.1 at order 100:
+    0.60 s wall either way, 1.25 s against 0.61 s CPU; docs/nominal.md "Threads"), CPU
+    that the other workers of a campaign or a test run need.
+    """
+    if any(name in os.environ for name in BLAS_THREAD_VARIABLES):
+        return
+    threadpoolctl.register(_CasadiOpenBLAS)
+    controller = threadpoolctl.ThreadpoolController().select(internal_api="casadi-openblas")
+    controller.limit(limits=1)
 
 
 def node_polynomial_slopes(order: int) -> FloatArray:
