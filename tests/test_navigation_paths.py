@@ -77,7 +77,8 @@ def test_float_and_numpy_paths_give_the_same_bits(
 
 @pytest.mark.parametrize("samples", [1, 3])
 def test_sensing_gives_the_same_bits_on_either_path(samples: int) -> None:
-    """:meth:`Sensing.observe_history` in pieces and :meth:`Sensing.observe` one by one."""
+    """:meth:`Sensing.observe_history` in pieces (the float path's own loop,
+    :meth:`Navigator.filter_history`) and :meth:`Sensing.observe` one by one."""
     truth = _measurements(samples, 40, seed=9)
     truth[..., 6:10] /= np.linalg.norm(truth[..., 6:10], axis=-1, keepdims=True)
     got = []
@@ -86,8 +87,10 @@ def test_sensing_gives_the_same_bits_on_either_path(samples: int) -> None:
         sensing.navigator = Navigator(COARSE, 1.13e-3, samples, floats=floats)
         a = sensing.observe_history(truth[:, :1])
         b = sensing.observe_history(truth[:, 1:25])
+        nav = sensing.navigator
+        after = (sensing.planning_state(), nav.q, nav.bias, nav._last, nav.covariance)
         c = [sensing.observe(truth[:, k]) for k in range(25, 40)]
-        got.append((*a, *b, np.array(c), sensing.navigator.covariance))
+        got.append((*a, *b, *after, np.array(c), nav.covariance, sensing.planning_state()))
     for a, b in zip(*got, strict=True):
         _bits(a, b)
 

@@ -35,7 +35,9 @@ larger one on ``(S, ·)`` arrays; the two give the same bits
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -44,10 +46,9 @@ from scipy.spatial.transform import Rotation
 from zpm.attitude import conjugate, multiply, normalize
 from zpm.navigation_floats import (
     _SMALL_ANGLE,
+    _propagated_floats,
     _qmul_floats,
-    _relative_floats,
     _rotvec_floats,
-    _transition_floats,
     _turned_floats,
 )
 from zpm.sensors import SensorModel
@@ -76,6 +77,21 @@ PLANNING_RATE_WINDOW_S = 30.0
 
 _DIAG = np.arange(3)
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+try:  # the LAPACK gufunc np.linalg.solve calls, without its per-call checks (~9 µs a step)
+    from numpy.linalg import _umath_linalg
+
+    _lapack_solve: Any = _umath_linalg.solve
+except ImportError:  # pragma: no cover - a NumPy without it
+    _lapack_solve = None
+
+
+def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.linalg.solve(a, b)`` of stacked float64 matrices (S, n, n), (S, n, k)."""
+    if _lapack_solve is None:  # pragma: no cover
+        return np.asarray(np.linalg.solve(a, b), dtype=float)
+    out: FloatArray = _lapack_solve(a, b, signature="dd->d")
+    return out
 
 
 def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -232,12 +248,18 @@ class Navigator:
         self.bias = np.zeros((self.samples, 3))
         self.covariance = np.zeros((self.samples, 6, 6))
         self._last = np.zeros((self.samples, 10))
-        self._identity = np.broadcast_to(np.eye(6), (self.samples, 6, 6)).copy()
+        identity = np.broadcast_to(np.eye(6), (self.samples, 6, 6))
+        # I − K H = [I₆[:, :3] − K, I₆[:, 3:]]: both halves fresh (S, 6, 3) arrays
+        self._identity = (identity[:, :, :3].copy(), identity[:, :, 3:].copy())
+        # S = P_θθ + R and P + Q as one addition each: their zeros are −0.0, which leaves
+        # every number as it is (+0.0 and −0.0 included), as adding to the diagonal alone
+        self._r_add = np.where(np.eye(3) > 0.0, self._r, -0.0)
+        self._q_add: tuple[float, FloatArray] | None = None
         self._phi = np.zeros((self.samples, 6, 6))  # Φ's last rows [0 I] (the float path)
         self._phi[:, 3:, 3:] = np.eye(3)
         self.updates = 0
-        span = max(1, int(round(PLANNING_RATE_WINDOW_S / model.interval)))
-        self._gyro: deque[FloatArray] = deque(maxlen=span)  # the latest gyro samples (S, 3)
+        self._span = max(1, int(round(PLANNING_RATE_WINDOW_S / model.interval)))
+        self._gyro: deque[FloatArray] = deque(maxlen=self._span)  # the latest gyro (S, 3)
 
     def start(self, measurement: ArrayLike) -> None:
         """Initialise the filter at ``measurement`` (S, 10), with a zero bias estimate."""
@@ -318,9 +340,17 @@ class Navigator:
             rel1 = w + self.orbit_rate * _lvlh_column(ahead)
             self.q = _turned(q, (0.5 * dt) * (rel0 + rel1))
             phi = transition(w, dt)
+        self._propagate_covariance(phi, dt)
+
+    def _propagate_covariance(self, phi: FloatArray, dt: float) -> None:
+        """``P ← Φ P Φᵀ + Q``, symmetrised (both paths: the same NumPy calls)."""
+        if self._q_add is None or self._q_add[0] != dt:
+            # Q on δθ's diagonal, (0, 0), (1, 1), (2, 2); −0.0 elsewhere (see __init__)
+            q = np.full((6, 6), -0.0)
+            q[_DIAG, _DIAG] = (self.model.sigma_rate * dt) ** 2
+            self._q_add = (dt, q)
         p = phi @ self.covariance @ phi.swapaxes(1, 2)
-        # Q on δθ's diagonal, (0, 0), (1, 1), (2, 2): a view of the fresh product
-        p.reshape(self.samples, 36)[:, 0:15:7] += (self.model.sigma_rate * dt) ** 2
+        p += self._q_add[1]
         self.covariance = 0.5 * (p + p.swapaxes(1, 2))
 
     def _propagate_floats(self, dt: float, z: FloatArray | None) -> FloatArray:
@@ -334,17 +364,9 @@ class Navigator:
                 (0.5 * (a + g) - d, 0.5 * (b + h) - e, 0.5 * (c + i) - f)
                 for (a, b, c), (g, h, i), (d, e, f) in zip(last, new, bias, strict=True)
             ]
-        om = self.orbit_rate
-        qs = self.q.tolist()
-        rel0 = [_relative_floats(w, q, om) for w, q in zip(ws, qs, strict=True)]
-        ahead = _turned_floats(qs, [(x * dt, y * dt, z * dt) for x, y, z in rel0])
-        half = 0.5 * dt
-        turn = []
-        for w, q, (a0, a1, a2) in zip(ws, ahead, rel0, strict=True):
-            b0, b1, b2 = _relative_floats(w, q, om)
-            turn.append((half * (a0 + b0), half * (a1 + b1), half * (a2 + b2)))
-        self.q = np.array(_turned_floats(qs, turn))
-        return _transition_floats(ws, dt, self._phi)
+        qs, phi = _propagated_floats(ws, self.q.tolist(), self.orbit_rate, dt, self._phi)
+        self.q = np.array(qs)
+        return phi
 
     def update(self, measurement: ArrayLike) -> None:
         """Star-tracker update and reset with measurement ``[ω̃, h̃, q̃]`` (S, 10)."""
@@ -357,16 +379,7 @@ class Navigator:
             )
         else:
             innovation = _rotvec(_qmul(self.q * _CONJ, z[:, QUATERNION]))
-        p = self.covariance
-        s = p[:, :3, :3].copy()
-        s.reshape(self.samples, 9)[:, ::4] += self._r  # the diagonal (a view: s is a copy)
-        gain = np.swapaxes(np.linalg.solve(s, p[:, :3, :]), 1, 2)  # P Hᵀ S⁻¹ (P symmetric)
-        dx = (gain @ innovation[:, :, None])[:, :, 0]
-        ikh = self._identity.copy()
-        ikh[:, :, :3] -= gain
-        gt = gain.swapaxes(1, 2)
-        p = ikh @ p @ ikh.swapaxes(1, 2) + self._r * (gain @ gt)
-        self.covariance = 0.5 * (p + p.swapaxes(1, 2))
+        dx = self._update_covariance(innovation)
         if self.floats:
             self.q = np.array(_turned_floats(self.q.tolist(), dx[:, :3].tolist()))
         else:
@@ -375,6 +388,83 @@ class Navigator:
         self._last = z.copy()
         self._gyro.append(self._last[:, OMEGA])
         self.updates += 1
+
+    def _update_covariance(self, innovation: FloatArray) -> FloatArray:
+        """The gain and Joseph-form ``P`` of innovations (S, 3); returns ``δx = K z`` (S, 6)."""
+        p = self.covariance
+        gt = _solve(p[:, :3, :3] + self._r_add, p[:, :3, :])  # S⁻¹ H P = Kᵀ (P symmetric)
+        gain = gt.swapaxes(1, 2)
+        dx = (gain @ innovation[:, :, None])[:, :, 0]
+        left, right = self._identity
+        ikh = np.concatenate((left - gain, right), axis=2)
+        p = ikh @ p @ ikh.swapaxes(1, 2) + self._r * (gain @ gt)
+        self.covariance = 0.5 * (p + p.swapaxes(1, 2))
+        return dx
+
+    def filter_history(self, dt: float, measurements: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """:meth:`propagate` over ``dt`` and :meth:`update` for each of ``K`` measurements
+        (S, K, 10) in turn; returns the navigated states (S, K, 10) and the attitude-error
+        covariances (S, K, 3, 3) after each.  The same bits as step by step.
+        """
+        zs = np.asarray(measurements, dtype=float).reshape(self.samples, -1, 10)
+        if self.floats:
+            return self._history_floats(float(dt), zs)
+        count = zs.shape[1]
+        out = np.empty((self.samples, count, 10))
+        cov = np.empty((self.samples, count, 3, 3))
+        for j in range(count):
+            self.propagate(dt, zs[:, j])
+            self.update(zs[:, j])
+            out[:, j] = self.state()
+            cov[:, j] = self.covariance[:, :3, :3]
+        return out, cov
+
+    def _history_floats(self, dt: float, zs: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`filter_history` on the float path, the filter's state on Python floats
+        from the first measurement to the last (:meth:`propagate`'s and :meth:`update`'s
+        arithmetic, in their order).
+        """
+        count = zs.shape[1]
+        covs: list[FloatArray] = []
+        rows = zs.tolist()
+        qs: Sequence[Sequence[float]] = self.q.tolist()
+        bias: Sequence[Sequence[float]] = self.bias.tolist()
+        last: Sequence[Sequence[float]] = self._last[:, OMEGA].tolist()
+        om = self.orbit_rate
+        states: list[list[list[float]]] = [[] for _ in range(self.samples)]
+        for j in range(count):
+            zj = [r[j] for r in rows]
+            ws = [
+                (0.5 * (a + z[0]) - d, 0.5 * (b + z[1]) - e, 0.5 * (c + z[2]) - f)
+                for (a, b, c), z, (d, e, f) in zip(last, zj, bias, strict=True)
+            ]
+            qs, phi = _propagated_floats(ws, qs, om, dt, self._phi)
+            self._propagate_covariance(phi, dt)
+            innovation = _rotvec_floats(
+                [
+                    _qmul_floats((a, -b, -c, -d), z[6:10])
+                    for (a, b, c, d), z in zip(qs, zj, strict=True)
+                ]
+            )
+            dx = self._update_covariance(innovation).tolist()
+            qs = _turned_floats(qs, [d[:3] for d in dx])
+            bias = [
+                (b0 + d[3], b1 + d[4], b2 + d[5]) for (b0, b1, b2), d in zip(bias, dx, strict=True)
+            ]
+            last = [z[0:3] for z in zj]
+            for out, z, (b0, b1, b2), q in zip(states, zj, bias, qs, strict=True):
+                out.append([z[0] - b0, z[1] - b1, z[2] - b2, z[3], z[4], z[5], *q])
+            covs.append(self.covariance)
+        if count:
+            self.q = np.array(qs)
+            self.bias = np.array(bias)
+            self._last = zs[:, -1].copy()
+            gyro = zs[:, -self._span :, OMEGA].copy()
+            for j in range(gyro.shape[1]):
+                self._gyro.append(gyro[:, j])
+            self.updates += count
+        cov = np.stack(covs, axis=1)[:, :, :3, :3] if count else np.empty((self.samples, 0, 3, 3))
+        return np.array(states).reshape(self.samples, count, 10), cov
 
     def step(self, dt: float, measurement: ArrayLike) -> FloatArray:
         """Propagate over ``dt``, update with ``measurement``; returns :meth:`state`."""
@@ -460,14 +550,13 @@ class Sensing:
         out = np.empty_like(xs)
         cov = np.empty((self.samples, count, 3, 3))
         nav = self.navigator
-        for j in range(count):
-            if first + j == 0:
-                nav.start(z[:, j])
-            else:
-                nav.propagate(self.interval, z[:, j])
-                nav.update(z[:, j])
-            out[:, j] = nav.state()
-            cov[:, j] = nav.covariance[:, :3, :3]
+        j = 0
+        if first == 0 and count:
+            nav.start(z[:, 0])
+            out[:, 0] = nav.state()
+            cov[:, 0] = nav.covariance[:, :3, :3]
+            j = 1
+        out[:, j:], cov[:, j:] = nav.filter_history(self.interval, z[:, j:])
         return out, cov
 
     def observe(self, x_true: ArrayLike) -> FloatArray:

@@ -43,26 +43,72 @@ def _qmul_floats(a: Sequence[float], b: Sequence[float]) -> Quat:
     )
 
 
-def _exp_floats(vs: Sequence[Sequence[float]]) -> list[Quat]:
-    """:func:`_exp` of ``S`` rotation vectors on Python floats (NumPy's sine and cosine)."""
-    theta = [math.sqrt(x * x + y * y + z * z) for x, y, z in vs]
-    half = np.array([0.5 * t for t in theta])
-    sines, cosines = np.sin(half).tolist(), np.cos(half).tolist()
-    out: list[Quat] = []
-    for (x, y, z), t, s, c in zip(vs, theta, sines, cosines, strict=True):
-        k = 0.5 - t * t / 48.0 if t < _SMALL_ANGLE else s / t
-        out.append((c, k * x, k * y, k * z))
-    return out
+def _sincos(angles: list[float]) -> tuple[list[float], list[float]]:
+    """NumPy's sines and cosines of ``angles``, one (n,) array each."""
+    a = np.array(angles)
+    return np.sin(a).tolist(), np.cos(a).tolist()
 
 
 def _turned_floats(qs: Sequence[Sequence[float]], vs: Sequence[Sequence[float]]) -> list[Quat]:
-    """:func:`_turned` of ``S`` samples on Python floats."""
+    """:func:`_turned` of ``S`` samples on Python floats (NumPy's sine and cosine)."""
+    theta = [math.sqrt(x * x + y * y + z * z) for x, y, z in vs]
+    return _turned_by(qs, vs, theta, *_sincos([0.5 * t for t in theta]))
+
+
+def _turned_by(
+    qs: Sequence[Sequence[float]],
+    vs: Sequence[Sequence[float]],
+    theta: list[float],
+    sines: list[float],
+    cosines: list[float],
+) -> list[Quat]:
+    """:func:`_turned_floats` given each ``θ = |v|`` and the sine and cosine of ``θ / 2``;
+    :func:`_exp` and :func:`_qmul_floats` written out (a call per sample costs more than
+    the sample's arithmetic).
+    """
     out: list[Quat] = []
-    for q, e in zip(qs, _exp_floats(vs), strict=True):
-        o0, o1, o2, o3 = _qmul_floats(q, e)
+    for (a0, a1, a2, a3), (x, y, z), t, s, b0 in zip(qs, vs, theta, sines, cosines, strict=True):
+        k = 0.5 - t * t / 48.0 if t < _SMALL_ANGLE else s / t
+        b1, b2, b3 = k * x, k * y, k * z
+        o0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+        o1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+        o2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+        o3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
         n = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2 + o3 * o3)
         out.append((o0 / n, o1 / n, o2 / n, o3 / n))
     return out
+
+
+def _propagated_floats(
+    ws: Sequence[Sequence[float]],
+    qs: Sequence[Sequence[float]],
+    orbit_rate: float,
+    dt: float,
+    template: FloatArray,
+) -> tuple[list[Quat], FloatArray]:
+    """The attitude ``q̂`` propagated over ``dt`` with the held rates ``ws`` (Heun's rule on
+    the LVLH-relative rate, as :meth:`zpm.navigation.Navigator.propagate`) and ``Φ``
+    (:func:`_transition_floats`).
+
+    The predictor's turn and ``Φ``'s rotation take their sines and cosines from one
+    NumPy call (each element's value is its own, whatever the array around it).
+    """
+    samples = len(ws)
+    rel0 = [_relative_floats(w, q, orbit_rate) for w, q in zip(ws, qs, strict=True)]
+    steps = [(x * dt, y * dt, z * dt) for x, y, z in rel0]
+    theta = [math.sqrt(x * x + y * y + z * z) for x, y, z in steps]
+    theta2_phi, theta_phi = _rotation_angles(ws, dt)
+    sines, cosines = _sincos([0.5 * t for t in theta] + theta_phi)
+    ahead = _turned_by(qs, steps, theta, sines[:samples], cosines[:samples])
+    half = 0.5 * dt
+    turn = []
+    for w, q, (a0, a1, a2) in zip(ws, ahead, rel0, strict=True):
+        b0, b1, b2 = _relative_floats(w, q, orbit_rate)
+        turn.append((half * (a0 + b0), half * (a1 + b1), half * (a2 + b2)))
+    phi = _transition_floats(
+        ws, dt, template, (theta2_phi, theta_phi, sines[samples:], cosines[samples:])
+    )
+    return _turned_floats(qs, turn), phi
 
 
 def _relative_floats(w: Sequence[float], q: Sequence[float], orbit_rate: float) -> Vec:
@@ -89,51 +135,60 @@ def _rotvec_floats(es: Sequence[Sequence[float]]) -> FloatArray:
     return np.array(out)
 
 
+def _rotation_angles(ws: Sequence[Sequence[float]], dt: float) -> tuple[list[float], list[float]]:
+    """``θ²`` and ``θ`` of the rotation vectors ``v = −ω̂ Δt`` of :func:`_transition_floats`."""
+    theta2 = []
+    for x, y, z in ws:
+        vx, vy, vz = -(x * dt), -(y * dt), -(z * dt)
+        theta2.append(vx * vx + vy * vy + vz * vz)
+    return theta2, [math.sqrt(t2) for t2 in theta2]
+
+
 def _transition_floats(
-    ws: Sequence[Sequence[float]], dt: float, template: FloatArray
+    ws: Sequence[Sequence[float]],
+    dt: float,
+    template: FloatArray,
+    angles: tuple[list[float], list[float], list[float], list[float]] | None = None,
 ) -> FloatArray:
     """:func:`transition` of ``S`` held rates on Python floats, ``[ω̂×]²`` NumPy's;
-    ``template`` (S, 6, 6) is zero but for the identity of ``Φ₂₂``.
+    ``template`` (S, 6, 6) is zero but for the identity of ``Φ₂₂``.  ``angles``: the
+    rotation's ``θ²``, ``θ`` (:func:`_rotation_angles`) and NumPy's ``sin θ`` and ``cos θ``
+    if already computed.
     """
     samples = len(ws)
     # arrays from flat lists (half the cost of nested ones), C-ordered as the NumPy path's
     wx = np.array([(0.0, -z, y, z, 0.0, -x, -y, x, 0.0) for x, y, z in ws]).reshape(samples, 3, 3)
     wx2 = (wx @ wx).reshape(samples, 9).tolist()
-    theta2 = []
-    for x, y, z in ws:
-        vx, vy, vz = -(x * dt), -(y * dt), -(z * dt)
-        theta2.append(vx * vx + vy * vy + vz * vz)
-    theta = [math.sqrt(t2) for t2 in theta2]
-    angles = np.array(theta)
-    sines, cosines = np.sin(angles).tolist(), np.cos(angles).tolist()
+    if angles is None:
+        theta2, theta = _rotation_angles(ws, dt)
+        sines, cosines = _sincos(theta)
+    else:
+        theta2, theta, sines, cosines = angles
     ndt, dt2, half, sixth = -dt, dt * dt, dt / 2.0, dt * dt / 6.0
-    out = []
+    out: list[float] = []  # flat (half the cost of nested rows as an array)
     for (x, y, z), q, t2, t, s, c in zip(ws, wx2, theta2, theta, sines, cosines, strict=True):
         if t < _SMALL_ANGLE:
             a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
         else:
             a, b = s / t, (1.0 - c) / (t * t)
-
         q00, q01, q02, q10, q11, q12, q20, q21, q22 = q
-        # [v×] = −Δt [ω̂×] of v = −ω̂ Δt, entry by entry (its zeros: −Δt · 0.0)
-        n0, nx, ny, nz = ndt * 0.0, ndt * x, ndt * y, ndt * z
+        # [v×] = −Δt [ω̂×] of v = −ω̂ Δt, entry by entry: Rodrigues' a [v×] + b [v×]², + I on
+        # the diagonal, where a [v×]'s zero (a · −Δt · 0.0, a signed zero) leaves b [v×]² + 1.0
+        # as it is; then Φ₁₂ = −Δt (I − [ω̂×] Δt / 2 + [ω̂×]² Δt² / 6), whose diagonal
+        # 1.0 − 0.0 · Δt / 2 is 1.0 and whose 0.0 − (−w) Δt / 2 is 0.0 + w Δt / 2
+        nx, ny, nz = ndt * x, ndt * y, ndt * z
         mx, my, mz = ndt * -x, ndt * -y, ndt * -z
-        # Rodrigues' a [v×] + b [v×]² (+ I on the diagonal only: x + 0.0 would turn a −0.0
-        # into +0.0), then Φ₁₂ = −Δt (I − [ω̂×] Δt / 2 + [ω̂×]² Δt² / 6)
-        out.append(
+        out.extend(
             (
-                a * n0 + b * (dt2 * q00) + 1.0, a * mz + b * (dt2 * q01),
-                a * ny + b * (dt2 * q02),
-                ndt * (1.0 - 0.0 * half + q00 * sixth), ndt * (0.0 - -z * half + q01 * sixth),
+                b * (dt2 * q00) + 1.0, a * mz + b * (dt2 * q01), a * ny + b * (dt2 * q02),
+                ndt * (1.0 + q00 * sixth), ndt * (0.0 + z * half + q01 * sixth),
                 ndt * (0.0 - y * half + q02 * sixth),
-                a * nz + b * (dt2 * q10), a * n0 + b * (dt2 * q11) + 1.0,
-                a * mx + b * (dt2 * q12),
-                ndt * (0.0 - z * half + q10 * sixth), ndt * (1.0 - 0.0 * half + q11 * sixth),
-                ndt * (0.0 - -x * half + q12 * sixth),
-                a * my + b * (dt2 * q20), a * nx + b * (dt2 * q21),
-                a * n0 + b * (dt2 * q22) + 1.0,
-                ndt * (0.0 - -y * half + q20 * sixth), ndt * (0.0 - x * half + q21 * sixth),
-                ndt * (1.0 - 0.0 * half + q22 * sixth),
+                a * nz + b * (dt2 * q10), b * (dt2 * q11) + 1.0, a * mx + b * (dt2 * q12),
+                ndt * (0.0 - z * half + q10 * sixth), ndt * (1.0 + q11 * sixth),
+                ndt * (0.0 + x * half + q12 * sixth),
+                a * my + b * (dt2 * q20), a * nx + b * (dt2 * q21), b * (dt2 * q22) + 1.0,
+                ndt * (0.0 + y * half + q20 * sixth), ndt * (0.0 - x * half + q21 * sixth),
+                ndt * (1.0 + q22 * sixth),
             )
         )  # fmt: skip
     # the first three rows; the last three, [0 I], are a copy's (+0.0 and 1.0 as np.zeros
