@@ -46,9 +46,8 @@ from scipy.spatial.transform import Rotation
 from zpm.attitude import conjugate, multiply, normalize
 from zpm.navigation_floats import (
     _SMALL_ANGLE,
+    _innovations_floats,
     _propagated_floats,
-    _qmul_floats,
-    _rotvec_floats,
     _turned_floats,
 )
 from zpm.sensors import SensorModel
@@ -91,6 +90,13 @@ def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
     if _lapack_solve is None:  # pragma: no cover
         return np.asarray(np.linalg.solve(a, b), dtype=float)
     out: FloatArray = _lapack_solve(a, b, signature="dd->d")
+    return out
+
+
+def _symmetric(p: FloatArray) -> FloatArray:
+    """``(P + Pᵀ) / 2`` of (S, 6, 6) matrices, as ``0.5 * (P + Pᵀ)`` (one array fewer)."""
+    out = p + p.swapaxes(1, 2)
+    out *= 0.5
     return out
 
 
@@ -253,7 +259,8 @@ class Navigator:
         self._identity = (identity[:, :, :3].copy(), identity[:, :, 3:].copy())
         # S = P_θθ + R and P + Q as one addition each: their zeros are −0.0, which leaves
         # every number as it is (+0.0 and −0.0 included), as adding to the diagonal alone
-        self._r_add = np.where(np.eye(3) > 0.0, self._r, -0.0)
+        r_add = np.where(np.eye(3) > 0.0, self._r, -0.0)
+        self._r_add = np.broadcast_to(r_add, (self.samples, 3, 3)).copy()  # (S, ·): faster
         self._q_add: tuple[float, FloatArray] | None = None
         self._phi = np.zeros((self.samples, 6, 6))  # Φ's last rows [0 I] (the float path)
         self._phi[:, 3:, 3:] = np.eye(3)
@@ -346,12 +353,12 @@ class Navigator:
         """``P ← Φ P Φᵀ + Q``, symmetrised (both paths: the same NumPy calls)."""
         if self._q_add is None or self._q_add[0] != dt:
             # Q on δθ's diagonal, (0, 0), (1, 1), (2, 2); −0.0 elsewhere (see __init__)
-            q = np.full((6, 6), -0.0)
-            q[_DIAG, _DIAG] = (self.model.sigma_rate * dt) ** 2
+            q = np.full((self.samples, 6, 6), -0.0)
+            q[:, _DIAG, _DIAG] = (self.model.sigma_rate * dt) ** 2
             self._q_add = (dt, q)
         p = phi @ self.covariance @ phi.swapaxes(1, 2)
         p += self._q_add[1]
-        self.covariance = 0.5 * (p + p.swapaxes(1, 2))
+        self.covariance = _symmetric(p)
 
     def _propagate_floats(self, dt: float, z: FloatArray | None) -> FloatArray:
         """The attitude of :meth:`propagate` on Python floats; returns ``Φ``."""
@@ -372,11 +379,7 @@ class Navigator:
         """Star-tracker update and reset with measurement ``[ω̃, h̃, q̃]`` (S, 10)."""
         z = np.asarray(measurement, dtype=float).reshape(self.samples, 10)
         if self.floats:
-            conj = [(a, -b, -c, -d) for a, b, c, d in self.q.tolist()]
-            seen = z[:, QUATERNION].tolist()
-            innovation = _rotvec_floats(
-                [_qmul_floats(a, b) for a, b in zip(conj, seen, strict=True)]
-            )
+            innovation = _innovations_floats(self.q.tolist(), z.tolist())
         else:
             innovation = _rotvec(_qmul(self.q * _CONJ, z[:, QUATERNION]))
         dx = self._update_covariance(innovation)
@@ -398,7 +401,7 @@ class Navigator:
         left, right = self._identity
         ikh = np.concatenate((left - gain, right), axis=2)
         p = ikh @ p @ ikh.swapaxes(1, 2) + self._r * (gain @ gt)
-        self.covariance = 0.5 * (p + p.swapaxes(1, 2))
+        self.covariance = _symmetric(p)
         return dx
 
     def filter_history(self, dt: float, measurements: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -431,7 +434,7 @@ class Navigator:
         bias: Sequence[Sequence[float]] = self.bias.tolist()
         last: Sequence[Sequence[float]] = self._last[:, OMEGA].tolist()
         om = self.orbit_rate
-        states: list[list[list[float]]] = [[] for _ in range(self.samples)]
+        states: list[list[float]] = [[] for _ in range(self.samples)]  # flat, (K · 10,)
         for j in range(count):
             zj = [r[j] for r in rows]
             ws = [
@@ -440,20 +443,14 @@ class Navigator:
             ]
             qs, phi = _propagated_floats(ws, qs, om, dt, self._phi)
             self._propagate_covariance(phi, dt)
-            innovation = _rotvec_floats(
-                [
-                    _qmul_floats((a, -b, -c, -d), z[6:10])
-                    for (a, b, c, d), z in zip(qs, zj, strict=True)
-                ]
-            )
-            dx = self._update_covariance(innovation).tolist()
+            dx = self._update_covariance(_innovations_floats(qs, zj)).tolist()
             qs = _turned_floats(qs, [d[:3] for d in dx])
             bias = [
                 (b0 + d[3], b1 + d[4], b2 + d[5]) for (b0, b1, b2), d in zip(bias, dx, strict=True)
             ]
             last = [z[0:3] for z in zj]
             for out, z, (b0, b1, b2), q in zip(states, zj, bias, qs, strict=True):
-                out.append([z[0] - b0, z[1] - b1, z[2] - b2, z[3], z[4], z[5], *q])
+                out.extend((z[0] - b0, z[1] - b1, z[2] - b2, z[3], z[4], z[5], *q))
             covs.append(self.covariance)
         if count:
             self.q = np.array(qs)

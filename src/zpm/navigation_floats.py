@@ -28,19 +28,6 @@ _SMALL_ANGLE = 1e-6
 # multiply-adds, which Python floats cannot reproduce.
 
 Quat = tuple[float, float, float, float]
-Vec = tuple[float, float, float]
-
-
-def _qmul_floats(a: Sequence[float], b: Sequence[float]) -> Quat:
-    """:func:`_qmul` of one sample on Python floats."""
-    a0, a1, a2, a3 = a
-    b0, b1, b2, b3 = b
-    return (
-        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
-        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
-        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
-    )
 
 
 def _sincos(angles: list[float]) -> tuple[list[float], list[float]]:
@@ -63,8 +50,8 @@ def _turned_by(
     cosines: list[float],
 ) -> list[Quat]:
     """:func:`_turned_floats` given each ``θ = |v|`` and the sine and cosine of ``θ / 2``;
-    :func:`_exp` and :func:`_qmul_floats` written out (a call per sample costs more than
-    the sample's arithmetic).
+    :func:`_exp` and :func:`_qmul` written out (a call per sample costs more than the
+    sample's arithmetic).
     """
     out: list[Quat] = []
     for (a0, a1, a2, a3), (x, y, z), t, s, b0 in zip(qs, vs, theta, sines, cosines, strict=True):
@@ -94,16 +81,28 @@ def _propagated_floats(
     NumPy call (each element's value is its own, whatever the array around it).
     """
     samples = len(ws)
-    rel0 = [_relative_floats(w, q, orbit_rate) for w, q in zip(ws, qs, strict=True)]
-    steps = [(x * dt, y * dt, z * dt) for x, y, z in rel0]
-    theta = [math.sqrt(x * x + y * y + z * z) for x, y, z in steps]
+    rel0, steps, theta, halves = [], [], [], []
+    om = orbit_rate
+    for (w0, w1, w2), (q0, q1, q2, q3) in zip(ws, qs, strict=True):
+        # ω̂ + ω_orb C₂(q̂) (:func:`_lvlh_column`), written out as in the loop below
+        r0 = w0 + om * (2.0 * (q1 * q2 + q0 * q3))
+        r1 = w1 + om * (1.0 - 2.0 * (q1 * q1 + q3 * q3))
+        r2 = w2 + om * (2.0 * (q2 * q3 - q0 * q1))
+        rel0.append((r0, r1, r2))
+        s0, s1, s2 = r0 * dt, r1 * dt, r2 * dt
+        steps.append((s0, s1, s2))
+        t = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        theta.append(t)
+        halves.append(0.5 * t)
     theta2_phi, theta_phi = _rotation_angles(ws, dt)
-    sines, cosines = _sincos([0.5 * t for t in theta] + theta_phi)
+    sines, cosines = _sincos(halves + theta_phi)
     ahead = _turned_by(qs, steps, theta, sines[:samples], cosines[:samples])
     half = 0.5 * dt
     turn = []
-    for w, q, (a0, a1, a2) in zip(ws, ahead, rel0, strict=True):
-        b0, b1, b2 = _relative_floats(w, q, orbit_rate)
+    for (w0, w1, w2), (q0, q1, q2, q3), (a0, a1, a2) in zip(ws, ahead, rel0, strict=True):
+        b0 = w0 + om * (2.0 * (q1 * q2 + q0 * q3))
+        b1 = w1 + om * (1.0 - 2.0 * (q1 * q1 + q3 * q3))
+        b2 = w2 + om * (2.0 * (q2 * q3 - q0 * q1))
         turn.append((half * (a0 + b0), half * (a1 + b1), half * (a2 + b2)))
     phi = _transition_floats(
         ws, dt, template, (theta2_phi, theta_phi, sines[samples:], cosines[samples:])
@@ -111,20 +110,10 @@ def _propagated_floats(
     return _turned_floats(qs, turn), phi
 
 
-def _relative_floats(w: Sequence[float], q: Sequence[float], orbit_rate: float) -> Vec:
-    """``ω̂ + ω_orb C₂(q)`` (:func:`_lvlh_column`) of one sample on Python floats."""
-    q0, q1, q2, q3 = q
-    return (
-        w[0] + orbit_rate * (2.0 * (q1 * q2 + q0 * q3)),
-        w[1] + orbit_rate * (1.0 - 2.0 * (q1 * q1 + q3 * q3)),
-        w[2] + orbit_rate * (2.0 * (q2 * q3 - q0 * q1)),
-    )
-
-
-def _rotvec_floats(es: Sequence[Sequence[float]]) -> FloatArray:
-    """:func:`_rotvec` of ``S`` unit quaternions on Python floats (NumPy's arctangent)."""
-    es = [(-a, -b, -c, -d) if a < 0.0 else (a, b, c, d) for a, b, c, d in es]
-    vn = [math.sqrt(b * b + c * c + d * d) for _, b, c, d in es]
+def _rotvec_shorter(es: Sequence[Sequence[float]], vn: list[float]) -> FloatArray:
+    """:func:`_rotvec` on Python floats (NumPy's arctangent) of unit quaternions ``es``
+    with ``e₀ ≥ 0`` and their ``|e₁:₃|``.
+    """
     # the arctangent's arguments laid out as the NumPy path's: a fresh (S,) array and
     # the first column of an (S, 4) one
     atan = np.arctan2(np.array(vn), np.array(es)[:, 0]).tolist()
@@ -133,6 +122,29 @@ def _rotvec_floats(es: Sequence[Sequence[float]]) -> FloatArray:
         k = 2.0 / a if n < 0.5 * _SMALL_ANGLE else 2.0 * t / n
         out.append((k * b, k * c, k * d))
     return np.array(out)
+
+
+def _innovations_floats(
+    qs: Sequence[Sequence[float]], seen: Sequence[Sequence[float]]
+) -> FloatArray:
+    """The star tracker's innovations ``rotvec(q̂* ⊗ q̃)`` (S, 3) of estimates ``qs`` and
+    measurements ``seen`` (each ``[ω̃, h̃, q̃]``) on Python floats: :func:`_qmul` of the
+    conjugate written out, the shorter way round, :func:`_rotvec_shorter`.
+    """
+    es = []
+    vn = []
+    for (a0, a1, a2, a3), z in zip(qs, seen, strict=True):
+        b0, b1, b2, b3 = z[6], z[7], z[8], z[9]
+        a1, a2, a3 = -a1, -a2, -a3
+        e0 = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+        e1 = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+        e2 = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+        e3 = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+        if e0 < 0.0:
+            e0, e1, e2, e3 = -e0, -e1, -e2, -e3
+        es.append((e0, e1, e2, e3))
+        vn.append(math.sqrt(e1 * e1 + e2 * e2 + e3 * e3))
+    return _rotvec_shorter(es, vn)
 
 
 def _rotation_angles(ws: Sequence[Sequence[float]], dt: float) -> tuple[list[float], list[float]]:
@@ -157,7 +169,10 @@ def _transition_floats(
     """
     samples = len(ws)
     # arrays from flat lists (half the cost of nested ones), C-ordered as the NumPy path's
-    wx = np.array([(0.0, -z, y, z, 0.0, -x, -y, x, 0.0) for x, y, z in ws]).reshape(samples, 3, 3)
+    flat: list[float] = []
+    for x, y, z in ws:
+        flat.extend((0.0, -z, y, z, 0.0, -x, -y, x, 0.0))
+    wx = np.array(flat).reshape(samples, 3, 3)
     wx2 = (wx @ wx).reshape(samples, 9).tolist()
     if angles is None:
         theta2, theta = _rotation_angles(ws, dt)

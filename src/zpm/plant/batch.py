@@ -262,6 +262,11 @@ def _hermite_crossing(p0: Any, p1: Any, m0: Any, m1: Any, level: float, s_peak: 
     return hi
 
 
+def _rows(x: tuple[Any, ...]) -> FloatArray:
+    """``np.column_stack(x)`` of a state's 10 components, (S,) arrays or floats: (S, 10)."""
+    return np.array(x, dtype=float).reshape(10, -1).T.copy()
+
+
 class _Navigated:
     """The batch's sensors and navigation (:func:`simulate_batch`'s ``sensing``)."""
 
@@ -293,15 +298,14 @@ class _Navigated:
 
     def sample(self, t_a: float, h: float, x: Any, x_new: Any, d: Any, d_new: Any) -> None:
         """The true states at the measurement times in ``(t_a, t_a + h]``: cubic Hermite."""
-        end = self.next
-        while end < self.times.size and self.times[end] <= t_a + h + 1e-9 * h:
-            end += 1
+        # the first measurement time after t_a + h (1 + 1e-9): the times are increasing
+        end = max(self.next, int(np.searchsorted(self.times, t_a + h + 1e-9 * h, "right")))
         if end == self.next:
             return
         ts = self.times[self.next : end]
         at = np.clip((ts - t_a) / h, 0.0, 1.0)[None, :, None]
-        p0, p1 = np.column_stack(x)[:, None, :], np.column_stack(x_new)[:, None, :]
-        m0, m1 = h * np.column_stack(d)[:, None, :], h * np.column_stack(d_new)[:, None, :]
+        p0, p1 = _rows(x)[:, None, :], _rows(x_new)[:, None, :]
+        m0, m1 = h * _rows(d)[:, None, :], h * _rows(d_new)[:, None, :]
         xs = np.asarray(_hermite(p0, p1, m0, m1, at), dtype=float)  # (S, K, 10)
         q = xs[..., QUATERNION]
         xs[..., QUATERNION] = q / np.sqrt(np.sum(q * q, axis=-1))[..., None]
