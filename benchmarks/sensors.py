@@ -10,9 +10,10 @@ machine's load hits both alike:
   process (the batched filter's cost is shared by the chunk's samples).
 
 Reports each variant's median and the per-pair ratios' median.  ``--paths`` measures
-instead the filter's step (propagate and update) on its two paths, Python floats and
-NumPy arrays, for a range of sample counts (interleaved the same way), the measurement
-behind :data:`zpm.navigation.FLOAT_SAMPLES`.  Usage:
+instead the filter's step (propagate and update, ``Navigator.filter_history`` in blocks
+of 10 measurements as a campaign's 10-s command intervals give them) on its two paths,
+Python floats and NumPy arrays, for a range of sample counts (interleaved the same way),
+the measurement behind :data:`zpm.navigation.FLOAT_SAMPLES`.  Usage:
 ``python benchmarks/sensors.py [--quick] [--samples N] [--repeat R] [--paths] [--out FILE]``.
 """
 
@@ -76,9 +77,13 @@ def _filter_paths(repeat: int, steps: int) -> dict[str, Any]:
                 nav = Navigator(FINE, 1.13e-3, samples, floats=name == "floats")
                 nav.start(z[:, 0])
                 t0 = time.perf_counter()
-                for k in range(1, steps):
-                    nav.propagate(1.0, z[:, k])
-                    nav.update(z[:, k])
+                if hasattr(nav, "filter_history"):  # blocks of 10 s, as a campaign's updates
+                    for k in range(1, steps, 10):
+                        nav.filter_history(1.0, z[:, k : k + 10])
+                else:
+                    for k in range(1, steps):
+                        nav.propagate(1.0, z[:, k])
+                        nav.update(z[:, k])
                 walls[name].append((time.perf_counter() - t0) / (steps - 1) * 1e6)
         out[str(samples)] = {k: statistics.median(v) for k, v in walls.items()}
     return out

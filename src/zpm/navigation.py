@@ -219,9 +219,9 @@ def transition(rate: ArrayLike, dt: float) -> FloatArray:
 #: Largest batch whose attitude and bias arithmetic the filter does sample by sample on
 #: Python floats (``Navigator(floats=None)``): below it NumPy's per-call overhead on
 #: ``(S, 3)`` arrays costs more than the samples' own arithmetic
-#: (``python benchmarks/sensors.py --paths`` measures both: at a load average of 4 a step
-#: cost 109 / 172 / 317 / 415 µs on floats and 311 / 334 / 365 / 377 µs on arrays for
-#: 1 / 5 / 16 / 24 samples).
+#: (``python benchmarks/sensors.py --paths`` measures both: on 2026-12-22 at a load average
+#: of 3.4 a step of :meth:`Navigator.filter_history` cost 87 / 144 / 280 / 413 µs on floats
+#: and 342 / 310 / 446 / 399 µs on arrays for 1 / 5 / 16 / 24 samples).
 FLOAT_SAMPLES = 16
 
 
@@ -231,7 +231,8 @@ class Navigator:
     Call :meth:`start` with the first measurement (S, 10), then, for every
     measurement after it, :meth:`step` with the interval since the previous one
     and the new measurement: it propagates with the previous gyro sample and
-    updates with the new star-tracker sample.  :meth:`state` gives the navigated
+    updates with the new star-tracker sample (:meth:`filter_history`: several
+    measurements in one call).  :meth:`state` gives the navigated
     state ``[ω̂, h̃, q̂]`` (S, 10) the guidance should see; ``q``, ``bias`` and
     ``covariance`` (S, 6, 6) are the filter's own.
 
