@@ -37,7 +37,6 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 from functools import lru_cache
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -77,20 +76,14 @@ PLANNING_RATE_WINDOW_S = 30.0
 _DIAG = np.arange(3)
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 
-try:  # the LAPACK gufunc np.linalg.solve calls, without its per-call checks (~9 µs a step)
-    from numpy.linalg import _umath_linalg
-
-    _lapack_solve: Any = _umath_linalg.solve
-except ImportError:  # pragma: no cover - a NumPy without it
-    _lapack_solve = None
-
 
 def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``np.linalg.solve(a, b)`` of stacked float64 matrices (S, n, n), (S, n, k)."""
-    if _lapack_solve is None:  # pragma: no cover
-        return np.asarray(np.linalg.solve(a, b), dtype=float)
-    out: FloatArray = _lapack_solve(a, b, signature="dd->d")
-    return out
+    """``np.linalg.solve(a, b)`` of stacked float64 matrices (S, n, n), (S, n, k).
+
+    NumPy's public call, checks included: its private LAPACK gufunc would save about
+    9 µs a step, not worth depending on a module NumPy may rename.
+    """
+    return np.asarray(np.linalg.solve(a, b), dtype=float)
 
 
 def _symmetric(p: FloatArray) -> FloatArray:
