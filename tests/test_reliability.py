@@ -4,7 +4,9 @@ bounded run times and exit codes, clean stderr.
 Most tests run ``zpm`` as a user does (a subprocess, killed with SIGKILL where a kill
 is the point); the refusals of absurd scenario scales, options and campaign sizes,
 rules of the library, run in this process (``helpers.zpm_here``, stopped after 60 s
-like the subprocesses); every test ends within 60 s.
+like the subprocesses), and so do the uninterrupted reference runs that a killed and
+resumed run is compared with and the runs after a kill that was only simulated; every
+test ends within 60 s.
 """
 
 from __future__ import annotations
@@ -120,9 +122,11 @@ def test_guided_campaign_killed_and_resumed_is_bit_identical(tmp_path: Path, gui
     for name, data in killed.items():
         assert (out / "store" / name).read_bytes() == data, f"{name} was rewritten"
 
+    # the uninterrupted reference flies the stored inputs: in this process (what is
+    # compared is the numbers, not a process boundary)
     ref = tmp_path / "ref"
     inputs_only(out, ref)
-    whole = zpm(*args, "--chunk-size", "20", "--resume", "--out", ref, cwd=tmp_path)
+    whole = zpm_here(*args, "--chunk-size", "20", "--resume", "--out", ref, cwd=tmp_path)
     assert whole.returncode == 0, whole.stderr
     assert "1 computed, 0 reused" in whole.stderr
     assert (out / "samples.csv").read_bytes() == (ref / "samples.csv").read_bytes()
@@ -148,7 +152,7 @@ def test_study_killed_and_resumed_is_bit_identical(tmp_path: Path) -> None:
         assert (out / name).read_bytes() == data, f"{name} was rewritten"
     ref = tmp_path / "ref"
     inputs_only(out, ref)
-    whole = zpm(*args, "--resume", "--out", ref, cwd=tmp_path)
+    whole = zpm_here(*args, "--resume", "--out", ref, cwd=tmp_path)  # the reference: in-process
     assert whole.returncode == 0, whole.stderr
     got, want = csv_files(out), csv_files(ref)
     assert len(got) == 14 and got == want
@@ -254,8 +258,11 @@ def test_two_campaigns_into_one_out(tmp_path: Path, executor: str) -> None:
     store = ChunkStore._read_manifest(out / "store")
     assert store is not None and store["seed"] == seed
     assert json.loads((out / "campaign.json").read_text())["seed"] == seed
+    # the winner's campaign run alone, the reference: in this process and on the local
+    # executor (every executor computes the same columns, tests/test_campaign_runner.py)
     alone = tmp_path / "alone"
-    proc = zpm(*base[:-1], alone, "--seed", str(seed), cwd=tmp_path)
+    proc = zpm_here("campaign", ISS12, "--factor", "attitude", "--samples", "30",
+                    "--out", alone, "--seed", str(seed), cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     got = (out / "samples.csv").read_text().splitlines()
     want = (alone / "samples.csv").read_text().splitlines()
@@ -290,7 +297,7 @@ def test_concurrent_resumes_leave_a_finishable_store(tmp_path: Path) -> None:
         [*args, "--chunk-size", "7", "--resume", "--out", out],
         tmp_path,
     )
-    again = zpm(*args, "--resume", "--out", out, cwd=tmp_path)
+    again = zpm_here(*args, "--resume", "--out", out, cwd=tmp_path)  # the store: in-process
     assert again.returncode == 0, again.stderr
     assert "0 computed" in again.stderr
 
@@ -330,14 +337,16 @@ def test_pool_workers_die_with_a_killed_campaign(tmp_path: Path) -> None:
 def test_a_killed_force_run_is_cleaned_up_by_the_next_run(tmp_path: Path) -> None:
     out = tmp_path / "c"
     args = ["campaign", ISS12, "--factor", "attitude", "--samples", "20", "--out", out]
-    assert zpm(*args, cwd=tmp_path).returncode == 0
+    # no process is killed: the kill's leftovers are made by hand, the clean-up is the
+    # library's, so both runs are in this process
+    assert zpm_here(*args, cwd=tmp_path).returncode == 0
     before = (out / "samples.csv").read_bytes()
     # what `kill -9` of a --force run leaves before its new store exists
     aside = out / ".zpm-replaced-abc123"
     aside.mkdir()
     for name in ("store", "samples.csv", "campaign.json", "peak-momentum.png"):
         os.replace(out / name, aside / name)
-    proc = zpm(*args, "--resume", cwd=tmp_path)
+    proc = zpm_here(*args, "--resume", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "0 computed" in proc.stderr  # the old store was restored, not recomputed
     assert (out / "samples.csv").read_bytes() == before
