@@ -132,7 +132,7 @@ COVERED_ELSEWHERE = {
     "(make bench); tests/test_demo.py runs every demo step with a few samples",
     "zpm study iss-12a1-yaw90": "the study's campaigns of 250 samples take minutes: "
     "tests/test_study.py::test_the_study_command_flies_every_mode_and_names_the_recommended_one "
-    "runs this command with 4 samples each (1 for the re-optimisation), the one end-to-end "
+    "runs this command with 2 samples each (1 for the re-optimisation), the one end-to-end "
     "study of the suite",
 }
 

@@ -22,8 +22,12 @@ from zpm.options import ExecutorOptions, StudySettings
 from zpm.study import StudyResult, run_study, study_plan, summary_table
 
 #: The README's ``zpm study iss-12a1-yaw90`` with a few samples (tests/test_docs.py
-#: counts it as run here): 4 per campaign, 1 for the re-optimisation (~2 s a sample).
-README_STUDY = ("--samples", "4", "--window-samples", "4", "--reopt-samples", "1")
+#: counts it as run here): 2 per campaign, 1 for the re-optimisation (~2 s a sample).
+#: Two, not one, so that re-optimisation flies fewer samples than the other modes and is
+#: left out of the recommendation as at full size; more add nothing the checks read
+#: (counts, the plan, the recommendation's consistency with the numbers), and a batched
+#: campaign's cost is its steps, not its samples: 4 per campaign cost 4.5 s more CPU.
+README_STUDY = ("--samples", "2", "--window-samples", "2", "--reopt-samples", "1")
 
 QUIET = ExecutorOptions(progress=False)
 TEN_OPEN = StudySettings(10, modes=("open",))
@@ -92,7 +96,7 @@ def test_the_study_command_flies_every_mode_and_names_the_recommended_one(
     modes = {s["guidance"] for s in study["campaigns"].values()}
     assert modes == {"open", "noc", "mpc", "bounded", "reopt", "scp", "noc-thesis", "mpc-thesis"}
     assert all(s["samples"] == 1 for s in study["campaigns"].values() if s["guidance"] == "reopt")
-    assert all(s["samples"] == 4 for s in study["campaigns"].values() if s["guidance"] != "reopt")
+    assert all(s["samples"] == 2 for s in study["campaigns"].values() if s["guidance"] != "reopt")
     rec = study["recommended_mode"]
     assert rec["mode"] not in ("open", "reopt")  # reopt flew fewer samples: not comparable
     by_key = study["campaigns"]
