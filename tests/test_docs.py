@@ -7,7 +7,8 @@ How each kind of block is checked:
   (:data:`PYTHON_SETUP`) and checks of what they computed
   (:data:`PYTHON_CHECKS`);
 * ``sh`` — every command line is run in a temporary directory: ``zpm ...``
-  through the installed ``zpm`` script next to this Python, ``python ...``
+  in this process (``helpers.zpm_here``), or against the cluster through the
+  installed ``zpm`` script next to this Python, ``python ...``
   with this Python, ``make ...`` as ``make -n`` in the repository (the
   targets must exist and run the documented commands; running them here
   would recurse into this suite), ``dask scheduler`` / ``dask worker`` as a
@@ -45,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers import free_port, stop_group
+from helpers import free_port, stop_group, zpm_here
 
 from zpm import scenario
 
@@ -171,12 +172,23 @@ def _env() -> dict[str, str]:
 
 
 def run(command: str, cwd: Path, cluster: str | None = None) -> subprocess.CompletedProcess[str]:
+    """Run a documented command in ``cwd``; it must exit 0.
+
+    A ``zpm`` command against the cluster runs through the installed ``zpm`` script (a
+    process of its own, as the reader's); the other ``zpm`` commands run in this process
+    (``helpers.zpm_here``: the same parsing, library and exit status, its stderr checked
+    for tracebacks and warnings too): what they test is that the documented command
+    works, and an interpreter start per command was most of their cost.
+    """
     argv = shlex.split(command)
     if argv[0] == "zpm":
+        if cluster is None:
+            proc = zpm_here(*argv[1:], cwd=cwd, timeout=TIMEOUT_S)
+            assert proc.returncode == 0, f"{command!r} exited {proc.returncode}:\n{proc.stderr}"
+            return proc
         assert ZPM.exists(), f"the zpm command is not installed next to {sys.executable}"
         argv[0] = str(ZPM)
-        if cluster is not None:
-            argv = [a.replace("tcp://HOST:8786", cluster) for a in argv]
+        argv = [a.replace("tcp://HOST:8786", cluster) for a in argv]
     elif argv[0] == "python":
         argv[0] = sys.executable
     else:
