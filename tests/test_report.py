@@ -258,15 +258,17 @@ def test_written_files_are_readable_by_others(tmp_path: Path) -> None:
 # Markdown report
 
 
-@pytest.fixture()
+@pytest.fixture(scope="module")
 def report_inputs(
     iss12: Scenario,
     nominal12_z: Solution,
     flight12: SimulationResult,
     saturated12: tuple[SimulationResult, Perturbation],
-    tmp_path: Path,
+    tmp_path_factory: pytest.TempPathFactory,
 ) -> tuple[Path, list[report.NominalRow], list[report.FlightRow]]:
-    root = tmp_path / "study"
+    """A nominal and two flights written with their figures, once for the module: the
+    tests read them and write only their own report (``report.md``) beside them."""
+    root = tmp_path_factory.mktemp("report-inputs") / "study"
     nom = report.write_nominal(root / "nominal", iss12, nominal12_z)
     nominal_rows = [report.nominal_row(nominal12_z, iss12, json_path=nom.json, figures=nom.figures)]
     flight_rows = []
