@@ -8,13 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import zpm_here
 
 from zpm import scenario
 from zpm.dynamics import limit_torque
@@ -211,16 +209,11 @@ def test_bad_torque_limits_are_refused_with_one_line(
     assert err.value.field == "maneuver.torque_max"
     assert "\n" not in str(err.value) and "fix:" in str(err.value)
     if value in ("0.0", "-1.0", "inf", "nan", "1e300"):  # and through the CLI: one line, exit 2
+        # (the refusal is the library's and the CLI's exit-status mapping: in this process,
+        # like the other refusals of absurd scales, tests/test_reliability.py)
         path = tmp_path / "bad.toml"
         path.write_text(text)
-        proc = subprocess.run(
-            [sys.executable, "-m", "zpm.cli", "solve", str(path), "--out", str(tmp_path / "o")],
-            cwd=tmp_path,
-            capture_output=True,
-            text=True,
-            timeout=120,
-            env={**os.environ, "MPLBACKEND": "Agg"},
-        )
+        proc = zpm_here("solve", path, "--out", tmp_path / "o", cwd=tmp_path, timeout=120)
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and "maneuver.torque_max" in lines[0]
