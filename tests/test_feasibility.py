@@ -9,13 +9,11 @@ written as −q (the same attitude) sent the initial guess the long way round.
 from __future__ import annotations
 
 import dataclasses
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import zpm_here
 
 from zpm import scenario
 from zpm.nominal import ConvergenceError, Solution, solve, verify
@@ -60,24 +58,11 @@ def test_check_names_each_violated_condition(nominal12_s: Solution) -> None:
 def test_simulate_with_noc_guidance_exits_1_on_the_infeasible_file(tmp_path: Path) -> None:
     path = tmp_path / "squeezed.toml"
     path.write_text(scenario.to_toml(_squeezed(1500.0)))
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "zpm.cli",
-            "simulate",
-            str(path),
-            "--guidance",
-            "noc",
-            "--out",
-            str(tmp_path / "out"),
-        ],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
+    # the check and its exit status are the library's and the CLI's: in this process
+    proc = zpm_here(
+        "simulate", path, "--guidance", "noc", "--out", tmp_path / "out", cwd=tmp_path,
         timeout=300,
-        env={**os.environ, "MPLBACKEND": "Agg"},
-    )
+    )  # fmt: skip
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
