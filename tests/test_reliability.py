@@ -4,9 +4,11 @@ bounded run times and exit codes, clean stderr.
 Most tests run ``zpm`` as a user does (a subprocess, killed with SIGKILL where a kill
 is the point); the refusals of absurd scenario scales, options and campaign sizes,
 rules of the library, run in this process (``helpers.zpm_here``, stopped after 60 s
-like the subprocesses), and so do the uninterrupted reference runs that a killed and
-resumed run is compared with and the runs after a kill that was only simulated; every
-test ends within 60 s.
+like the subprocesses), and so do the runs after a kill that was only simulated and
+references compared with a subprocess's results only where they are exact anyway (the
+draws); the bit-for-bit references of killed-and-resumed runs stay fresh processes
+(tests/test_reopt_reproducible.py: in-process rows once differed from fresh processes'
+in their last bits, in some orders of the full suite); every test ends within 60 s.
 """
 
 from __future__ import annotations
@@ -122,11 +124,9 @@ def test_guided_campaign_killed_and_resumed_is_bit_identical(tmp_path: Path, gui
     for name, data in killed.items():
         assert (out / "store" / name).read_bytes() == data, f"{name} was rewritten"
 
-    # the uninterrupted reference flies the stored inputs: in this process (what is
-    # compared is the numbers, not a process boundary)
     ref = tmp_path / "ref"
     inputs_only(out, ref)
-    whole = zpm_here(*args, "--chunk-size", "20", "--resume", "--out", ref, cwd=tmp_path)
+    whole = zpm(*args, "--chunk-size", "20", "--resume", "--out", ref, cwd=tmp_path)
     assert whole.returncode == 0, whole.stderr
     assert "1 computed, 0 reused" in whole.stderr
     assert (out / "samples.csv").read_bytes() == (ref / "samples.csv").read_bytes()
@@ -152,7 +152,7 @@ def test_study_killed_and_resumed_is_bit_identical(tmp_path: Path) -> None:
         assert (out / name).read_bytes() == data, f"{name} was rewritten"
     ref = tmp_path / "ref"
     inputs_only(out, ref)
-    whole = zpm_here(*args, "--resume", "--out", ref, cwd=tmp_path)  # the reference: in-process
+    whole = zpm(*args, "--resume", "--out", ref, cwd=tmp_path)
     assert whole.returncode == 0, whole.stderr
     got, want = csv_files(out), csv_files(ref)
     assert len(got) == 14 and got == want
