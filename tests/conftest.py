@@ -57,6 +57,7 @@ DEAREST_FIRST = (
     "test_demo.py",
     "test_campaign_guidance.py",
     "test_campaign_oracle.py",
+    "test_study_noise.py",  # 24 s: last in name order, it left one worker idle 14 s at the end
     "test_reopt_reproducible.py",
     "test_batch.py",
     "test_simulate.py",
