@@ -61,11 +61,17 @@ def product_matrix(q: ArrayLike) -> FloatArray:
 def multiply(q: ArrayLike, p: ArrayLike) -> FloatArray:
     """Hamilton product ``q ⊗ p`` (docs/method.md §1)."""
     qa, pa = _as_quat(q), _as_quat(p)
-    q0, qv = qa[..., :1], qa[..., 1:]
-    p0, pv = pa[..., :1], pa[..., 1:]
-    scalar = q0 * p0 - np.sum(qv * pv, axis=-1, keepdims=True)
-    vector = q0 * pv + p0 * qv + np.cross(qv, pv)
-    return np.concatenate([scalar, vector], axis=-1)
+    # q₀p₀ − q_v·p_v and q₀p_v + p₀q_v + q_v × p_v written out: the dot product summed
+    # left to right and the cross product's a₁b₂ − a₂b₁, the bits of np.sum and np.cross
+    # without their per-call overhead (the plant calls this at every derivative)
+    a0, a1, a2, a3 = qa[..., 0], qa[..., 1], qa[..., 2], qa[..., 3]
+    b0, b1, b2, b3 = pa[..., 0], pa[..., 1], pa[..., 2], pa[..., 3]
+    out = np.empty(np.broadcast_shapes(qa.shape, pa.shape))
+    out[..., 0] = a0 * b0 - (a1 * b1 + a2 * b2 + a3 * b3)
+    out[..., 1] = a0 * b1 + b0 * a1 + (a2 * b3 - a3 * b2)
+    out[..., 2] = a0 * b2 + b0 * a2 + (a3 * b1 - a1 * b3)
+    out[..., 3] = a0 * b3 + b0 * a3 + (a1 * b2 - a2 * b1)
+    return out
 
 
 def dcm(q: ArrayLike) -> FloatArray:

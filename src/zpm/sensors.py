@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from zpm.attitude import from_scipy
+from zpm.attitude import from_scipy, multiply
 from zpm.errors import ZpmError
 from zpm.state import MOMENTUM, OMEGA, QUATERNION
 from zpm.types import FloatArray
@@ -345,19 +345,5 @@ class SensorStream:
         if m.sigma_momentum > 0.0:
             out[..., MOMENTUM] = x[..., MOMENTUM] + momentum
         if m.sigma_attitude > 0.0:
-            out[..., QUATERNION] = _multiply(x[..., QUATERNION], dq)
+            out[..., QUATERNION] = multiply(x[..., QUATERNION], dq)
         return out
-
-
-def _multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """:func:`zpm.attitude.multiply` of (..., 4) arrays written out, the same bits (its sum
-    of three products is NumPy's left to right, its cross product ``a₁b₂ − a₂b₁``).
-    """
-    a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    b0, b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a0 * b0 - (a1 * b1 + a2 * b2 + a3 * b3)
-    out[..., 1] = a0 * b1 + b0 * a1 + (a2 * b3 - a3 * b2)
-    out[..., 2] = a0 * b2 + b0 * a2 + (a3 * b1 - a1 * b3)
-    out[..., 3] = a0 * b3 + b0 * a3 + (a1 * b2 - a2 * b1)
-    return out
