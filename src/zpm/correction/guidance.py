@@ -310,6 +310,8 @@ def fly_guided(
         )
     stops = np.concatenate([schedule[schedule > t0], [tf]])
     nav = None if sensing is None else _Navigated(sensing, t0, tf, x)
+    # without sensors the estimator reads the true state every ESTIMATE_SAMPLE_S s
+    history: _History | None = _History() if nav is None and mode.estimator else None
     pieces: list[SimulationResult] = []
     t_now = t0
     for t_next in stops:
@@ -321,19 +323,25 @@ def fly_guided(
                 ref = reference[int(np.argmin(np.abs(schedule - t_now)))]
             estimate = None
             if mode.estimator:
-                estimate = _estimate(pieces, nav, scenario, target, interval)
+                estimate = _estimate(history, nav, scenario)
             keep = KeepPrediction(commands, known, t_now, tf, scenario, target)
             times = np.concatenate([[t_now], grid[grid > t_now + 1e-9]])
             pending, new = _update(law, UpdateRequest(t_now, known, times, ref, estimate, keep))
             if new is not None:
                 commands = commands.replaced_from(new, t_now)
-        inside = None if nav is None else nav.times_in(t_now, float(t_next))
+        inside = None
+        if nav is not None:
+            inside = nav.times_in(t_now, float(t_next))
+        elif history is not None:
+            inside = estimate_times(t_now, float(t_next))
         piece = simulate(
             commands, x, t_now, float(t_next), plant_, scenario.inertia, scenario.kp,
             scenario.kd, target, command_interval=interval, sample_times=inside,
         )  # fmt: skip
         if nav is not None:
             nav.observe(inside, piece.samples)
+        elif history is not None and inside is not None and piece.samples is not None:
+            history.add(inside, piece.samples)
         pieces.append(piece)
         if pending is not None:
             updates.append(dataclasses.replace(pending, flown_peak=float(piece.peak_momentum)))
@@ -348,23 +356,49 @@ def fly_guided(
     )
 
 
+#: Spacing (s) of the true states a noise-free flight's estimator reads, from the
+#: integrator's dense output (its steps unchanged).  The window integrals are trapezoid
+#: sums: on the integrator's own steps, which reach 36 s between 90-s commands, 13A.1's
+#: ΔJ came out 10 % of J off and its bias 1.8 ft·lbf; at 1 s, 1e-5 and 0.0006
+#: (docs/experiments/2026-12-22-replan-commands.md).  The sensors' default rate is 1 Hz too.
+ESTIMATE_SAMPLE_S = 1.0
+
+
+def estimate_times(t_a: float, t_b: float) -> FloatArray:
+    """The estimator's sample times in ``[t_a, t_b]``: every :data:`ESTIMATE_SAMPLE_S` s
+    from ``t_a``, and ``t_b``.
+    """
+    n = int(np.floor((t_b - t_a) / ESTIMATE_SAMPLE_S + 1e-9))
+    t = t_a + ESTIMATE_SAMPLE_S * np.arange(n + 1)
+    return t if t[-1] >= t_b - 1e-9 else np.append(t, t_b)
+
+
+class _History:
+    """The true states a noise-free estimator reads: consecutive pieces' samples joined."""
+
+    def __init__(self) -> None:
+        self.times: list[FloatArray] = []
+        self.states: list[FloatArray] = []
+
+    def add(self, times: FloatArray, states: FloatArray) -> None:
+        skip = 1 if self.times else 0  # a piece starts where the one before ended
+        self.times.append(np.asarray(times, dtype=float)[skip:])
+        self.states.append(np.asarray(states, dtype=float)[skip:])
+
+
 def _estimate(
-    pieces: list[SimulationResult],
-    nav: _Navigated | None,
-    scenario: Scenario,
-    target: Target,
-    interval: float,
+    history: _History | None, nav: _Navigated | None, scenario: Scenario
 ) -> ModelError | None:
-    """The model-error estimate at an update: from the flown history without sensors, the
-    Bayesian one of the navigated history (shrunk to what is significant) with them.
+    """The model-error estimate at an update: from the sampled true history without
+    sensors, the Bayesian one of the navigated history (shrunk to what is significant)
+    with them.
     """
     if nav is None:
-        if not pieces:
+        if history is None or not history.times:
             return None
-        history = joined(pieces, target, interval)
         return estimate_flight(
-            history.times, history.states, scenario.inertia, scenario.orbit_rate,
-            DEFAULT_WINDOW_S,
+            np.concatenate(history.times), np.concatenate(history.states),
+            scenario.inertia, scenario.orbit_rate, DEFAULT_WINDOW_S,
         )  # fmt: skip
     if len(nav.times) < 2:
         return None
