@@ -88,6 +88,20 @@ RENAMES: tuple[tuple[str, str], ...] = (
         "match). Default: slack, the nominal every guided mode flies, so open loop and the "
         "guided modes are compared on the same nominal.",
     ),
+    # a guidance mode was added: commands, the command re-plan through the PD loop
+    # (issue 21); a study flies it only when named (zpm.modes.Mode.in_study)
+    ("|reopt|scp|noc-thesis|", "|reopt|scp|commands|noc-thesis|"),
+    ("reopt, scp, noc-thesis,", "reopt, scp, commands, noc-thesis,"),
+    (
+        "below h_sat, the recommended mode), noc-thesis",
+        "below h_sat, the recommended mode), commands (re-plans the command table through "
+        "the PD loop on the command grid, scp as fallback), noc-thesis",
+    ),
+    (
+        "study.json names the recommended one. [default:",
+        "study.json names the recommended one. Flown only when named (an NLP per sample and "
+        "update): commands. [default:",
+    ),
     (
         "[default: 25; x>=1] --full The full study:",
         "[default: 25; x>=1] --nominal DIR Fly the formulation-slack nominal in "

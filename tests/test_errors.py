@@ -153,8 +153,10 @@ def test_every_exported_error_subclasses_zpm_error_and_is_where_it_is_defined() 
     # every error class a public call can raise is exported (WeightCountError through
     # its base CorrectionError; SolveFailure comes from zpm.workflow, the commands' steps)
     # StoreFileError never leaves the store (it becomes a CampaignError naming the file);
-    # NotDataError is a zpm defect (a mode whose updates a store cannot hold), not input
-    assert raised - {"WeightCountError", "StoreFileError", "NotDataError"} <= set(exported)
+    # NotDataError is a zpm defect (a mode whose updates a store cannot hold), not input;
+    # CommandReplanError is a CorrectionError too (a re-plan the mode did not fly)
+    excused = {"WeightCountError", "StoreFileError", "NotDataError", "CommandReplanError"}
+    assert raised - excused <= set(exported)
     for name in exported:
         assert issubclass(getattr(zpm, name), zpm.ZpmError), name
     builtin = {

@@ -47,6 +47,7 @@ class Mode:
     per_sample : campaigns fly it sample by sample (adaptive single run), not batched
     solved : batched, with a convex solve per sample and update (priced so by the budget)
     single, batch : the factories (``"module:function"`` or a callable); empty for open loop
+    in_study : a study flies it unless its modes are named (false: only when named)
     """
 
     name: str
@@ -59,6 +60,7 @@ class Mode:
     solved: bool = False
     single: str | Callable[..., Any] = ""
     batch: str | Callable[..., Any] = ""
+    in_study: bool = True
 
     @property
     def corrects(self) -> bool:
@@ -144,32 +146,42 @@ def markdown_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+def study_default() -> tuple[str, ...]:
+    """The modes a study flies when none are named: those with :attr:`Mode.in_study`."""
+    return tuple(m.name for m in REGISTRY.values() if m.in_study)
+
+
 def names() -> tuple[str, ...]:
     """Every registered mode's name, in report order."""
     return tuple(REGISTRY)
 
 
 class _Names(Sequence[str]):
-    """The registered names, read live (so a registered mode shows in the CLI's choices)."""
+    """Registered names, read live (so a registered mode shows in the CLI's choices):
+    every mode's, or those ``source`` gives.
+    """
+
+    def __init__(self, source: Callable[[], tuple[str, ...]] = names) -> None:
+        self._source = source
 
     def __len__(self) -> int:
-        return len(REGISTRY)
+        return len(self._source())
 
     @overload
     def __getitem__(self, i: int) -> str: ...
     @overload
     def __getitem__(self, i: slice) -> Sequence[str]: ...
     def __getitem__(self, i: int | slice) -> str | Sequence[str]:
-        return tuple(REGISTRY)[i]
+        return self._source()[i]
 
     def __iter__(self) -> Iterator[str]:
-        return iter(tuple(REGISTRY))
+        return iter(self._source())
 
     def __contains__(self, value: object) -> bool:
-        return value in REGISTRY
+        return value in self._source()
 
     def __repr__(self) -> str:
-        return repr(tuple(REGISTRY))
+        return repr(self._source())
 
 
 class _View(Mapping[str, str]):
@@ -198,6 +210,8 @@ class _View(Mapping[str, str]):
 
 #: Guidance modes, in the order reports list them (a live view of :data:`REGISTRY`).
 GUIDANCE: Sequence[str] = _Names()
+#: The modes a study flies when none are named (a live view: :func:`study_default`).
+STUDY_MODES: Sequence[str] = _Names(study_default)
 #: How reports name each mode.
 LABELS: Mapping[str, str] = _View(lambda m: m.label)
 #: Modes that correct through a linear law, with the law each uses.
@@ -228,6 +242,12 @@ for _mode in (
         "scp", "sequential convex",
         "sequential convex re-planning about the plan in flight, hard cap below h_sat",
         estimator=True, solved=True, single=f"{_G}:scp_updater", batch=f"{_C}:scp_updates",
+    ),
+    Mode(
+        "commands", "command re-plan",
+        "re-plans the command table through the PD loop on the command grid, scp as fallback",
+        estimator=True, per_sample=True, single=f"{_G}:command_updater",
+        batch=f"{_C}:command_updates", in_study=False,
     ),
     Mode(
         "noc-thesis", "NOC (thesis law)", "the thesis's exact NOC law, a reference variant",

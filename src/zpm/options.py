@@ -28,7 +28,7 @@ import numpy as np
 
 from zpm import errors, modes, validation
 from zpm.errors import CampaignError
-from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, OPEN
+from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, OPEN
 
 _O = TypeVar("_O", bound="Options")
 
@@ -334,9 +334,10 @@ class StudySettings(Options):
         0, "Seed shared by every campaign (each factor draws its own stream).", flag="--seed"
     )
     modes: tuple[str, ...] = setting(
-        tuple(GUIDANCE),
+        modes.study_default(),
         "Guidance modes to fly, comma-separated, open first: any of {modes}. study.json names "
-        "the recommended one.",
+        "the recommended one. Flown only when named (an NLP per sample and update): "
+        "{named_only}.",
         flag="--modes",
         to_cli=_joined,
     )

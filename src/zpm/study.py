@@ -462,7 +462,7 @@ def study_outputs(scenario: Scenario, out_dir: Path) -> list[Path]:
     (``out_dir/noise-free``) stay: they are reused when they are still the same
     campaigns, and replaced when not.
     """
-    return [out_dir / spec.key for spec in study_plan(scenario, GUIDANCE_MODES)] + [
+    return [out_dir / spec.key for spec in study_plan(scenario, registry.GUIDANCE)] + [
         out_dir / STUDY_JSON,
         out_dir / STUDY_REPORT,
     ]

@@ -96,6 +96,15 @@ REOPT_COMMAND_S = 1.25e-3
 REOPT_UPDATE_S = 0.10
 #: Re-optimisation: building the capped IPOPT instance, once per worker process.
 REOPT_SOLVER_BUILD_S = 0.5
+#: The command re-plan (mode ``commands``), per held command of the maneuver: CPU per
+#: update, and once per worker process the NLP's build and the design's solve.  Measured
+#: at 90-s commands: 13A.1 (134 holds) a mean 2.9 s an update, about 16 s set-up;
+#: 12A.1 (67 holds) about 0.5 s and 5 s; priced as the dearer
+#: (docs/experiments/2026-12-22-replan-commands.md).
+REPLAN_HOLD_UPDATE_S = 0.022
+REPLAN_HOLD_BUILD_S = 0.12
+#: Modes flown sample by sample priced per held command and update, not as re-optimisation.
+PER_HOLD_MODES = {"commands": (REPLAN_HOLD_UPDATE_S, REPLAN_HOLD_BUILD_S)}
 #: A mode's set-up per update time (gains, grids), once per study.
 SETUP_UPDATE_S = 0.03
 #: The nominal solve: a fixed part and a part per node of the mesh.
@@ -137,6 +146,9 @@ class Workload:
         """
         flight = self.steps * SAMPLE_STEP_S
         mode = self._mode()
+        if mode is not None and mode.name in PER_HOLD_MODES:
+            per_update = PER_HOLD_MODES[mode.name][0] * self.commands
+            return self.commands * REOPT_COMMAND_S + max(self.updates, 1) * per_update
         if mode is None or not mode.batched:
             return self.commands * REOPT_COMMAND_S + max(self.updates, 1) * REOPT_UPDATE_S
         if mode.solved:
@@ -152,6 +164,9 @@ class Workload:
 
     def worker_s(self) -> float:
         """Seconds each worker process spends once per campaign before its first sample."""
+        mode = self._mode()
+        if mode is not None and mode.name in PER_HOLD_MODES:
+            return PER_HOLD_MODES[mode.name][1] * self.commands
         return 0.0 if self._batched() else REOPT_SOLVER_BUILD_S
 
     def setup_s(self) -> float:

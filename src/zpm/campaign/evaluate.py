@@ -74,9 +74,12 @@ class CampaignContext:
     guidance: str = "open"
     update_interval_s: float | None = None
     updates: tuple[Any, ...] = ()
-    #: for "reopt": the scenario and formulation-S nominal to re-optimise from, the
-    #: fallback correction (grids prepared) and the expected flight at the update times
+    #: for a mode flown sample by sample (``reopt``, ``commands``): the scenario and
+    #: formulation-S nominal, the shared :class:`~zpm.campaign.setup.SampleLaw` and the
+    #: expected flight at the update times
     reopt_problem: tuple[Any, ...] | None = None
+    #: the hold between commands (s), which a sample-by-sample flight flies at
+    command_interval: float | None = None
     #: CMG torque limit of the plant (``[maneuver] torque_max``), ``None`` for none
     torque_max: float | None = None
     #: the guidance's sensors (a :class:`zpm.sensors.SensorModel`; docs/method.md §12.4),
@@ -93,33 +96,35 @@ def _sensing(ctx: CampaignContext, indices: Any) -> Any:
     return Sensing(ctx.sensors, ctx.orbit_rate, ctx.scenario_name, ctx.factor, ctx.seed, indices)
 
 
-def _fly_reoptimised(
+def _fly_per_sample(
     ctx: CampaignContext,
     x0: FloatArray,
     j_plant: FloatArray,
     bias: FloatArray,
     indices: NDArray[np.int64],
 ) -> BatchResult:
-    """Re-optimisation guidance, one adaptive single run per sample (docs/method.md §7.4).
+    """A mode flown sample by sample (``reopt``, ``commands``), one adaptive single run
+    per sample (docs/method.md §7.4).
 
-    Each update is capped at :data:`~zpm.correction.reopt.DEFAULT_MAX_ITER`
-    IPOPT iterations and has no wall-time budget (nor has the fallback's convex
-    solve, built so by :func:`zpm.campaign.runner.build_context`), so a sample
-    flies the same whatever the machine's load; a re-optimisation that does not
-    converge flies the bound-aware correction and is counted in ``updates_fallback``.
-    Nothing a sample leaves behind reaches the next one: each gets its own
-    :class:`~zpm.correction.reopt.Reoptimiser` (warm-started from the nominal), the
-    shared fallback only caches its grids of the update times (built before the
-    chunk), and the IPOPT instance keeps no state between solves; with the
-    interpolation's weights seeded (:func:`zpm.lgl.barycentric`) a sample's row is
-    the same bits in any chunk, order and process.
+    Each update is capped at its IPOPT iteration cap
+    (:data:`~zpm.correction.reopt.DEFAULT_MAX_ITER`,
+    :data:`~zpm.correction.command_replan.DEFAULT_MAX_ITER`) and has no wall-time budget
+    (nor has the fallback's convex solve, built so by
+    :mod:`zpm.campaign.setup`), so a sample flies the same whatever the machine's load;
+    an update that does not converge flies its fallback and is counted in
+    ``updates_fallback``.  Nothing a sample leaves behind reaches the next one: each gets
+    its own :class:`~zpm.correction.reopt.Reoptimiser` (warm-started from the nominal),
+    or its own warm starts of the shared command re-planner; the shared laws only cache
+    their grids and designs (built before the chunk), and the IPOPT instances keep no
+    state between solves; with the interpolation's weights seeded
+    (:func:`zpm.lgl.barycentric`) a sample's row is the same bits in any chunk, order
+    and process.
     """
-    from zpm.correction import reopt
     from zpm.correction.guidance import fly_guided
     from zpm.dynamics import PlantModel
 
     assert ctx.reopt_problem is not None
-    scenario, nominal, fallback, reference = ctx.reopt_problem
+    scenario, nominal, shared, reference = ctx.reopt_problem
     rows, planned, refused, fallbacks = [], [], [], []
     for index, x, j, b in zip(indices, x0, j_plant, bias, strict=True):
         plant = PlantModel(
@@ -130,12 +135,10 @@ def _fly_reoptimised(
             bias_torque=b,
             torque_max=ctx.torque_max,
         )
-        law = reopt.Reoptimiser(
-            scenario, nominal, fallback, max_iter=reopt.DEFAULT_MAX_ITER, time_budget_s=None
-        )
         flight = fly_guided(
             scenario, nominal, ctx.guidance, ctx.update_interval_s, x0=x, plant=plant,
-            reoptimiser=law, reference=reference, sensors=_sensing(ctx, [index]),
+            command_interval=ctx.command_interval, reference=reference,
+            sensors=_sensing(ctx, [index]), **shared.flight_arguments(scenario, nominal),
         )  # fmt: skip
         rows.append(flight.flight)
         peaks = [u.planned_peak for u in flight.updates if u.planned_peak is not None]
@@ -183,7 +186,7 @@ def evaluate(ctx: CampaignContext, indices: NDArray[np.int64] | range) -> dict[s
     x0 = initial_states(ctx, p)
     j_plant = ctx.inertia[None, :, :] + p.inertia_error  # realisable: sample() checks each
     if ctx.reopt_problem is not None:  # a mode flown sample by sample (zpm.modes)
-        res = _fly_reoptimised(ctx, x0, j_plant, p.bias_torque, p.index)
+        res = _fly_per_sample(ctx, x0, j_plant, p.bias_torque, p.index)
     else:
         res = simulate_batch(
             ctx.commands, x0, ctx.t0, ctx.tf, j_plant, p.bias_torque, ctx.orbit_rate,

@@ -11,16 +11,17 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from zpm import modes as registry
-from zpm.modes import GUIDANCE
+from zpm.modes import STUDY_MODES
 from zpm.options import DEFAULT_REOPT_SAMPLES, REFERENCE_SAMPLES
 
 if TYPE_CHECKING:
     from zpm.scenario import Scenario
 
 
-#: The study's modes: every guidance mode, open loop first (the reference every mode
-#: is judged against); re-optimisation campaigns fly ``reopt_samples`` samples.
-GUIDANCE_MODES = GUIDANCE
+#: The study's modes when none are named: every guidance mode but those flown only when
+#: named (:attr:`zpm.modes.Mode.in_study`), open loop first (the reference every mode is
+#: judged against); re-optimisation campaigns fly ``reopt_samples`` samples.
+GUIDANCE_MODES = STUDY_MODES
 
 
 @dataclass(frozen=True)

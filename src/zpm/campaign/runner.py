@@ -229,6 +229,7 @@ def build_context(
         updates=updates,
         torque_max=scenario.torque_max,
         reopt_problem=reopt,
+        command_interval=float(interval),
         sensors=_sensors_of(options.sensors if sensors is None else sensors, mode),
     )
 

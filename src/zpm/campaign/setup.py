@@ -44,6 +44,7 @@ class BatchSetup:
     schedule: FloatArray
     reference: FloatArray | None
     times: FloatArray
+    command_interval: float | None = None
 
     def times_from(self, t_c: float) -> FloatArray:
         """The command times from ``t_c`` on."""
@@ -91,7 +92,7 @@ def guidance_setup(
         reference = expected_flight(
             scenario, nominal_cmds, schedule, None if mode.per_sample else step_s
         )
-    setup = BatchSetup(mode, scenario, nominal, schedule, reference, times)
+    setup = BatchSetup(mode, scenario, nominal, schedule, reference, times, float(step))
     return mode.batch_factory()(setup)
 
 
@@ -147,18 +148,68 @@ def scp_updates(setup: BatchSetup) -> Prepared:
     ), None
 
 
+@dataclass(frozen=True)
+class SampleLaw:
+    """What each sample's single flight of a mode flown sample by sample is given, built
+    once per campaign and shared (it keeps nothing of a flight; pickled to the workers).
+
+    ``fallback``: re-optimisation's bound-aware correction (grids prepared), each sample
+    gets its own :class:`~zpm.correction.reopt.Reoptimiser` about it.  ``replanner`` and
+    ``scp``: the command re-plan (its design solved) and its sequential convex fallback.
+    """
+
+    fallback: Any = None
+    replanner: Any = None
+    scp: Any = None
+
+    def flight_arguments(self, scenario: Scenario, nominal: Solution) -> dict[str, Any]:
+        """The keyword arguments of :func:`zpm.correction.guidance.fly_guided` for one sample."""
+        if self.replanner is not None:
+            return {"replanner": self.replanner, "scp": self.scp}
+        from zpm.correction import reopt
+
+        law = reopt.Reoptimiser(
+            scenario, nominal, self.fallback, max_iter=reopt.DEFAULT_MAX_ITER, time_budget_s=None
+        )
+        return {"reoptimiser": law}
+
+
 def reopt_updates(setup: BatchSetup) -> Prepared:
     """Re-optimisation flies sample by sample: its fallback correction, grids built once."""
     from zpm.correction.bounded import BoundedCorrector, PlanSettings
 
     fallback = BoundedCorrector(setup.nominal, setup.scenario, PlanSettings(time_limit_s=None))
     fallback.prepare(setup.schedule)
-    return (), (setup.scenario, setup.nominal, fallback, setup.reference)
+    return (), (setup.scenario, setup.nominal, SampleLaw(fallback=fallback), setup.reference)
+
+
+def command_updates(setup: BatchSetup) -> Prepared:
+    """The command re-plan flies sample by sample: its design solved once (seconds), its
+    sequential convex fallback without a clock.  A design that does not converge at this
+    command interval is a campaign error: no sample could re-plan.
+    """
+    from zpm.correction.command_replan import CommandReplanError, CommandReplanner
+    from zpm.correction.scp import ScpPlanner, ScpSettings
+
+    interval = float(setup.times[1] - setup.times[0]) if setup.times.size > 1 else None
+    replanner = CommandReplanner(
+        setup.scenario, setup.nominal, setup.command_interval or interval or 0.0
+    )
+    try:
+        replanner.prepare()
+    except CommandReplanError as err:
+        raise CampaignError(f"guidance: command re-plan unavailable: {err.reason}") from None
+    planner = ScpPlanner(setup.nominal, setup.scenario, ScpSettings(time_budget_s=None))
+    planner.prepare(setup.schedule)
+    law = SampleLaw(replanner=replanner, scp=planner)
+    return (), (setup.scenario, setup.nominal, law, setup.reference)
 
 
 __all__ = [
     "BatchSetup",
+    "SampleLaw",
     "bounded_updates",
+    "command_updates",
     "guidance_setup",
     "linear_updates",
     "reopt_updates",

@@ -15,6 +15,7 @@ from typing import Any, TypeVar
 
 import click
 
+from zpm import modes
 from zpm.modes import DEFAULT_UPDATE_INTERVAL_S, GUIDANCE, OPEN, described
 from zpm.nominal.model import FORMULATION_ALIASES, FORMULATIONS
 from zpm.options import Options
@@ -245,7 +246,9 @@ def declared_option(
     if isinstance(default, tuple):
         default = ",".join(default)
     shown: dict[str, Any] = {} if default is None else {"default": default, "show_default": True}
+    named_only = [m for m in GUIDANCE if m not in modes.study_default()]
     text = decl.doc.replace("{modes}", ", ".join(GUIDANCE))
+    text = text.replace("{named_only}", ", ".join(named_only) or "none")
     return click.option(decl.flag, type=value_type, metavar=metavar, help=text, **shown, **extra)
 
 

@@ -47,6 +47,7 @@ from zpm import modes
 from zpm.control import Commands, command_times, nominal_commands
 from zpm.correction.acceptance import below_capacity, capacity_refusal
 from zpm.correction.bounded import BoundedCorrector
+from zpm.correction.command_replan import CommandReplanner
 from zpm.correction.estimate import DEFAULT_WINDOW_S, ModelError, estimate_flight
 from zpm.correction.laws import CorrectionError
 from zpm.correction.reference import expected_flight
@@ -219,7 +220,7 @@ def _checked_arguments(
     return interval, x
 
 
-# 16 parameters: the documented public call (docs/corrections.md); all but three optional.
+# 17 parameters: the documented public call (docs/corrections.md); all but three optional.
 def fly_guided(
     scenario: Scenario,
     nominal: Solution,
@@ -237,6 +238,7 @@ def fly_guided(
     reference: FloatArray | None = None,
     scp: ScpPlanner | None = None,
     sensors: SensorModel | Sensing | None = None,
+    replanner: CommandReplanner | None = None,
 ) -> GuidedFlight:
     """Fly ``nominal`` (formulation S) in the plant with guidance updates (docs/method.md §7.4).
 
@@ -254,7 +256,10 @@ def fly_guided(
     (inconsistent linear problem, convex solve not converged, plan refused)
     is recorded in the update list and not flown: the previous commands
     stay.  A re-optimisation that does not converge flies its bound-aware
-    correction instead, recorded as a fallback.
+    correction instead, recorded as a fallback.  ``replanner`` optionally supplies a
+    prepared :class:`~zpm.correction.command_replan.CommandReplanner` (mode
+    ``commands``; built and its design solved per flight otherwise), ``scp`` a
+    configured :class:`ScpPlanner` (``scp``, and the fallback of ``commands``).
 
     ``sensors`` (docs/method.md §12.4) is what the guidance knows of the plant:
     a :class:`~zpm.sensors.SensorModel` (its noise seeded as sample 0 of the
@@ -296,8 +301,9 @@ def fly_guided(
     law: Updater | None = None
     if mode.corrects:
         setup = FlightSetup(
-            mode, nominal, scenario, schedule, q, r, solver, gains, bounded, reoptimiser, scp
-        )
+            mode, nominal, scenario, schedule, q, r, solver, gains, bounded, reoptimiser, scp,
+            command_interval=interval, replanner=replanner,
+        )  # fmt: skip
         law = mode.single_factory()(setup)
     if not mode.uses_reference or not schedule.size:
         reference = None

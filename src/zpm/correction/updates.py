@@ -22,8 +22,10 @@ from numpy.typing import ArrayLike
 from zpm.control import Commands, feedforward_commands
 from zpm.correction.acceptance import PLAN_MARGIN, keep_peak, plan_accepted, plan_rescued
 from zpm.correction.bounded import BoundedCorrector
+from zpm.correction.command_replan import CommandPlan, CommandReplanError, CommandReplanner
 from zpm.correction.corrector import Correction, Corrector, reference_state
 from zpm.correction.estimate import ModelError
+from zpm.correction.laws import CorrectionError
 from zpm.correction.reopt import Reoptimiser
 from zpm.correction.scp import ScpPlan, ScpPlanner
 from zpm.modes import Mode
@@ -56,7 +58,7 @@ class Update:
     compute_time_s: float
     ok: bool
     message: str
-    correction: Correction | Solution | None
+    correction: Correction | Solution | CommandPlan | None
     planned_peak: float | None = None
     flown_peak: float | None = None
     estimate: ModelError | None = None
@@ -104,7 +106,9 @@ class FlightSetup:
 
     ``q``, ``r``, ``solver``: the linear laws' weights and TPBVP solver; ``gains``
     precomputed gains of a linear law; ``bounded``, ``reoptimiser``, ``scp`` a
-    configured law to use instead of a fresh one; ``schedule`` the update times.
+    configured law to use instead of a fresh one (``replanner`` a prepared command
+    re-planner); ``schedule`` the update times;
+    ``command_interval`` the flight's hold (s; the scenario's when ``None``).
     """
 
     mode: Mode
@@ -118,6 +122,8 @@ class FlightSetup:
     bounded: BoundedCorrector | None = None
     reoptimiser: Reoptimiser | None = None
     scp: ScpPlanner | None = None
+    command_interval: float | None = None
+    replanner: CommandReplanner | None = None
 
 
 @dataclass(frozen=True)
@@ -215,6 +221,8 @@ class _PlanningUpdater:
         flown = update.correction
         if flown is None:
             return update, None
+        if isinstance(flown, CommandPlan):  # commands already: the plan is the table
+            return update, flown.commands_at(times)
         if isinstance(flown, Solution):
             x, u = flown.state_at(times), flown.control_at(times)
             return update, feedforward_commands(
@@ -291,6 +299,58 @@ def scp_updater(setup: FlightSetup) -> _PlanningUpdater:
             t_c, out.compute_time_s, True, out.message, corr, out.planned_peak, None, estimate,
             out.fallback,
         )  # fmt: skip
+
+    return _PlanningUpdater(plan, setup.scenario)
+
+
+def command_updater(setup: FlightSetup) -> _PlanningUpdater:
+    """Re-planning through the PD loop on the flight's command grid
+    (:mod:`zpm.correction.command_replan`); the NLP is built here (set-up).
+
+    Each update re-plans the remaining commands warm from the latest re-plan.  A re-plan
+    that fails (IPOPT, or its own flight's checks) does not fly: the sequential convex
+    planner's update flies instead (``scp``, flagged as a fallback), else none.
+    """
+    s = setup.scenario
+    interval = s.command_interval if setup.command_interval is None else setup.command_interval
+    replanner: CommandReplanner | None = setup.replanner
+    if replanner is None:
+        replanner = CommandReplanner(s, setup.nominal, float(interval))
+    elif abs(replanner.interval - float(interval)) > 1e-9 * float(interval):
+        raise CorrectionError(
+            f"replanner: designed for {replanner.interval:g}-s commands, the flight flies "
+            f"{float(interval):g}-s ones; build it with command_interval={float(interval):g}"
+        )
+    unavailable = ""
+    try:
+        replanner.prepare()
+    except CommandReplanError as failed:  # no design at this hold: every update falls back
+        replanner, unavailable = None, failed.reason
+    fallback = scp_updater(setup)
+    latest: CommandPlan | None = None  # the latest re-plan flown: the warm start
+
+    def plan(ask: UpdateRequest) -> Update:
+        nonlocal latest
+        started = time.perf_counter()
+        try:
+            if replanner is None:
+                raise CommandReplanError(unavailable)
+            out = replanner.plan(ask.t_c, ask.x, ask.estimate, warm=latest)
+        except CommandReplanError as failed:
+            other = fallback.plan(ask)
+            msg = f"command re-plan not flown ({failed.reason}); sequential convex plan: "
+            return dataclasses.replace(
+                other,
+                message=msg + other.message,
+                compute_time_s=time.perf_counter() - started,
+                fallback=other.correction is not None,
+            )
+        latest = out
+        msg = "ok"
+        if out.planned_peak > (1.0 + 1e-6) * float(s.h_max):
+            msg = f"ok, plan above h_max (soft bound): planned peak {out.planned_peak:.6g}"
+        elapsed = time.perf_counter() - started
+        return Update(ask.t_c, elapsed, True, msg, out, out.planned_peak, None, ask.estimate)
 
     return _PlanningUpdater(plan, setup.scenario)
 

@@ -45,8 +45,13 @@ from zpm.types import FloatArray
 IntArray = NDArray[np.int64]
 
 #: Length of the model part of the parameter vector: :func:`zpm.nominal.model.pack_params`
-#: of formulation Z (J, J⁻¹, h_max², x0, xf, τ_d) and the scaled gains K̂_p, K̂_d.
-N_MODEL = model.n_params("inequality") + 2
+#: of formulation Z (the plant's J, J⁻¹, h_max², x0, xf, τ_d), the scaled gains K̂_p, K̂_d
+#: and the controller's inertia J_c (column-major): the PD law (C2) is the flight
+#: software's, with the nominal J, while a re-plan's dynamics carry the estimated J + ΔĴ
+#: (:mod:`zpm.correction.command_replan`); a design has J_c = J.
+N_MODEL = model.n_params("inequality") + 2 + 9
+#: Where the gains and the controller's inertia start in the model part.
+_GAINS = model.n_params("inequality")
 N_COMMAND = 3  # K̂_d ω̂_c
 
 
@@ -67,11 +72,12 @@ def loop_function() -> ca.Function:
     q_ref = ca.SX.sym("q_ref", 4)
     pm = ca.SX.sym("p", N_MODEL)
     par = model.unpack_params(pm, "inequality")
-    kp, kd = pm[N_MODEL - 2], pm[N_MODEL - 1]
+    kp, kd = pm[_GAINS], pm[_GAINS + 1]
+    j_c = ca.reshape(pm[_GAINS + 2 : _GAINS + 11], 3, 3)
     omega_c = rate_command(c, kd)
     q_e = model.quat_product(ca.vertcat(q_ref[0], -q_ref[1:4]), x[QUATERNION])
     eps = 2.0 * q_e[1:4]  # (C2), with q_e0 > 0 (checked on the result)
-    u = ca.mtimes(par["J"], kp * eps + kd * (x[OMEGA] - omega_c))
+    u = ca.mtimes(j_c, kp * eps + kd * (x[OMEGA] - omega_c))
     f = model.rigid_body_rhs(x, u, par["J"], par["Jinv"], par["bias"])
     return ca.Function("loop", [x, c, q_ref, pm], [f, u, q_e[0]], ["x", "c", "q_ref", "p"],
                        ["f", "u", "qe0"])  # fmt: skip

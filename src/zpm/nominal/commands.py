@@ -143,6 +143,27 @@ def command_mesh(t0: float, tf: float, interval: float, order: int, sub: int = 1
     return Mesh(orders=(int(order),) * (tc.size * sub), breaks=tuple(float(b) for b in breaks))
 
 
+def midpoint_rates(scenario: Scenario, nominal: Solution, tc: FloatArray) -> FloatArray:
+    """(M, 3) rate commands of §3's rule at each interval's midpoint ``t_m``, the attitude
+    held from ``t_i``: the rate that makes (C2) return ``u*(t_m)`` on the nominal state
+    at ``t_m`` (rad/s).  The command design's guess (docs/method.md §13).
+    """
+    from zpm.control import attitude_error
+
+    j = np.asarray(scenario.inertia, dtype=float)
+    q_ref = nominal.state_at(tc)[:, QUATERNION]
+    t_mid = 0.5 * (tc + np.append(tc[1:], scenario.tf))
+    x_mid = nominal.state_at(t_mid)
+    u_mid = nominal.control_at(t_mid)[:, 0:3]
+    eps = 2.0 * attitude_error(x_mid[:, QUATERNION], q_ref)[:, 1:]
+    return np.asarray(
+        x_mid[:, OMEGA]
+        - np.linalg.solve(scenario.kd * j, u_mid.T).T
+        + (scenario.kp / scenario.kd) * eps,
+        dtype=float,
+    )
+
+
 def _guess(
     scenario: Scenario, nominal: Solution, tc: FloatArray, times: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -152,22 +173,13 @@ def _guess(
     command that makes (C2) return ``u*(t_m)`` on the nominal state at ``t_m``.  The node
     states are the model's flight of these commands (the plant without errors).
     """
-    from zpm.control import attitude_error
     from zpm.dynamics import PlantModel
     from zpm.plant.loop import Target
     from zpm.plant.single import simulate
 
     j = np.asarray(scenario.inertia, dtype=float)
     q_ref = nominal.state_at(tc)[:, QUATERNION]
-    t_mid = 0.5 * (tc + np.append(tc[1:], scenario.tf))
-    x_mid = nominal.state_at(t_mid)
-    u_mid = nominal.control_at(t_mid)[:, 0:3]
-    eps = 2.0 * attitude_error(x_mid[:, QUATERNION], q_ref)[:, 1:]
-    rates = (
-        x_mid[:, OMEGA]
-        - np.linalg.solve(scenario.kd * j, u_mid.T).T
-        + (scenario.kp / scenario.kd) * eps
-    )
+    rates = midpoint_rates(scenario, nominal, tc)
     cmd = Commands(times=tc.copy(), quaternions=q_ref, rates=rates)
     plant = PlantModel(j, scenario.orbit_rate, scenario.h_sat)
     end = scenario.final
@@ -395,11 +407,34 @@ def _to_solution(
     )
 
 
-def model_parameters(s: Scenario) -> FloatArray:
-    """The model part of the NLP's parameter vector: formulation Z's and ``K̂_p, K̂_d``."""
+def model_parameters(
+    s: Scenario,
+    plant_inertia: FloatArray | None = None,
+    bias_torque: FloatArray | None = None,
+    initial: FloatArray | None = None,
+) -> FloatArray:
+    """The model part of the NLP's parameter vector: formulation Z's, ``K̂_p, K̂_d`` and
+    the controller's inertia (the scenario's).
+
+    A design's model is the scenario's.  A re-plan (:mod:`zpm.correction.command_replan`)
+    gives the plant's estimated ``plant_inertia`` J + ΔĴ and ``bias_torque`` τ̂ (the
+    dynamics carry them, the PD law keeps the scenario's J) and its ``initial`` state
+    ``[ω, h, q]``, all physical.
+    """
+    from zpm.nominal import model
+
     sc = scales_for(s)
     gains = [s.kp / sc.orbit_rate**2, s.kd / sc.orbit_rate]
-    return np.concatenate([scaled_parameters(s, "inequality"), gains])
+    j_c = np.asarray(s.inertia, dtype=float) / sc.inertia
+    base = scaled_parameters(s, "inequality", bias_torque)
+    if plant_inertia is not None or initial is not None:
+        n = model.n_states("inequality")
+        x0, xf, tau = base[19 : 19 + n], base[19 + n : 29 + n], base[29 + n : 32 + n]
+        if initial is not None:
+            x0 = np.asarray(initial, dtype=float) / sc.state("inequality")
+        j = j_c if plant_inertia is None else np.asarray(plant_inertia, dtype=float) / sc.inertia
+        base = model.pack_params(j, s.h_max / sc.momentum, x0, xf, tau)
+    return np.concatenate([base, gains, j_c.ravel(order="F")])
 
 
 def loop_outputs(
