@@ -475,6 +475,12 @@ def test_indented_block_error_message_is_what_zpm_says(tmp_path: Path) -> None:
     assert str(err.value).replace(str(tmp_path / "my.toml"), "my.toml") == message
 
 
+#: The scheduler wait of test_campaign_error_listing's unreachable scheduler, s (the
+#: listing's message is of the default, ``ExecutorOptions.connect_timeout_s``).
+WAIT_S = 1.0
+UNREACHABLE = "tcp://127.0.0.1:1"
+
+
 def test_campaign_error_listing(
     iss12: scenario.Scenario, nominal12_z: Any, nominal12_s: Any, tmp_path: Path
 ) -> None:
@@ -482,7 +488,7 @@ def test_campaign_error_listing(
     from zpm.campaign.budget import check_budget
     from zpm.campaign.perturbations import CampaignError
     from zpm.campaign.runner import build_context, run_campaign
-    from zpm.options import GuidanceOptions
+    from zpm.options import ExecutorOptions, GuidanceOptions
 
     ctx = build_context(iss12, nominal12_z, "attitude", 0)
     out = tmp_path / "c"
@@ -492,7 +498,7 @@ def test_campaign_error_listing(
         "executor:": lambda: run_campaign(ctx, 5, out, executor="threads"),
         "scheduler: only": lambda: run_campaign(ctx, 5, out, scheduler="tcp://127.0.0.1:1"),
         "scheduler: cannot reach": lambda: run_campaign(
-            ctx, 5, out, executor="dask", scheduler="tcp://127.0.0.1:1", connect_timeout_s=10.0
+            ctx, 5, out, executor="dask", scheduler=UNREACHABLE, connect_timeout_s=WAIT_S
         ),
         "range:": lambda: build_context(iss12, nominal12_z, "attitude", 0, {"attitude_deg": -1.0}),
         "update_interval:": lambda: build_context(
@@ -528,6 +534,12 @@ def test_campaign_error_listing(
             # a refused port fails at once (OSError) or after Dask's retries until the
             # deadline (TimeoutError), depending on timing: the listing shows one of them
             got = got.replace("(TimeoutError)", "(OSError)")
+            # the listing shows the default wait; Dask retries a refused port until the
+            # deadline, so the library is asked with a short one, the rest of the message
+            # compared character by character
+            default = f" within {ExecutorOptions().connect_timeout_s:g} s "
+            assert default in message, message
+            message = message.replace(default, f" within {WAIT_S:g} s ")
         assert got == message
         checked += 1
     assert checked == len(calls)
