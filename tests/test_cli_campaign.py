@@ -195,15 +195,17 @@ def test_unreachable_scheduler_exits_2_and_force_keeps_the_old_results(
 ) -> None:
     args = ["--factor", "attitude", "--samples", "10", "--executor", "dask"]
     args += ["--scheduler", "tcp://127.0.0.1:1", "--connect-timeout", "1"]
+    # the refusal and what it leaves are the library's rules: in this process (two fresh
+    # processes, each importing Dask, cost 5 s of the 7 s this test took)
     fresh = tmp_path / "fresh"
-    proc = zpm("campaign", ISS12, *args, "--out", fresh, cwd=tmp_path)
+    proc = zpm_here("campaign", ISS12, *args, "--out", fresh, cwd=tmp_path)
     line = assert_one_line_error(proc, 2)
     assert "scheduler: cannot reach tcp://127.0.0.1:1" in line
     assert not fresh.exists()  # nothing written
 
     out = copy_of(attitude_run, tmp_path)
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
-    proc = zpm("campaign", ISS12, *args, "--out", out, "--force", cwd=tmp_path)
+    proc = zpm_here("campaign", ISS12, *args, "--out", out, "--force", cwd=tmp_path)
     assert_one_line_error(proc, 2)
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     assert (out / "store" / "manifest.json").is_file()
@@ -239,7 +241,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path: Path, args: list[str], exp
 
 
 def test_help_gives_factors_range_keys_and_units(tmp_path: Path) -> None:
-    proc = zpm("campaign", "--help", cwd=tmp_path)
+    proc = zpm_here("campaign", "--help", cwd=tmp_path)  # click's text: the same in-process
     assert proc.returncode == 0
     text = " ".join(proc.stdout.split())
     for word in ("attitude_deg", "rate_mdeg_s", "inertia_frac", "bias_torque", "mdeg/s", "deg"):
