@@ -16,6 +16,8 @@ import dataclasses
 import json
 import math
 import re
+import shutil
+import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
@@ -228,9 +230,20 @@ def test_convergence_error_maps_to_exit_1_in_process(
 # simulate
 
 
-def test_simulate_flies_a_saved_nominal(solved12: Path, tmp_path: Path) -> None:
-    out = tmp_path / "flight"
-    proc = zpm("simulate", ISS12, "--nominal", solved12, "--out", out, cwd=tmp_path)
+@pytest.fixture(scope="module")
+def flown12(
+    solved12: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """``zpm simulate iss-12a1-yaw90 --nominal SOLVED --out DIR`` as a user runs it: (DIR, run)."""
+    root = tmp_path_factory.mktemp("flight12")
+    out = root / "flight"
+    return out, zpm("simulate", ISS12, "--nominal", solved12, "--out", out, cwd=root)
+
+
+def test_simulate_flies_a_saved_nominal(
+    solved12: Path, flown12: tuple[Path, subprocess.CompletedProcess[str]]
+) -> None:
+    out, proc = flown12
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"Simulation: {out / 'simulation.json'}"
     data = json.loads((out / "simulation.json").read_text())
@@ -341,10 +354,14 @@ def test_simulate_solves_first_without_nominal(tmp_path: Path) -> None:
     assert not (out / "nominal.json").exists()
 
 
-def test_simulate_refuses_to_overwrite(solved12: Path, tmp_path: Path) -> None:
+def test_simulate_refuses_to_overwrite(
+    solved12: Path, flown12: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
+) -> None:
+    # a copy of the flight these very arguments wrote (flown12), not a flight of its own
     out = tmp_path / "f"
+    assert flown12[1].returncode == 0, flown12[1].stderr
+    shutil.copytree(flown12[0], out)
     args = ("simulate", ISS12, "--nominal", solved12, "--out", out)
-    assert zpm_here(*args, cwd=tmp_path).returncode == 0
     line = assert_one_line_error(zpm_here(*args, cwd=tmp_path), 2)
     assert "simulation.json already exists" in line and "--force" in line
     assert zpm_here(*args, "--force", cwd=tmp_path).returncode == 0
