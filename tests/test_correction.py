@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 from zpm import attitude, scenario
 from zpm.correction import tpbvp
 from zpm.correction.corrector import RESIDUAL_LIMIT, Corrector, measured_error
-from zpm.correction.guidance import fly_guided, timing_stats, update_schedule
+from zpm.correction.guidance import GuidedFlight, fly_guided, timing_stats, update_schedule
 from zpm.correction.laws import CorrectionError, check_weights
 from zpm.correction.linearize import linearize
 from zpm.correction.reopt import Reoptimiser
@@ -277,14 +277,27 @@ def test_inconsistent_correction_is_not_flown(
         c.correct(0.0, iss12.initial.vector())
 
 
-def test_realtime_case_all_modes(iss12: scenario.Scenario, nominal12_s: Solution) -> None:
+@pytest.fixture(scope="module")
+def realtime_noc(iss12: scenario.Scenario, nominal12_s: Solution) -> GuidedFlight:
+    """The §9.1 real-time case flown with NOC updated every 1000 s (full corrections)."""
+    x0 = perturbed_state(iss12.initial.vector(), iss12.realtime_perturbation)
+    return fly_guided(iss12, nominal12_s, "noc", 1000.0, x0=x0)
+
+
+def test_realtime_case_all_modes(
+    iss12: scenario.Scenario, nominal12_s: Solution, realtime_noc: GuidedFlight
+) -> None:
     """method.md §9.1 real-time case: open loop saturates; corrected flights finish on target."""
     x0 = perturbed_state(iss12.initial.vector(), iss12.realtime_perturbation)
     open_loop = fly_guided(iss12, nominal12_s, "open", x0=x0).flight
     assert open_loop.saturated
     for guidance in ("noc", "mpc"):
         for interval in (1000.0, None):
-            f = fly_guided(iss12, nominal12_s, guidance, interval, x0=x0)
+            f = (
+                realtime_noc
+                if (guidance, interval) == ("noc", 1000.0)
+                else fly_guided(iss12, nominal12_s, guidance, interval, x0=x0)
+            )
             r = f.flight
             assert not r.saturated, (guidance, interval)
             assert r.attitude_error_deg < 0.05 and r.rate_error_mdeg_s < 1.0, (guidance, interval)
@@ -296,13 +309,13 @@ def test_realtime_case_all_modes(iss12: scenario.Scenario, nominal12_s: Solution
 
 
 def test_precomputed_gains_fly_like_full_corrections(
-    iss12: scenario.Scenario, nominal12_s: Solution
+    iss12: scenario.Scenario, nominal12_s: Solution, realtime_noc: GuidedFlight
 ) -> None:
     x0 = perturbed_state(iss12.initial.vector(), iss12.realtime_perturbation)
     corrector = Corrector(nominal12_s, iss12, "noc")
     gains = {t: corrector.gain(t) for t in update_schedule(iss12.t0, iss12.tf, 1000.0)}
     with_gains = fly_guided(iss12, nominal12_s, "noc", 1000.0, x0=x0, gains=gains).flight
-    full = fly_guided(iss12, nominal12_s, "noc", 1000.0, x0=x0).flight
+    full = realtime_noc.flight  # fly_guided(..., "noc", 1000.0, x0=x0): full corrections
     assert with_gains.peak_momentum == pytest.approx(full.peak_momentum, rel=1e-6)
     assert with_gains.attitude_error_deg == pytest.approx(
         full.attitude_error_deg, rel=1e-3, abs=1e-6
