@@ -517,11 +517,15 @@ def _peer(answer: bytes | None) -> tuple[str, Callable[[], None]]:
 def test_a_scheduler_that_does_not_speak_dask_is_refused_in_time(
     tmp_path: Path, answer: bytes | None, expected: str
 ) -> None:
+    # the silent peer is refused when the wait runs out, so it waits the whole of it (1 s
+    # rather than 3: the same deadline expiring); the others answer at once, and keep 3 s
+    # for their handshake on a loaded machine
+    wait = "1" if answer is None else "3"
     address, stop = _peer(answer)
     try:
         started = time.monotonic()
         proc = zpm("campaign", ISS12, "--factor", "attitude", "--samples", "10", "--executor",
-                   "dask", "--scheduler", address, "--connect-timeout", "3", "--out",
+                   "dask", "--scheduler", address, "--connect-timeout", wait, "--out",
                    tmp_path / "c", cwd=tmp_path, timeout=60)  # fmt: skip
         elapsed = time.monotonic() - started
     finally:
