@@ -3,11 +3,12 @@
 Exit status: 0 success, 1 solver failure, 2 bad input; every error is one
 ``zpm: error: ...`` line on stderr and never a traceback.  The command as a user
 runs it (a subprocess: ``helpers.zpm``) solves and flies once each, fails to
-converge, lists, helps and refuses bad input; the rules of options, outputs and
-nominal files, which live in the library, run in this process
-(``helpers.zpm_here``: the same exit status and stderr, no interpreter start and
-no NLP build per test).  The 13A.1 solves (several seconds each) appear only in
-the one ``zpm demo`` test.
+converge and refuses bad input; the rules of options, outputs and nominal files,
+which live in the library, run in this process (``helpers.zpm_here``: the same exit
+status and stderr, no interpreter start and no NLP build per test), and so do the
+listing, the help and the version (Click's text, the same bytes in either: an
+interpreter start was all of their cost).  The 13A.1 solves (several seconds each)
+appear only in the one ``zpm demo`` test.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def nominal12_data(solved12: Path) -> dict[str, object]:
 
 
 def test_scenarios_lists_builtins_with_descriptions(tmp_path: Path) -> None:
-    proc = zpm("scenarios", cwd=tmp_path)
+    proc = zpm_here("scenarios", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == len(scenario.builtins())
@@ -98,16 +99,16 @@ def test_scenarios_lists_builtins_with_descriptions(tmp_path: Path) -> None:
 
 
 def test_help_documents_nodes_as_lgl_order(tmp_path: Path) -> None:
-    proc = zpm("solve", "--help", cwd=tmp_path)
+    proc = zpm_here("solve", "--help", cwd=tmp_path)
     assert proc.returncode == 0
     text = " ".join(proc.stdout.split())
     assert "LGL order N" in text and "N+1 nodes" in text
-    sim = " ".join(zpm("simulate", "--help", cwd=tmp_path).stdout.split())
+    sim = " ".join(zpm_here("simulate", "--help", cwd=tmp_path).stdout.split())
     assert "mdeg/s" in sim and "deg" in sim
 
 
 def test_version(tmp_path: Path) -> None:
-    proc = zpm("--version", cwd=tmp_path)
+    proc = zpm_here("--version", cwd=tmp_path)
     assert proc.returncode == 0
     assert "zpm" in proc.stdout
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import ISS12, assert_clean_stderr, assert_one_line_error, zpm, zpm_here
+from helpers import ISS12, assert_clean_stderr, assert_one_line_error, zpm_here
 
 from zpm import errors
 from zpm.campaign.evaluate import CampaignContext, evaluate
@@ -358,7 +358,9 @@ def test_a_resume_flies_the_stored_numbers_not_the_rebuilt_ones(
 def test_crafted_stores_are_refused_on_the_command_line(tmp_path: Path) -> None:
     args = ("campaign", ISS12, "--factor", "attitude", "--guidance", "noc", "--samples", "10",
             "--workers", "1")  # fmt: skip
-    first = zpm(*args, "--out", tmp_path / "c", cwd=tmp_path)  # as a user runs it
+    # the first run in this process too: the refusals below are the store's reading rules,
+    # whichever process wrote it (a fresh process for it cost 2.5 s: 5.9 s -> 3.4 s)
+    first = zpm_here(*args, "--out", tmp_path / "c", cwd=tmp_path)
     assert first.returncode == 0, first.stderr
     store = tmp_path / "c" / "store"
     assert (store / UPDATES_NAME).is_file() and not (store / LEGACY_UPDATES_NAME).exists()
