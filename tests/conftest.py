@@ -16,7 +16,9 @@ from helpers import STUDY12_MODES, STUDY12_SAMPLES
 
 from zpm import scenario
 from zpm.nominal import Solution, solve
+from zpm.nominal.flight import fly
 from zpm.options import ExecutorOptions, StudySettings
+from zpm.plant.single import SimulationResult
 from zpm.study import StudyResult, run_study
 
 
@@ -105,6 +107,19 @@ def nominal13_z(iss13: scenario.Scenario) -> Solution:
 @pytest.fixture(scope="session")
 def nominal13_s(iss13: scenario.Scenario) -> Solution:
     return solve(iss13, "slack")
+
+
+@pytest.fixture(scope="session")
+def flight12_z(iss12: scenario.Scenario, nominal12_z: Solution) -> SimulationResult:
+    """``fly(iss12, nominal12_z)``: the open-loop flight of the nominal from the scenario's
+    own start, which several files check (read it, never change its arrays)."""
+    return fly(iss12, nominal12_z)
+
+
+@pytest.fixture(scope="session")
+def flight12_s(iss12: scenario.Scenario, nominal12_s: Solution) -> SimulationResult:
+    """``fly(iss12, nominal12_s)``, as :func:`flight12_z` (read only)."""
+    return fly(iss12, nominal12_s)
 
 
 def _run_root(tmp_path_factory: pytest.TempPathFactory) -> Path:

@@ -21,6 +21,7 @@ from zpm.dynamics import PlantModel
 from zpm.nominal import Solution
 from zpm.nominal.flight import fly
 from zpm.plant.perturbation import perturbed_state
+from zpm.plant.single import SimulationResult
 
 #: The real-time case of 12A.1 (docs/method.md §9.1): attitude perturbation (rad).
 ATT = np.radians([2.23, -2.48, -2.98])
@@ -128,12 +129,12 @@ def test_bound_inactive_hard_terminal_equals_mpc_from_its_necessary_conditions(
 
 
 def test_unperturbed_flight_with_frequent_updates_is_the_open_loop_flight(
-    iss12: scenario.Scenario, nominal12_s: Solution
+    iss12: scenario.Scenario, nominal12_s: Solution, flight12_s: SimulationResult
 ) -> None:
     """The PD loop's tracking lag is not re-planned: no error, no correction, however often
     the guidance updates.  The thesis variant, measured against the nominal, plans above
     capacity (it once flew those plans and saturated); those plans are refused now."""
-    open_loop = fly(iss12, nominal12_s)
+    open_loop = flight12_s  # fly(iss12, nominal12_s), once per session (tests/conftest.py)
     for mode in ("noc", "mpc", "bounded"):
         g = fly_guided(iss12, nominal12_s, mode, 500.0)
         assert not g.flight.saturated

@@ -89,7 +89,7 @@ def test_quick_start_of_the_readme(iss12: scenario.Scenario, nominal12_z: zpm.So
 
 
 def test_design_and_fly_12a1_matches_the_library_called_directly(
-    iss12: scenario.Scenario, nominal12_z: zpm.Solution
+    iss12: scenario.Scenario, nominal12_z: zpm.Solution, flight12_z: zpm.SimulationResult
 ) -> None:
     out = _example("design_and_fly_12a1").main()
     assert out["order"] == iss12.nodes
@@ -97,7 +97,7 @@ def test_design_and_fly_12a1_matches_the_library_called_directly(
     assert out["nominal_peak_momentum"] == pytest.approx(nominal12_z.peak_momentum, rel=1e-8)
     # formulation Z rides on the bound at the nodes, to the solver's tolerance
     assert out["nominal_peak_momentum"] == pytest.approx(iss12.h_max, rel=1e-6)
-    flight = zpm.fly(iss12, nominal12_z)
+    flight = flight12_z  # zpm.fly(iss12, nominal12_z), once per session (tests/conftest.py)
     assert out["flown_peak_momentum"] == pytest.approx(flight.peak_momentum, rel=1e-8)
     assert out["flown_peak_momentum_pct"] == pytest.approx(
         100.0 * out["flown_peak_momentum"] / iss12.h_sat

@@ -35,8 +35,8 @@ def leftovers(root: Path) -> list[Path]:
 
 
 @pytest.fixture(scope="module")
-def flight12(iss12: Scenario, nominal12_z: Solution) -> SimulationResult:
-    return fly(iss12, nominal12_z)
+def flight12(flight12_z: SimulationResult) -> SimulationResult:
+    return flight12_z  # fly(iss12, nominal12_z), once per session (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")

@@ -95,7 +95,7 @@ def test_closed_loop_rhs_matches_vectorised_reference(iss12, with_errors: bool) 
 @pytest.mark.parametrize("which", ["nominal12_z", "nominal12_s"])
 def test_fly_12a1_nominal(which: str, request, iss12) -> None:
     nominal = request.getfixturevalue(which)
-    res = fly(iss12, nominal)
+    res = request.getfixturevalue(which.replace("nominal", "flight"))  # fly(iss12, nominal)
     node_peak = float(nominal.momentum_norm.max())
     track = np.abs(res.states[:, 3:6] - nominal.state_at(res.times)[:, 3:6]).max()
     print(
@@ -167,7 +167,7 @@ def test_fly_tolerance_study(which: str, request, iss12) -> None:
         assert d_mom < 1e-5
         assert abs(r.peak_momentum - ref.peak_momentum) < 1e-5
     # from the nominal's own start the flown maneuver matches the scenario-start run
-    flown = fly(iss12, nominal)
+    flown = request.getfixturevalue(which.replace("nominal", "flight"))  # fly(iss12, nominal)
     assert abs(flown.attitude_error_deg - ref.attitude_error_deg) < 1e-6
 
 
@@ -298,9 +298,9 @@ def test_fly_13a1_nominal(which: str, request, iss13) -> None:
 # -- plant differing from the optimiser's model --------------------------------------------
 
 
-def test_fly_with_unmodelled_inertia_error_and_bias(iss12, nominal12_z) -> None:
+def test_fly_with_unmodelled_inertia_error_and_bias(iss12, nominal12_z, flight12_z) -> None:
     """The plant flies J + ΔJ and a bias torque; the PD law keeps the optimiser's J."""
-    exact = fly(iss12, nominal12_z)
+    exact = flight12_z  # fly(iss12, nominal12_z)
     same = fly(iss12, nominal12_z, plant=_plant(iss12))
     # (equal to round-off only: the commands come from BLAS-evaluated interpolation)
     assert same.attitude_error_deg == pytest.approx(exact.attitude_error_deg, rel=1e-8)
