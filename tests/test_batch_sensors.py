@@ -49,15 +49,25 @@ def _rows_equal(a: BatchResult, i: int, b: BatchResult, j: int) -> None:
     assert np.array_equal(a.estimate_bias_torque[i], b.estimate_bias_torque[j])
 
 
-def test_zero_noise_is_the_noise_free_batch_bit_for_bit(ctx: CampaignContext) -> None:
-    today = _fly(ctx, [0, 1], None)
+@pytest.fixture(scope="module")
+def noise_free(ctx: CampaignContext) -> BatchResult:
+    """Samples 0-4 flown without sensors (read only): the zero-noise test's reference for
+    samples 0 and 1 (a sample's bits do not depend on its chunk, checked below for the
+    noisy flights and in tests/test_batch.py), the noisy chunk's comparison for all five."""
+    return _fly(ctx, [0, 1, 2, 3, 4], None)
+
+
+def test_zero_noise_is_the_noise_free_batch_bit_for_bit(
+    ctx: CampaignContext, noise_free: BatchResult
+) -> None:
+    today = noise_free
     zero = _fly(ctx, [0, 1], SensorModel(rate_hz=2.0))
     for i in range(2):
         _rows_equal(today, i, zero, i)
 
 
 def test_a_samples_noise_and_flight_are_the_same_alone_or_in_a_chunk(
-    ctx: CampaignContext,
+    ctx: CampaignContext, noise_free: BatchResult
 ) -> None:
     chunk = _fly(ctx, [0, 1, 2, 3, 4], FINE)
     alone = _fly(ctx, [2], FINE)  # one sample flies on Python floats
@@ -65,7 +75,6 @@ def test_a_samples_noise_and_flight_are_the_same_alone_or_in_a_chunk(
     _rows_equal(chunk, 2, alone, 0)
     _rows_equal(chunk, 2, pair, 1)
     _rows_equal(chunk, 4, pair, 0)
-    noise_free = _fly(ctx, [0, 1, 2, 3, 4], None)
     # the sensors change what the guidance does, not whether the samples fly
     assert not np.array_equal(chunk.final_states, noise_free.final_states)
     assert not chunk.saturated.any()
