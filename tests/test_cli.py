@@ -3,11 +3,12 @@
 Exit status: 0 success, 1 solver failure, 2 bad input; every error is one
 ``zpm: error: ...`` line on stderr and never a traceback.  The command as a user
 runs it (a subprocess: ``helpers.zpm``) solves and flies once each, fails to
-converge, lists, helps and refuses bad input; the rules of options, outputs and
-nominal files, which live in the library, run in this process
-(``helpers.zpm_here``: the same exit status and stderr, no interpreter start and
-no NLP build per test).  The 13A.1 solves (several seconds each) appear only in
-the one ``zpm demo`` test.
+converge and refuses bad input; the rules of options, outputs and nominal files,
+which live in the library, run in this process (``helpers.zpm_here``: the same exit
+status and stderr, no interpreter start and no NLP build per test), and so do the
+listing, the help and the version (Click's text, the same bytes in either: an
+interpreter start was all of their cost).  The 13A.1 solves (several seconds each)
+appear only in the one ``zpm demo`` test.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import dataclasses
 import json
 import math
 import re
+import shutil
+import subprocess
 from collections.abc import Callable
 from pathlib import Path
 
@@ -85,7 +88,7 @@ def nominal12_data(solved12: Path) -> dict[str, object]:
 
 
 def test_scenarios_lists_builtins_with_descriptions(tmp_path: Path) -> None:
-    proc = zpm("scenarios", cwd=tmp_path)
+    proc = zpm_here("scenarios", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == len(scenario.builtins())
@@ -96,16 +99,16 @@ def test_scenarios_lists_builtins_with_descriptions(tmp_path: Path) -> None:
 
 
 def test_help_documents_nodes_as_lgl_order(tmp_path: Path) -> None:
-    proc = zpm("solve", "--help", cwd=tmp_path)
+    proc = zpm_here("solve", "--help", cwd=tmp_path)
     assert proc.returncode == 0
     text = " ".join(proc.stdout.split())
     assert "LGL order N" in text and "N+1 nodes" in text
-    sim = " ".join(zpm("simulate", "--help", cwd=tmp_path).stdout.split())
+    sim = " ".join(zpm_here("simulate", "--help", cwd=tmp_path).stdout.split())
     assert "mdeg/s" in sim and "deg" in sim
 
 
 def test_version(tmp_path: Path) -> None:
-    proc = zpm("--version", cwd=tmp_path)
+    proc = zpm_here("--version", cwd=tmp_path)
     assert proc.returncode == 0
     assert "zpm" in proc.stdout
 
@@ -228,9 +231,20 @@ def test_convergence_error_maps_to_exit_1_in_process(
 # simulate
 
 
-def test_simulate_flies_a_saved_nominal(solved12: Path, tmp_path: Path) -> None:
-    out = tmp_path / "flight"
-    proc = zpm("simulate", ISS12, "--nominal", solved12, "--out", out, cwd=tmp_path)
+@pytest.fixture(scope="module")
+def flown12(
+    solved12: Path, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """``zpm simulate iss-12a1-yaw90 --nominal SOLVED --out DIR`` as a user runs it: (DIR, run)."""
+    root = tmp_path_factory.mktemp("flight12")
+    out = root / "flight"
+    return out, zpm("simulate", ISS12, "--nominal", solved12, "--out", out, cwd=root)
+
+
+def test_simulate_flies_a_saved_nominal(
+    solved12: Path, flown12: tuple[Path, subprocess.CompletedProcess[str]]
+) -> None:
+    out, proc = flown12
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"Simulation: {out / 'simulation.json'}"
     data = json.loads((out / "simulation.json").read_text())
@@ -341,10 +355,14 @@ def test_simulate_solves_first_without_nominal(tmp_path: Path) -> None:
     assert not (out / "nominal.json").exists()
 
 
-def test_simulate_refuses_to_overwrite(solved12: Path, tmp_path: Path) -> None:
+def test_simulate_refuses_to_overwrite(
+    solved12: Path, flown12: tuple[Path, subprocess.CompletedProcess[str]], tmp_path: Path
+) -> None:
+    # a copy of the flight these very arguments wrote (flown12), not a flight of its own
     out = tmp_path / "f"
+    assert flown12[1].returncode == 0, flown12[1].stderr
+    shutil.copytree(flown12[0], out)
     args = ("simulate", ISS12, "--nominal", solved12, "--out", out)
-    assert zpm_here(*args, cwd=tmp_path).returncode == 0
     line = assert_one_line_error(zpm_here(*args, cwd=tmp_path), 2)
     assert "simulation.json already exists" in line and "--force" in line
     assert zpm_here(*args, "--force", cwd=tmp_path).returncode == 0
