@@ -44,7 +44,7 @@ from helpers import (
 
 from zpm.campaign.identity import UPDATES_NAME, compare_updates
 from zpm.campaign.store import ChunkStore
-from zpm.modes import GUIDANCE
+from zpm.modes import STUDY_MODES
 
 STORE_INPUTS = ("manifest.json", "context.npz", UPDATES_NAME)
 
@@ -657,7 +657,7 @@ def test_library_warnings_become_one_zpm_line(
      (["campaign", ISS12, "--factor", "attitude", "--samples", "1000000", "--guidance",
        "reopt"], "days on"),
      (["study", ISS12, "--samples", "100000000"],
-      f"study's {7 * len(GUIDANCE)} campaigns")],  # 7 factors, every mode
+      f"study's {7 * len(STUDY_MODES)} campaigns")],  # 7 factors, every mode a study flies
     ids=["size", "run-time", "study"],
 )  # fmt: skip
 def test_an_absurd_campaign_is_refused_unless_forced(
