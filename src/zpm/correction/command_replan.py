@@ -257,11 +257,10 @@ class CommandReplanner:
         solver = nlp.solver(use_warm, self.max_iter, None)
         result = solver(**args)
         stats = solver.stats()
-        status = str(stats.get("return_status"))
-        iterations = int(stats.get("iter_count", -1))
         if not stats.get("success", False):
+            status, iterations = stats.get("return_status"), stats.get("iter_count", -1)
             raise CommandReplanError(f"IPOPT: {status} after {iterations} iterations")
-        return self._checked(result, p, k_c, x, j_plant, bias, status, iterations, started)
+        return self._checked(result, stats, p, k_c, x, (j_plant, bias), started)
 
     # -- pieces ---------------------------------------------------------------------------
     def _hold_index(self, t_c: float) -> int:
@@ -361,16 +360,16 @@ class CommandReplanner:
     def _checked(
         self,
         result: dict[str, Any],
+        stats: dict[str, Any],
         p: FloatArray,
         k_c: int,
         x: FloatArray,
-        j_plant: FloatArray,
-        bias: FloatArray,
-        status: str,
-        iterations: int,
+        plant: tuple[FloatArray, FloatArray],
         started: float,
     ) -> CommandPlan:
+        """The converged re-plan, checked against its own flight in ``plant`` (J + ΔĴ, τ̂)."""
         nlp, lay, s, sc = self._nlp, self.layout, self.scenario, self.scales
+        j_plant, bias = plant
         z = np.asarray(result["x"]).ravel()
         g = np.asarray(result["g"]).ravel()
         x_hat, c_hat, _, free = lay.unpack(z)
@@ -416,8 +415,8 @@ class CommandReplanner:
             flown_peak=float(flown.peak_momentum),
             agreement=agreement,
             effort=effort,
-            iterations=iterations,
-            status=status,
+            iterations=int(stats.get("iter_count", -1)),
+            status=str(stats.get("return_status")),
             compute_time_s=time.perf_counter() - started,
             primal=z,
             duals=(np.asarray(result["lam_g"]).ravel(), np.asarray(result["lam_x"]).ravel()),
