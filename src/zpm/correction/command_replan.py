@@ -52,6 +52,7 @@ from numpy.typing import ArrayLike
 from zpm import attitude
 from zpm.control import Commands, command_times
 from zpm.correction.laws import CorrectionError
+from zpm.lgl import lgl
 from zpm.nominal import model
 from zpm.nominal.command_nlp import Layout, between_matrix, command_nlp
 from zpm.nominal.commands import command_mesh, default_order, midpoint_rates, model_parameters
@@ -159,6 +160,8 @@ class CommandReplanner:
         self.layout = Layout(self.tc.size, 1, self.order, s.torque_max is not None, True)
         self.scales = scales_for(s)
         self.q_ref = nominal.state_at(self.tc)[:, QUATERNION]
+        #: the guess's rate commands where no plan has flown (the same at every update)
+        self._midpoint = midpoint_rates(s, nominal, self.tc)
         sc = self.scales
         self._half = 0.5 * np.diff(self.grid.bounds(s.t0, s.tf)) * sc.orbit_rate
         self._hmax2 = (float(s.h_max) / sc.momentum) ** 2
@@ -278,9 +281,9 @@ class CommandReplanner:
         return j + np.asarray(error.delta_inertia[0]), np.asarray(error.bias_torque[0])
 
     def _guess_rates(self, warm: CommandPlan | None) -> FloatArray:
+        rates = self._midpoint.copy()
         if warm is None:
-            return midpoint_rates(self.scenario, self.nominal, self.tc)
-        rates = midpoint_rates(self.scenario, self.nominal, self.tc)
+            return rates
         k0 = int(np.searchsorted(self.tc, warm.commands.times[0] - 1e-6))
         rates[k0 : k0 + len(warm.commands)] = warm.commands.rates
         return rates
@@ -382,7 +385,7 @@ class CommandReplanner:
         mom = g[rows.momentum] + float(free[0])  # |ĥ|² at the nodes, then between
         planned2 = np.concatenate([mom[k_node:big_k], mom[big_k + k_c * per :]])
         planned = float(np.sqrt(max(float(planned2.max()), 0.0))) * sc.momentum
-        _, qe0 = (np.asarray(v) for v in nlp.node_outputs(z, p))
+        u_nodes, qe0 = (np.asarray(v) for v in nlp.node_outputs(z, p))
         if not float(qe0.ravel()[k_c * (n + 1) :].min()) > 0.0:
             raise CommandReplanError("the PD law's error sign q_e0 > 0 fails (beyond 180 deg)")
         times = self.node_times[k_node:]
@@ -397,8 +400,8 @@ class CommandReplanner:
             raise CommandReplanError(
                 f"its own flight departs from the plan by {agreement:.3g} in |h| at the nodes"
             )
-        u = np.asarray(nlp.node_outputs(z, p)[0]).T.reshape(lay.segments, n + 1, 3)[k_c:]
-        w = np.asarray(_lgl_weights(n))
+        u = u_nodes.T.reshape(lay.segments, n + 1, 3)[k_c:]
+        w = np.asarray(lgl(n).weights, dtype=float)
         seg = 0.5 * np.diff(self.grid.bounds(s.t0, s.tf))[k_c:]
         effort = float(np.sum(seg * (np.sum((u * sc.torque) ** 2, axis=2) @ w)))
         cmd = Commands(
@@ -421,12 +424,6 @@ class CommandReplanner:
             primal=z,
             duals=(np.asarray(result["lam_g"]).ravel(), np.asarray(result["lam_x"]).ravel()),
         )
-
-
-def _lgl_weights(order: int) -> FloatArray:
-    from zpm.lgl import lgl
-
-    return np.asarray(lgl(order).weights, dtype=float)
 
 
 __all__ = ["CommandPlan", "CommandReplanError", "CommandReplanner", "EXCESS_WEIGHT"]
